@@ -1,0 +1,3 @@
+//! The offdyn command line: the offline pipeline (collect, train, evaluate, report).
+
+fn main() {}

@@ -1,0 +1,87 @@
+//! The `Planner` trait: what the planning service needs from any trained model.
+//!
+//! Domain types only; the server converts its prost types to and from these at its edge.
+
+use serde::{Deserialize, Serialize};
+
+/// The target context of the paper: `y = [return 1, dynamics score 1, inverse context 0]`.
+pub const TARGET_CONTEXT: [f32; 3] = [1.0, 1.0, 0.0];
+
+/// What kind of model answered a plan.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PlannerKind {
+    /// The paper's conditional diffusion planner (classifier-free guidance over contexts).
+    ConditionalDiffusion,
+    /// Diffuser with a learned value model and gradient guidance.
+    ValueGuidedDiffuser,
+    /// A one-step policy (CQL, BCQ, SAC): the "plan" is a single action.
+    Policy,
+}
+
+/// Static description of a loaded model, for `ListModels`/`GetModel` and validation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ModelInfo {
+    /// Name the service exposes the model under.
+    pub name: String,
+    /// Kind of planner.
+    pub kind: PlannerKind,
+    /// Env variant the model was trained for (e.g. `hopper-foot-friction`).
+    pub env: String,
+    /// Observation dimension.
+    pub obs_dim: usize,
+    /// Action dimension.
+    pub act_dim: usize,
+    /// Planning horizon H (1 for policies).
+    pub horizon: usize,
+    /// Default number of denoising steps (0 for policies).
+    pub default_steps: usize,
+    /// Largest number of denoising steps a request may ask for.
+    pub max_steps: usize,
+    /// Default classifier-free guidance weight w.
+    pub default_guidance: f32,
+    /// Preset the model was built with (`paper`, `cpu`, `tiny`).
+    pub preset: String,
+    /// Context set (`r`, `r+oh`, `r+ds`, `r+ds+id`, `r+ds+ia`).
+    pub context_set: String,
+    /// Free-form provenance (the bundle manifest's provenance object).
+    pub provenance: serde_json::Value,
+}
+
+/// One plan request, already validated for shape by the caller.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlanRequest {
+    /// Current (unnormalized) state, length `obs_dim`.
+    pub state: Vec<f32>,
+    /// Context `[return, dynamics score, inverse context]`.
+    pub context: [f32; 3],
+    /// Guidance weight override.
+    pub guidance: Option<f32>,
+    /// Denoising steps override.
+    pub steps: Option<usize>,
+    /// Seed for the initial noise; `None` draws one.
+    pub seed: Option<u64>,
+    /// Number of candidate plans to sample; the first action of the best is returned.
+    pub candidates: Option<usize>,
+}
+
+/// A planned trajectory.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Plan {
+    /// The action to execute now, length `act_dim`.
+    pub action: Vec<f32>,
+    /// Planned states, `horizon` rows of `obs_dim`, row-major.
+    pub states: Vec<f32>,
+    /// Planned actions, `horizon` rows of `act_dim`, row-major.
+    pub actions: Vec<f32>,
+    /// Which kind of model produced it.
+    pub kind: PlannerKind,
+}
+
+/// A model that turns batches of plan requests into plans. Owned by one thread.
+pub trait Planner: Send {
+    /// Static description of the model.
+    fn info(&self) -> &ModelInfo;
+    /// Plan for every request of a batch; `result[i]` answers `requests[i]`.
+    fn plan_batch(&mut self, requests: &[PlanRequest]) -> Result<Vec<Plan>, crate::ModelError>;
+}

@@ -1,0 +1,1 @@
+//! The planning service: gRPC Plan API, dynamic batching, health, reflection, metrics.
