@@ -49,7 +49,8 @@ RUN --mount=type=cache,target=/usr/local/cargo/registry \
  && install -m 0644 third_party/mujoco/lib/libmujoco.so.3.17.0 /out/opt/offdyn/lib/ \
  && ! ldd /out/opt/offdyn/bin/* | grep -F 'not found'
 
-# Model bundles, and a default server config naming each bundle by its folder name.
+# Model bundles, and a default server config {"models": {NAME: DIR}} naming each bundle by its
+# folder name.
 ARG MODEL_DIR=models
 RUN deploy/collect-bundles.sh "$MODEL_DIR" /out/opt/offdyn/models /out/etc/offdyn/models.json \
       /opt/offdyn/models

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Copy every model bundle (a directory holding manifest.json) found below SRC into DEST, keeping
-# its path below SRC, and write CONFIG: the server's model config naming each bundle by its
-# folder name (which must be unique) with its location below PREFIX, where the image puts DEST.
+# its path below SRC, and write CONFIG: the server's model config, {"models": {NAME: DIR}}, naming
+# each bundle by its folder name (which must be unique) at its location below PREFIX, where the
+# image puts DEST.
 # Used by deploy/Dockerfile; runs anywhere with bash and find.
 #
 #   deploy/collect-bundles.sh SRC DEST CONFIG PREFIX
@@ -36,20 +37,20 @@ while IFS= read -r manifest; do
   seen[$name]="$dir"
   mkdir -p "$dest/$rel"
   cp -a "$dir/." "$dest/$rel/"
-  entries+=("    {\"name\": \"$name\", \"bundle\": \"$prefix/$rel\"}")
+  entries+=("    \"$name\": \"$prefix/$rel\"")
 done < <(find "$src" -name manifest.json -not -path '*/target/*' -not -path '*/src/*' | LC_ALL=C sort)
 
 {
   echo '{'
   if ((${#entries[@]})); then
-    echo '  "models": ['
+    echo '  "models": {'
     last=$((${#entries[@]} - 1))
     for i in "${!entries[@]}"; do
       if ((i < last)); then echo "${entries[$i]},"; else echo "${entries[$i]}"; fi
     done
-    echo '  ]'
+    echo '  }'
   else
-    echo '  "models": []'
+    echo '  "models": {}'
   fi
   echo '}'
 } >"$config.partial"

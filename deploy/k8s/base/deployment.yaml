@@ -33,7 +33,8 @@ spec:
     spec:
       serviceAccountName: offdyn-planner
       automountServiceAccountToken: false
-      # In-flight plans drain on SIGTERM; a full batch is a few seconds at most (see above).
+      # preStop pause (5 s) + drain of in-flight plans (--shutdown-grace-s, 20 s) + margin. A full
+      # batch takes a few seconds at most (see above).
       terminationGracePeriodSeconds: 30
       securityContext:
         runAsNonRoot: true
@@ -58,8 +59,11 @@ spec:
             - --metrics-listen=0.0.0.0:9090
             - --config=/etc/offdyn/config/models.json
             - --log-format=json
+            # Drain budget after SIGTERM; with the 5 s preStop pause it stays inside
+            # terminationGracePeriodSeconds.
+            - --shutdown-grace-s=20
           env:
-            - name: RUST_LOG
+            - name: OFFDYN_LOG
               value: info
           ports:
             - name: grpc

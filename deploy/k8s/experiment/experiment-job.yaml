@@ -52,8 +52,6 @@ spec:
               valueFrom:
                 fieldRef:
                   fieldPath: metadata.annotations['batch.kubernetes.io/job-completion-index']
-            - name: RUST_LOG
-              value: info
           # Relative paths (and MuJoCo's log file) land on the shared volume, never on the
           # read-only root file system.
           workingDir: /runs

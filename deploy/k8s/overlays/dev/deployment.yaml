@@ -9,7 +9,7 @@ spec:
       containers:
         - name: planner
           env:
-            - name: RUST_LOG
+            - name: OFFDYN_LOG
               value: debug
           resources:
             requests:
