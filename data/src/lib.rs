@@ -1,50 +1,28 @@
 //! Offline datasets in the D4RL HDF5 layout: reading, writing, episodes, horizon windows and
 //! normalizers.
+//!
+//! This crate owns the on-disk format of offdyn's datasets ([`read_hdf5`], [`write_hdf5`]: the
+//! D4RL layout, also readable from real D4RL files), the in-memory [`Dataset`], and everything
+//! that turns it into diffusion training examples: [`Dataset::episodes`], padded horizon windows
+//! ([`window_index`], [`WindowIndex::gather`]), the normalized window returns R(tau)
+//! ([`window_returns`]), per-dimension [`Normalizer`]s, and the 1:1 source/target
+//! [`StratifiedSampler`]. It never steps environments or trains models.
 #![deny(missing_docs)]
 
-/// A dataset of transitions in D4RL's flat layout. Arrays are row-major:
-/// `observations[i * obs_dim .. (i + 1) * obs_dim]` is the observation of transition `i`.
-#[derive(Debug, Clone, PartialEq, Default)]
-pub struct Dataset {
-    /// Observation dimension.
-    pub obs_dim: usize,
-    /// Action dimension.
-    pub act_dim: usize,
-    /// `len * obs_dim` observations.
-    pub observations: Vec<f32>,
-    /// `len * act_dim` actions.
-    pub actions: Vec<f32>,
-    /// `len` rewards.
-    pub rewards: Vec<f32>,
-    /// `len * obs_dim` next observations.
-    pub next_observations: Vec<f32>,
-    /// `len` termination flags (true end of an episode: unhealthy).
-    pub terminals: Vec<bool>,
-    /// `len` time-limit flags (episode cut, not terminated).
-    pub timeouts: Vec<bool>,
-    /// Free-form metadata (env, variant parameters, policy, seed, revision, return stats).
-    pub metadata: serde_json::Value,
-}
+mod dataset;
+mod error;
+mod hdf5io;
+mod normalize;
+mod sampler;
+mod summary;
+mod window;
 
-impl Dataset {
-    /// Number of transitions.
-    pub fn len(&self) -> usize {
-        self.rewards.len()
-    }
-    /// Whether the dataset holds no transitions.
-    pub fn is_empty(&self) -> bool {
-        self.rewards.is_empty()
-    }
-    /// Observation of transition `i`.
-    pub fn obs(&self, i: usize) -> &[f32] {
-        &self.observations[i * self.obs_dim..(i + 1) * self.obs_dim]
-    }
-    /// Action of transition `i`.
-    pub fn action(&self, i: usize) -> &[f32] {
-        &self.actions[i * self.act_dim..(i + 1) * self.act_dim]
-    }
-    /// Next observation of transition `i`.
-    pub fn next_obs(&self, i: usize) -> &[f32] {
-        &self.next_observations[i * self.obs_dim..(i + 1) * self.obs_dim]
-    }
-}
+pub use dataset::{Dataset, Episode};
+pub use error::{DataError, Result};
+pub use hdf5io::{METADATA_ATTR, read_hdf5, read_hdf5_expect, write_hdf5};
+pub use normalize::{Normalizer, NormalizerKind};
+pub use sampler::{StratifiedBatch, StratifiedSampler};
+pub use summary::{DatasetSummary, summary};
+pub use window::{
+    ReturnScale, Window, WindowIndex, window_index, window_index_with, window_returns,
+};

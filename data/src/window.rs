@@ -1,0 +1,194 @@
+//! Horizon windows over episodes (the training examples of the diffusion planner) and their
+//! normalized returns R(tau).
+//!
+//! Layout follows Diffuser's `SequenceDataset` with `use_padding=True`: a window of `horizon`
+//! steps may start at every transition of an episode; steps that fall past the episode's end are
+//! *padding* and are filled with zeros (in raw, un-normalized units, as Diffuser's replay buffer
+//! stores zeros after each path). [`WindowIndex::gather`] reports how many steps are real so a
+//! caller can mask the padding out of a loss if it wants to. Unlike Diffuser we do not cap starts
+//! at `max_path_length - horizon` and we keep the last start of each episode (Diffuser's
+//! `range(max_start)` drops it).
+
+use serde::{Deserialize, Serialize};
+
+use crate::dataset::{Dataset, Episode};
+
+/// One window: `horizon` steps starting at transition `start` of episode `episode`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Window {
+    /// Index into [`WindowIndex::episodes`].
+    pub episode: usize,
+    /// Transition index (into the dataset) of the window's first step.
+    pub start: usize,
+}
+
+/// Every window of a dataset for one horizon.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct WindowIndex {
+    /// Steps per window.
+    pub horizon: usize,
+    /// The windows, ordered by episode and then by start.
+    pub windows: Vec<Window>,
+    /// The episodes the windows refer to (those of [`Dataset::episodes`]).
+    pub episodes: Vec<Episode>,
+}
+
+/// Builds the padded window index: one window per transition (every start in every episode),
+/// windows running past an episode's end are zero-padded by [`WindowIndex::gather`].
+/// The number of windows therefore equals `ds.len()`.
+///
+/// # Panics
+/// If `horizon == 0` (validate horizons where configs are parsed).
+pub fn window_index(ds: &Dataset, horizon: usize) -> WindowIndex {
+    window_index_with(ds, horizon, true)
+}
+
+/// Like [`window_index`]; with `padding == false` only windows that fit entirely inside their
+/// episode are kept (`len - horizon + 1` per episode, none for episodes shorter than
+/// `horizon`): Diffuser's `use_padding=False`.
+///
+/// # Panics
+/// If `horizon == 0`.
+pub fn window_index_with(ds: &Dataset, horizon: usize, padding: bool) -> WindowIndex {
+    assert!(horizon > 0, "window horizon must be positive");
+    let episodes = ds.episodes();
+    let mut windows = Vec::with_capacity(ds.len());
+    for (e, ep) in episodes.iter().enumerate() {
+        let starts = if padding {
+            ep.len
+        } else {
+            (ep.len + 1).saturating_sub(horizon)
+        };
+        windows.extend((0..starts).map(|k| Window {
+            episode: e,
+            start: ep.start + k,
+        }));
+    }
+    WindowIndex {
+        horizon,
+        windows,
+        episodes,
+    }
+}
+
+impl WindowIndex {
+    /// Number of windows.
+    pub fn len(&self) -> usize {
+        self.windows.len()
+    }
+    /// Whether there are no windows.
+    pub fn is_empty(&self) -> bool {
+        self.windows.is_empty()
+    }
+
+    /// Number of real (non-padding) steps of window `w`: `min(horizon, episode end - start)`.
+    pub fn valid_len(&self, w: usize) -> usize {
+        let win = self.windows[w];
+        let end = self.episodes[win.episode].end();
+        self.horizon.min(end - win.start)
+    }
+
+    /// Copies window `w` into `obs_out` (`horizon x obs_dim`, row-major) and `act_out`
+    /// (`horizon x act_dim`); steps past the episode's end are zeros. Returns the number of
+    /// real steps ([`WindowIndex::valid_len`]).
+    ///
+    /// # Panics
+    /// If `w` is out of range, the buffers have the wrong length, or `ds` is not the dataset the
+    /// index was built from (episodes out of its range).
+    pub fn gather(
+        &self,
+        ds: &Dataset,
+        w: usize,
+        obs_out: &mut [f32],
+        act_out: &mut [f32],
+    ) -> usize {
+        let (od, ad) = (ds.obs_dim, ds.act_dim);
+        assert_eq!(
+            obs_out.len(),
+            self.horizon * od,
+            "obs_out must hold horizon x obs_dim"
+        );
+        assert_eq!(
+            act_out.len(),
+            self.horizon * ad,
+            "act_out must hold horizon x act_dim"
+        );
+        let start = self.windows[w].start;
+        let valid = self.valid_len(w);
+        let end = start + valid;
+        obs_out[..valid * od].copy_from_slice(&ds.observations[start * od..end * od]);
+        obs_out[valid * od..].fill(0.0);
+        act_out[..valid * ad].copy_from_slice(&ds.actions[start * ad..end * ad]);
+        act_out[valid * ad..].fill(0.0);
+        valid
+    }
+}
+
+/// The min-max scale that maps raw discounted window returns into `[0, 1]`:
+/// `scaled = (raw - min) / (max - min)`. Kept with a model so that a target return given at
+/// evaluation (e.g. 0.9) can be read back in reward units.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ReturnScale {
+    /// Discount used for the raw returns.
+    pub gamma: f32,
+    /// Smallest raw discounted window return in the dataset.
+    pub min: f32,
+    /// Largest raw discounted window return in the dataset.
+    pub max: f32,
+}
+
+impl ReturnScale {
+    /// Maps a raw return into the scaled space. When `max - min` is below `1e-8` (all windows
+    /// have the same return) every return scales to 0.5: the condition carries no information.
+    pub fn scale(&self, raw: f32) -> f32 {
+        let range = self.max - self.min;
+        if range < 1e-8 {
+            0.5
+        } else {
+            (raw - self.min) / range
+        }
+    }
+    /// Inverse of [`ReturnScale::scale`] (returns `min` when the range is degenerate).
+    pub fn unscale(&self, scaled: f32) -> f32 {
+        self.min + scaled * (self.max - self.min)
+    }
+}
+
+/// R(tau) for every window: the discounted return from the window's start to the end of its
+/// episode, `sum_{t=start}^{end-1} gamma^(t-start) r_t` (Decision Diffuser's return condition,
+/// which looks past the window to the episode end), then min-max scaled over all windows of the
+/// index into `[0, 1]` (see [`ReturnScale`]). Returns the scaled values, in window order, and the
+/// scale. Accumulates in f64. An empty index gives an empty vector and a zero scale.
+pub fn window_returns(ds: &Dataset, idx: &WindowIndex, gamma: f32) -> (Vec<f32>, ReturnScale) {
+    let g = f64::from(gamma);
+    // Suffix discounted returns of each transition within its episode.
+    let mut to_go = vec![0.0f64; ds.len()];
+    for ep in &idx.episodes {
+        let mut acc = 0.0f64;
+        for t in (ep.start..ep.end()).rev() {
+            acc = f64::from(ds.rewards[t]) + g * acc;
+            to_go[t] = acc;
+        }
+    }
+    let raw: Vec<f32> = idx.windows.iter().map(|w| to_go[w.start] as f32).collect();
+    let (min, max) = raw
+        .iter()
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &r| {
+            (lo.min(r), hi.max(r))
+        });
+    let scale = if raw.is_empty() {
+        ReturnScale {
+            gamma,
+            min: 0.0,
+            max: 0.0,
+        }
+    } else {
+        ReturnScale { gamma, min, max }
+    };
+    let scaled = raw
+        .iter()
+        .map(|&r| scale.scale(r).clamp(0.0, 1.0))
+        .collect();
+    (scaled, scale)
+}
