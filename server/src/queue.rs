@@ -1,0 +1,424 @@
+//! The batching queue of one model, and the thread that owns the model.
+//!
+//! A request takes a permit from the model's semaphore (none left: rejected at once with
+//! [`PlanError::Overloaded`]), gets its own oneshot, and is appended to the queue. The model
+//! thread blocks for the first entry, then packs whatever else queued meanwhile (optionally
+//! waiting up to `max_wait` for more) up to `max_batch` entries; entries whose caller has gone
+//! or whose deadline passed are dropped and counted before inference. The batch runs as one
+//! `plan_batch` call; requests with different overrides (steps, guidance) share the call and
+//! the model groups them internally (`offdyn_models::sampler`), so nothing is sequenced here.
+//!
+//! A failing or panicking batch is retried one request at a time, so one bad request fails
+//! alone and never poisons the others; the thread keeps serving after a panic.
+
+use std::panic::{AssertUnwindSafe, catch_unwind};
+use std::path::Path;
+use std::sync::mpsc::{self, RecvTimeoutError, TryRecvError};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use offdyn_models::{ModelError, ModelInfo, Plan, PlanRequest, Planner, TARGET_CONTEXT};
+use tokio::sync::{OwnedSemaphorePermit, Semaphore, oneshot};
+
+use crate::config::BatchConfig;
+use crate::error::{PlanError, ServerError};
+use crate::metrics::Metrics;
+
+/// A successful plan and how it was produced.
+#[derive(Debug, Clone)]
+pub struct Planned {
+    /// The plan.
+    pub plan: Plan,
+    /// Requests in the batch it ran in.
+    pub batch_size: usize,
+    /// Time from queueing to the start of its batch.
+    pub queue_time: Duration,
+    /// Duration of the batch's `plan_batch` call.
+    pub inference_time: Duration,
+}
+
+/// What a caller receives from the model thread.
+pub type Reply = Result<Planned, PlanError>;
+
+/// One queued request.
+struct Entry {
+    request: PlanRequest,
+    reply: oneshot::Sender<Reply>,
+    enqueued: Instant,
+    deadline: Option<Instant>,
+    /// Held until the entry is answered or dropped.
+    _permit: OwnedSemaphorePermit,
+}
+
+/// The queue of one model and the handle of the thread that owns it.
+pub struct ModelQueue {
+    info: ModelInfo,
+    max_batch: usize,
+    capacity: usize,
+    permits: Arc<Semaphore>,
+    sender: Mutex<Option<mpsc::Sender<Entry>>>,
+    thread: Mutex<Option<JoinHandle<()>>>,
+    metrics: Metrics,
+}
+
+impl ModelQueue {
+    /// Start the thread for the bundle at `dir`: it loads the model, runs one warm-up plan and
+    /// only then returns. A missing, corrupt or mis-shaped bundle, or a failed warm-up, is an
+    /// error naming the model and directory.
+    pub fn start(
+        name: &str,
+        dir: &Path,
+        batch: BatchConfig,
+        capacity: usize,
+        metrics: Metrics,
+    ) -> Result<Self, ServerError> {
+        let model_err = |message: String| ServerError::Model {
+            name: name.to_string(),
+            dir: dir.to_path_buf(),
+            message,
+        };
+        if !dir.is_dir() {
+            return Err(model_err("bundle directory does not exist".into()));
+        }
+        let (tx, rx) = mpsc::channel::<Entry>();
+        let (ready_tx, ready_rx) = mpsc::channel::<Result<ModelInfo, String>>();
+        let thread_name = format!("model-{name}");
+        let (name_owned, dir_owned, thread_metrics) =
+            (name.to_string(), dir.to_path_buf(), metrics.clone());
+        let thread = std::thread::Builder::new()
+            .name(thread_name)
+            .spawn(move || {
+                let loaded = catch_unwind(AssertUnwindSafe(|| {
+                    offdyn_models::load_planner(&dir_owned, &name_owned)
+                }));
+                let mut planner = match loaded {
+                    Ok(Ok(p)) => p,
+                    Ok(Err(e)) => {
+                        let _ = ready_tx.send(Err(format!("cannot load bundle: {e}")));
+                        return;
+                    }
+                    Err(panic) => {
+                        let _ = ready_tx.send(Err(format!(
+                            "loading the bundle panicked: {}",
+                            panic_message(&panic)
+                        )));
+                        return;
+                    }
+                };
+                if let Err(e) = warm_up(planner.as_mut()) {
+                    let _ = ready_tx.send(Err(format!("warm-up plan failed: {e}")));
+                    return;
+                }
+                let info = planner.info().clone();
+                if ready_tx.send(Ok(info.clone())).is_err() {
+                    return;
+                }
+                ModelThread {
+                    planner,
+                    rx,
+                    batch,
+                    metrics: thread_metrics,
+                    model: info.name,
+                }
+                .run();
+            })
+            .map_err(|e| model_err(format!("cannot spawn model thread: {e}")))?;
+        let info = match ready_rx.recv() {
+            Ok(Ok(info)) => info,
+            Ok(Err(message)) => {
+                let _ = thread.join();
+                return Err(model_err(message));
+            }
+            Err(_) => {
+                let _ = thread.join();
+                return Err(model_err("model thread exited during start-up".into()));
+            }
+        };
+        Ok(Self {
+            info,
+            max_batch: batch.max_batch,
+            capacity,
+            permits: Arc::new(Semaphore::new(capacity)),
+            sender: Mutex::new(Some(tx)),
+            thread: Mutex::new(Some(thread)),
+            metrics,
+        })
+    }
+
+    /// The loaded model's description.
+    pub fn info(&self) -> &ModelInfo {
+        &self.info
+    }
+
+    /// Largest batch this queue packs.
+    pub fn max_batch(&self) -> usize {
+        self.max_batch
+    }
+
+    /// Queue a validated request, or refuse it at once when `capacity` requests are already
+    /// queued or running. The receiver yields the plan; dropping it withdraws the request.
+    pub fn submit(
+        &self,
+        request: PlanRequest,
+        deadline: Option<Instant>,
+    ) -> Result<oneshot::Receiver<Reply>, PlanError> {
+        let permit = Arc::clone(&self.permits).try_acquire_owned().map_err(|_| {
+            PlanError::Overloaded(format!(
+                "model `{}` already has {} requests queued or running (the limit); retry later",
+                self.info.name, self.capacity
+            ))
+        })?;
+        let (reply, rx) = oneshot::channel();
+        let entry = Entry {
+            request,
+            reply,
+            enqueued: Instant::now(),
+            deadline,
+            _permit: permit,
+        };
+        let guard = self
+            .sender
+            .lock()
+            .map_err(|_| PlanError::Unavailable("model queue lock poisoned".into()))?;
+        let sender = guard.as_ref().ok_or_else(|| {
+            PlanError::Unavailable(format!("model `{}` is shutting down", self.info.name))
+        })?;
+        sender.send(entry).map_err(|_| {
+            PlanError::Unavailable(format!("model `{}` thread has stopped", self.info.name))
+        })?;
+        self.metrics
+            .queue_depth
+            .with_label_values(&[&self.info.name])
+            .inc();
+        Ok(rx)
+    }
+
+    /// Stop taking requests, let the thread finish what is queued, and wait for it.
+    pub fn close(&self) {
+        if let Ok(mut s) = self.sender.lock() {
+            s.take();
+        }
+        let handle = self.thread.lock().ok().and_then(|mut t| t.take());
+        if let Some(handle) = handle
+            && handle.join().is_err()
+        {
+            tracing::error!(model = %self.info.name, "model thread panicked outside a batch");
+        }
+    }
+}
+
+impl Drop for ModelQueue {
+    fn drop(&mut self) {
+        self.close();
+    }
+}
+
+/// One plan at the target context from the zero state, with a fixed seed.
+fn warm_up(planner: &mut dyn Planner) -> Result<(), String> {
+    let info = planner.info().clone();
+    let request = PlanRequest {
+        state: vec![0.0; info.obs_dim],
+        context: TARGET_CONTEXT,
+        guidance: None,
+        steps: None,
+        seed: Some(0),
+        candidates: None,
+    };
+    let plans = catch_unwind(AssertUnwindSafe(|| {
+        planner.plan_batch(std::slice::from_ref(&request))
+    }))
+    .map_err(|p| format!("panicked: {}", panic_message(&p)))?
+    .map_err(|e| e.to_string())?;
+    let plan = plans.first().ok_or("returned no plan")?;
+    check_shape(plan, &info)
+}
+
+/// A plan must have the shapes its model declares.
+fn check_shape(plan: &Plan, info: &ModelInfo) -> Result<(), String> {
+    let want = (info.act_dim, info.horizon * info.obs_dim, info.horizon * info.act_dim);
+    let got = (plan.action.len(), plan.states.len(), plan.actions.len());
+    if want != got {
+        return Err(format!(
+            "plan has (action, states, actions) lengths {got:?}, manifest implies {want:?}"
+        ));
+    }
+    Ok(())
+}
+
+fn panic_message(panic: &Box<dyn std::any::Any + Send>) -> String {
+    panic
+        .downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| panic.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "unknown panic payload".into())
+}
+
+/// The loop of the thread that owns one model.
+struct ModelThread {
+    planner: Box<dyn Planner>,
+    rx: mpsc::Receiver<Entry>,
+    batch: BatchConfig,
+    metrics: Metrics,
+    model: String,
+}
+
+impl ModelThread {
+    fn run(mut self) {
+        tracing::debug!(model = %self.model, "model thread serving");
+        while let Some(entries) = self.next_batch() {
+            let live = self.drop_gone(entries);
+            if !live.is_empty() {
+                self.run_batch(live);
+            }
+        }
+        tracing::debug!(model = %self.model, "model thread stopped");
+    }
+
+    /// Block for one entry, then take what else is queued (waiting up to `max_wait`).
+    /// `None` once every sender is gone and the queue is empty.
+    fn next_batch(&self) -> Option<Vec<Entry>> {
+        let first = self.rx.recv().ok()?;
+        let wait_until = Instant::now() + self.batch.max_wait;
+        let mut entries = vec![first];
+        while entries.len() < self.batch.max_batch {
+            match self.rx.try_recv() {
+                Ok(e) => entries.push(e),
+                Err(TryRecvError::Disconnected) => break,
+                Err(TryRecvError::Empty) => {
+                    let now = Instant::now();
+                    if now >= wait_until {
+                        break;
+                    }
+                    match self.rx.recv_timeout(wait_until - now) {
+                        Ok(e) => entries.push(e),
+                        Err(RecvTimeoutError::Timeout | RecvTimeoutError::Disconnected) => break,
+                    }
+                }
+            }
+        }
+        self.metrics
+            .queue_depth
+            .with_label_values(&[&self.model])
+            .sub(entries.len() as i64);
+        Some(entries)
+    }
+
+    /// Drop entries whose caller has gone or whose deadline passed, counting them.
+    fn drop_gone(&self, entries: Vec<Entry>) -> Vec<Entry> {
+        let now = Instant::now();
+        let mut live = Vec::with_capacity(entries.len());
+        for e in entries {
+            if e.reply.is_closed() {
+                self.metrics
+                    .dropped
+                    .with_label_values(&[&self.model, "caller_gone"])
+                    .inc();
+            } else if e.deadline.is_some_and(|d| d <= now) {
+                self.metrics
+                    .dropped
+                    .with_label_values(&[&self.model, "deadline"])
+                    .inc();
+                let _ = e.reply.send(Err(PlanError::DeadlineExceeded(
+                    "deadline passed while queued".into(),
+                )));
+            } else {
+                live.push(e);
+            }
+        }
+        live
+    }
+
+    fn run_batch(&mut self, entries: Vec<Entry>) {
+        let started = Instant::now();
+        let n = entries.len();
+        let requests: Vec<PlanRequest> = entries.iter().map(|e| e.request.clone()).collect();
+        let outcome = self.plan_guarded(&requests);
+        let inference_time = started.elapsed();
+        let model = self.model.as_str();
+        self.metrics.batch_size.with_label_values(&[model]).observe(n as f64);
+        self.metrics
+            .inference_time
+            .with_label_values(&[model])
+            .observe(inference_time.as_secs_f64());
+        match outcome {
+            Ok(plans) => {
+                for (entry, plan) in entries.into_iter().zip(plans) {
+                    let queue_time = started.saturating_duration_since(entry.enqueued);
+                    let _ = entry.reply.send(Ok(Planned {
+                        plan,
+                        batch_size: n,
+                        queue_time,
+                        inference_time,
+                    }));
+                }
+            }
+            Err(e) if n == 1 => {
+                let _ = entries
+                    .into_iter()
+                    .next()
+                    .map(|entry| entry.reply.send(Err(e)));
+            }
+            Err(e) => {
+                tracing::warn!(model, batch = n, error = %e, "batch failed; retrying one by one");
+                for entry in entries {
+                    let one_started = Instant::now();
+                    let result = self.plan_guarded(std::slice::from_ref(&entry.request));
+                    let queue_time = started.saturating_duration_since(entry.enqueued);
+                    let reply = result.map(|mut plans| Planned {
+                        plan: plans.remove(0),
+                        batch_size: 1,
+                        queue_time,
+                        inference_time: one_started.elapsed(),
+                    });
+                    let _ = entry.reply.send(reply);
+                }
+            }
+        }
+    }
+
+    /// `plan_batch` with panics caught and the result count and shapes checked.
+    fn plan_guarded(&mut self, requests: &[PlanRequest]) -> Result<Vec<Plan>, PlanError> {
+        let model = self.model.clone();
+        let planner = &mut self.planner;
+        let result = catch_unwind(AssertUnwindSafe(|| planner.plan_batch(requests)));
+        let fail = |cause: &str| {
+            self.metrics
+                .batch_failures
+                .with_label_values(&[&model, cause])
+                .inc()
+        };
+        match result {
+            Err(panic) => {
+                fail("panic");
+                let msg = panic_message(&panic);
+                tracing::error!(model, panic = %msg, "model panicked; batch failed, still serving");
+                Err(PlanError::Internal(format!("model `{model}` failed: {msg}")))
+            }
+            Ok(Err(ModelError::Request(msg))) => {
+                fail("error");
+                Err(PlanError::Invalid(msg))
+            }
+            Ok(Err(e)) => {
+                fail("error");
+                Err(PlanError::Internal(format!("model `{model}` failed: {e}")))
+            }
+            Ok(Ok(plans)) if plans.len() != requests.len() => {
+                fail("error");
+                Err(PlanError::Internal(format!(
+                    "model `{model}` returned {} plans for {} requests",
+                    plans.len(),
+                    requests.len()
+                )))
+            }
+            Ok(Ok(plans)) => {
+                let info = self.planner.info();
+                if let Some(msg) = plans.iter().find_map(|p| check_shape(p, info).err()) {
+                    fail("error");
+                    return Err(PlanError::Internal(format!("model `{model}`: {msg}")));
+                }
+                Ok(plans)
+            }
+        }
+    }
+}

@@ -1,0 +1,148 @@
+//! Validation of a domain [`PlanRequest`] against the model it is addressed to and the
+//! server's limits. Runs before a request is queued, so a bad request never reaches a batch.
+
+use offdyn_models::{ModelInfo, PlanRequest};
+
+use crate::config::Limits;
+use crate::error::PlanError;
+
+/// Each context value must lie in `[-CONTEXT_LIMIT, CONTEXT_LIMIT]`. Contexts are normalized so
+/// that the target context is `[1, 1, 0]`; 1.5 leaves room to ask for more than the best seen.
+pub const CONTEXT_LIMIT: f32 = 1.5;
+
+/// The guidance weight must lie in `[0, GUIDANCE_LIMIT]`.
+pub const GUIDANCE_LIMIT: f32 = 100.0;
+
+/// Names of the three context entries, for messages.
+const CONTEXT_NAMES: [&str; 3] = ["return", "dynamics_score", "inverse_context"];
+
+/// Check `request` for `info` under `limits`; the error says what is wrong and why.
+pub fn validate(request: &PlanRequest, info: &ModelInfo, limits: &Limits) -> Result<(), PlanError> {
+    let bad = |msg: String| Err(PlanError::Invalid(msg));
+    if request.state.len() != info.obs_dim {
+        return bad(format!(
+            "state has {} values but model `{}` ({}) observes {}",
+            request.state.len(),
+            info.name,
+            info.env,
+            info.obs_dim
+        ));
+    }
+    if let Some((i, v)) = request.state.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+        return bad(format!("state[{i}] is {v}; every state value must be finite"));
+    }
+    for (name, v) in CONTEXT_NAMES.iter().zip(request.context) {
+        if !v.is_finite() || v.abs() > CONTEXT_LIMIT {
+            return bad(format!(
+                "context.{name} is {v}; each context value must be finite and within \
+                 [-{CONTEXT_LIMIT}, {CONTEXT_LIMIT}] (target context is [1, 1, 0])"
+            ));
+        }
+    }
+    if let Some(w) = request.guidance
+        && (!w.is_finite() || !(0.0..=GUIDANCE_LIMIT).contains(&w))
+    {
+        return bad(format!(
+            "overrides.guidance_weight is {w}; it must be finite and within [0, {GUIDANCE_LIMIT}]"
+        ));
+    }
+    if let Some(steps) = request.steps
+        && (steps == 0 || steps > info.max_steps)
+    {
+        return bad(format!(
+            "overrides.denoising_steps is {steps}; model `{}` allows 1..={} (default {})",
+            info.name, info.max_steps, info.default_steps
+        ));
+    }
+    if let Some(c) = request.candidates
+        && (c == 0 || c > limits.max_candidates)
+    {
+        return bad(format!(
+            "overrides.candidates is {c}; this server allows 1..={}",
+            limits.max_candidates
+        ));
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use offdyn_models::{PlannerKind, TARGET_CONTEXT};
+    use std::time::Duration;
+
+    fn info() -> ModelInfo {
+        ModelInfo {
+            name: "m".into(),
+            kind: PlannerKind::ConditionalDiffusion,
+            env: "hopper".into(),
+            obs_dim: 3,
+            act_dim: 2,
+            horizon: 8,
+            default_steps: 5,
+            max_steps: 5,
+            default_guidance: 0.9,
+            preset: "tiny".into(),
+            context_set: "r+ds+id".into(),
+            provenance: serde_json::Value::Null,
+        }
+    }
+
+    fn limits() -> Limits {
+        Limits {
+            max_concurrent: 4,
+            max_candidates: 8,
+            max_message_bytes: 1 << 20,
+            request_timeout: Duration::from_secs(1),
+        }
+    }
+
+    fn ok() -> PlanRequest {
+        PlanRequest {
+            state: vec![0.0; 3],
+            context: TARGET_CONTEXT,
+            guidance: None,
+            steps: None,
+            seed: None,
+            candidates: None,
+        }
+    }
+
+    /// Data-driven: each edit of a good request and the words its message must contain.
+    #[test]
+    fn each_bad_field_is_named() {
+        type Edit = fn(&mut PlanRequest);
+        let cases: &[(Edit, &str)] = &[
+            (|r| r.state.push(1.0), "state has 4 values"),
+            (|r| r.state[1] = f32::NAN, "state[1] is NaN"),
+            (|r| r.state[2] = f32::INFINITY, "state[2] is inf"),
+            (|r| r.context[0] = 2.0, "context.return is 2"),
+            (|r| r.context[1] = f32::NAN, "context.dynamics_score"),
+            (|r| r.context[2] = -1.6, "context.inverse_context"),
+            (|r| r.guidance = Some(-1.0), "guidance_weight"),
+            (|r| r.guidance = Some(f32::INFINITY), "guidance_weight"),
+            (|r| r.steps = Some(0), "denoising_steps is 0"),
+            (|r| r.steps = Some(6), "allows 1..=5"),
+            (|r| r.candidates = Some(0), "candidates is 0"),
+            (|r| r.candidates = Some(9), "allows 1..=8"),
+        ];
+        for (edit, want) in cases {
+            let mut r = ok();
+            edit(&mut r);
+            match validate(&r, &info(), &limits()) {
+                Err(PlanError::Invalid(msg)) => assert!(msg.contains(want), "`{msg}` lacks `{want}`"),
+                other => panic!("{r:?}: expected Invalid, got {other:?}"),
+            }
+        }
+    }
+
+    #[test]
+    fn in_range_requests_pass() {
+        let mut r = ok();
+        r.context = [1.5, -1.5, 0.0];
+        r.steps = Some(5);
+        r.candidates = Some(8);
+        r.guidance = Some(0.0);
+        assert_eq!(validate(&r, &info(), &limits()), Ok(()));
+    }
+}
