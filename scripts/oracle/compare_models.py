@@ -11,6 +11,7 @@ Usage: .venv/bin/python scripts/oracle/compare_models.py   (exit status 1 on any
 
 import os
 import sys
+import tempfile
 
 import gymnasium
 import mujoco
@@ -86,6 +87,9 @@ def rollout(model, actions, qpos0, qvel0):
 
 
 def main():
+    # MuJoCo appends its warnings (settotalmass is deprecated) to MUJOCO_LOG.TXT in the
+    # working directory; keep that out of the repo.
+    os.chdir(tempfile.mkdtemp(prefix="offdyn-oracle-"))
     failures = []
     for m in MODELS:
         gym_model = mujoco.MjModel.from_xml_path(os.path.join(GYM_ASSETS, f"{m}.xml"))

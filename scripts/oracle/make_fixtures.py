@@ -26,6 +26,7 @@ Usage (from the repo root):
 import json
 import os
 import sys
+import tempfile
 import warnings
 
 import gymnasium as gym
@@ -131,6 +132,9 @@ def long_episode(env):
 
 
 def main():
+    # MuJoCo appends its warnings (settotalmass is deprecated) to MUJOCO_LOG.TXT in the
+    # working directory; keep that out of the repo.
+    os.chdir(tempfile.mkdtemp(prefix="offdyn-oracle-"))
     warnings.simplefilter("ignore")
     fixture = {
         "about": "Written by scripts/oracle/make_fixtures.py; do not edit by hand.",
