@@ -1,1 +1,21 @@
-//! Model-free actor-critic agents in burn: SAC behaviour policies, and the CQL, BCQ and DARA baselines.
+//! Model-free actor-critic agents in burn: SAC behaviour policies (trained online in the source
+//! environments, then frozen as the "medium" and "expert" data-collection policies), the
+//! training loop with resumable checkpoints, and dataset collection.
+//!
+//! This crate never edits environments or dataset formats: it drives `offdyn-envs` and hands
+//! transitions to `offdyn-data`.
+#![deny(missing_docs)]
+
+pub mod error;
+pub mod eval;
+pub mod io;
+pub mod nets;
+pub mod plot;
+pub mod policy;
+pub mod replay;
+pub mod sac;
+pub mod train;
+
+pub use error::{AgentError, Result};
+pub use replay::{Batch, ReplayBuffer};
+pub use sac::{Sac, SacConfig, UpdateMetrics};

@@ -1,3 +1,51 @@
 //! The offdyn command line: the offline pipeline (collect, train, evaluate, report).
+//!
+//! A thin layer of glue: every subcommand parses its flags, calls one library function and
+//! prints what it returned. Add a subcommand as a variant of [`Command`] plus a `run_*`
+//! function in its own module.
 
-fn main() {}
+mod data_cmds;
+mod sac_cmds;
+mod util;
+
+use clap::{Parser, Subcommand};
+
+/// offdyn: off-dynamics conditional diffusion planners, offline pipeline.
+#[derive(Debug, Parser)]
+#[command(name = "offdyn", version, about, long_about = None)]
+struct Cli {
+    /// Log filter (tracing `EnvFilter` syntax), e.g. `info` or `offdyn_agents=debug`.
+    #[arg(long, global = true, env = "OFFDYN_LOG", default_value = "info")]
+    log: String,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Train a SAC behaviour policy online in a source environment (resumable).
+    TrainSac(sac_cmds::TrainSacArgs),
+    /// Pick the medium and expert snapshots of a SAC run and write them under policies/.
+    PickPolicies(sac_cmds::PickArgs),
+    /// Evaluate a committed policy in any variant (deterministic actions).
+    EvalPolicy(sac_cmds::EvalArgs),
+    /// Collect offline datasets with the committed behaviour policies.
+    Collect(data_cmds::CollectArgs),
+    /// Print a table of every dataset under a data directory.
+    Datasets(data_cmds::DatasetsArgs),
+}
+
+fn main() -> anyhow::Result<()> {
+    let cli = Cli::parse();
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::try_new(&cli.log)?)
+        .with_writer(std::io::stderr)
+        .init();
+    match cli.command {
+        Command::TrainSac(a) => sac_cmds::run_train(a),
+        Command::PickPolicies(a) => sac_cmds::run_pick(a),
+        Command::EvalPolicy(a) => sac_cmds::run_eval(a),
+        Command::Collect(a) => data_cmds::run_collect(a),
+        Command::Datasets(a) => data_cmds::run_datasets(a),
+    }
+}
