@@ -50,6 +50,65 @@ impl Episode {
 pub(crate) const MEMORY: &str = "<memory>";
 
 impl Dataset {
+    /// An empty dataset with the given dimensions and `{}` metadata.
+    pub fn new(obs_dim: usize, act_dim: usize) -> Self {
+        Self {
+            obs_dim,
+            act_dim,
+            metadata: serde_json::Value::Object(Default::default()),
+            ..Self::default()
+        }
+    }
+
+    /// Appends one transition (for collectors). Errors if a slice has the wrong length.
+    pub fn push(
+        &mut self,
+        obs: &[f32],
+        action: &[f32],
+        reward: f32,
+        next_obs: &[f32],
+        terminal: bool,
+        timeout: bool,
+    ) -> Result<()> {
+        for (what, got, want) in [
+            ("observation", obs.len(), self.obs_dim),
+            ("action", action.len(), self.act_dim),
+            ("next observation", next_obs.len(), self.obs_dim),
+        ] {
+            if got != want {
+                return Err(DataError::Invalid(format!(
+                    "pushed {what} has {got} values, dataset dimension is {want}"
+                )));
+            }
+        }
+        self.observations.extend_from_slice(obs);
+        self.actions.extend_from_slice(action);
+        self.rewards.push(reward);
+        self.next_observations.extend_from_slice(next_obs);
+        self.terminals.push(terminal);
+        self.timeouts.push(timeout);
+        Ok(())
+    }
+
+    /// Appends all transitions of `other` (e.g. expert data after medium data, as D4RL's
+    /// medium-expert). Metadata of `self` is kept. Errors if the dimensions differ.
+    pub fn append(&mut self, other: &Dataset) -> Result<()> {
+        if (other.obs_dim, other.act_dim) != (self.obs_dim, self.act_dim) {
+            return Err(DataError::Invalid(format!(
+                "cannot append a dataset of dims ({}, {}) to one of dims ({}, {})",
+                other.obs_dim, other.act_dim, self.obs_dim, self.act_dim
+            )));
+        }
+        self.observations.extend_from_slice(&other.observations);
+        self.actions.extend_from_slice(&other.actions);
+        self.rewards.extend_from_slice(&other.rewards);
+        self.next_observations
+            .extend_from_slice(&other.next_observations);
+        self.terminals.extend_from_slice(&other.terminals);
+        self.timeouts.extend_from_slice(&other.timeouts);
+        Ok(())
+    }
+
     /// Number of transitions.
     pub fn len(&self) -> usize {
         self.rewards.len()

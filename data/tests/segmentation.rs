@@ -242,3 +242,33 @@ fn validate_names_the_bad_field() {
         "{err}"
     );
 }
+
+#[test]
+fn push_and_append_build_medium_expert_style_datasets() {
+    let mut medium = Dataset::new(2, 1);
+    medium
+        .push(&[0.0, 0.0], &[0.1], 1.0, &[1.0, -1.0], false, false)
+        .expect("push");
+    medium
+        .push(&[1.0, -1.0], &[0.2], 2.0, &[2.0, -2.0], false, true)
+        .expect("push");
+    assert!(
+        medium
+            .push(&[0.0], &[0.1], 1.0, &[1.0, -1.0], false, false)
+            .is_err()
+    );
+    assert!(
+        medium
+            .push(&[0.0, 0.0], &[], 1.0, &[1.0, -1.0], false, false)
+            .is_err()
+    );
+    assert_eq!(medium.len(), 2, "a rejected push adds nothing");
+    let expert = dataset(&[5.0, 6.0, 7.0], &[2], &[]);
+    let mut me = medium.clone();
+    me.append(&expert).expect("append");
+    me.validate().expect("valid");
+    assert_eq!(me.len(), 5);
+    assert_eq!(me.obs(2), expert.obs(0));
+    assert_eq!(me.episode_returns(), vec![3.0, 18.0]);
+    assert!(me.append(&Dataset::new(3, 1)).is_err());
+}
