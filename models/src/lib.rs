@@ -1,10 +1,29 @@
 //! burn networks and the method: temporal U-Net, diffusion, context models (Eq. 4, Eq. 5),
 //! Algorithm 1 training, and the model bundle.
+//!
+//! Map: [`unet`] (the denoiser), [`diffusion`] (cosine schedule, Eq. 10 loss, inpainting,
+//! classifier-free guided sampler), [`context`] (classifier, inverse model, Eq. 4, Eq. 5,
+//! context sets), [`preset`] (model sizes), [`bundle`] (the on-disk model format the server
+//! loads), [`sampler`] (the [`Planner`] implementation). Backend: burn's flex CPU backend,
+//! chosen at run time by `Device`.
 #![deny(missing_docs)]
 
+pub mod bundle;
+pub mod context;
+pub mod diffusion;
+pub mod nn;
+pub mod params;
 pub mod planner;
+pub mod preset;
+pub mod sampler;
+pub mod train;
+pub mod unet;
 
+pub use bundle::{Manifest, load_planner, write_untrained_bundle};
+pub use context::ContextSet;
 pub use planner::{ModelInfo, Plan, PlanRequest, Planner, PlannerKind, TARGET_CONTEXT};
+pub use preset::Preset;
+pub use sampler::DiffusionPlanner;
 
 /// Errors of the models crate.
 #[derive(Debug, thiserror::Error)]
@@ -23,6 +42,15 @@ pub enum ModelError {
     /// A request could not be served (shape or value out of range).
     #[error("invalid request: {0}")]
     Request(String),
+    /// Training stopped at its step budget ([`train::RunDir::step_budget`]) after writing a
+    /// checkpoint; rerunning the same config resumes.
+    #[error("training paused in stage {stage} at step {step}; rerun the same config to resume")]
+    Paused {
+        /// The stage that was running.
+        stage: String,
+        /// Its last checkpointed step.
+        step: usize,
+    },
     /// I/O failure.
     #[error(transparent)]
     Io(#[from] std::io::Error),

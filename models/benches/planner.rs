@@ -1,0 +1,111 @@
+//! Speed of the denoiser on the flex CPU backend: one guided denoising pass (conditional and
+//! unconditional halves in one batch) at batch 1, 2 and 64, a full plan, and one training step
+//! at batch 32, for the `cpu` and `paper` presets (hopper sizes: obs 11, act 3).
+//!
+//! Run: `cargo bench -p offdyn-models --bench planner`.
+
+use std::hint::black_box;
+use std::time::Duration;
+
+use burn::optim::{AdamConfig, GradientsParams};
+use burn::tensor::{Device, Tensor, TensorData};
+use criterion::{Criterion, criterion_group, criterion_main};
+use offdyn_models::bundle::{default_manifest, load_parts, write_untrained_bundle};
+use offdyn_models::diffusion::{LossBatch, diffusion_loss};
+use offdyn_models::{ContextSet, PlanRequest, Planner, Preset, TARGET_CONTEXT, load_planner};
+
+const OBS: usize = 11;
+const ACT: usize = 3;
+const ENV: &str = "hopper";
+
+fn t2(v: Vec<f32>, s: [usize; 2], d: &Device) -> Tensor<2> {
+    Tensor::from_data(TensorData::new(v, s), d)
+}
+
+fn t3(v: Vec<f32>, s: [usize; 3], d: &Device) -> Tensor<3> {
+    Tensor::from_data(TensorData::new(v, s), d)
+}
+
+fn bench(c: &mut Criterion) {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    for preset in [Preset::Cpu, Preset::Paper] {
+        let dir = tmp.path().join(preset.name());
+        write_untrained_bundle(&dir, ENV, OBS, ACT, preset, 0).expect("bundle");
+        let device = Device::flex();
+        let parts = load_parts(&dir, &device).expect("load");
+        let h = parts.manifest.horizon;
+        let ch = OBS + ACT;
+        let mut g = c.benchmark_group(format!("{}_guided_pass", preset.name()));
+        g.sample_size(10)
+            .warm_up_time(Duration::from_millis(500))
+            .measurement_time(Duration::from_secs(3));
+        for b in [1usize, 2, 64] {
+            // One guided pass = one U-Net call on 2b rows (conditional + unconditional).
+            let rows = 2 * b;
+            let x = vec![0.1f32; rows * h * ch];
+            let ctx = vec![1.0f32; rows * 3];
+            let mut keep = vec![1.0f32; b * 3];
+            keep.extend(vec![0.0f32; b * 3]);
+            g.bench_function(format!("batch{b}"), |bn| {
+                bn.iter(|| {
+                    let out = parts.unet.forward(
+                        t3(x.clone(), [rows, h, ch], &device),
+                        &vec![5; rows],
+                        t2(ctx.clone(), [rows, 3], &device),
+                        t2(keep.clone(), [rows, 3], &device),
+                    );
+                    black_box(out.into_data())
+                })
+            });
+        }
+        g.finish();
+
+        let mut planner = load_planner(&dir, "bench").expect("planner");
+        let steps = planner.info().default_steps;
+        let mut g = c.benchmark_group(format!("{}_plan", preset.name()));
+        g.sample_size(10)
+            .warm_up_time(Duration::from_millis(500))
+            .measurement_time(Duration::from_secs(3));
+        let req = PlanRequest {
+            state: vec![0.0; OBS],
+            context: TARGET_CONTEXT,
+            guidance: None,
+            steps: None,
+            seed: Some(1),
+            candidates: None,
+        };
+        g.bench_function(format!("batch1_{steps}steps"), |bn| {
+            bn.iter(|| black_box(planner.plan_batch(std::slice::from_ref(&req)).expect("plan")))
+        });
+        g.finish();
+
+        // One training step at batch 32 (forward, backward, Adam).
+        let ad = Device::flex().autodiff();
+        let m = default_manifest(ENV, OBS, ACT, preset, ContextSet::RDsId);
+        let mut model = m.unet.init(&ad);
+        let mut optim = AdamConfig::new().init();
+        let b = 32;
+        let mut g = c.benchmark_group(format!("{}_train", preset.name()));
+        g.sample_size(10)
+            .warm_up_time(Duration::from_millis(500))
+            .measurement_time(Duration::from_secs(5));
+        g.bench_function("step_batch32", |bn| {
+            bn.iter(|| {
+                let lb = LossBatch {
+                    x0: t3(vec![0.2; b * h * ch], [b, h, ch], &ad),
+                    context: t2(vec![0.5; b * 3], [b, 3], &ad),
+                    keep: t2(vec![1.0; b * 3], [b, 3], &ad),
+                    steps: (0..b).map(|i| i % m.diffusion.n_steps).collect(),
+                    noise: t3(vec![0.3; b * h * ch], [b, h, ch], &ad),
+                };
+                let loss = diffusion_loss(&model, &m.diffusion, ACT, lb);
+                let grads = GradientsParams::from_grads(loss.backward(), &model);
+                model = optim.step(2e-4, model.clone(), grads);
+            })
+        });
+        g.finish();
+    }
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

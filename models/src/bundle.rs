@@ -1,0 +1,515 @@
+//! The model bundle: a directory that alone is enough to plan.
+//!
+//! Layout (format version 1):
+//! - `manifest.json`: [`Manifest`] (serde, unknown fields refused);
+//! - `denoiser.bpk`: the temporal U-Net weights (EMA weights for trained models), a burn
+//!   `ModuleRecord` in the burnpack format;
+//! - `classifier.bpk`, `inverse.bpk`: the dynamics classifier and target inverse model.
+//!
+//! The manifest records each weight file's SHA-256 and parameter count; loading refuses a
+//! bundle whose files are missing, whose hashes differ (corrupt), or whose weights do not fit
+//! the shapes the manifest describes. Bundles are written to a temporary sibling directory and
+//! renamed into place, so a reader never sees half a bundle.
+
+use std::fs;
+use std::path::{Path, PathBuf};
+
+use burn::module::Module;
+use burn::store::ModuleRecord;
+use burn::tensor::{Bytes, Device};
+use offdyn_data::Normalizer;
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+
+use crate::context::{ContextModels, ContextSet, ContextStats, context_mlp_configs};
+use crate::diffusion::DiffusionConfig;
+use crate::nn::{Mlp, MlpConfig};
+use crate::planner::{ModelInfo, Planner, PlannerKind};
+use crate::preset::Preset;
+use crate::sampler::DiffusionPlanner;
+use crate::unet::{TemporalUnet, UnetConfig};
+use crate::ModelError;
+
+/// Manifest file name inside a bundle.
+pub const MANIFEST_FILE: &str = "manifest.json";
+/// Denoiser weights file name.
+pub const DENOISER_FILE: &str = "denoiser.bpk";
+/// Classifier weights file name.
+pub const CLASSIFIER_FILE: &str = "classifier.bpk";
+/// Inverse-dynamics weights file name.
+pub const INVERSE_FILE: &str = "inverse.bpk";
+/// Bundle format version written by this crate.
+pub const FORMAT_VERSION: u32 = 1;
+
+/// Sampling defaults of a planner.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GuidanceDefaults {
+    /// Classifier-free guidance weight w in `eps_u + w (eps_c - eps_u)` (paper: 0.9).
+    pub weight: f32,
+    /// Default reverse steps (at most `diffusion.n_steps`; fewer means respaced DDPM).
+    pub steps: usize,
+    /// Default candidates per request.
+    pub candidates: usize,
+    /// Largest candidates per request accepted.
+    pub max_candidates: usize,
+}
+
+/// The two context MLPs and the statistics that turn their outputs into contexts.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ContextModelsManifest {
+    /// Dynamics classifier shape.
+    pub classifier: MlpConfig,
+    /// Inverse dynamics shape.
+    pub inverse: MlpConfig,
+    /// Min-max statistics, kappa and return scale.
+    pub stats: ContextStats,
+}
+
+/// One weight file of a bundle.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WeightFile {
+    /// File name inside the bundle.
+    pub file: String,
+    /// Lower-case hex SHA-256 of the file.
+    pub sha256: String,
+    /// Number of scalar parameters.
+    pub params: usize,
+}
+
+/// Weight files of a diffusion planner bundle.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BundleWeights {
+    /// The denoiser.
+    pub denoiser: WeightFile,
+    /// The dynamics classifier.
+    pub classifier: WeightFile,
+    /// The inverse dynamics model.
+    pub inverse: WeightFile,
+}
+
+/// `manifest.json` of a bundle.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Manifest {
+    /// Bundle format version ([`FORMAT_VERSION`]).
+    pub format_version: u32,
+    /// Kind of model.
+    pub kind: PlannerKind,
+    /// Env variant name the model was trained for (e.g. `hopper-foot-friction`).
+    pub env: String,
+    /// Observation dimension.
+    pub obs_dim: usize,
+    /// Action dimension.
+    pub act_dim: usize,
+    /// Planning horizon H.
+    pub horizon: usize,
+    /// Size preset.
+    pub preset: Preset,
+    /// Context set.
+    pub context_set: ContextSet,
+    /// U-Net shape.
+    pub unet: UnetConfig,
+    /// Diffusion settings.
+    pub diffusion: DiffusionConfig,
+    /// Observation normalizer (fitted on source and target).
+    pub obs_normalizer: Normalizer,
+    /// Action normalizer (fitted on source and target).
+    pub act_normalizer: Normalizer,
+    /// Context models and statistics.
+    pub context_models: ContextModelsManifest,
+    /// Sampling defaults.
+    pub guidance: GuidanceDefaults,
+    /// Weight files and their hashes.
+    pub weights: BundleWeights,
+    /// Command, config, dataset hashes, steps, seed, git revision, measured score.
+    pub provenance: serde_json::Value,
+}
+
+impl Manifest {
+    /// Check the manifest is self-consistent (dims, shapes, defaults).
+    pub fn validate(&self) -> Result<(), ModelError> {
+        let bad = |m: String| Err(ModelError::Config(m));
+        if self.format_version != FORMAT_VERSION {
+            return bad(format!(
+                "format_version {} is not supported (this build reads {FORMAT_VERSION})",
+                self.format_version
+            ));
+        }
+        if self.kind != PlannerKind::ConditionalDiffusion {
+            return bad(format!("kind {:?} is not a diffusion planner bundle", self.kind));
+        }
+        if self.obs_dim == 0 || self.act_dim == 0 {
+            return bad(format!(
+                "obs_dim {} and act_dim {} must be positive",
+                self.obs_dim, self.act_dim
+            ));
+        }
+        if self.unet.transition_dim != self.obs_dim + self.act_dim {
+            return bad(format!(
+                "unet.transition_dim {} != obs_dim {} + act_dim {}",
+                self.unet.transition_dim, self.obs_dim, self.act_dim
+            ));
+        }
+        self.unet.validate(self.horizon)?;
+        self.diffusion.validate()?;
+        for (name, n, dim) in [
+            ("obs_normalizer", &self.obs_normalizer, self.obs_dim),
+            ("act_normalizer", &self.act_normalizer, self.act_dim),
+        ] {
+            n.validate()
+                .map_err(|e| ModelError::Config(format!("{name}: {e}")))?;
+            if n.dim != dim {
+                return bad(format!("{name}.dim {} != {dim}", n.dim));
+            }
+        }
+        let (c, i) = context_mlp_configs(self.obs_dim, self.act_dim, &[]);
+        let cm = &self.context_models;
+        if cm.classifier.input != c.input || cm.classifier.output != 1 {
+            return bad(format!(
+                "context_models.classifier must map {} inputs to 1, got {} -> {}",
+                c.input, cm.classifier.input, cm.classifier.output
+            ));
+        }
+        if cm.inverse.input != i.input || cm.inverse.output != self.act_dim {
+            return bad(format!(
+                "context_models.inverse must map {} inputs to {}, got {} -> {}",
+                i.input, self.act_dim, cm.inverse.input, cm.inverse.output
+            ));
+        }
+        cm.stats.validate(self.act_dim)?;
+        let g = &self.guidance;
+        if !g.weight.is_finite() {
+            return bad("guidance.weight must be finite".into());
+        }
+        if g.steps == 0 || g.steps > self.diffusion.n_steps {
+            return bad(format!(
+                "guidance.steps {} must be in 1..={}",
+                g.steps, self.diffusion.n_steps
+            ));
+        }
+        if g.candidates == 0 || g.candidates > g.max_candidates {
+            return bad(format!(
+                "guidance.candidates {} must be in 1..=max_candidates {}",
+                g.candidates, g.max_candidates
+            ));
+        }
+        Ok(())
+    }
+
+    /// The service-facing description of this model.
+    pub fn info(&self, name: &str) -> ModelInfo {
+        ModelInfo {
+            name: name.to_string(),
+            kind: self.kind,
+            env: self.env.clone(),
+            obs_dim: self.obs_dim,
+            act_dim: self.act_dim,
+            horizon: self.horizon,
+            default_steps: self.guidance.steps,
+            max_steps: self.diffusion.n_steps,
+            default_guidance: self.guidance.weight,
+            preset: self.preset.name().to_string(),
+            context_set: self.context_set.name().to_string(),
+            provenance: self.provenance.clone(),
+        }
+    }
+}
+
+/// Everything a diffusion planner is made of, in memory.
+#[derive(Debug)]
+pub struct PlannerParts {
+    /// The manifest (its `weights` are filled in when written).
+    pub manifest: Manifest,
+    /// The denoiser.
+    pub unet: TemporalUnet,
+    /// The context models.
+    pub context: ContextModels,
+}
+
+fn bundle_err(path: &Path, message: impl Into<String>) -> ModelError {
+    ModelError::Bundle {
+        path: path.display().to_string(),
+        message: message.into(),
+    }
+}
+
+fn sha256_hex(bytes: &[u8]) -> String {
+    let digest = Sha256::digest(bytes);
+    digest.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// Hex SHA-256 of a file (dataset hashes in run directories use the same function).
+pub fn sha256_file(path: &Path) -> Result<String, ModelError> {
+    let bytes = fs::read(path).map_err(|e| bundle_err(path, format!("cannot read: {e}")))?;
+    Ok(sha256_hex(&bytes))
+}
+
+fn record_bytes<M: Module>(module: M, path: &Path) -> Result<Vec<u8>, ModelError> {
+    let bytes = module
+        .into_record()
+        .into_bytes()
+        .map_err(|e| bundle_err(path, format!("cannot serialize weights: {e}")))?;
+    Ok(bytes.to_vec())
+}
+
+fn weight_file(dir: &Path, file: &str, bytes: &[u8], params: usize) -> Result<WeightFile, ModelError> {
+    let path = dir.join(file);
+    fs::write(&path, bytes).map_err(|e| bundle_err(&path, format!("cannot write: {e}")))?;
+    Ok(WeightFile {
+        file: file.to_string(),
+        sha256: sha256_hex(bytes),
+        params,
+    })
+}
+
+/// Write `value` as pretty JSON to `path` atomically (temp file in the same directory, then
+/// rename).
+pub fn write_json_atomic<T: Serialize>(path: &Path, value: &T) -> Result<(), ModelError> {
+    let text = serde_json::to_string_pretty(value)
+        .map_err(|e| bundle_err(path, format!("cannot serialize: {e}")))?;
+    write_atomic(path, text.as_bytes())
+}
+
+/// Write `bytes` to `path` atomically (temp file in the same directory, then rename).
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ModelError> {
+    let parent = path.parent().unwrap_or_else(|| Path::new("."));
+    fs::create_dir_all(parent).map_err(|e| bundle_err(parent, format!("cannot create: {e}")))?;
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "file".into());
+    let tmp = parent.join(format!(".{name}.tmp-{}", std::process::id()));
+    fs::write(&tmp, bytes).map_err(|e| bundle_err(&tmp, format!("cannot write: {e}")))?;
+    fs::rename(&tmp, path).map_err(|e| bundle_err(path, format!("cannot rename into place: {e}")))
+}
+
+/// Write a bundle directory atomically: everything goes into a temporary sibling directory,
+/// which is then renamed to `dir` (an existing bundle at `dir` is replaced).
+pub fn write_bundle(dir: &Path, parts: &PlannerParts) -> Result<(), ModelError> {
+    let mut manifest = parts.manifest.clone();
+    let parent = dir
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or_else(|| Path::new("."));
+    fs::create_dir_all(parent).map_err(|e| bundle_err(parent, format!("cannot create: {e}")))?;
+    let base = dir
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .ok_or_else(|| bundle_err(dir, "bundle path has no final component"))?;
+    let stamp = format!(
+        "{}-{}",
+        std::process::id(),
+        std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_nanos())
+            .unwrap_or(0)
+    );
+    let tmp = parent.join(format!(".{base}.tmp-{stamp}"));
+    fs::create_dir_all(&tmp).map_err(|e| bundle_err(&tmp, format!("cannot create: {e}")))?;
+
+    let mut write_all = || -> Result<(), ModelError> {
+        let unet_bytes = record_bytes(parts.unet.clone(), &tmp.join(DENOISER_FILE))?;
+        let cls_bytes = record_bytes(parts.context.classifier.clone(), &tmp.join(CLASSIFIER_FILE))?;
+        let inv_bytes = record_bytes(parts.context.inverse.clone(), &tmp.join(INVERSE_FILE))?;
+        manifest.weights = BundleWeights {
+            denoiser: weight_file(&tmp, DENOISER_FILE, &unet_bytes, parts.unet.num_params())?,
+            classifier: weight_file(
+                &tmp,
+                CLASSIFIER_FILE,
+                &cls_bytes,
+                parts.context.classifier.num_params(),
+            )?,
+            inverse: weight_file(&tmp, INVERSE_FILE, &inv_bytes, parts.context.inverse.num_params())?,
+        };
+        manifest.validate()?;
+        let text = serde_json::to_string_pretty(&manifest)
+            .map_err(|e| bundle_err(&tmp, format!("cannot serialize manifest: {e}")))?;
+        let mpath = tmp.join(MANIFEST_FILE);
+        fs::write(&mpath, text).map_err(|e| bundle_err(&mpath, format!("cannot write: {e}")))
+    };
+    if let Err(e) = write_all() {
+        let _ = fs::remove_dir_all(&tmp);
+        return Err(e);
+    }
+    let old = parent.join(format!(".{base}.old-{stamp}"));
+    let had_old = dir.exists();
+    if had_old {
+        fs::rename(dir, &old).map_err(|e| bundle_err(dir, format!("cannot move old bundle aside: {e}")))?;
+    }
+    fs::rename(&tmp, dir).map_err(|e| bundle_err(dir, format!("cannot rename bundle into place: {e}")))?;
+    if had_old {
+        let _ = fs::remove_dir_all(&old);
+    }
+    Ok(())
+}
+
+/// Read and validate `manifest.json` of the bundle at `dir`.
+pub fn read_manifest(dir: &Path) -> Result<Manifest, ModelError> {
+    let path = dir.join(MANIFEST_FILE);
+    let text = fs::read_to_string(&path)
+        .map_err(|e| bundle_err(&path, format!("cannot read manifest: {e}")))?;
+    let manifest: Manifest = serde_json::from_str(&text)
+        .map_err(|e| bundle_err(&path, format!("invalid manifest: {e}")))?;
+    manifest
+        .validate()
+        .map_err(|e| bundle_err(&path, e.to_string()))?;
+    Ok(manifest)
+}
+
+fn load_module<M: Module>(dir: &Path, w: &WeightFile, fresh: M) -> Result<M, ModelError> {
+    let path: PathBuf = dir.join(&w.file);
+    let bytes = fs::read(&path).map_err(|e| bundle_err(&path, format!("missing or unreadable weights: {e}")))?;
+    let hash = sha256_hex(&bytes);
+    if hash != w.sha256 {
+        return Err(bundle_err(
+            &path,
+            format!("corrupt weights: sha256 {hash} does not match the manifest's {}", w.sha256),
+        ));
+    }
+    let record = ModuleRecord::from_bytes(Bytes::from_bytes_vec(bytes))
+        .map_err(|e| bundle_err(&path, format!("unreadable weights: {e}")))?;
+    let module = fresh.try_load_record(record).map_err(|e| {
+        bundle_err(&path, format!("weights do not match the manifest's shapes: {e}"))
+    })?;
+    if module.num_params() != w.params {
+        return Err(bundle_err(
+            &path,
+            format!(
+                "weights hold {} parameters, the manifest says {}",
+                module.num_params(),
+                w.params
+            ),
+        ));
+    }
+    Ok(module)
+}
+
+/// Load every part of the bundle at `dir` onto `device`.
+pub fn load_parts(dir: &Path, device: &Device) -> Result<PlannerParts, ModelError> {
+    let manifest = read_manifest(dir)?;
+    let unet = load_module(dir, &manifest.weights.denoiser, manifest.unet.init(device))?;
+    let cm = &manifest.context_models;
+    let classifier: Mlp = load_module(dir, &manifest.weights.classifier, cm.classifier.init(device))?;
+    let inverse: Mlp = load_module(dir, &manifest.weights.inverse, cm.inverse.init(device))?;
+    let context = ContextModels {
+        classifier,
+        inverse,
+        obs_dim: manifest.obs_dim,
+        act_dim: manifest.act_dim,
+    };
+    Ok(PlannerParts {
+        manifest,
+        unet,
+        context,
+    })
+}
+
+/// Load the bundle at `dir` as a planner exposed under `name`, on the CPU (flex) backend.
+/// Refuses missing or corrupt weights or manifest, and weights whose shapes disagree with the
+/// manifest, naming the file and what was wrong.
+pub fn load_planner(dir: &Path, name: &str) -> Result<Box<dyn Planner>, ModelError> {
+    let device = Device::flex();
+    let parts = load_parts(dir, &device)?;
+    Ok(Box::new(DiffusionPlanner::new(name, parts, device)))
+}
+
+/// A manifest with default (untrained) statistics for `env`, `preset` and `context_set`.
+pub fn default_manifest(
+    env: &str,
+    obs_dim: usize,
+    act_dim: usize,
+    preset: Preset,
+    context_set: ContextSet,
+) -> Manifest {
+    let horizon = preset.horizon(env);
+    let diffusion = preset.diffusion();
+    let hidden = preset.context_hidden();
+    let (classifier, inverse) = context_mlp_configs(obs_dim, act_dim, &hidden);
+    let identity = |dim: usize| Normalizer {
+        kind: offdyn_data::NormalizerKind::Gaussian,
+        dim,
+        shift: vec![0.0; dim],
+        scale: vec![1.0; dim],
+    };
+    let empty = WeightFile {
+        file: String::new(),
+        sha256: String::new(),
+        params: 0,
+    };
+    Manifest {
+        format_version: FORMAT_VERSION,
+        kind: PlannerKind::ConditionalDiffusion,
+        env: env.to_string(),
+        obs_dim,
+        act_dim,
+        horizon,
+        preset,
+        context_set,
+        unet: preset.unet(env, obs_dim + act_dim),
+        guidance: GuidanceDefaults {
+            weight: 0.9,
+            steps: diffusion.n_steps,
+            candidates: 1,
+            max_candidates: 64,
+        },
+        diffusion,
+        obs_normalizer: identity(obs_dim),
+        act_normalizer: identity(act_dim),
+        context_models: ContextModelsManifest {
+            classifier,
+            inverse,
+            stats: ContextStats::identity(act_dim),
+        },
+        weights: BundleWeights {
+            denoiser: empty.clone(),
+            classifier: empty.clone(),
+            inverse: empty,
+        },
+        provenance: serde_json::Value::Null,
+    }
+}
+
+/// Write a bundle with randomly initialised weights of the right shapes (for tests and
+/// bring-up): identity normalizers, neutral context statistics, context set `r+ds+id`.
+pub fn write_untrained_bundle(
+    dir: &Path,
+    env: &str,
+    obs_dim: usize,
+    act_dim: usize,
+    preset: Preset,
+    seed: u64,
+) -> Result<(), ModelError> {
+    if obs_dim == 0 || act_dim == 0 {
+        return Err(ModelError::Config(format!(
+            "obs_dim {obs_dim} and act_dim {act_dim} must be positive"
+        )));
+    }
+    let device = Device::flex();
+    device.seed(seed);
+    let mut manifest = default_manifest(env, obs_dim, act_dim, preset, ContextSet::RDsId);
+    manifest.provenance = serde_json::json!({
+        "untrained": true,
+        "seed": seed,
+        "command": "write_untrained_bundle",
+    });
+    manifest.validate()?;
+    let unet = manifest.unet.init(&device);
+    let context = ContextModels {
+        classifier: manifest.context_models.classifier.init(&device),
+        inverse: manifest.context_models.inverse.init(&device),
+        obs_dim,
+        act_dim,
+    };
+    write_bundle(
+        dir,
+        &PlannerParts {
+            manifest,
+            unet,
+            context,
+        },
+    )
+}

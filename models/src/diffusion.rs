@@ -1,0 +1,342 @@
+//! DDPM over trajectories: the cosine schedule, the training loss (Eq. 10), first-state
+//! inpainting, and the classifier-free guided sampler.
+//!
+//! Trajectories are `[batch, horizon, act_dim + obs_dim]` with the per-step layout
+//! `[action | state]`, in normalized units.
+
+use burn::tensor::{Device, Tensor};
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+use serde::{Deserialize, Serialize};
+
+use crate::ModelError;
+use crate::nn::{tensor2, tensor3, to_vec};
+use crate::unet::{N_CONTEXTS, TemporalUnet};
+
+/// Diffusion settings stored with a model.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DiffusionConfig {
+    /// Number of diffusion steps K the model is trained with (Diffuser: 20).
+    pub n_steps: usize,
+    /// Predict the noise (true) or the clean trajectory x0 (false, Diffuser's default).
+    pub predict_epsilon: bool,
+    /// Loss weight on the first action (Diffuser: 10).
+    pub action_weight: f32,
+    /// Clamp the predicted x0 to `[-clip, clip]` during sampling; `None` for no clamp
+    /// (Diffuser's locomotion setting).
+    pub clip_denoised: Option<f32>,
+    /// Scale on the noise added in each reverse step (1 = DDPM; Decision Diffuser's
+    /// low-temperature sampling uses 0.5). The initial noise is never scaled.
+    pub noise_scale: f32,
+}
+
+impl DiffusionConfig {
+    /// Check the values are usable.
+    pub fn validate(&self) -> Result<(), ModelError> {
+        if self.n_steps == 0 {
+            return Err(ModelError::Config("diffusion.n_steps must be positive".into()));
+        }
+        if !(self.action_weight.is_finite() && self.action_weight >= 0.0) {
+            return Err(ModelError::Config(format!(
+                "diffusion.action_weight must be finite and >= 0, got {}",
+                self.action_weight
+            )));
+        }
+        if let Some(c) = self.clip_denoised
+            && !(c.is_finite() && c > 0.0)
+        {
+            return Err(ModelError::Config(format!(
+                "diffusion.clip_denoised must be positive, got {c}"
+            )));
+        }
+        if !(self.noise_scale.is_finite() && self.noise_scale >= 0.0) {
+            return Err(ModelError::Config(format!(
+                "diffusion.noise_scale must be finite and >= 0, got {}",
+                self.noise_scale
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// Cosine beta schedule (Nichol & Dhariwal) with `s = 0.008`, betas clipped to `[0, 0.999]`:
+/// `abar(t) = cos^2(((t/K) + s) / (1 + s) * pi/2) / abar(0)`, `beta_k = 1 - abar(k)/abar(k-1)`.
+pub fn cosine_betas(n_steps: usize) -> Vec<f64> {
+    let s = 0.008f64;
+    let k = n_steps as f64;
+    let f = |t: f64| (((t / k) + s) / (1.0 + s) * std::f64::consts::FRAC_PI_2).cos().powi(2);
+    let f0 = f(0.0);
+    (1..=n_steps)
+        .map(|i| {
+            let a = f(i as f64) / f0;
+            let b = f((i - 1) as f64) / f0;
+            (1.0 - a / b).clamp(0.0, 0.999)
+        })
+        .collect()
+}
+
+/// A (possibly respaced) reverse-process schedule: the model steps it visits and the DDPM
+/// posterior `q(x_{k-1} | x_k, x0)` coefficients between consecutive visited steps.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Schedule {
+    /// Model step index of each entry, ascending (`0..K` when not respaced).
+    pub steps: Vec<usize>,
+    /// `abar` at each entry.
+    pub alphas_cumprod: Vec<f64>,
+    /// `abar` at the previous entry (1 before the first).
+    pub alphas_cumprod_prev: Vec<f64>,
+}
+
+impl Schedule {
+    /// The full K-step schedule.
+    pub fn new(n_steps: usize) -> Self {
+        Self::respaced(n_steps, n_steps)
+    }
+
+    /// `abar_k` for every model step of the full schedule.
+    pub fn full_alphas_cumprod(n_steps: usize) -> Vec<f64> {
+        let mut acc = 1.0;
+        cosine_betas(n_steps)
+            .into_iter()
+            .map(|b| {
+                acc *= 1.0 - b;
+                acc
+            })
+            .collect()
+    }
+
+    /// A schedule visiting `visit` of the `n_steps` model steps, evenly spaced and always
+    /// including the last (most noisy) step; the posterior between visited steps uses
+    /// `beta' = 1 - abar_k / abar_prev` (respaced DDPM).
+    pub fn respaced(n_steps: usize, visit: usize) -> Self {
+        let visit = visit.clamp(1, n_steps.max(1));
+        let full = Self::full_alphas_cumprod(n_steps);
+        let steps: Vec<usize> = if visit == n_steps {
+            (0..n_steps).collect()
+        } else {
+            // Evenly spaced, last = n_steps - 1, strictly increasing.
+            let mut s: Vec<usize> = (0..visit)
+                .map(|i| ((i + 1) * n_steps) / visit - 1)
+                .collect();
+            s.dedup();
+            s
+        };
+        let alphas_cumprod: Vec<f64> = steps.iter().map(|&k| full[k]).collect();
+        let mut alphas_cumprod_prev = vec![1.0];
+        alphas_cumprod_prev.extend_from_slice(&alphas_cumprod[..alphas_cumprod.len() - 1]);
+        Schedule {
+            steps,
+            alphas_cumprod,
+            alphas_cumprod_prev,
+        }
+    }
+
+    /// Posterior coefficients at entry `i`: `(c0, ct, log variance)` with
+    /// `mean = c0 * x0 + ct * x_k`, the variance clipped below at 1e-20 (DDPM).
+    pub fn posterior(&self, i: usize) -> (f64, f64, f64) {
+        let ac = self.alphas_cumprod[i];
+        let acp = self.alphas_cumprod_prev[i];
+        let beta = 1.0 - ac / acp;
+        let alpha = 1.0 - beta;
+        let c0 = beta * acp.sqrt() / (1.0 - ac);
+        let ct = (1.0 - acp) * alpha.sqrt() / (1.0 - ac);
+        let var = beta * (1.0 - acp) / (1.0 - ac);
+        (c0, ct, var.max(1e-20).ln())
+    }
+}
+
+/// Classifier-free guidance, `out = uncond + w (cond - uncond)`.
+///
+/// This is Decision Diffuser's form. The seed paper writes `(1 + w) eps_c + eps_0`, which read
+/// literally does not reduce to the conditional model at any w; we read it as a typo of this
+/// form (REFERENCE.md section 5). With x0 prediction the same combination is applied to the
+/// predicted x0, which is equivalent because eps is affine in x0 at a fixed x_k.
+pub fn cfg_combine(cond: Tensor<3>, uncond: Tensor<3>, w: f32) -> Tensor<3> {
+    uncond.clone() + (cond - uncond) * w
+}
+
+/// Inpainting: overwrite the first state of every trajectory with `state0` (`[batch, obs]`).
+pub fn inpaint(x: Tensor<3>, state0: Tensor<2>, act_dim: usize) -> Tensor<3> {
+    let [b, _, c] = x.dims();
+    let obs = c - act_dim;
+    x.slice_assign([0..b, 0..1, act_dim..c], state0.reshape([b, 1, obs]))
+}
+
+/// Per-element loss weights `[horizon, transition]`: 1 everywhere, `action_weight` on the first
+/// action (Diffuser).
+pub fn loss_weights(horizon: usize, act_dim: usize, obs_dim: usize, action_weight: f32) -> Vec<f32> {
+    let c = act_dim + obs_dim;
+    let mut w = vec![1.0f32; horizon * c];
+    for v in w.iter_mut().take(act_dim) {
+        *v = action_weight;
+    }
+    w
+}
+
+/// One training batch for the denoiser.
+pub struct LossBatch {
+    /// Clean trajectories `[batch, horizon, transition]`.
+    pub x0: Tensor<3>,
+    /// Contexts `[batch, 3]`.
+    pub context: Tensor<2>,
+    /// Context keep mask `[batch, 3]` (after dropout).
+    pub keep: Tensor<2>,
+    /// Diffusion step per row, in `0..K`.
+    pub steps: Vec<usize>,
+    /// Standard normal noise, same shape as `x0`.
+    pub noise: Tensor<3>,
+}
+
+/// Eq. 10: the conditional diffusion loss, `E || target - model(x_k, k, y) ||^2` weighted by
+/// [`loss_weights`], where `target` is the noise (epsilon prediction) or x0 (Diffuser's x0
+/// prediction), `x_k = sqrt(abar_k) x0 + sqrt(1 - abar_k) eps`, and the first state of `x_k`
+/// (and of the x0 prediction) is inpainted with the true first state.
+pub fn diffusion_loss(
+    model: &TemporalUnet,
+    cfg: &DiffusionConfig,
+    act_dim: usize,
+    batch: LossBatch,
+) -> Tensor<1> {
+    let device = batch.x0.device();
+    let [b, h, c] = batch.x0.dims();
+    let full = Schedule::full_alphas_cumprod(cfg.n_steps);
+    let sa: Vec<f32> = batch.steps.iter().map(|&k| full[k].sqrt() as f32).collect();
+    let s1: Vec<f32> = batch
+        .steps
+        .iter()
+        .map(|&k| (1.0 - full[k]).sqrt() as f32)
+        .collect();
+    let sa = tensor3(sa, [b, 1, 1], &device);
+    let s1 = tensor3(s1, [b, 1, 1], &device);
+    let state0 = batch
+        .x0
+        .clone()
+        .slice([0..b, 0..1, act_dim..c])
+        .reshape([b, c - act_dim]);
+    let xk = batch.x0.clone() * sa + batch.noise.clone() * s1;
+    let xk = inpaint(xk, state0.clone(), act_dim);
+    let mut out = model.forward(xk, &batch.steps, batch.context, batch.keep);
+    let target = if cfg.predict_epsilon {
+        batch.noise
+    } else {
+        out = inpaint(out, state0, act_dim);
+        batch.x0
+    };
+    let w = tensor3(
+        loss_weights(h, act_dim, c - act_dim, cfg.action_weight),
+        [1, h, c],
+        &device,
+    );
+    let err = (out - target).powi_scalar(2) * w;
+    err.mean()
+}
+
+/// What the guided sampler needs for one batch of rows.
+pub struct SampleSpec<'a> {
+    /// Normalized first states, `rows * obs_dim`.
+    pub state0: &'a [f32],
+    /// Context per row.
+    pub context: &'a [[f32; N_CONTEXTS]],
+    /// Keep mask per row for the conditional pass (the unconditional pass drops all).
+    pub keep: [f32; N_CONTEXTS],
+    /// Guidance weight w.
+    pub guidance: f32,
+    /// Reverse steps to take (respaced when fewer than K).
+    pub steps: usize,
+}
+
+/// Sample trajectories with classifier-free guidance, the conditional and unconditional passes
+/// in one batch, the first state inpainted after every reverse step. `rngs[i]` draws all noise
+/// of row `i`, so a row's plan depends only on its own seed. Returns `rows * horizon * (act +
+/// obs)` normalized values.
+#[allow(clippy::too_many_arguments)]
+pub fn sample(
+    model: &TemporalUnet,
+    cfg: &DiffusionConfig,
+    act_dim: usize,
+    obs_dim: usize,
+    horizon: usize,
+    spec: &SampleSpec<'_>,
+    rngs: &mut [ChaCha8Rng],
+    device: &Device,
+) -> Result<Vec<f32>, ModelError> {
+    let rows = rngs.len();
+    let c = act_dim + obs_dim;
+    if spec.state0.len() != rows * obs_dim || spec.context.len() != rows {
+        return Err(ModelError::Request(format!(
+            "sampler got {} rows of noise, {} state values and {} contexts",
+            rows,
+            spec.state0.len(),
+            spec.context.len()
+        )));
+    }
+    let sched = Schedule::respaced(cfg.n_steps, spec.steps);
+    let per_row = horizon * c;
+    let draw = |rngs: &mut [ChaCha8Rng], scale: f32| -> Vec<f32> {
+        let mut v = Vec::with_capacity(rows * per_row);
+        for rng in rngs.iter_mut() {
+            for _ in 0..per_row {
+                let z: f32 = rng.sample(StandardNormal);
+                v.push(z * scale);
+            }
+        }
+        v
+    };
+    let state0 = tensor2(spec.state0.to_vec(), [rows, obs_dim], device);
+    let mut x = tensor3(draw(rngs, 1.0), [rows, horizon, c], device);
+    x = inpaint(x, state0.clone(), act_dim);
+
+    let guided = spec.guidance != 1.0 && spec.keep.iter().any(|&k| k > 0.0);
+    let (context, keep, nrows) = {
+        let mut ctx: Vec<f32> = spec.context.iter().flatten().copied().collect();
+        let mut keep: Vec<f32> = (0..rows).flat_map(|_| spec.keep).collect();
+        if guided {
+            ctx.extend_from_within(..);
+            keep.extend(std::iter::repeat_n(0.0, rows * N_CONTEXTS));
+        }
+        let n = if guided { 2 * rows } else { rows };
+        (
+            tensor2(ctx, [n, N_CONTEXTS], device),
+            tensor2(keep, [n, N_CONTEXTS], device),
+            n,
+        )
+    };
+
+    for i in (0..sched.steps.len()).rev() {
+        let k = sched.steps[i];
+        let input = if guided {
+            Tensor::cat(vec![x.clone(), x.clone()], 0)
+        } else {
+            x.clone()
+        };
+        let out = model.forward(input, &vec![k; nrows], context.clone(), keep.clone());
+        let out = if guided {
+            let cond = out.clone().narrow(0, 0, rows);
+            let uncond = out.narrow(0, rows, rows);
+            cfg_combine(cond, uncond, spec.guidance)
+        } else {
+            out
+        };
+        let ac = sched.alphas_cumprod[i];
+        let mut x0 = if cfg.predict_epsilon {
+            x.clone() * (1.0 / ac).sqrt() as f32 - out * (1.0 / ac - 1.0).sqrt() as f32
+        } else {
+            out
+        };
+        if let Some(clip) = cfg.clip_denoised {
+            x0 = x0.clamp(-clip, clip);
+        }
+        let (c0, ct, logvar) = sched.posterior(i);
+        let mean = x0 * c0 as f32 + x.clone() * ct as f32;
+        x = if i > 0 {
+            let sd = (0.5 * logvar).exp() as f32 * cfg.noise_scale;
+            mean + tensor3(draw(rngs, sd), [rows, horizon, c], device)
+        } else {
+            mean
+        };
+        x = inpaint(x, state0.clone(), act_dim);
+    }
+    to_vec(x)
+}

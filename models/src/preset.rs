@@ -1,0 +1,121 @@
+//! Model size presets.
+//!
+//! | preset | U-Net dim | dim_mults | horizon | diffusion steps | context MLPs |
+//! |---|---|---|---|---|---|
+//! | `tiny` | 8 | 1, 2 | 8 | 5 | 2 x 16 |
+//! | `cpu` | 16 | 1, 2, 4 | 16 | 10 | 2 x 32 |
+//! | `paper` | 32 | 1, 2, 4, 8 | 32 | 20 | 2 x 32 |
+//!
+//! HalfCheetah (any env name containing `halfcheetah`): horizon 4; `paper` uses dim_mults
+//! 1, 4, 8 (Diffuser), `cpu` 1, 4 and `tiny` 1, 2. Diffuser turns attention on for HalfCheetah;
+//! we do not implement attention (documented difference).
+
+use std::fmt;
+use std::str::FromStr;
+
+use serde::{Deserialize, Serialize};
+
+use crate::ModelError;
+use crate::diffusion::DiffusionConfig;
+use crate::unet::UnetConfig;
+
+/// A model size preset.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Preset {
+    /// For tests: seconds to train, a few milliseconds to plan.
+    Tiny,
+    /// A small U-Net that trains to a useful model on this 2-core machine.
+    Cpu,
+    /// Diffuser's defaults (REFERENCE.md section 4).
+    Paper,
+}
+
+impl Preset {
+    /// The name used in configs and manifests.
+    pub fn name(self) -> &'static str {
+        match self {
+            Preset::Tiny => "tiny",
+            Preset::Cpu => "cpu",
+            Preset::Paper => "paper",
+        }
+    }
+
+    fn is_cheetah(env: &str) -> bool {
+        env.to_ascii_lowercase().replace(['-', '_'], "").contains("halfcheetah")
+    }
+
+    /// Planning horizon for `env`.
+    pub fn horizon(self, env: &str) -> usize {
+        if Self::is_cheetah(env) {
+            return 4;
+        }
+        match self {
+            Preset::Tiny => 8,
+            Preset::Cpu => 16,
+            Preset::Paper => 32,
+        }
+    }
+
+    /// U-Net shape for `env` with `transition_dim = act_dim + obs_dim`.
+    pub fn unet(self, env: &str, transition_dim: usize) -> UnetConfig {
+        let cheetah = Self::is_cheetah(env);
+        let (dim, dim_mults) = match (self, cheetah) {
+            (Preset::Tiny, _) => (8, vec![1, 2]),
+            (Preset::Cpu, false) => (16, vec![1, 2, 4]),
+            (Preset::Cpu, true) => (16, vec![1, 4]),
+            (Preset::Paper, false) => (32, vec![1, 2, 4, 8]),
+            (Preset::Paper, true) => (32, vec![1, 4, 8]),
+        };
+        UnetConfig {
+            transition_dim,
+            dim,
+            dim_mults,
+            kernel_size: 5,
+            groups: if dim >= 8 { 8 } else { dim },
+        }
+    }
+
+    /// Diffusion settings (Diffuser: x0 prediction, action weight 10).
+    pub fn diffusion(self) -> DiffusionConfig {
+        DiffusionConfig {
+            n_steps: match self {
+                Preset::Tiny => 5,
+                Preset::Cpu => 10,
+                Preset::Paper => 20,
+            },
+            predict_epsilon: false,
+            action_weight: 10.0,
+            clip_denoised: None,
+            noise_scale: 1.0,
+        }
+    }
+
+    /// Hidden widths of the classifier and inverse-dynamics MLPs.
+    pub fn context_hidden(self) -> Vec<usize> {
+        match self {
+            Preset::Tiny => vec![16, 16],
+            _ => vec![32, 32],
+        }
+    }
+}
+
+impl fmt::Display for Preset {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for Preset {
+    type Err = ModelError;
+    fn from_str(s: &str) -> Result<Self, ModelError> {
+        match s.to_ascii_lowercase().as_str() {
+            "tiny" => Ok(Preset::Tiny),
+            "cpu" => Ok(Preset::Cpu),
+            "paper" => Ok(Preset::Paper),
+            _ => Err(ModelError::Config(format!(
+                "unknown preset `{s}` (expected tiny, cpu or paper)"
+            ))),
+        }
+    }
+}

@@ -1,0 +1,264 @@
+//! [`DiffusionPlanner`]: the conditional diffusion planner behind the [`Planner`] trait.
+//!
+//! The path of a batch: validate each request -> normalize its state -> one row per candidate,
+//! each row with its own seeded noise -> guided sampling of all rows together (conditional and
+//! unconditional halves in one U-Net batch per step) -> unnormalize -> per request, rank the
+//! candidates by their dynamics score (Eq. 4) under the classifier and keep the best -> with
+//! `r+ds+ia`, replace the first action by the inverse model's `I_target(s_0, s_1)`.
+
+use burn::tensor::Device;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use crate::ModelError;
+use crate::bundle::{Manifest, PlannerParts};
+use crate::context::{ContextModels, dynamics_score};
+use crate::diffusion::{SampleSpec, sample};
+use crate::planner::{ModelInfo, Plan, PlanRequest, Planner, PlannerKind};
+use crate::unet::{N_CONTEXTS, TemporalUnet};
+
+/// The conditional diffusion planner of the paper.
+#[derive(Debug)]
+pub struct DiffusionPlanner {
+    info: ModelInfo,
+    manifest: Manifest,
+    unet: TemporalUnet,
+    context: ContextModels,
+    device: Device,
+}
+
+/// One sampled trajectory, normalized, `[horizon, act | obs]` row-major.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SampledPlans {
+    /// Trajectories, `rows * horizon * (act_dim + obs_dim)`.
+    pub trajectories: Vec<f32>,
+    /// Number of rows.
+    pub rows: usize,
+}
+
+impl DiffusionPlanner {
+    /// Build a planner from loaded parts, exposed under `name`.
+    pub fn new(name: &str, parts: PlannerParts, device: Device) -> Self {
+        let info = parts.manifest.info(name);
+        DiffusionPlanner {
+            info,
+            manifest: parts.manifest,
+            unet: parts.unet,
+            context: parts.context,
+            device,
+        }
+    }
+
+    /// The bundle manifest.
+    pub fn manifest(&self) -> &Manifest {
+        &self.manifest
+    }
+
+    /// The context models.
+    pub fn context_models(&self) -> &ContextModels {
+        &self.context
+    }
+
+    fn validate(&self, r: &PlanRequest, i: usize) -> Result<(usize, f32, usize), ModelError> {
+        let m = &self.manifest;
+        let bad = |msg: String| Err(ModelError::Request(format!("request {i}: {msg}")));
+        if r.state.len() != m.obs_dim {
+            return bad(format!(
+                "state has {} values, model `{}` expects obs_dim {}",
+                r.state.len(),
+                self.info.name,
+                m.obs_dim
+            ));
+        }
+        if let Some(j) = r.state.iter().position(|v| !v.is_finite()) {
+            return bad(format!("state[{j}] is not finite"));
+        }
+        if let Some(j) = r.context.iter().position(|v| !v.is_finite()) {
+            return bad(format!("context[{j}] is not finite"));
+        }
+        let steps = r.steps.unwrap_or(m.guidance.steps);
+        if steps == 0 || steps > m.diffusion.n_steps {
+            return bad(format!(
+                "steps {steps} out of range 1..={}",
+                m.diffusion.n_steps
+            ));
+        }
+        let w = r.guidance.unwrap_or(m.guidance.weight);
+        if !w.is_finite() || w.abs() > 100.0 {
+            return bad(format!("guidance {w} must be finite and within [-100, 100]"));
+        }
+        let cands = r.candidates.unwrap_or(m.guidance.candidates);
+        if cands == 0 || cands > m.guidance.max_candidates {
+            return bad(format!(
+                "candidates {cands} out of range 1..={}",
+                m.guidance.max_candidates
+            ));
+        }
+        Ok((steps, w, cands))
+    }
+
+    /// Sample `rows` normalized trajectories from normalized first states with one shared
+    /// step count and guidance weight; `seeds[i]` seeds row `i`.
+    pub fn sample_normalized(
+        &self,
+        state0: &[f32],
+        contexts: &[[f32; N_CONTEXTS]],
+        seeds: &[u64],
+        steps: usize,
+        guidance: f32,
+    ) -> Result<SampledPlans, ModelError> {
+        let m = &self.manifest;
+        let mut rngs: Vec<ChaCha8Rng> = seeds.iter().map(|&s| ChaCha8Rng::seed_from_u64(s)).collect();
+        let spec = SampleSpec {
+            state0,
+            context: contexts,
+            keep: m.context_set.active(),
+            guidance,
+            steps,
+        };
+        let trajectories = sample(
+            &self.unet,
+            &m.diffusion,
+            m.act_dim,
+            m.obs_dim,
+            m.horizon,
+            &spec,
+            &mut rngs,
+            &self.device,
+        )?;
+        Ok(SampledPlans {
+            trajectories,
+            rows: seeds.len(),
+        })
+    }
+
+    /// Eq. 4 dynamics score of each normalized trajectory under the classifier.
+    pub fn trajectory_dynamics_scores(&self, trajectories: &[f32], rows: usize) -> Result<Vec<f32>, ModelError> {
+        let m = &self.manifest;
+        let (a, o, h) = (m.act_dim, m.obs_dim, m.horizon);
+        if h < 2 {
+            return Ok(vec![0.0; rows]);
+        }
+        let c = a + o;
+        let n = rows * (h - 1);
+        let (mut s, mut act, mut s2) = (
+            Vec::with_capacity(n * o),
+            Vec::with_capacity(n * a),
+            Vec::with_capacity(n * o),
+        );
+        for r in 0..rows {
+            let traj = &trajectories[r * h * c..(r + 1) * h * c];
+            for t in 0..h - 1 {
+                act.extend_from_slice(&traj[t * c..t * c + a]);
+                s.extend_from_slice(&traj[t * c + a..(t + 1) * c]);
+                s2.extend_from_slice(&traj[(t + 1) * c + a..(t + 2) * c]);
+            }
+        }
+        let p = self.context.classifier_probs(&s, &act, &s2, &self.device)?;
+        let stats = &m.context_models.stats;
+        Ok(p
+            .chunks_exact(h - 1)
+            .map(|w| {
+                let pt: Vec<f32> = w.iter().map(|&v| stats.p_target(v)).collect();
+                dynamics_score(&pt, stats.eps, stats.kappa)
+            })
+            .collect())
+    }
+}
+
+impl Planner for DiffusionPlanner {
+    fn info(&self) -> &ModelInfo {
+        &self.info
+    }
+
+    fn plan_batch(&mut self, requests: &[PlanRequest]) -> Result<Vec<Plan>, ModelError> {
+        if requests.is_empty() {
+            return Ok(Vec::new());
+        }
+        let m = &self.manifest;
+        let (a, o, h) = (m.act_dim, m.obs_dim, m.horizon);
+        let c = a + o;
+        let checked: Vec<(usize, f32, usize)> = requests
+            .iter()
+            .enumerate()
+            .map(|(i, r)| self.validate(r, i))
+            .collect::<Result<_, _>>()?;
+
+        // Requests sharing (steps, guidance) are sampled together; usually that is all of them.
+        let mut groups: Vec<((usize, u32), Vec<usize>)> = Vec::new();
+        for (i, &(steps, w, _)) in checked.iter().enumerate() {
+            let key = (steps, w.to_bits());
+            match groups.iter_mut().find(|(k, _)| *k == key) {
+                Some((_, v)) => v.push(i),
+                None => groups.push((key, vec![i])),
+            }
+        }
+
+        let mut plans: Vec<Option<Plan>> = vec![None; requests.len()];
+        for ((steps, wbits), members) in groups {
+            let w = f32::from_bits(wbits);
+            let mut state0 = Vec::new();
+            let mut contexts = Vec::new();
+            let mut seeds = Vec::new();
+            let mut owner = Vec::new();
+            for &i in &members {
+                let r = &requests[i];
+                let mut s = r.state.clone();
+                m.obs_normalizer.normalize(&mut s);
+                let base = r.seed.unwrap_or_else(rand::random::<u64>);
+                for k in 0..checked[i].2 {
+                    state0.extend_from_slice(&s);
+                    contexts.push(r.context);
+                    // Candidate k of seed s uses seed s + k: candidate 0 equals a 1-candidate plan.
+                    seeds.push(base.wrapping_add(k as u64));
+                    owner.push(i);
+                }
+            }
+            let sampled = self.sample_normalized(&state0, &contexts, &seeds, steps, w)?;
+            let scores = if owner.len() > members.len() {
+                self.trajectory_dynamics_scores(&sampled.trajectories, sampled.rows)?
+            } else {
+                vec![0.0; owner.len()]
+            };
+            for &i in &members {
+                // Best candidate by dynamics score; ties keep the first.
+                let mut best: Option<usize> = None;
+                for (row, _) in owner.iter().enumerate().filter(|(_, o)| **o == i) {
+                    if best.is_none_or(|b| scores[row] > scores[b]) {
+                        best = Some(row);
+                    }
+                }
+                let row = best.ok_or_else(|| ModelError::Request(format!("request {i}: no candidate sampled")))?;
+                let traj = &sampled.trajectories[row * h * c..(row + 1) * h * c];
+                let mut states = Vec::with_capacity(h * o);
+                let mut actions = Vec::with_capacity(h * a);
+                for t in 0..h {
+                    actions.extend_from_slice(&traj[t * c..t * c + a]);
+                    states.extend_from_slice(&traj[t * c + a..(t + 1) * c]);
+                }
+                if m.context_set.inverse_action() && h >= 2 {
+                    let inv = self
+                        .context
+                        .inverse_actions(&states[..o], &states[o..2 * o], &self.device)?;
+                    actions[..a].copy_from_slice(&inv);
+                }
+                m.obs_normalizer.unnormalize(&mut states);
+                m.act_normalizer.unnormalize(&mut actions);
+                // The first state is the request's, exactly (inpainting holds it in normalized
+                // units; undo the round-off of normalize/unnormalize).
+                states[..o].copy_from_slice(&requests[i].state);
+                plans[i] = Some(Plan {
+                    action: actions[..a].to_vec(),
+                    states,
+                    actions,
+                    kind: PlannerKind::ConditionalDiffusion,
+                });
+            }
+        }
+        plans
+            .into_iter()
+            .enumerate()
+            .map(|(i, p)| p.ok_or_else(|| ModelError::Request(format!("request {i}: not planned"))))
+            .collect()
+    }
+}

@@ -1,0 +1,270 @@
+//! Diffuser's temporal U-Net (REFERENCE.md section 4) with a context embedding added to the
+//! diffusion-step embedding.
+//!
+//! Input and output are trajectories `[batch, horizon, transition]` with the per-step layout
+//! `[action | state]`; internally the net works on `[batch, channels, horizon]`.
+
+use burn::module::{Module, Param};
+use burn::nn::conv::{Conv1d, Conv1dConfig, ConvTranspose1d, ConvTranspose1dConfig};
+use burn::nn::{GroupNorm, GroupNormConfig, Linear, LinearConfig, PaddingConfig1d};
+use burn::tensor::{Device, Tensor};
+use serde::{Deserialize, Serialize};
+
+use crate::ModelError;
+use crate::nn::{mish, sinusoidal_embedding};
+
+/// Number of context entries: `[return, dynamics score, inverse context]` (Eq. 9).
+pub const N_CONTEXTS: usize = 3;
+
+/// Shape of the temporal U-Net.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct UnetConfig {
+    /// Channels per step: `act_dim + obs_dim`.
+    pub transition_dim: usize,
+    /// Base width (Diffuser: 32).
+    pub dim: usize,
+    /// Width multipliers per level (Diffuser: `[1, 2, 4, 8]`); every level but the last halves
+    /// the horizon.
+    pub dim_mults: Vec<usize>,
+    /// Kernel size of the residual blocks' convolutions (Diffuser: 5).
+    pub kernel_size: usize,
+    /// GroupNorm groups (Diffuser: 8).
+    pub groups: usize,
+}
+
+impl UnetConfig {
+    /// Check the shape is buildable and that `horizon` survives the downsampling.
+    pub fn validate(&self, horizon: usize) -> Result<(), ModelError> {
+        let bad = |m: String| Err(ModelError::Config(m));
+        if self.transition_dim == 0 {
+            return bad("unet.transition_dim must be positive".into());
+        }
+        if self.dim == 0 || self.dim % 2 != 0 {
+            return bad(format!("unet.dim must be positive and even, got {}", self.dim));
+        }
+        if self.dim_mults.is_empty() || self.dim_mults.contains(&0) {
+            return bad(format!(
+                "unet.dim_mults must be non-empty and positive, got {:?}",
+                self.dim_mults
+            ));
+        }
+        if self.kernel_size % 2 == 0 {
+            return bad(format!("unet.kernel_size must be odd, got {}", self.kernel_size));
+        }
+        if self.groups == 0 {
+            return bad("unet.groups must be positive".into());
+        }
+        for m in &self.dim_mults {
+            if (self.dim * m) % self.groups != 0 {
+                return bad(format!(
+                    "unet.groups {} must divide every level width (dim {} x mult {m})",
+                    self.groups, self.dim
+                ));
+            }
+        }
+        let factor = 1usize << (self.dim_mults.len() - 1);
+        if horizon == 0 || horizon % factor != 0 {
+            return bad(format!(
+                "horizon {horizon} must be a positive multiple of {factor} for dim_mults {:?}",
+                self.dim_mults
+            ));
+        }
+        Ok(())
+    }
+
+    /// Build the network with fresh random weights on `device`.
+    pub fn init(&self, device: &Device) -> TemporalUnet {
+        let dim = self.dim;
+        let mut dims = vec![self.transition_dim];
+        dims.extend(self.dim_mults.iter().map(|m| dim * m));
+        let in_out: Vec<(usize, usize)> = dims.windows(2).map(|w| (w[0], w[1])).collect();
+        let n = in_out.len();
+        let k = self.kernel_size;
+        let g = self.groups;
+        let emb = dim;
+        let downs = in_out
+            .iter()
+            .enumerate()
+            .map(|(i, &(din, dout))| DownLevel {
+                res0: ResidualBlock::new(din, dout, emb, k, g, device),
+                res1: ResidualBlock::new(dout, dout, emb, k, g, device),
+                down: (i + 1 < n).then(|| {
+                    Conv1dConfig::new(dout, dout, 3)
+                        .with_stride(2)
+                        .with_padding(PaddingConfig1d::Explicit(1, 1))
+                        .init(device)
+                }),
+            })
+            .collect();
+        let mid = *dims.last().unwrap_or(&dim);
+        let ups = in_out[1..]
+            .iter()
+            .rev()
+            .map(|&(din, dout)| UpLevel {
+                res0: ResidualBlock::new(dout * 2, din, emb, k, g, device),
+                res1: ResidualBlock::new(din, din, emb, k, g, device),
+                up: ConvTranspose1dConfig::new([din, din], 4)
+                    .with_stride(2)
+                    .with_padding(1)
+                    .init(device),
+            })
+            .collect();
+        TemporalUnet {
+            time_in: LinearConfig::new(dim, dim * 4).init(device),
+            time_out: LinearConfig::new(dim * 4, dim).init(device),
+            ctx_in: (0..N_CONTEXTS)
+                .map(|_| LinearConfig::new(1, dim).init(device))
+                .collect(),
+            ctx_out: (0..N_CONTEXTS)
+                .map(|_| LinearConfig::new(dim, dim).init(device))
+                .collect(),
+            ctx_null: Param::from_tensor(Tensor::zeros([N_CONTEXTS, dim], device)),
+            downs,
+            mid0: ResidualBlock::new(mid, mid, emb, k, g, device),
+            mid1: ResidualBlock::new(mid, mid, emb, k, g, device),
+            ups,
+            final_block: ConvBlock::new(dim, dim, k, g, device),
+            final_conv: Conv1dConfig::new(dim, self.transition_dim, 1).init(device),
+            dim,
+        }
+    }
+}
+
+/// Conv1d -> GroupNorm -> Mish.
+#[derive(Module, Debug)]
+pub struct ConvBlock {
+    conv: Conv1d,
+    norm: GroupNorm,
+}
+
+impl ConvBlock {
+    fn new(cin: usize, cout: usize, k: usize, groups: usize, device: &Device) -> Self {
+        let pad = k / 2;
+        ConvBlock {
+            conv: Conv1dConfig::new(cin, cout, k)
+                .with_padding(PaddingConfig1d::Explicit(pad, pad))
+                .init(device),
+            norm: GroupNormConfig::new(groups, cout).init(device),
+        }
+    }
+
+    fn forward(&self, x: Tensor<3>) -> Tensor<3> {
+        mish(self.norm.forward(self.conv.forward(x)))
+    }
+}
+
+/// Residual temporal block: two conv blocks, the embedding (Mish -> Linear) added after the
+/// first, and a 1x1 convolution on the skip path when the width changes.
+#[derive(Module, Debug)]
+pub struct ResidualBlock {
+    block0: ConvBlock,
+    block1: ConvBlock,
+    emb: Linear,
+    skip: Option<Conv1d>,
+}
+
+impl ResidualBlock {
+    fn new(cin: usize, cout: usize, emb: usize, k: usize, g: usize, device: &Device) -> Self {
+        ResidualBlock {
+            block0: ConvBlock::new(cin, cout, k, g, device),
+            block1: ConvBlock::new(cout, cout, k, g, device),
+            emb: LinearConfig::new(emb, cout).init(device),
+            skip: (cin != cout).then(|| Conv1dConfig::new(cin, cout, 1).init(device)),
+        }
+    }
+
+    fn forward(&self, x: Tensor<3>, emb: Tensor<2>) -> Tensor<3> {
+        let e = self.emb.forward(mish(emb)).unsqueeze_dim::<3>(2);
+        let h = self.block1.forward(self.block0.forward(x.clone()) + e);
+        let skip = match &self.skip {
+            Some(c) => c.forward(x),
+            None => x,
+        };
+        h + skip
+    }
+}
+
+/// One down level: two residual blocks, then a stride-2 convolution except at the last level.
+#[derive(Module, Debug)]
+pub struct DownLevel {
+    res0: ResidualBlock,
+    res1: ResidualBlock,
+    down: Option<Conv1d>,
+}
+
+/// One up level: two residual blocks on the skip concatenation, then a transposed convolution.
+#[derive(Module, Debug)]
+pub struct UpLevel {
+    res0: ResidualBlock,
+    res1: ResidualBlock,
+    up: ConvTranspose1d,
+}
+
+/// The temporal U-Net denoiser `eps_theta(x_k, k, y)`.
+#[derive(Module, Debug)]
+pub struct TemporalUnet {
+    time_in: Linear,
+    time_out: Linear,
+    /// Per-context embedding `Linear(1, dim) -> Mish -> Linear(dim, dim)`.
+    ctx_in: Vec<Linear>,
+    ctx_out: Vec<Linear>,
+    /// Learned embedding used in place of a dropped context, `[3, dim]`.
+    ctx_null: Param<Tensor<2>>,
+    downs: Vec<DownLevel>,
+    mid0: ResidualBlock,
+    mid1: ResidualBlock,
+    ups: Vec<UpLevel>,
+    final_block: ConvBlock,
+    final_conv: Conv1d,
+    dim: usize,
+}
+
+impl TemporalUnet {
+    /// Denoise: `x` is `[batch, horizon, transition]`, `steps` the diffusion step per row,
+    /// `context` `[batch, 3]` and `keep` `[batch, 3]` with 1 where a context is given and 0
+    /// where it is dropped (all zeros = unconditional). Returns `[batch, horizon, transition]`.
+    pub fn forward(
+        &self,
+        x: Tensor<3>,
+        steps: &[usize],
+        context: Tensor<2>,
+        keep: Tensor<2>,
+    ) -> Tensor<3> {
+        let device = x.device();
+        let [batch, _, _] = x.dims();
+        let t = sinusoidal_embedding(steps, self.dim, &device);
+        let t = self.time_out.forward(mish(self.time_in.forward(t)));
+        let null = self.ctx_null.val();
+        let mut emb = t;
+        for i in 0..N_CONTEXTS {
+            let c = context.clone().narrow(1, i, 1);
+            let m = keep.clone().narrow(1, i, 1);
+            let e = self.ctx_out[i].forward(mish(self.ctx_in[i].forward(c)));
+            let n = null.clone().narrow(0, i, 1).expand([batch, self.dim]);
+            emb = emb + e * m.clone() + n * (m.neg() + 1.0);
+        }
+
+        let mut h = x.swap_dims(1, 2);
+        let mut skips = Vec::with_capacity(self.downs.len());
+        for level in &self.downs {
+            h = level.res0.forward(h, emb.clone());
+            h = level.res1.forward(h, emb.clone());
+            skips.push(h.clone());
+            if let Some(down) = &level.down {
+                h = down.forward(h);
+            }
+        }
+        h = self.mid0.forward(h, emb.clone());
+        h = self.mid1.forward(h, emb.clone());
+        for level in &self.ups {
+            let skip = skips.pop().unwrap_or_else(|| h.clone());
+            h = Tensor::cat(vec![h, skip], 1);
+            h = level.res0.forward(h, emb.clone());
+            h = level.res1.forward(h, emb.clone());
+            h = level.up.forward(h);
+        }
+        let out = self.final_conv.forward(self.final_block.forward(h));
+        out.swap_dims(1, 2)
+    }
+}

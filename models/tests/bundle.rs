@@ -1,0 +1,148 @@
+//! Bundle round trip, refusal of broken bundles, plan shapes and determinism.
+
+use std::fs;
+use std::path::Path;
+
+use offdyn_models::bundle::{DENOISER_FILE, MANIFEST_FILE, read_manifest};
+use offdyn_models::{ModelError, PlanRequest, Preset, TARGET_CONTEXT, load_planner, write_untrained_bundle};
+
+const OBS: usize = 3;
+const ACT: usize = 2;
+
+fn request(seed: Option<u64>) -> PlanRequest {
+    PlanRequest {
+        state: vec![0.1, -0.2, 0.3],
+        context: TARGET_CONTEXT,
+        guidance: None,
+        steps: None,
+        seed,
+        candidates: None,
+    }
+}
+
+fn bundle(dir: &Path) -> std::path::PathBuf {
+    let b = dir.join("tiny-bundle");
+    write_untrained_bundle(&b, "hopper-foot-friction", OBS, ACT, Preset::Tiny, 7).expect("write bundle");
+    b
+}
+
+fn err_text(r: Result<Box<dyn offdyn_models::Planner>, ModelError>) -> String {
+    match r {
+        Ok(_) => panic!("a broken bundle was accepted"),
+        Err(e) => e.to_string(),
+    }
+}
+
+#[test]
+fn untrained_bundle_plans_with_right_shapes_and_is_deterministic() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let b = bundle(tmp.path());
+    let mut planner = load_planner(&b, "m").expect("load");
+    let info = planner.info().clone();
+    assert_eq!(info.name, "m");
+    assert_eq!((info.obs_dim, info.act_dim, info.horizon), (OBS, ACT, 8));
+    assert_eq!(info.preset, "tiny");
+    assert_eq!(info.default_guidance, 0.9);
+
+    let reqs = vec![request(Some(1)), request(Some(2)), request(Some(1))];
+    let plans = planner.plan_batch(&reqs).expect("plan");
+    assert_eq!(plans.len(), 3);
+    for p in &plans {
+        assert_eq!(p.action.len(), ACT);
+        assert_eq!(p.actions.len(), 8 * ACT);
+        assert_eq!(p.states.len(), 8 * OBS);
+        assert_eq!(&p.states[..OBS], &reqs[0].state[..], "first state is inpainted");
+        assert_eq!(&p.action[..], &p.actions[..ACT]);
+        assert!(p.actions.iter().all(|v| v.is_finite()));
+    }
+    assert_eq!(plans[0], plans[2], "same seed, same plan (within one batch)");
+    assert_ne!(plans[0].actions, plans[1].actions, "different seeds differ");
+
+    // Same seed alone in a batch gives the same plan as inside a batch.
+    let alone = planner.plan_batch(&reqs[..1]).expect("plan");
+    assert_eq!(alone[0], plans[0]);
+
+    // Reloading the bundle gives the same plans.
+    let mut again = load_planner(&b, "m2").expect("reload");
+    assert_eq!(again.plan_batch(&reqs[..1]).expect("plan")[0], plans[0]);
+
+    // Fewer (respaced) steps and several candidates also plan.
+    let mut r = request(Some(3));
+    r.steps = Some(2);
+    r.candidates = Some(4);
+    let p = planner.plan_batch(&[r]).expect("respaced plan");
+    assert_eq!(p[0].actions.len(), 8 * ACT);
+}
+
+#[test]
+fn bad_requests_are_refused() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let mut planner = load_planner(&bundle(tmp.path()), "m").expect("load");
+    let mut r = request(Some(1));
+    r.state.push(1.0);
+    let e = planner.plan_batch(&[r]).expect_err("wrong state length");
+    assert!(e.to_string().contains("obs_dim 3"), "{e}");
+    let mut r = request(Some(1));
+    r.steps = Some(99);
+    assert!(planner.plan_batch(&[r]).is_err());
+    let mut r = request(Some(1));
+    r.state[0] = f32::NAN;
+    assert!(planner.plan_batch(&[r]).is_err());
+    let mut r = request(Some(1));
+    r.candidates = Some(0);
+    assert!(planner.plan_batch(&[r]).is_err());
+}
+
+#[test]
+fn missing_and_corrupt_bundles_are_refused() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let b = bundle(tmp.path());
+
+    // Missing directory.
+    let e = err_text(load_planner(&tmp.path().join("nope"), "m"));
+    assert!(e.contains("manifest"), "{e}");
+
+    // Corrupt weights: one flipped byte.
+    let w = b.join(DENOISER_FILE);
+    let mut bytes = fs::read(&w).expect("read");
+    let n = bytes.len();
+    bytes[n / 2] ^= 0xff;
+    fs::write(&w, &bytes).expect("write");
+    let e = err_text(load_planner(&b, "m"));
+    assert!(e.contains("corrupt") && e.contains(DENOISER_FILE), "{e}");
+
+    // Missing weights.
+    fs::remove_file(&w).expect("rm");
+    let e = err_text(load_planner(&b, "m"));
+    assert!(e.contains("missing") && e.contains(DENOISER_FILE), "{e}");
+}
+
+#[test]
+fn manifest_that_disagrees_with_weights_is_refused() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let b = bundle(tmp.path());
+    // Weights of a cpu-preset model under a tiny manifest: shapes differ.
+    let other = tmp.path().join("cpu-bundle");
+    write_untrained_bundle(&other, "hopper-foot-friction", OBS, ACT, Preset::Cpu, 7).expect("write");
+    let mut m = read_manifest(&b).expect("manifest");
+    let cpu = read_manifest(&other).expect("manifest");
+    fs::copy(other.join(DENOISER_FILE), b.join(DENOISER_FILE)).expect("copy");
+    m.weights.denoiser.sha256 = cpu.weights.denoiser.sha256.clone();
+    fs::write(b.join(MANIFEST_FILE), serde_json::to_string(&m).expect("json")).expect("write");
+    let e = err_text(load_planner(&b, "m"));
+    assert!(e.contains("shape") || e.contains("parameters"), "{e}");
+
+    // Unknown fields in the manifest.
+    let mut v: serde_json::Value = serde_json::to_value(&m).expect("value");
+    v["surprise"] = serde_json::json!(1);
+    fs::write(b.join(MANIFEST_FILE), v.to_string()).expect("write");
+    let e = err_text(load_planner(&b, "m"));
+    assert!(e.contains("surprise"), "{e}");
+
+    // Manifest dims inconsistent with the U-Net.
+    let mut m2 = m.clone();
+    m2.obs_dim = 4;
+    fs::write(b.join(MANIFEST_FILE), serde_json::to_string(&m2).expect("json")).expect("write");
+    let e = err_text(load_planner(&b, "m"));
+    assert!(e.contains("transition_dim"), "{e}");
+}

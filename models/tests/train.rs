@@ -1,0 +1,182 @@
+//! Algorithm 1 on small generated datasets: bad configs refused before training, a tiny run
+//! reduces the loss, writes a loadable bundle, and resumes from its checkpoints.
+
+use std::path::PathBuf;
+
+use offdyn_data::Dataset;
+use offdyn_models::train::{RunOptions, TrainConfig, run_algorithm1_on};
+use offdyn_models::{ModelError, PlanRequest, Preset, TARGET_CONTEXT, load_planner};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+const OBS: usize = 3;
+const ACT: usize = 2;
+
+/// Linear toy dynamics `s' = s + gain * B a`: source and target differ in `gain`.
+fn dataset(n_episodes: usize, len: usize, gain: f32, seed: u64, env: &str) -> Dataset {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut d = Dataset {
+        obs_dim: OBS,
+        act_dim: ACT,
+        metadata: serde_json::json!({ "env": env }),
+        ..Dataset::default()
+    };
+    for _ in 0..n_episodes {
+        let mut s: Vec<f32> = (0..OBS).map(|_| rng.random_range(-1.0..1.0)).collect();
+        for t in 0..len {
+            let a: Vec<f32> = (0..ACT).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let s2: Vec<f32> = vec![s[0] + gain * a[0], s[1] + gain * a[1], s[2] + gain * (a[0] - a[1])];
+            d.observations.extend_from_slice(&s);
+            d.actions.extend_from_slice(&a);
+            d.next_observations.extend_from_slice(&s2);
+            d.rewards.push(s2[0]);
+            d.terminals.push(false);
+            d.timeouts.push(t + 1 == len);
+            s = s2;
+        }
+    }
+    d
+}
+
+fn quiet() -> RunOptions {
+    RunOptions {
+        quiet: true,
+        step_budget: None,
+    }
+}
+
+fn config(dir: &std::path::Path) -> TrainConfig {
+    TrainConfig::new(
+        "hopper-foot-friction",
+        PathBuf::from("source.hdf5"),
+        PathBuf::from("target.hdf5"),
+        dir.to_path_buf(),
+        Preset::Tiny,
+    )
+}
+
+fn config_error(cfg: &TrainConfig) -> String {
+    let src = dataset(2, 10, 0.3, 1, "hopper");
+    let tgt = dataset(2, 10, 0.1, 2, "hopper");
+    match run_algorithm1_on(cfg, src, tgt, serde_json::Value::Null, quiet()) {
+        Err(ModelError::Config(m)) => m,
+        other => panic!("expected a config error, got {other:?}"),
+    }
+}
+
+#[test]
+fn bad_configs_are_refused_before_training() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let mut c = config(tmp.path());
+    c.horizon = Some(0);
+    assert!(config_error(&c).contains("horizon"));
+    let mut c = config(tmp.path());
+    c.denoiser.context_dropout = 1.5;
+    assert!(config_error(&c).contains("context_dropout"));
+    let mut c = config(tmp.path());
+    c.horizon = Some(7); // tiny U-Net halves the horizon once
+    assert!(config_error(&c).contains("multiple of 2"));
+    let mut c = config(tmp.path());
+    c.denoiser.batch_size = 3;
+    assert!(config_error(&c).contains("even"));
+
+    // Unknown fields in a config file.
+    let path = tmp.path().join("cfg.json");
+    let mut v = serde_json::to_value(config(tmp.path())).expect("json");
+    v["learning_rate"] = serde_json::json!(1.0);
+    std::fs::write(&path, v.to_string()).expect("write");
+    let e = TrainConfig::from_json_file(&path).expect_err("unknown field");
+    assert!(e.to_string().contains("learning_rate"), "{e}");
+
+    // A dataset of the wrong env, or wrong dims.
+    let c = config(&tmp.path().join("run-env"));
+    let src = dataset(2, 10, 0.3, 1, "halfcheetah");
+    let tgt = dataset(2, 10, 0.1, 2, "hopper");
+    let e = run_algorithm1_on(&c, src, tgt, serde_json::Value::Null, quiet()).expect_err("wrong env");
+    assert!(e.to_string().contains("halfcheetah"), "{e}");
+    assert!(!tmp.path().join("run-env").exists(), "nothing written before the checks pass");
+}
+
+#[test]
+fn tiny_run_reduces_loss_writes_a_bundle_and_resumes() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let run = tmp.path().join("run");
+    let mut c = config(&run);
+    c.denoiser.steps = 60;
+    c.log_every = 10;
+    c.checkpoint_every = 20;
+    let src = dataset(6, 20, 0.3, 1, "hopper");
+    let tgt = dataset(3, 20, 0.1, 2, "hopper");
+    let bundle = run_algorithm1_on(&c, src.clone(), tgt.clone(), serde_json::Value::Null, quiet()).expect("train");
+
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).expect("summary")).expect("json");
+    let first = summary["denoiser_first_loss"].as_f64().expect("first");
+    let last = summary["denoiser_final_loss"].as_f64().expect("last");
+    assert!(last < first, "loss went from {first} to {last}");
+    let metrics = std::fs::read_to_string(run.join("metrics.jsonl")).expect("metrics");
+    assert!(metrics.lines().any(|l| l.contains("\"classifier\"")));
+    assert!(metrics.lines().any(|l| l.contains("\"denoiser\"")));
+    assert!(run.join("config.json").exists() && run.join("provenance.json").exists());
+
+    let mut planner = load_planner(&bundle, "tiny").expect("load trained bundle");
+    let plan = planner
+        .plan_batch(&[PlanRequest {
+            state: tgt.obs(0).to_vec(),
+            context: TARGET_CONTEXT,
+            guidance: None,
+            steps: None,
+            seed: Some(5),
+            candidates: Some(2),
+        }])
+        .expect("plan");
+    assert_eq!(plan[0].action.len(), ACT);
+
+    // Rerun on the finished run directory: every stage loads from its checkpoint.
+    let again = run_algorithm1_on(&c, src.clone(), tgt.clone(), serde_json::Value::Null, quiet()).expect("resume");
+    assert_eq!(again, bundle);
+
+    // A different config in the same run directory is refused.
+    let mut c2 = c.clone();
+    c2.seed = 99;
+    let e = run_algorithm1_on(&c2, src, tgt, serde_json::Value::Null, quiet()).expect_err("different config");
+    assert!(e.to_string().contains("different config"), "{e}");
+}
+
+#[test]
+fn paused_run_resumes_from_its_checkpoints() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let run = tmp.path().join("run");
+    let mut c = config(&run);
+    c.classifier.steps = 10;
+    c.inverse.steps = 10;
+    c.denoiser.steps = 20;
+    let src = dataset(4, 12, 0.3, 1, "hopper");
+    let tgt = dataset(2, 12, 0.1, 2, "hopper");
+    // 10 classifier + 10 inverse + 5 denoiser steps, then pause.
+    let opts = RunOptions {
+        quiet: true,
+        step_budget: Some(25),
+    };
+    match run_algorithm1_on(&c, src.clone(), tgt.clone(), serde_json::Value::Null, opts) {
+        Err(ModelError::Paused { stage, step }) => assert_eq!((stage.as_str(), step), ("denoiser", 5)),
+        other => panic!("expected a pause, got {other:?}"),
+    }
+    let ck = run.join("checkpoints").join("denoiser");
+    assert!(ck.join("optim.bpk").exists() && ck.join("ema.bpk").exists());
+    // Resume: 15 more denoiser steps, the context models are loaded, not retrained.
+    let opts = RunOptions {
+        quiet: true,
+        step_budget: Some(15),
+    };
+    let bundle = run_algorithm1_on(&c, src, tgt, serde_json::Value::Null, opts).expect("resume to the end");
+    assert!(bundle.join("manifest.json").exists());
+    let metrics = std::fs::read_to_string(run.join("metrics.jsonl")).expect("metrics");
+    let last_step = metrics
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter(|v| v["stage"] == "denoiser")
+        .filter_map(|v| v["step"].as_u64())
+        .max();
+    assert_eq!(last_step, Some(20));
+}
