@@ -17,7 +17,10 @@ fn every_registered_variant_builds_and_steps() {
         let obs = env.reset(1);
         assert_eq!(obs.len(), env.obs_dim(), "{name}");
         let r = env.step(&vec![0.3; env.act_dim()]).unwrap();
-        assert!(r.reward.is_finite() && r.obs.iter().all(|x| x.is_finite()), "{name}");
+        assert!(
+            r.reward.is_finite() && r.obs.iter().all(|x| x.is_finite()),
+            "{name}"
+        );
     }
 }
 
@@ -33,20 +36,32 @@ fn unknown_name_lists_the_valid_names() {
     assert!(msg.contains("halfcheetah-mass-<kg>"), "{msg}");
     assert!(Env::from_name("ant").is_err());
     let kind_err = "ant".parse::<EnvKind>().unwrap_err().to_string();
-    assert!(kind_err.contains("hopper") && kind_err.contains("halfcheetah"), "{kind_err}");
+    assert!(
+        kind_err.contains("hopper") && kind_err.contains("halfcheetah"),
+        "{kind_err}"
+    );
 }
 
 #[test]
 fn names_and_kinds_parse() {
     assert_eq!("Hopper-v4".parse::<EnvKind>().unwrap(), EnvKind::Hopper);
-    assert_eq!("half_cheetah".parse::<EnvKind>().unwrap(), EnvKind::HalfCheetah);
-    assert_eq!(variant("Walker2d-v4").unwrap(), Variant::source(EnvKind::Walker2d));
+    assert_eq!(
+        "half_cheetah".parse::<EnvKind>().unwrap(),
+        EnvKind::HalfCheetah
+    );
+    assert_eq!(
+        variant("Walker2d-v4").unwrap(),
+        Variant::source(EnvKind::Walker2d)
+    );
     let v = variant("halfcheetah-mass-3.5").unwrap();
     assert_eq!(v.edits, vec![ParamEdit::TotalMass { mass: 3.5 }]);
     assert_eq!(v, halfcheetah_mass(3.5).unwrap());
     for k in EnvKind::ALL {
         assert_eq!(k.name().parse::<EnvKind>().unwrap(), k);
-        assert_eq!(serde_json::to_string(&k).unwrap(), format!("\"{}\"", k.name()));
+        assert_eq!(
+            serde_json::to_string(&k).unwrap(),
+            format!("\"{}\"", k.name())
+        );
     }
 }
 
@@ -57,48 +72,131 @@ fn bad_actions_are_errors_and_leave_the_state_alone() {
     let before = (env.qpos().to_vec(), env.qvel().to_vec());
     for bad in [vec![0.0; 2], vec![0.0; 4], vec![]] {
         let e = env.step(&bad).unwrap_err();
-        assert!(matches!(e, EnvError::ActionLength { got, expected: 3, .. } if got == bad.len()), "{e}");
+        assert!(
+            matches!(e, EnvError::ActionLength { got, expected: 3, .. } if got == bad.len()),
+            "{e}"
+        );
     }
     for x in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY, 1e300] {
         let e = env.step(&[0.0, x, 0.0]).unwrap_err();
-        assert!(matches!(e, EnvError::ActionNotFinite { index: 1, .. }), "{e}");
+        assert!(
+            matches!(e, EnvError::ActionNotFinite { index: 1, .. }),
+            "{e}"
+        );
     }
     assert_eq!((env.qpos().to_vec(), env.qvel().to_vec()), before);
     assert_eq!(env.elapsed_steps(), 0);
     assert!(env.reset_to(&[0.0; 5], &[0.0; 6]).is_err());
-    assert!(env.reset_to(&[0.0, 1.25, f64::NAN, 0.0, 0.0, 0.0], &[0.0; 6]).is_err());
+    assert!(
+        env.reset_to(&[0.0, 1.25, f64::NAN, 0.0, 0.0, 0.0], &[0.0; 6])
+            .is_err()
+    );
 }
 
 fn edit_err(kind: EnvKind, edit: ParamEdit) -> String {
-    let v = Variant { name: "custom".into(), kind, edits: vec![edit] };
+    let v = Variant {
+        name: "custom".into(),
+        kind,
+        edits: vec![edit],
+    };
     EnvModel::new(&v).unwrap_err().to_string()
 }
 
 #[test]
 fn invalid_edits_are_clear_errors() {
-    let msg = edit_err(EnvKind::Hopper, ParamEdit::BodyMass { body: "wing".into(), mass: 1.0 });
-    assert!(msg.contains("no body named \"wing\"") && msg.contains("torso") && msg.contains("foot"), "{msg}");
-    let msg = edit_err(EnvKind::Hopper, ParamEdit::BodyMass { body: "torso".into(), mass: -1.0 });
-    assert!(msg.contains("body_mass[torso]") && msg.contains("-1"), "{msg}");
-    let msg = edit_err(EnvKind::Hopper, ParamEdit::BodyMass { body: "torso".into(), mass: f64::NAN });
+    let msg = edit_err(
+        EnvKind::Hopper,
+        ParamEdit::BodyMass {
+            body: "wing".into(),
+            mass: 1.0,
+        },
+    );
+    assert!(
+        msg.contains("no body named \"wing\"") && msg.contains("torso") && msg.contains("foot"),
+        "{msg}"
+    );
+    let msg = edit_err(
+        EnvKind::Hopper,
+        ParamEdit::BodyMass {
+            body: "torso".into(),
+            mass: -1.0,
+        },
+    );
+    assert!(
+        msg.contains("body_mass[torso]") && msg.contains("-1"),
+        "{msg}"
+    );
+    let msg = edit_err(
+        EnvKind::Hopper,
+        ParamEdit::BodyMass {
+            body: "torso".into(),
+            mass: f64::NAN,
+        },
+    );
     assert!(msg.contains("NaN"), "{msg}");
-    let msg = edit_err(EnvKind::Walker2d, ParamEdit::GeomFriction { geom: "foot".into(), sliding: 1.0 });
-    assert!(msg.contains("no geom named \"foot\"") && msg.contains("foot_geom"), "{msg}");
-    let msg = edit_err(EnvKind::Walker2d, ParamEdit::GeomSize { geom: "foot_geom".into(), index: 3, value: 0.1 });
+    let msg = edit_err(
+        EnvKind::Walker2d,
+        ParamEdit::GeomFriction {
+            geom: "foot".into(),
+            sliding: 1.0,
+        },
+    );
+    assert!(
+        msg.contains("no geom named \"foot\"") && msg.contains("foot_geom"),
+        "{msg}"
+    );
+    let msg = edit_err(
+        EnvKind::Walker2d,
+        ParamEdit::GeomSize {
+            geom: "foot_geom".into(),
+            index: 3,
+            value: 0.1,
+        },
+    );
     assert!(msg.contains("index 3"), "{msg}");
-    let msg = edit_err(EnvKind::Walker2d, ParamEdit::GeomSize { geom: "foot_geom".into(), index: 0, value: 0.0 });
+    let msg = edit_err(
+        EnvKind::Walker2d,
+        ParamEdit::GeomSize {
+            geom: "foot_geom".into(),
+            index: 0,
+            value: 0.0,
+        },
+    );
     assert!(msg.contains("geom_size[foot_geom][0]"), "{msg}");
-    let msg = edit_err(EnvKind::HalfCheetah, ParamEdit::ActuatorCtrlRange { actuator: "bthigh".into(), low: 1.0, high: -1.0 });
+    let msg = edit_err(
+        EnvKind::HalfCheetah,
+        ParamEdit::ActuatorCtrlRange {
+            actuator: "bthigh".into(),
+            low: 1.0,
+            high: -1.0,
+        },
+    );
     assert!(msg.contains("low < high"), "{msg}");
-    let msg = edit_err(EnvKind::HalfCheetah, ParamEdit::JointStiffness { joint: "tail".into(), stiffness: 1.0 });
+    let msg = edit_err(
+        EnvKind::HalfCheetah,
+        ParamEdit::JointStiffness {
+            joint: "tail".into(),
+            stiffness: 1.0,
+        },
+    );
     assert!(msg.contains("joint") && msg.contains("bthigh"), "{msg}");
-    let msg = edit_err(EnvKind::HalfCheetah, ParamEdit::DisableActuator { actuator: "nul\0name".into() });
+    let msg = edit_err(
+        EnvKind::HalfCheetah,
+        ParamEdit::DisableActuator {
+            actuator: "nul\0name".into(),
+        },
+    );
     assert!(msg.contains("actuator"), "{msg}");
     let msg = edit_err(EnvKind::HalfCheetah, ParamEdit::TotalMass { mass: 0.0 });
     assert!(msg.contains("total mass"), "{msg}");
     assert!(halfcheetah_mass(-3.0).is_err());
     assert!(halfcheetah_mass(f64::NAN).is_err());
-    assert!(variant("halfcheetah-mass-heavy").unwrap_err().to_string().contains("not a number"));
+    assert!(
+        variant("halfcheetah-mass-heavy")
+            .unwrap_err()
+            .to_string()
+            .contains("not a number")
+    );
 }
 
 #[test]
@@ -123,11 +221,21 @@ fn general_edits_build_new_variants_without_new_code() {
 
 #[test]
 fn registry_entries_have_rationales_and_docs_name_them() {
-    let docs = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../docs/variants.md")).unwrap();
+    let docs = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../docs/variants.md"))
+        .unwrap();
     for info in registry().unwrap() {
         assert!(!info.rationale.is_empty(), "{}", info.name);
-        assert_eq!(info.edits.is_empty(), info.property == "source", "{}", info.name);
-        assert!(docs.contains(&format!("`{}`", info.name)), "docs/variants.md does not name {}", info.name);
+        assert_eq!(
+            info.edits.is_empty(),
+            info.property == "source",
+            "{}",
+            info.name
+        );
+        assert!(
+            docs.contains(&format!("`{}`", info.name)),
+            "docs/variants.md does not name {}",
+            info.name
+        );
     }
 }
 
@@ -140,7 +248,11 @@ fn reset_is_seeded_and_follows_gymnasiums_noise() {
         let a = env.reset(42);
         assert_eq!(a, env.reset(42), "{kind}: same seed, same start");
         assert_ne!(a, env.reset(43), "{kind}: other seed, other start");
-        let (pos_bound, n) = if kind == EnvKind::HalfCheetah { (0.1, 300) } else { (5e-3, 300) };
+        let (pos_bound, n) = if kind == EnvKind::HalfCheetah {
+            (0.1, 300)
+        } else {
+            (5e-3, 300)
+        };
         let (mut vel_sq, mut vel_n, mut pos_max) = (0.0, 0.0, 0.0f64);
         for seed in 0..n {
             env.reset(seed);
@@ -158,10 +270,16 @@ fn reset_is_seeded_and_follows_gymnasiums_noise() {
                 }
             }
         }
-        assert!(pos_max > 0.9 * pos_bound, "{kind}: uniform noise should reach near its bound");
+        assert!(
+            pos_max > 0.9 * pos_bound,
+            "{kind}: uniform noise should reach near its bound"
+        );
         if kind == EnvKind::HalfCheetah {
             let std = (vel_sq / vel_n).sqrt();
-            assert!((std - 0.1).abs() < 0.01, "halfcheetah qvel noise std {std}, want 0.1");
+            assert!(
+                (std - 0.1).abs() < 0.01,
+                "halfcheetah qvel noise std {std}, want 0.1"
+            );
         }
         assert_eq!(env.elapsed_steps(), 0);
     }
@@ -188,13 +306,23 @@ fn vec_env_matches_single_envs_and_checks_batches() {
         assert_eq!(v.step(&actions).unwrap(), want, "threads {threads}");
     }
     let mut v = VecEnv::new(Arc::clone(&m), 5, 2);
-    assert!(matches!(v.reset(&[1, 2]), Err(EnvError::BatchSize { envs: 5, got: 2, .. })));
+    assert!(matches!(
+        v.reset(&[1, 2]),
+        Err(EnvError::BatchSize {
+            envs: 5,
+            got: 2,
+            ..
+        })
+    ));
     assert!(v.step(&actions[..4]).is_err());
     let mut bad = actions.clone();
     bad[3][2] = f64::NAN;
     v.reset(&seeds).unwrap();
     assert!(v.step(&bad).is_err());
-    assert!(v.envs().iter().all(|e| e.elapsed_steps() == 0), "no env may move on a bad batch");
+    assert!(
+        v.envs().iter().all(|e| e.elapsed_steps() == 0),
+        "no env may move on a bad batch"
+    );
 }
 
 #[test]
@@ -245,5 +373,9 @@ fn half_cheetah_never_writes_mujoco_log() {
     // settotalmass in half_cheetah.xml makes MuJoCo warn; the warning must go to tracing.
     let _ = model("halfcheetah");
     let _ = model("halfcheetah-torso-size");
-    assert!(!std::path::Path::new("MUJOCO_LOG.TXT").exists(), "MuJoCo wrote MUJOCO_LOG.TXT in {:?}", std::env::current_dir());
+    assert!(
+        !std::path::Path::new("MUJOCO_LOG.TXT").exists(),
+        "MuJoCo wrote MUJOCO_LOG.TXT in {:?}",
+        std::env::current_dir()
+    );
 }

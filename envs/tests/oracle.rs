@@ -50,7 +50,10 @@ struct Long {
 const TOL: f64 = 1e-9;
 
 fn fixture() -> Fixture {
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/gymnasium_v4.json");
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/fixtures/gymnasium_v4.json"
+    );
     let text = std::fs::read_to_string(path).expect("fixture file");
     let f: Fixture = serde_json::from_str(&text).expect("fixture JSON");
     assert_eq!(f.mujoco, "3.17.0");
@@ -67,7 +70,10 @@ fn assert_close(what: &str, got: &[f64], want: &[f64]) -> f64 {
     let mut worst = 0.0f64;
     for (i, (g, w)) in got.iter().zip(want).enumerate() {
         let d = (g - w).abs();
-        assert!(d <= TOL, "{what}[{i}]: offdyn {g} vs gymnasium {w} (diff {d:e})");
+        assert!(
+            d <= TOL,
+            "{what}[{i}]: offdyn {g} vs gymnasium {w} (diff {d:e})"
+        );
         worst = worst.max(d);
     }
     worst
@@ -86,7 +92,12 @@ fn replay(kind: EnvKind) {
             let r = env.step(&ep.actions[t]).unwrap();
             worst = worst.max(assert_close(&format!("{what} obs"), &r.obs, &ep.obs[t]));
             let dr = (r.reward - ep.rewards[t]).abs();
-            assert!(dr <= TOL, "{what} reward: offdyn {} vs gymnasium {}", r.reward, ep.rewards[t]);
+            assert!(
+                dr <= TOL,
+                "{what} reward: offdyn {} vs gymnasium {}",
+                r.reward,
+                ep.rewards[t]
+            );
             worst = worst.max(dr);
             assert_eq!(r.terminated, ep.terminated[t], "{what} terminated");
             assert_eq!(r.truncated, ep.truncated[t], "{what} truncated");
@@ -94,11 +105,22 @@ fn replay(kind: EnvKind) {
             steps += 1;
         }
     }
-    assert!(steps >= 200, "{}: only {steps} steps in the fixture", kind.name());
+    assert!(
+        steps >= 200,
+        "{}: only {steps} steps in the fixture",
+        kind.name()
+    );
     if kind != EnvKind::HalfCheetah {
-        assert!(terminations >= 1, "{}: fixture has no termination", kind.name());
+        assert!(
+            terminations >= 1,
+            "{}: fixture has no termination",
+            kind.name()
+        );
     }
-    eprintln!("{}: {steps} steps, {terminations} terminations, max |diff| {worst:e}", kind.name());
+    eprintln!(
+        "{}: {steps} steps, {terminations} terminations, max |diff| {worst:e}",
+        kind.name()
+    );
 }
 
 #[test]
@@ -125,13 +147,32 @@ fn halfcheetah_long_episode_truncates_at_1000_like_gymnasium() {
     env.reset_to(&long.qpos, &long.qvel).unwrap();
     let mut checkpoints = long.obs.iter();
     for t in 0..long.rewards.len() {
-        let a: Vec<f64> = (0..6).map(|i| ((7 * t + 3 * i) % 11) as f64 / 5.0 - 1.0).collect();
+        let a: Vec<f64> = (0..6)
+            .map(|i| ((7 * t + 3 * i) % 11) as f64 / 5.0 - 1.0)
+            .collect();
         let r = env.step(&a).unwrap();
-        assert!((r.reward - long.rewards[t]).abs() <= TOL, "step {t}: {} vs {}", r.reward, long.rewards[t]);
-        assert_eq!(r.terminated, long.terminated_at == Some(t), "step {t} terminated");
-        assert_eq!(r.truncated, long.truncated_at == Some(t), "step {t} truncated");
+        assert!(
+            (r.reward - long.rewards[t]).abs() <= TOL,
+            "step {t}: {} vs {}",
+            r.reward,
+            long.rewards[t]
+        );
+        assert_eq!(
+            r.terminated,
+            long.terminated_at == Some(t),
+            "step {t} terminated"
+        );
+        assert_eq!(
+            r.truncated,
+            long.truncated_at == Some(t),
+            "step {t} truncated"
+        );
         if (t + 1) % long.obs_every == 0 {
-            assert_close(&format!("step {t} obs"), &r.obs, checkpoints.next().unwrap());
+            assert_close(
+                &format!("step {t} obs"),
+                &r.obs,
+                checkpoints.next().unwrap(),
+            );
         }
     }
     assert_eq!(long.truncated_at, Some(999));
@@ -153,7 +194,11 @@ fn reference_one_step_rewards() {
         let mut env = env_for(kind);
         env.reset_to(&rf.qpos, &rf.qvel).unwrap();
         let r = env.step(&vec![rf.action; kind.act_dim()]).unwrap();
-        assert!((r.reward - want).abs() <= TOL, "{kind}: {} vs {want}", r.reward);
+        assert!(
+            (r.reward - want).abs() <= TOL,
+            "{kind}: {} vs {want}",
+            r.reward
+        );
         eprintln!("{kind}: reward {:?} (REFERENCE.md {want:?})", r.reward);
     }
 }

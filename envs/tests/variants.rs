@@ -11,16 +11,43 @@ fn snapshot(m: &EnvModel) -> BTreeMap<&'static str, Vec<f64>> {
     let mj = m.mj_model();
     let mut s = BTreeMap::new();
     s.insert("body_mass", mj.body_mass().to_vec());
-    s.insert("body_inertia", mj.body_inertia().iter().flatten().copied().collect());
-    s.insert("body_pos", mj.body_pos().iter().flatten().copied().collect());
-    s.insert("body_ipos", mj.body_ipos().iter().flatten().copied().collect());
-    s.insert("geom_size", mj.geom_size().iter().flatten().copied().collect());
-    s.insert("geom_pos", mj.geom_pos().iter().flatten().copied().collect());
-    s.insert("geom_friction", mj.geom_friction().iter().flatten().copied().collect());
-    s.insert("actuator_gear", mj.actuator_gear().iter().flatten().copied().collect());
-    s.insert("actuator_ctrlrange", mj.actuator_ctrlrange().iter().flatten().copied().collect());
+    s.insert(
+        "body_inertia",
+        mj.body_inertia().iter().flatten().copied().collect(),
+    );
+    s.insert(
+        "body_pos",
+        mj.body_pos().iter().flatten().copied().collect(),
+    );
+    s.insert(
+        "body_ipos",
+        mj.body_ipos().iter().flatten().copied().collect(),
+    );
+    s.insert(
+        "geom_size",
+        mj.geom_size().iter().flatten().copied().collect(),
+    );
+    s.insert(
+        "geom_pos",
+        mj.geom_pos().iter().flatten().copied().collect(),
+    );
+    s.insert(
+        "geom_friction",
+        mj.geom_friction().iter().flatten().copied().collect(),
+    );
+    s.insert(
+        "actuator_gear",
+        mj.actuator_gear().iter().flatten().copied().collect(),
+    );
+    s.insert(
+        "actuator_ctrlrange",
+        mj.actuator_ctrlrange().iter().flatten().copied().collect(),
+    );
     s.insert("jnt_stiffness", mj.jnt_stiffness().to_vec());
-    s.insert("jnt_range", mj.jnt_range().iter().flatten().copied().collect());
+    s.insert(
+        "jnt_range",
+        mj.jnt_range().iter().flatten().copied().collect(),
+    );
     s.insert("dof_damping", mj.dof_damping().to_vec());
     s.insert("dof_armature", mj.dof_armature().to_vec());
     s.insert("qpos0", mj.qpos0().to_vec());
@@ -34,7 +61,7 @@ fn snapshot(m: &EnvModel) -> BTreeMap<&'static str, Vec<f64>> {
 struct Expect {
     name: &'static str,
     set: Vec<(&'static str, Obj, &'static str, usize, usize, f64)>, // field, object, name, stride, k, value
-    derived: Vec<(&'static str, Option<&'static str>)>,              // field, only this body
+    derived: Vec<(&'static str, Option<&'static str>)>,             // field, only this body
 }
 
 fn cases() -> Vec<Expect> {
@@ -44,27 +71,55 @@ fn cases() -> Vec<Expect> {
         ctrl.push(("actuator_ctrlrange", Actuator, a, 2, 0, -0.5));
         ctrl.push(("actuator_ctrlrange", Actuator, a, 2, 1, 0.5));
     }
-    let gear0: Vec<_> = (0..6).map(|k| ("actuator_gear", Actuator, "thigh_joint", 6, k, 0.0)).collect();
     vec![
         // Total mass: checked separately (every body scales by 0.5).
-        Expect { name: "halfcheetah-total-mass", set: vec![], derived: vec![("body_mass", None), ("body_inertia", None)] },
+        Expect {
+            name: "halfcheetah-total-mass",
+            set: vec![],
+            derived: vec![("body_mass", None), ("body_inertia", None)],
+        },
         Expect {
             name: "halfcheetah-torso-size",
             set: vec![("geom_size", Geom, "torso", 3, 0, 0.092)],
             // settotalmass keeps the sum at 14, so every body's mass is rescaled; the torso's
             // centre of mass moves with the heavier torso geom.
-            derived: vec![("body_mass", None), ("body_inertia", None), ("body_ipos", Some("torso"))],
+            derived: vec![
+                ("body_mass", None),
+                ("body_inertia", None),
+                ("body_ipos", Some("torso")),
+            ],
         },
-        Expect { name: "halfcheetah-control-range", set: ctrl, derived: vec![] },
-        Expect { name: "walker2d-thigh-action", set: gear0, derived: vec![] },
-        Expect { name: "walker2d-foot-gear", set: vec![("actuator_gear", Actuator, "foot_joint", 6, 0, 70.0)], derived: vec![] },
+        Expect {
+            name: "halfcheetah-control-range",
+            set: ctrl,
+            derived: vec![],
+        },
+        // Gear entries 1..6 of a motor are 0 already; entry 0 (the joint torque) goes to zero.
+        Expect {
+            name: "walker2d-thigh-action",
+            set: vec![("actuator_gear", Actuator, "thigh_joint", 6, 0, 0.0)],
+            derived: vec![],
+        },
+        Expect {
+            name: "walker2d-foot-gear",
+            set: vec![("actuator_gear", Actuator, "foot_joint", 6, 0, 70.0)],
+            derived: vec![],
+        },
         Expect {
             name: "walker2d-foot-length",
             set: vec![("geom_size", Geom, "foot_geom", 3, 1, 0.25)],
             derived: vec![("body_mass", Some("foot")), ("body_inertia", Some("foot"))],
         },
-        Expect { name: "hopper-foot-friction", set: vec![("geom_friction", Geom, "foot_geom", 3, 0, 1.7)], derived: vec![] },
-        Expect { name: "hopper-torso-stiffness", set: vec![("jnt_stiffness", Joint, "rooty", 1, 0, 3.0)], derived: vec![] },
+        Expect {
+            name: "hopper-foot-friction",
+            set: vec![("geom_friction", Geom, "foot_geom", 3, 0, 1.7)],
+            derived: vec![],
+        },
+        Expect {
+            name: "hopper-torso-stiffness",
+            set: vec![("jnt_stiffness", Joint, "rooty", 1, 0, 3.0)],
+            derived: vec![],
+        },
         Expect {
             name: "hopper-leg-size",
             set: vec![("geom_size", Geom, "leg_geom", 3, 0, 0.04 * 4.0 / 3.0)],
@@ -92,7 +147,9 @@ fn each_variant_changes_exactly_the_parameter_it_names() {
         let (a, b) = (snapshot(&src), snapshot(&tgt));
         let mut expected: BTreeMap<(&str, usize), f64> = BTreeMap::new();
         for &(field, obj, name, stride, k, value) in &case.set {
-            let id = tgt.id_of(obj, name).unwrap_or_else(|| panic!("{}: no {name}", case.name));
+            let id = tgt
+                .id_of(obj, name)
+                .unwrap_or_else(|| panic!("{}: no {name}", case.name));
             expected.insert((field, id * stride + k), value);
         }
         let mut changed = 0;
@@ -103,7 +160,11 @@ fn each_variant_changes_exactly_the_parameter_it_names() {
             for i in 0..before.len() {
                 if let Some(&want) = expected.get(&(field, i)) {
                     assert_eq!(after[i], want, "{}: {field}[{i}]", case.name);
-                    assert_ne!(before[i], want, "{}: {field}[{i}] was already {want}", case.name);
+                    assert_ne!(
+                        before[i], want,
+                        "{}: {field}[{i}] was already {want}",
+                        case.name
+                    );
                     changed += 1;
                     continue;
                 }
@@ -114,7 +175,12 @@ fn each_variant_changes_exactly_the_parameter_it_names() {
                     None => false,
                 };
                 if !allowed {
-                    assert_eq!(before[i].to_bits(), after[i].to_bits(), "{}: {field}[{i}] changed", case.name);
+                    assert_eq!(
+                        before[i].to_bits(),
+                        after[i].to_bits(),
+                        "{}: {field}[{i}] changed",
+                        case.name
+                    );
                 }
             }
         }
@@ -124,7 +190,12 @@ fn each_variant_changes_exactly_the_parameter_it_names() {
             if let Some(body) = body {
                 let id = src.id_of(Obj::Body, body).unwrap();
                 let stride = a[field].len() / src.mj_model().nbody() as usize;
-                assert_ne!(a[field][id * stride..(id + 1) * stride], b[field][id * stride..(id + 1) * stride], "{}: {field} of {body}", case.name);
+                assert_ne!(
+                    a[field][id * stride..(id + 1) * stride],
+                    b[field][id * stride..(id + 1) * stride],
+                    "{}: {field} of {body}",
+                    case.name
+                );
             }
         }
     }
@@ -140,8 +211,14 @@ fn total_mass_scales_every_body_and_reruns_set_const() {
     for (i, (s, t)) in ms.iter().zip(mt).enumerate().skip(1) {
         assert!((t / s - 0.5).abs() < 1e-12, "body {i}: {s} -> {t}");
     }
-    for (s, t) in src.mj_model().body_inertia().iter().flatten().zip(tgt.mj_model().body_inertia().iter().flatten()) {
-        assert!((t / s - 0.5).abs() < 1e-12);
+    let (is, it) = (src.mj_model().body_inertia(), tgt.mj_model().body_inertia());
+    for (i, (s, t)) in is.iter().zip(it).enumerate().skip(1) {
+        for k in 0..3 {
+            assert!(
+                (t[k] / s[k] - 0.5).abs() < 1e-12,
+                "body {i} inertia {s:?} -> {t:?}"
+            );
+        }
     }
     // body_subtreemass is derived by mj_setConst: it must follow the new masses.
     let torso = tgt.id_of(Obj::Body, "torso").unwrap();
@@ -167,13 +244,18 @@ fn each_variant_changes_the_dynamics() {
         // actuator so a disabled or weakened one matters.
         let mut max_diff = 0.0f64;
         for t in 0..10 {
-            let a: Vec<f64> = (0..kind.act_dim()).map(|i| if (t + i) % 2 == 0 { 0.9 } else { -0.8 }).collect();
+            let a: Vec<f64> = (0..kind.act_dim())
+                .map(|i| if (t + i) % 2 == 0 { 0.9 } else { -0.8 })
+                .collect();
             let (rs, rt) = (src.step(&a).unwrap(), tgt.step(&a).unwrap());
             for (x, y) in rs.obs.iter().zip(&rt.obs) {
                 max_diff = max_diff.max((x - y).abs());
             }
         }
-        assert!(max_diff > 1e-6, "{name}: next states equal the source's (max diff {max_diff:e})");
+        assert!(
+            max_diff > 1e-6,
+            "{name}: next states equal the source's (max diff {max_diff:e})"
+        );
         eprintln!("{name}: max |obs diff| after 10 steps {max_diff:.3e}");
     }
 }
@@ -185,6 +267,10 @@ fn source_variants_equal_the_base_models() {
         assert!(named.variant().is_source());
         assert_eq!(named.kind(), kind);
         assert_eq!(named.mj_model().nu() as usize, kind.act_dim());
-        assert_eq!(named.mj_model().nq() as usize, kind.obs_dim() + 1);
+        let (nq, nv) = (
+            named.mj_model().nq() as usize,
+            named.mj_model().nv() as usize,
+        );
+        assert_eq!(nq - 1 + nv, kind.obs_dim());
     }
 }
