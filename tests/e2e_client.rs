@@ -29,7 +29,10 @@ struct Bins {
 fn bins() -> &'static Bins {
     static BINS: OnceLock<Bins> = OnceLock::new();
     BINS.get_or_init(|| {
-        if let (Ok(s), Ok(c)) = (std::env::var("OFFDYN_SERVER_BIN"), std::env::var("OFFDYN_CLIENT_BIN")) {
+        if let (Ok(s), Ok(c)) = (
+            std::env::var("OFFDYN_SERVER_BIN"),
+            std::env::var("OFFDYN_CLIENT_BIN"),
+        ) {
             return Bins {
                 server: PathBuf::from(s),
                 client: PathBuf::from(c),
@@ -42,7 +45,10 @@ fn bins() -> &'static Bins {
             .and_then(Path::parent)
             .expect("test binary lives in <target>/<profile>/deps")
             .to_path_buf();
-        let target_dir = profile_dir.parent().expect("<target>/<profile>").to_path_buf();
+        let target_dir = profile_dir
+            .parent()
+            .expect("<target>/<profile>")
+            .to_path_buf();
         let profile = match profile_dir.file_name().and_then(|n| n.to_str()) {
             Some("debug") => "dev".to_string(),
             Some(other) => other.to_string(),
@@ -50,17 +56,32 @@ fn bins() -> &'static Bins {
         };
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
         let status = Command::new(cargo)
-            .args(["build", "-p", "offdyn-server", "-p", "offdyn-client", "--profile", &profile])
+            .args([
+                "build",
+                "-p",
+                "offdyn-server",
+                "-p",
+                "offdyn-client",
+                "--profile",
+                &profile,
+            ])
             .env("CARGO_TARGET_DIR", &target_dir)
             .current_dir(env!("CARGO_MANIFEST_DIR"))
             .status()
             .expect("run cargo build");
-        assert!(status.success(), "cargo build -p offdyn-server -p offdyn-client failed");
+        assert!(
+            status.success(),
+            "cargo build -p offdyn-server -p offdyn-client failed"
+        );
         let bins = Bins {
             server: profile_dir.join("offdyn-server"),
             client: profile_dir.join("offdyn-client"),
         };
-        assert!(bins.server.exists() && bins.client.exists(), "binaries not found in {}", profile_dir.display());
+        assert!(
+            bins.server.exists() && bins.client.exists(),
+            "binaries not found in {}",
+            profile_dir.display()
+        );
         bins
     })
 }
@@ -77,9 +98,11 @@ fn bundles() -> &'static (tempfile::TempDir, PathBuf, PathBuf) {
     B.get_or_init(|| {
         let dir = tempfile::tempdir().expect("tempdir");
         let hopper = dir.path().join("hopper-foot-friction");
-        write_untrained_bundle(&hopper, "hopper-foot-friction", 11, 3, Preset::Tiny, 0).expect("hopper bundle");
+        write_untrained_bundle(&hopper, "hopper-foot-friction", 11, 3, Preset::Tiny, 0)
+            .expect("hopper bundle");
         let cheetah = dir.path().join("halfcheetah");
-        write_untrained_bundle(&cheetah, "halfcheetah", 17, 6, Preset::Tiny, 1).expect("cheetah bundle");
+        write_untrained_bundle(&cheetah, "halfcheetah", 17, 6, Preset::Tiny, 1)
+            .expect("cheetah bundle");
         (dir, hopper, cheetah)
     })
 }
@@ -118,7 +141,10 @@ impl Server {
             if let Ok(Some(status)) = server.child.try_wait() {
                 panic!("offdyn-server exited during start-up: {status}");
             }
-            assert!(Instant::now() < deadline, "offdyn-server did not listen within 120 s");
+            assert!(
+                Instant::now() < deadline,
+                "offdyn-server did not listen within 120 s"
+            );
             std::thread::sleep(Duration::from_millis(50));
         }
         server
@@ -130,7 +156,9 @@ impl Server {
 
     /// Sum of `offdyn_requests_total` over every label set, from `/metrics`.
     fn requests_served(&self) -> f64 {
-        let Ok(mut s) = TcpStream::connect(&self.metrics) else { return 0.0 };
+        let Ok(mut s) = TcpStream::connect(&self.metrics) else {
+            return 0.0;
+        };
         let _ = s.write_all(b"GET /metrics HTTP/1.0\r\nHost: localhost\r\n\r\n");
         let mut body = String::new();
         let _ = s.read_to_string(&mut body);
@@ -172,7 +200,9 @@ fn read_json(path: &Path) -> Value {
 
 fn jsonl(path: &Path) -> Vec<Value> {
     let t = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    t.lines().map(|l| serde_json::from_str(l).expect("JSONL line parses")).collect()
+    t.lines()
+        .map(|l| serde_json::from_str(l).expect("JSONL line parses"))
+        .collect()
 }
 
 #[test]
@@ -181,9 +211,24 @@ fn eval_runs_two_episodes_and_writes_the_summary() {
     let out = tempfile::tempdir().expect("tempdir");
     let run = out.path().join("run");
     let o = client(&[
-        "eval", "--server", &server.url(), "--model", "hop", "--env", "hopper-foot-friction",
-        "--episodes", "2", "--seeds", "0", "--concurrency", "2", "--max-steps", "20",
-        "--out", run.to_str().expect("utf-8 path"), "--no-progress",
+        "eval",
+        "--server",
+        &server.url(),
+        "--model",
+        "hop",
+        "--env",
+        "hopper-foot-friction",
+        "--episodes",
+        "2",
+        "--seeds",
+        "0",
+        "--concurrency",
+        "2",
+        "--max-steps",
+        "20",
+        "--out",
+        run.to_str().expect("utf-8 path"),
+        "--no-progress",
     ]);
     assert!(o.status.success(), "{}", text(&o));
     let stdout = String::from_utf8_lossy(&o.stdout);
@@ -205,14 +250,29 @@ fn eval_runs_two_episodes_and_writes_the_summary() {
     assert_eq!(s["per_seed"][0]["completed"], 2);
     for key in ["return", "normalized_score", "length"] {
         for stat in ["mean", "std", "min", "max"] {
-            assert!(s[key][stat].as_f64().is_some_and(f64::is_finite), "{key}.{stat}: {s}");
+            assert!(
+                s[key][stat].as_f64().is_some_and(f64::is_finite),
+                "{key}.{stat}: {s}"
+            );
         }
     }
     let len = s["length"]["max"].as_f64().expect("length");
     assert!((1.0..=20.0).contains(&len), "episode length {len}");
-    assert!(s["throughput"]["env_steps_per_s"].as_f64().is_some_and(|v| v > 0.0));
-    assert!(s["throughput"]["plans_per_s"].as_f64().is_some_and(|v| v > 0.0));
-    assert!(s["plan_latency"]["p50_ms"].as_f64().is_some_and(|v| v > 0.0));
+    assert!(
+        s["throughput"]["env_steps_per_s"]
+            .as_f64()
+            .is_some_and(|v| v > 0.0)
+    );
+    assert!(
+        s["throughput"]["plans_per_s"]
+            .as_f64()
+            .is_some_and(|v| v > 0.0)
+    );
+    assert!(
+        s["plan_latency"]["p50_ms"]
+            .as_f64()
+            .is_some_and(|v| v > 0.0)
+    );
 
     let episodes = jsonl(&run.join("episodes.jsonl"));
     assert_eq!(episodes.len(), 2);
@@ -222,7 +282,10 @@ fn eval_runs_two_episodes_and_writes_the_summary() {
         let r = e["return"].as_f64().expect("return");
         let score = e["normalized_score"].as_f64().expect("score");
         // D4RL hopper: 100 * (r + 20.272305) / (3234.3 + 20.272305).
-        assert!((score - 100.0 * (r + 20.272305) / (3234.3 + 20.272305)).abs() < 1e-6, "{e}");
+        assert!(
+            (score - 100.0 * (r + 20.272305) / (3234.3 + 20.272305)).abs() < 1e-6,
+            "{e}"
+        );
     }
     // The two episodes start from different seeded states.
     assert_ne!(episodes[0]["reset_seed"], episodes[1]["reset_seed"]);
@@ -234,13 +297,27 @@ fn unknown_env_is_refused_before_any_connection() {
     let run = out.path().join("run");
     // Nothing listens on this port: the env must be refused before the client tries it.
     let o = client(&[
-        "eval", "--server", &format!("127.0.0.1:{}", free_port()), "--model", "hop",
-        "--env", "hopper-moon-gravity", "--out", run.to_str().expect("utf-8"), "--no-progress",
+        "eval",
+        "--server",
+        &format!("127.0.0.1:{}", free_port()),
+        "--model",
+        "hop",
+        "--env",
+        "hopper-moon-gravity",
+        "--out",
+        run.to_str().expect("utf-8"),
+        "--no-progress",
     ]);
     assert_eq!(o.status.code(), Some(1), "{}", text(&o));
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(err.contains("hopper-moon-gravity") && err.contains("unknown environment"), "{err}");
-    assert!(err.contains("hopper-foot-friction"), "the error should list valid names: {err}");
+    assert!(
+        err.contains("hopper-moon-gravity") && err.contains("unknown environment"),
+        "{err}"
+    );
+    assert!(
+        err.contains("hopper-foot-friction"),
+        "the error should list valid names: {err}"
+    );
     assert!(!run.join("episodes.jsonl").exists());
 }
 
@@ -250,18 +327,41 @@ fn mismatched_model_and_env_are_refused_before_any_episode() {
     let out = tempfile::tempdir().expect("tempdir");
     let run = out.path().join("run");
     let o = client(&[
-        "eval", "--server", &server.url(), "--model", "cheetah", "--env", "hopper-foot-friction",
-        "--out", run.to_str().expect("utf-8"), "--no-progress",
+        "eval",
+        "--server",
+        &server.url(),
+        "--model",
+        "cheetah",
+        "--env",
+        "hopper-foot-friction",
+        "--out",
+        run.to_str().expect("utf-8"),
+        "--no-progress",
     ]);
     assert_eq!(o.status.code(), Some(1), "{}", text(&o));
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(err.contains("11-dim states") && err.contains("17-dim states"), "{err}");
+    assert!(
+        err.contains("11-dim states") && err.contains("17-dim states"),
+        "{err}"
+    );
     assert!(!run.join("episodes.jsonl").exists(), "no episode may start");
-    assert_eq!(server.requests_served(), 0.0, "no Plan call may reach the server");
+    assert_eq!(
+        server.requests_served(),
+        0.0,
+        "no Plan call may reach the server"
+    );
 
     let o = client(&[
-        "eval", "--server", &server.url(), "--model", "nope", "--env", "hopper", "--no-progress",
-        "--out", run.to_str().expect("utf-8"),
+        "eval",
+        "--server",
+        &server.url(),
+        "--model",
+        "nope",
+        "--env",
+        "hopper",
+        "--no-progress",
+        "--out",
+        run.to_str().expect("utf-8"),
     ]);
     assert_eq!(o.status.code(), Some(1), "{}", text(&o));
     let err = String::from_utf8_lossy(&o.stderr);
@@ -273,22 +373,55 @@ fn unreachable_server_is_a_clear_error_within_the_connect_timeout() {
     // Refused connection: immediate.
     let addr = format!("127.0.0.1:{}", free_port());
     let t = Instant::now();
-    let o = client(&["eval", "--server", &addr, "--model", "hop", "--env", "hopper", "--connect-timeout", "2s"]);
+    let o = client(&[
+        "eval",
+        "--server",
+        &addr,
+        "--model",
+        "hop",
+        "--env",
+        "hopper",
+        "--connect-timeout",
+        "2s",
+    ]);
     assert_eq!(o.status.code(), Some(1), "{}", text(&o));
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(err.contains("cannot reach any planning server") && err.contains(&addr), "{err}");
-    assert!(t.elapsed() < Duration::from_secs(15), "took {:?}", t.elapsed());
+    assert!(
+        err.contains("cannot reach any planning server") && err.contains(&addr),
+        "{err}"
+    );
+    assert!(
+        t.elapsed() < Duration::from_secs(15),
+        "took {:?}",
+        t.elapsed()
+    );
 
     // A socket that accepts TCP but never speaks HTTP/2: only the connect timeout ends it.
     let silent = TcpListener::bind("127.0.0.1:0").expect("bind");
     let addr = silent.local_addr().expect("addr").to_string();
     let t = Instant::now();
-    let o = client(&["load", "--server", &addr, "--model", "hop", "--requests", "1", "--connect-timeout", "1s"]);
+    let o = client(&[
+        "load",
+        "--server",
+        &addr,
+        "--model",
+        "hop",
+        "--requests",
+        "1",
+        "--connect-timeout",
+        "1s",
+    ]);
     let took = t.elapsed();
     assert_eq!(o.status.code(), Some(1), "{}", text(&o));
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(err.contains("connect timeout") && err.contains(&addr), "{err}");
-    assert!(took >= Duration::from_secs(1) && took < Duration::from_secs(15), "took {took:?}");
+    assert!(
+        err.contains("connect timeout") && err.contains(&addr),
+        "{err}"
+    );
+    assert!(
+        took >= Duration::from_secs(1) && took < Duration::from_secs(15),
+        "took {took:?}"
+    );
 }
 
 #[test]
@@ -299,9 +432,22 @@ fn stopping_one_of_two_servers_loses_no_episode() {
     let run = out.path().join("run");
     let mut child = Command::new(&bins().client)
         .args([
-            "eval", "--server", &format!("{},{}", a.url(), b.url()), "--model", "cheetah",
-            "--env", "halfcheetah", "--episodes", "4", "--concurrency", "4", "--max-steps", "400",
-            "--out", run.to_str().expect("utf-8"), "--no-progress",
+            "eval",
+            "--server",
+            &format!("{},{}", a.url(), b.url()),
+            "--model",
+            "cheetah",
+            "--env",
+            "halfcheetah",
+            "--episodes",
+            "4",
+            "--concurrency",
+            "4",
+            "--max-steps",
+            "400",
+            "--out",
+            run.to_str().expect("utf-8"),
+            "--no-progress",
         ])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -321,7 +467,10 @@ fn stopping_one_of_two_servers_loses_no_episode() {
     let s = read_json(&run.join("summary.json"));
     assert_eq!(s["episodes"]["completed"], 4, "{s}");
     assert_eq!(s["episodes"]["failed"], 0, "{s}");
-    assert!(s["failovers"].as_u64().is_some_and(|f| f >= 1), "no episode moved servers: {s}");
+    assert!(
+        s["failovers"].as_u64().is_some_and(|f| f >= 1),
+        "no episode moved servers: {s}"
+    );
     assert!(b.requests_served() > 0.0);
     for e in jsonl(&run.join("episodes.jsonl")) {
         assert_eq!(e["length"], 400, "{e}");
@@ -335,9 +484,24 @@ fn server_dying_mid_run_fails_the_episodes_without_hanging() {
     let run = out.path().join("run");
     let mut child = Command::new(&bins().client)
         .args([
-            "eval", "--server", &server.url(), "--model", "cheetah", "--env", "halfcheetah",
-            "--episodes", "2", "--concurrency", "2", "--max-steps", "1000", "--retries", "3",
-            "--out", run.to_str().expect("utf-8"), "--no-progress",
+            "eval",
+            "--server",
+            &server.url(),
+            "--model",
+            "cheetah",
+            "--env",
+            "halfcheetah",
+            "--episodes",
+            "2",
+            "--concurrency",
+            "2",
+            "--max-steps",
+            "1000",
+            "--retries",
+            "3",
+            "--out",
+            run.to_str().expect("utf-8"),
+            "--no-progress",
         ])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -351,7 +515,11 @@ fn server_dying_mid_run_fails_the_episodes_without_hanging() {
     server.child.kill().expect("kill server");
     let t = Instant::now();
     let o = child.wait_with_output().expect("client finishes");
-    assert!(t.elapsed() < Duration::from_secs(30), "client took {:?} after the server died", t.elapsed());
+    assert!(
+        t.elapsed() < Duration::from_secs(30),
+        "client took {:?} after the server died",
+        t.elapsed()
+    );
     assert_eq!(o.status.code(), Some(3), "{}", text(&o));
     let s = read_json(&run.join("summary.json"));
     assert_eq!(s["episodes"]["failed"], 2, "{s}");
@@ -359,8 +527,16 @@ fn server_dying_mid_run_fails_the_episodes_without_hanging() {
     assert_eq!(episodes.len(), 2);
     for e in episodes {
         assert_eq!(e["status"], "failed", "{e}");
-        assert!(e["error"].as_str().is_some_and(|m| m.contains("plan failed")), "{e}");
-        assert!(e["length"].as_u64().is_some_and(|l| l > 0 && l < 1000), "{e}");
+        assert!(
+            e["error"]
+                .as_str()
+                .is_some_and(|m| m.contains("plan failed")),
+            "{e}"
+        );
+        assert!(
+            e["length"].as_u64().is_some_and(|l| l > 0 && l < 1000),
+            "{e}"
+        );
     }
 }
 
@@ -370,9 +546,24 @@ fn sweep_and_load_write_their_reports() {
     let out = tempfile::tempdir().expect("tempdir");
     let run = out.path().join("sweep");
     let o = client(&[
-        "sweep", "--server", &server.url(), "--model", "ours=cheetah", "--model", "again=cheetah",
-        "--masses", "5,10.5", "--episodes", "1", "--max-steps", "5", "--source-context", "1,-1,0.7",
-        "--out", run.to_str().expect("utf-8"), "--no-progress",
+        "sweep",
+        "--server",
+        &server.url(),
+        "--model",
+        "ours=cheetah",
+        "--model",
+        "again=cheetah",
+        "--masses",
+        "5,10.5",
+        "--episodes",
+        "1",
+        "--max-steps",
+        "5",
+        "--source-context",
+        "1,-1,0.7",
+        "--out",
+        run.to_str().expect("utf-8"),
+        "--no-progress",
     ]);
     assert!(o.status.success(), "{}", text(&o));
     let p = read_json(&run.join("points.json"));
@@ -382,23 +573,45 @@ fn sweep_and_load_write_their_reports() {
     assert_eq!(points[0]["mass"], 5.0);
     // Below the target mass: the target context; 10.5 kg is halfway from 7 to 14.
     assert_eq!(points[0]["context"], serde_json::json!([1.0, 1.0, 0.0]));
-    let mid: Vec<f64> = points[1]["context"].as_array().expect("ctx").iter().filter_map(Value::as_f64).collect();
-    assert!((mid[1] - 0.0).abs() < 1e-6 && (mid[2] - 0.35).abs() < 1e-6, "{mid:?}");
+    let mid: Vec<f64> = points[1]["context"]
+        .as_array()
+        .expect("ctx")
+        .iter()
+        .filter_map(Value::as_f64)
+        .collect();
+    assert!(
+        (mid[1] - 0.0).abs() < 1e-6 && (mid[2] - 0.35).abs() < 1e-6,
+        "{mid:?}"
+    );
     assert_eq!(points[1]["env"], "halfcheetah-mass-10.5");
     let png = std::fs::read(run.join("sweep.png")).expect("plot written");
     assert_eq!(&png[1..4], b"PNG");
 
     let json = out.path().join("load.json");
     let o = client(&[
-        "load", "--server", &server.url(), "--model", "hop", "--concurrency", "4", "--requests", "40",
-        "--mode", "stream", "--json-out", json.to_str().expect("utf-8"),
+        "load",
+        "--server",
+        &server.url(),
+        "--model",
+        "hop",
+        "--concurrency",
+        "4",
+        "--requests",
+        "40",
+        "--mode",
+        "stream",
+        "--json-out",
+        json.to_str().expect("utf-8"),
     ]);
     assert!(o.status.success(), "{}", text(&o));
     let r = read_json(&json);
     assert_eq!(r["requests"], 40);
     assert_eq!(r["by_code"]["OK"], 40);
     for k in ["p50_ms", "p90_ms", "p99_ms", "max_ms"] {
-        assert!(r["latency_ok"][k].as_f64().is_some_and(|v| v > 0.0), "{k}: {r}");
+        assert!(
+            r["latency_ok"][k].as_f64().is_some_and(|v| v > 0.0),
+            "{k}: {r}"
+        );
     }
     assert!(String::from_utf8_lossy(&o.stdout).contains("p99"));
 }

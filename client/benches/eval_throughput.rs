@@ -36,9 +36,18 @@ fn main() -> anyhow::Result<()> {
     let variant = offdyn_envs::variant(&env)?;
     let dir = tempfile::tempdir()?;
     let bundle = dir.path().join("bundle");
-    write_untrained_bundle(&bundle, &env, variant.kind.obs_dim(), variant.kind.act_dim(), preset, 0)?;
+    write_untrained_bundle(
+        &bundle,
+        &env,
+        variant.kind.obs_dim(),
+        variant.kind.act_dim(),
+        preset,
+        0,
+    )?;
 
-    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()?;
     runtime.block_on(async {
         let mut config = ServerConfig::new(vec![ModelSource {
             name: "bench".into(),
@@ -46,7 +55,11 @@ fn main() -> anyhow::Result<()> {
         }]);
         config.metrics_listen = None;
         let server = RunningServer::start(config).await?;
-        let pool = Pool::connect(&ConnectOptions::new(vec![format!("http://{}", server.grpc_addr())])).await?;
+        let pool = Pool::connect(&ConnectOptions::new(vec![format!(
+            "http://{}",
+            server.grpc_addr()
+        )]))
+        .await?;
         let mut eval = EvalConfig::new("bench", &env);
         eval.max_steps = steps;
         let prepared = prepare(&pool, &eval).await?;

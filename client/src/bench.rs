@@ -55,7 +55,10 @@ pub async fn run_bench(
     levels: &[usize],
 ) -> Result<BenchReport, ClientError> {
     if levels.is_empty() {
-        return Err(ClientError::invalid("--levels", "give at least one concurrency level"));
+        return Err(ClientError::invalid(
+            "--levels",
+            "give at least one concurrency level",
+        ));
     }
     let warm = EvalConfig {
         max_steps: base.max_steps.min(10),
@@ -87,10 +90,18 @@ pub async fn run_bench(
             wall_s: wall,
             env_steps_per_s: steps as f64 / wall,
             plans_per_s: plans as f64 / wall,
-            mean_batch_size: if plans > 0 { o.batch_size_sum as f64 / plans as f64 } else { 0.0 },
+            mean_batch_size: if plans > 0 {
+                o.batch_size_sum as f64 / plans as f64
+            } else {
+                0.0
+            },
             latency: Latency::of_micros(&o.latencies_us),
         };
-        tracing::info!(concurrency = c, env_steps_per_s = level.env_steps_per_s, "bench level done");
+        tracing::info!(
+            concurrency = c,
+            env_steps_per_s = level.env_steps_per_s,
+            "bench level done"
+        );
         out.push(level);
     }
     let first = out.first().map(|l| l.env_steps_per_s).unwrap_or(0.0);
@@ -113,7 +124,14 @@ pub fn report(r: &BenchReport) -> String {
     for l in &r.levels {
         t.push_str(&format!(
             " {:>11}  {:>8}  {:>6}  {:>11.1}  {:>7.1}  {:>10.2}  {:>6.2}  {:>6.2}\n",
-            l.concurrency, l.episodes, l.failed, l.env_steps_per_s, l.plans_per_s, l.mean_batch_size, l.latency.p50_ms, l.latency.p99_ms
+            l.concurrency,
+            l.episodes,
+            l.failed,
+            l.env_steps_per_s,
+            l.plans_per_s,
+            l.mean_batch_size,
+            l.latency.p50_ms,
+            l.latency.p99_ms
         ));
     }
     if let (Some(a), Some(b)) = (r.levels.first(), r.levels.last()) {

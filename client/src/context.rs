@@ -62,7 +62,9 @@ impl FromStr for Context {
                 .parse()
                 .map_err(|_| bad(format!("entry {i} ({p:?}) is not a number")))?;
             if !v.is_finite() || v.abs() > CONTEXT_BOUND {
-                return Err(bad(format!("entry {i} is {v}; each entry must lie in [-1.5, 1.5]")));
+                return Err(bad(format!(
+                    "entry {i} is {v}; each entry must lie in [-1.5, 1.5]"
+                )));
             }
             out[i] = v;
         }
@@ -131,7 +133,12 @@ mod tests {
     #[test]
     fn parses_and_refuses_contexts() {
         assert_eq!("1, 1,0".parse::<Context>().expect("valid"), Context::TARGET);
-        for (text, why) in [("1,1", "three"), ("1,x,0", "entry 1"), ("1,2,0", "[-1.5, 1.5]"), ("1,NaN,0", "entry 1")] {
+        for (text, why) in [
+            ("1,1", "three"),
+            ("1,x,0", "entry 1"),
+            ("1,2,0", "[-1.5, 1.5]"),
+            ("1,NaN,0", "entry 1"),
+        ] {
             let err = text.parse::<Context>().expect_err(text).to_string();
             assert!(err.contains(why), "{text}: `{err}` should mention `{why}`");
         }

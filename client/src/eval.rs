@@ -19,7 +19,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::ClientError;
 use crate::context::Context;
-use crate::grpc::{FailoverSession, Overrides, PlanInput, Pool, RemoteModel, RetryPolicy, SessionStats};
+use crate::grpc::{
+    FailoverSession, Overrides, PlanInput, Pool, RemoteModel, RetryPolicy, SessionStats,
+};
 use crate::output::{JsonlWriter, git_revision, prepare_run_dir, unix_time, write_json_atomic};
 use crate::stats::{Latency, Summary};
 
@@ -75,7 +77,13 @@ impl EvalConfig {
             return bad("--model", "must not be empty".into());
         }
         if self.episodes_per_seed == 0 || self.episodes_per_seed >= MAX_EPISODES_PER_SEED {
-            return bad("--episodes", format!("{} must be in 1..{MAX_EPISODES_PER_SEED}", self.episodes_per_seed));
+            return bad(
+                "--episodes",
+                format!(
+                    "{} must be in 1..{MAX_EPISODES_PER_SEED}",
+                    self.episodes_per_seed
+                ),
+            );
         }
         if self.seeds.is_empty() {
             return bad("--seeds", "give at least one seed".into());
@@ -85,7 +93,10 @@ impl EvalConfig {
             return bad("--seeds", format!("seed {s} is given twice"));
         }
         if self.concurrency == 0 || self.concurrency > 4096 {
-            return bad("--concurrency", format!("{} must be in 1..=4096", self.concurrency));
+            return bad(
+                "--concurrency",
+                format!("{} must be in 1..=4096", self.concurrency),
+            );
         }
         if self.actions_per_plan == 0 {
             return bad("--actions-per-plan", "must be at least 1".into());
@@ -271,7 +282,11 @@ pub async fn run_episodes(
             .iter()
             .flat_map(|&seed| (0..config.episodes_per_seed).map(move |episode| (seed, episode)))
             .enumerate()
-            .map(|(index, (seed, episode))| EpisodeSpec { index, seed, episode })
+            .map(|(index, (seed, episode))| EpisodeSpec {
+                index,
+                seed,
+                episode,
+            })
             .collect(),
     );
     let next = Arc::new(AtomicUsize::new(0));
@@ -360,7 +375,9 @@ async fn run_episode(
         }
         let overrides = Overrides {
             seed: config.overrides.seed.or(Some(
-                reset_seed.wrapping_mul(0x9E37_79B9_7F4A_7C15).wrapping_add(steps as u64),
+                reset_seed
+                    .wrapping_mul(0x9E37_79B9_7F4A_7C15)
+                    .wrapping_add(steps as u64),
             )),
             ..config.overrides
         };
@@ -447,7 +464,11 @@ async fn run_episode(
         reset_seed,
         env: config.env.clone(),
         model: config.model.clone(),
-        status: if error.is_some() { EpisodeStatus::Failed } else { EpisodeStatus::Ok },
+        status: if error.is_some() {
+            EpisodeStatus::Failed
+        } else {
+            EpisodeStatus::Ok
+        },
         error,
         episode_return: ret,
         normalized_score: normalized_score(kind, ret),
@@ -458,7 +479,11 @@ async fn run_episode(
         retries: stats.retries,
         failovers: stats.failovers,
         servers: session.servers_used(),
-        mean_batch_size: if stats.plans > 0 { stats.batch_size_sum as f64 / stats.plans as f64 } else { 0.0 },
+        mean_batch_size: if stats.plans > 0 {
+            stats.batch_size_sum as f64 / stats.plans as f64
+        } else {
+            0.0
+        },
         plan_latency_p50_ms: Latency::of_micros(&stats.latencies_us).p50_ms,
         wall_s: started.elapsed().as_secs_f64(),
     };
@@ -589,7 +614,11 @@ pub fn summarize(
     outcome: &EvalOutcome,
     started_unix: u64,
 ) -> EvalSummary {
-    let ok: Vec<&EpisodeRecord> = outcome.episodes.iter().filter(|e| e.status == EpisodeStatus::Ok).collect();
+    let ok: Vec<&EpisodeRecord> = outcome
+        .episodes
+        .iter()
+        .filter(|e| e.status == EpisodeStatus::Ok)
+        .collect();
     let returns: Vec<f64> = ok.iter().map(|e| e.episode_return).collect();
     let scores: Vec<f64> = ok.iter().map(|e| e.normalized_score).collect();
     let lengths: Vec<f64> = ok.iter().map(|e| e.length as f64).collect();
@@ -597,14 +626,22 @@ pub fn summarize(
         .seeds
         .iter()
         .map(|&seed| {
-            let of_seed: Vec<&EpisodeRecord> = outcome.episodes.iter().filter(|e| e.seed == seed).collect();
-            let done: Vec<&&EpisodeRecord> = of_seed.iter().filter(|e| e.status == EpisodeStatus::Ok).collect();
+            let of_seed: Vec<&EpisodeRecord> =
+                outcome.episodes.iter().filter(|e| e.seed == seed).collect();
+            let done: Vec<&&EpisodeRecord> = of_seed
+                .iter()
+                .filter(|e| e.status == EpisodeStatus::Ok)
+                .collect();
             SeedSummary {
                 seed,
                 completed: done.len(),
                 failed: of_seed.len() - done.len(),
-                episode_return: Summary::of(&done.iter().map(|e| e.episode_return).collect::<Vec<_>>()),
-                normalized_score: Summary::of(&done.iter().map(|e| e.normalized_score).collect::<Vec<_>>()),
+                episode_return: Summary::of(
+                    &done.iter().map(|e| e.episode_return).collect::<Vec<_>>(),
+                ),
+                normalized_score: Summary::of(
+                    &done.iter().map(|e| e.normalized_score).collect::<Vec<_>>(),
+                ),
             }
         })
         .collect();
@@ -659,7 +696,11 @@ pub fn summarize(
             env_steps,
             plans_per_s: plans as f64 / wall,
             env_steps_per_s: env_steps as f64 / wall,
-            mean_batch_size: if plans > 0 { outcome.batch_size_sum as f64 / plans as f64 } else { 0.0 },
+            mean_batch_size: if plans > 0 {
+                outcome.batch_size_sum as f64 / plans as f64
+            } else {
+                0.0
+            },
         },
         plan_latency: Latency::of_micros(&outcome.latencies_us),
         retries: outcome.episodes.iter().map(|e| e.retries).sum(),
@@ -692,9 +733,11 @@ pub async fn run_eval(
         ProgressBar::hidden()
     };
     bar.set_style(
-        ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} episodes {elapsed_precise} {msg}")
-            .unwrap_or_else(|_| ProgressStyle::default_bar())
-            .progress_chars("=> "),
+        ProgressStyle::with_template(
+            "{prefix} [{bar:30}] {pos}/{len} episodes {elapsed_precise} {msg}",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar())
+        .progress_chars("=> "),
     );
     bar.set_prefix(format!("{} on {}", config.model, config.env));
     let started_unix = unix_time();
@@ -715,7 +758,11 @@ pub async fn run_eval(
         bar.set_message(format!(
             "mean return {:.1}{}",
             if done > 0 { sum / done as f64 } else { 0.0 },
-            if failed > 0 { format!(", {failed} failed") } else { String::new() }
+            if failed > 0 {
+                format!(", {failed} failed")
+            } else {
+                String::new()
+            }
         ));
         bar.inc(1);
     })
@@ -763,7 +810,12 @@ pub fn report(s: &EvalSummary, out: Option<&Path>) -> String {
     for p in &s.per_seed {
         t.push_str(&format!(
             "  seed {}: return {:.2} +- {:.2}, score {:.2} ({} ok, {} failed)\n",
-            p.seed, p.episode_return.mean, p.episode_return.std, p.normalized_score.mean, p.completed, p.failed
+            p.seed,
+            p.episode_return.mean,
+            p.episode_return.std,
+            p.normalized_score.mean,
+            p.completed,
+            p.failed
         ));
     }
     t.push_str(&format!(
@@ -780,10 +832,16 @@ pub fn report(s: &EvalSummary, out: Option<&Path>) -> String {
         s.plan_latency.p99_ms
     ));
     if s.retries > 0 || s.failovers > 0 {
-        t.push_str(&format!("retries: {}, fail-overs: {}\n", s.retries, s.failovers));
+        t.push_str(&format!(
+            "retries: {}, fail-overs: {}\n",
+            s.retries, s.failovers
+        ));
     }
     for f in &s.failures {
-        t.push_str(&format!("  failed: episode {} (seed {}): {}\n", f.index, f.seed, f.error));
+        t.push_str(&format!(
+            "  failed: episode {} (seed {}): {}\n",
+            f.index, f.seed, f.error
+        ));
     }
     if let Some(dir) = out {
         t.push_str(&format!(

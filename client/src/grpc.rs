@@ -185,7 +185,12 @@ impl CallError {
         self.broken
             || matches!(
                 self.code.as_str(),
-                "UNAVAILABLE" | "RESOURCE_EXHAUSTED" | "DEADLINE_EXCEEDED" | "ABORTED" | "CANCELLED" | "UNKNOWN"
+                "UNAVAILABLE"
+                    | "RESOURCE_EXHAUSTED"
+                    | "DEADLINE_EXCEEDED"
+                    | "ABORTED"
+                    | "CANCELLED"
+                    | "UNKNOWN"
             )
     }
 
@@ -202,7 +207,11 @@ fn status_message(s: &Status) -> String {
     while let Some(e) = source {
         let text = e.to_string();
         if !msg.contains(&text) {
-            msg = if msg.is_empty() { text } else { format!("{msg}: {text}") };
+            msg = if msg.is_empty() {
+                text
+            } else {
+                format!("{msg}: {text}")
+            };
         }
         source = e.source();
     }
@@ -268,9 +277,14 @@ pub fn normalize_addr(addr: &str) -> Result<String, ClientError> {
     if a.is_empty() {
         return Err(ClientError::invalid("--server", "empty address"));
     }
-    let full = if a.contains("://") { a.to_string() } else { format!("http://{a}") };
-    Endpoint::from_shared(full.clone())
-        .map_err(|e| ClientError::invalid("--server", format!("{addr:?} is not a valid address: {e}")))?;
+    let full = if a.contains("://") {
+        a.to_string()
+    } else {
+        format!("http://{a}")
+    };
+    Endpoint::from_shared(full.clone()).map_err(|e| {
+        ClientError::invalid("--server", format!("{addr:?} is not a valid address: {e}"))
+    })?;
     Ok(full)
 }
 
@@ -280,7 +294,10 @@ impl Pool {
     /// each address and why.
     pub async fn connect(opts: &ConnectOptions) -> Result<Pool, ClientError> {
         if opts.servers.is_empty() {
-            return Err(ClientError::invalid("--server", "give at least one server address"));
+            return Err(ClientError::invalid(
+                "--server",
+                "give at least one server address",
+            ));
         }
         let auth = match &opts.token {
             None => Auth(None),
@@ -298,11 +315,23 @@ impl Pool {
                 .http2_keep_alive_interval(Duration::from_secs(10))
                 .keep_alive_timeout(Duration::from_secs(5));
             let limit = opts.connect_timeout;
+            let auth = auth.clone();
             tasks.spawn(async move {
-                let r = match tokio::time::timeout(limit, endpoint.connect()).await {
-                    Err(_) => Err(format!("no connection within the connect timeout {limit:?}")),
-                    Ok(Err(e)) => Err(error_chain(&e)),
-                    Ok(Ok(ch)) => Ok(ch),
+                // Connected means: TCP and HTTP/2 up and one ListModels answered, all within
+                // the connect timeout (a socket that accepts but never answers is unreachable).
+                let probe = async {
+                    let channel = endpoint.connect().await.map_err(|e| error_chain(&e))?;
+                    let mut client = PlannerClient::with_interceptor(channel.clone(), auth);
+                    match client.list_models(pb::ListModelsRequest {}).await {
+                        Err(s) if s.code() == Code::Unavailable => Err(status_message(&s)),
+                        // Any other answer (even UNAUTHENTICATED) comes from a live server;
+                        // GetModel reports it clearly.
+                        _ => Ok(channel),
+                    }
+                };
+                let r = match tokio::time::timeout(limit, probe).await {
+                    Err(_) => Err(format!("no answer within the connect timeout {limit:?}")),
+                    Ok(r) => r,
                 };
                 (i, addr, r)
             });
@@ -373,8 +402,11 @@ impl Pool {
         for s in &self.servers {
             let mut client = s.client.clone();
             let call = format!("GetModel({name})");
-            let req = pb::GetModelRequest { name: name.to_string() };
-            let info = match tokio::time::timeout(self.request_timeout, client.get_model(req)).await {
+            let req = pb::GetModelRequest {
+                name: name.to_string(),
+            };
+            let info = match tokio::time::timeout(self.request_timeout, client.get_model(req)).await
+            {
                 Err(_) => {
                     return Err(ClientError::Server {
                         server: s.addr.clone(),
@@ -396,14 +428,32 @@ impl Pool {
             match &first {
                 None => first = Some(info),
                 Some(f) => {
-                    let key = |m: &RemoteModel| (m.kind.clone(), m.env.clone(), m.obs_dim, m.act_dim, m.horizon);
+                    let key = |m: &RemoteModel| {
+                        (
+                            m.kind.clone(),
+                            m.env.clone(),
+                            m.obs_dim,
+                            m.act_dim,
+                            m.horizon,
+                        )
+                    };
                     if key(f) != key(&info) {
                         return Err(ClientError::invalid(
                             "--server",
                             format!(
                                 "servers disagree about model `{name}`: {} serves {} for {} ({}x{}, horizon {}), {} serves {} for {} ({}x{}, horizon {})",
-                                self.servers[0].addr, f.kind, f.env, f.obs_dim, f.act_dim, f.horizon,
-                                s.addr, info.kind, info.env, info.obs_dim, info.act_dim, info.horizon
+                                self.servers[0].addr,
+                                f.kind,
+                                f.env,
+                                f.obs_dim,
+                                f.act_dim,
+                                f.horizon,
+                                s.addr,
+                                info.kind,
+                                info.env,
+                                info.obs_dim,
+                                info.act_dim,
+                                info.horizon
                             ),
                         ));
                     }
@@ -431,9 +481,18 @@ impl Pool {
         let server = i % self.servers.len();
         let mut client = self.servers[server].client.clone();
         let (tx, rx) = mpsc::channel::<pb::PlanRequest>(1);
-        let opened = tokio::time::timeout(self.request_timeout, client.plan_stream(ReceiverStream::new(rx))).await;
+        let opened = tokio::time::timeout(
+            self.request_timeout,
+            client.plan_stream(ReceiverStream::new(rx)),
+        )
+        .await;
         let inbound = match opened {
-            Err(_) => return Err(CallError::timeout("opening PlanStream", self.request_timeout)),
+            Err(_) => {
+                return Err(CallError::timeout(
+                    "opening PlanStream",
+                    self.request_timeout,
+                ));
+            }
             Ok(Err(status)) => return Err(CallError::from_status(&status, true)),
             Ok(Ok(resp)) => resp.into_inner(),
         };
@@ -501,8 +560,12 @@ impl Session {
                 }
                 match msg.outcome {
                     Some(pb::plan_stream_response::Outcome::Plan(p)) => Ok(from_response(p)),
-                    Some(pb::plan_stream_response::Outcome::Error(e)) => Err(CallError::from_plan_error(&e)),
-                    None => Err(broken("PlanStream answer with neither plan nor error".into())),
+                    Some(pb::plan_stream_response::Outcome::Error(e)) => {
+                        Err(CallError::from_plan_error(&e))
+                    }
+                    None => Err(broken(
+                        "PlanStream answer with neither plan nor error".into(),
+                    )),
                 }
             }
         }
@@ -582,7 +645,10 @@ impl FailoverSession {
 
     /// Addresses of the servers that answered at least one plan of this session.
     pub fn servers_used(&self) -> Vec<String> {
-        self.servers_used.iter().map(|&i| self.pool.addr(i).to_string()).collect()
+        self.servers_used
+            .iter()
+            .map(|&i| self.pool.addr(i).to_string())
+            .collect()
     }
 
     /// Plan once, retrying as the policy allows; the last error when every attempt failed or
@@ -604,7 +670,9 @@ impl FailoverSession {
             match result {
                 Ok(out) => {
                     self.stats.plans += 1;
-                    self.stats.latencies_us.push(u64::try_from(started.elapsed().as_micros()).unwrap_or(u64::MAX));
+                    self.stats
+                        .latencies_us
+                        .push(u64::try_from(started.elapsed().as_micros()).unwrap_or(u64::MAX));
                     self.stats.batch_size_sum += u64::from(out.batch_size);
                     if !self.servers_used.contains(&self.server) {
                         self.servers_used.push(self.server);
@@ -633,7 +701,8 @@ impl FailoverSession {
 
 fn to_request(input: &PlanInput, request_id: String) -> pb::PlanRequest {
     let o = input.overrides;
-    let any_override = o.guidance.is_some() || o.steps.is_some() || o.seed.is_some() || o.candidates.is_some();
+    let any_override =
+        o.guidance.is_some() || o.steps.is_some() || o.seed.is_some() || o.candidates.is_some();
     pb::PlanRequest {
         model: input.model.clone(),
         state: input.state.clone(),
@@ -697,8 +766,14 @@ mod tests {
 
     #[test]
     fn addresses_get_a_scheme_and_bad_ones_are_refused() {
-        assert_eq!(normalize_addr("127.0.0.1:50051").expect("valid"), "http://127.0.0.1:50051");
-        assert_eq!(normalize_addr("http://[::1]:1").expect("valid"), "http://[::1]:1");
+        assert_eq!(
+            normalize_addr("127.0.0.1:50051").expect("valid"),
+            "http://127.0.0.1:50051"
+        );
+        assert_eq!(
+            normalize_addr("http://[::1]:1").expect("valid"),
+            "http://[::1]:1"
+        );
         assert!(normalize_addr("").is_err());
         assert!(normalize_addr("http://exa mple:1").is_err());
     }
@@ -735,7 +810,10 @@ mod tests {
             broken,
         };
         assert!(e("UNAVAILABLE", false).retryable() && e("UNAVAILABLE", false).switch_server());
-        assert!(e("RESOURCE_EXHAUSTED", false).retryable() && !e("RESOURCE_EXHAUSTED", false).switch_server());
+        assert!(
+            e("RESOURCE_EXHAUSTED", false).retryable()
+                && !e("RESOURCE_EXHAUSTED", false).switch_server()
+        );
         assert!(!e("INVALID_ARGUMENT", false).retryable());
         assert!(e("INTERNAL", true).retryable() && e("INTERNAL", true).switch_server());
     }

@@ -31,7 +31,7 @@ pub mod sweep;
 
 pub use context::{Context, SweepSchedule};
 pub use error::ClientError;
-pub use eval::{EvalConfig, EvalSummary, EpisodeRecord, EpisodeStatus, prepare, run_eval};
+pub use eval::{EpisodeRecord, EpisodeStatus, EvalConfig, EvalSummary, prepare, run_eval};
 pub use grpc::{ConnectOptions, Overrides, Pool, RemoteModel, RetryPolicy};
 pub use load::{LoadConfig, LoadMode, LoadReport, Stop, run_load};
 pub use sweep::{SweepConfig, SweepModel, SweepResult, run_sweep};

@@ -73,19 +73,31 @@ impl LoadConfig {
             return Err(ClientError::invalid("--model", "must not be empty"));
         }
         if self.concurrency == 0 || self.concurrency > 4096 {
-            return Err(ClientError::invalid("--concurrency", format!("{} must be in 1..=4096", self.concurrency)));
+            return Err(ClientError::invalid(
+                "--concurrency",
+                format!("{} must be in 1..=4096", self.concurrency),
+            ));
         }
         match self.stop {
             Stop::Duration(d) if d.is_zero() || d > MAX_DURATION => {
-                return Err(ClientError::invalid("--duration", format!("{d:?} must be positive and at most 24h")));
+                return Err(ClientError::invalid(
+                    "--duration",
+                    format!("{d:?} must be positive and at most 24h"),
+                ));
             }
             Stop::Requests(n) if n == 0 || n > MAX_REQUESTS => {
-                return Err(ClientError::invalid("--requests", format!("{n} must be in 1..={MAX_REQUESTS}")));
+                return Err(ClientError::invalid(
+                    "--requests",
+                    format!("{n} must be in 1..={MAX_REQUESTS}"),
+                ));
             }
             _ => {}
         }
         if !(self.state_scale.is_finite() && self.state_scale > 0.0) {
-            return Err(ClientError::invalid("--state-scale", format!("{} must be positive", self.state_scale)));
+            return Err(ClientError::invalid(
+                "--state-scale",
+                format!("{} must be positive", self.state_scale),
+            ));
         }
         Ok(())
     }
@@ -166,7 +178,9 @@ pub async fn run_load(pool: &Pool, config: &LoadConfig) -> Result<LoadReport, Cl
                 }
                 let input = PlanInput {
                     model: cfg.model.clone(),
-                    state: (0..obs_dim).map(|_| rng.random_range(-cfg.state_scale..=cfg.state_scale)).collect(),
+                    state: (0..obs_dim)
+                        .map(|_| rng.random_range(-cfg.state_scale..=cfg.state_scale))
+                        .collect(),
                     context: cfg.context,
                     overrides: cfg.overrides,
                 };
@@ -213,7 +227,8 @@ pub async fn run_load(pool: &Pool, config: &LoadConfig) -> Result<LoadReport, Cl
     }
     let mut total = Tally::default();
     while let Some(joined) = tasks.join_next().await {
-        let t = joined.map_err(|e| ClientError::invalid("load", format!("a controller task failed: {e}")))?;
+        let t = joined
+            .map_err(|e| ClientError::invalid("load", format!("a controller task failed: {e}")))?;
         for (k, v) in t.by_code {
             *total.by_code.entry(k).or_default() += v;
         }
@@ -239,7 +254,11 @@ pub async fn run_load(pool: &Pool, config: &LoadConfig) -> Result<LoadReport, Cl
         ok_per_s: ok as f64 / wall,
         latency_ok: Latency::of_micros(&total.ok_us),
         latency_all: Latency::of_micros(&total.all_us),
-        mean_batch_size: if ok > 0 { total.batch_sum as f64 / ok as f64 } else { 0.0 },
+        mean_batch_size: if ok > 0 {
+            total.batch_sum as f64 / ok as f64
+        } else {
+            0.0
+        },
     })
 }
 
@@ -273,9 +292,16 @@ pub fn report(r: &LoadReport) -> String {
 /// Parse a duration such as `30s`, `500ms`, `2m`, `1h` or a bare number of seconds.
 pub fn parse_duration(s: &str) -> Result<Duration, ClientError> {
     let t = s.trim();
-    let split = t.find(|c: char| !(c.is_ascii_digit() || c == '.')).unwrap_or(t.len());
+    let split = t
+        .find(|c: char| !(c.is_ascii_digit() || c == '.'))
+        .unwrap_or(t.len());
     let (num, unit) = t.split_at(split);
-    let bad = || ClientError::invalid("duration", format!("{s:?}: expected e.g. 30s, 500ms, 2m, 1h"));
+    let bad = || {
+        ClientError::invalid(
+            "duration",
+            format!("{s:?}: expected e.g. 30s, 500ms, 2m, 1h"),
+        )
+    };
     let v: f64 = num.parse().map_err(|_| bad())?;
     let secs = match unit.trim() {
         "" | "s" => v,
@@ -294,9 +320,15 @@ mod tests {
     #[test]
     fn durations_parse() {
         assert_eq!(parse_duration("30s").expect("ok"), Duration::from_secs(30));
-        assert_eq!(parse_duration("250ms").expect("ok"), Duration::from_millis(250));
+        assert_eq!(
+            parse_duration("250ms").expect("ok"),
+            Duration::from_millis(250)
+        );
         assert_eq!(parse_duration("2m").expect("ok"), Duration::from_secs(120));
-        assert_eq!(parse_duration("1.5").expect("ok"), Duration::from_millis(1500));
+        assert_eq!(
+            parse_duration("1.5").expect("ok"),
+            Duration::from_millis(1500)
+        );
         for bad in ["", "s", "3 weeks", "-1s", "1e400s"] {
             assert!(parse_duration(bad).is_err(), "{bad}");
         }

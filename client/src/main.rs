@@ -58,7 +58,12 @@ enum Command {
 struct ServerArgs {
     /// Planning server address; repeat or comma-separate for several (episodes are spread
     /// over them and move to another one when theirs fails). Only these addresses are used.
-    #[arg(long = "server", env = "OFFDYN_SERVER", value_delimiter = ',', default_value = "http://127.0.0.1:50051")]
+    #[arg(
+        long = "server",
+        env = "OFFDYN_SERVER",
+        value_delimiter = ',',
+        default_value = "http://127.0.0.1:50051"
+    )]
     servers: Vec<String>,
     /// Give up on a server that accepts no connection within this time (e.g. 5s, 500ms).
     #[arg(long, default_value = "5s", value_parser = parse_dur)]
@@ -280,18 +285,27 @@ fn parse_dur(s: &str) -> Result<Duration, String> {
 }
 
 fn parse_context(s: &str) -> Result<Context, String> {
-    s.parse().map_err(|e: offdyn_client::ClientError| e.to_string())
+    s.parse()
+        .map_err(|e: offdyn_client::ClientError| e.to_string())
 }
 
 fn parse_sweep_model(s: &str) -> Result<SweepModel, String> {
-    s.parse().map_err(|e: offdyn_client::ClientError| e.to_string())
+    s.parse()
+        .map_err(|e: offdyn_client::ClientError| e.to_string())
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    let filter = tracing_subscriber::EnvFilter::try_new(&cli.log).unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
-    tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).init();
-    let runtime = match tokio::runtime::Builder::new_multi_thread().enable_all().build() {
+    let filter = tracing_subscriber::EnvFilter::try_new(&cli.log)
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .init();
+    let runtime = match tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+    {
         Ok(r) => r,
         Err(e) => {
             eprintln!("error: cannot start the async runtime: {e}");
@@ -321,11 +335,23 @@ async fn run(command: Command) -> anyhow::Result<ExitCode> {
                 .await
                 .with_context(|| format!("evaluation into {}", out.display()))?;
             print!("{}", eval::report(&summary, Some(&out)));
-            Ok(if summary.episodes.failed > 0 { ExitCode::from(EXIT_EPISODES_FAILED) } else { ExitCode::SUCCESS })
+            Ok(if summary.episodes.failed > 0 {
+                ExitCode::from(EXIT_EPISODES_FAILED)
+            } else {
+                ExitCode::SUCCESS
+            })
         }
         Command::Sweep(a) => {
-            let masses = if a.masses.is_empty() { PAPER_MASSES.to_vec() } else { a.masses.clone() };
-            let first = a.models.first().map(|m| m.model.clone()).unwrap_or_default();
+            let masses = if a.masses.is_empty() {
+                PAPER_MASSES.to_vec()
+            } else {
+                a.masses.clone()
+            };
+            let first = a
+                .models
+                .first()
+                .map(|m| m.model.clone())
+                .unwrap_or_default();
             let config = SweepConfig {
                 models: a.models.clone(),
                 masses,
@@ -339,13 +365,19 @@ async fn run(command: Command) -> anyhow::Result<ExitCode> {
             };
             config.validate()?;
             let pool = Pool::connect(&a.server.options()).await?;
-            let out = a.out.unwrap_or_else(|| PathBuf::from("runs").join(format!("sweep-{}", unix_time())));
+            let out = a
+                .out
+                .unwrap_or_else(|| PathBuf::from("runs").join(format!("sweep-{}", unix_time())));
             let result = run_sweep(&pool, &config, &out, a.overwrite, !a.no_progress)
                 .await
                 .with_context(|| format!("sweep into {}", out.display()))?;
             print!("{}", sweep::report(&result, &out));
             let failed: usize = result.points.iter().map(|p| p.failed).sum();
-            Ok(if failed > 0 { ExitCode::from(EXIT_EPISODES_FAILED) } else { ExitCode::SUCCESS })
+            Ok(if failed > 0 {
+                ExitCode::from(EXIT_EPISODES_FAILED)
+            } else {
+                ExitCode::SUCCESS
+            })
         }
         Command::Load(a) => {
             let stop = match (a.duration, a.requests) {

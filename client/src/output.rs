@@ -25,7 +25,10 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ClientError> {
 
 /// `dir/.name.tmp` for `dir/name`.
 pub fn temp_path(path: &Path) -> PathBuf {
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
     path.with_file_name(format!(".{name}.tmp"))
 }
 
@@ -62,7 +65,8 @@ impl JsonlWriter {
 
     /// Append one value as one line.
     pub fn write<T: Serialize>(&mut self, value: &T) -> Result<(), ClientError> {
-        let mut line = serde_json::to_vec(value).map_err(|e| ClientError::io(&self.path, std::io::Error::other(e)))?;
+        let mut line = serde_json::to_vec(value)
+            .map_err(|e| ClientError::io(&self.path, std::io::Error::other(e)))?;
         line.push(b'\n');
         self.file
             .write_all(&line)
@@ -90,7 +94,8 @@ pub fn git_revision() -> String {
     };
     match run(&["rev-parse", "HEAD"]) {
         Some(rev) if !rev.is_empty() => {
-            let dirty = run(&["status", "--porcelain", "--untracked-files=no"]).is_some_and(|s| !s.is_empty());
+            let dirty = run(&["status", "--porcelain", "--untracked-files=no"])
+                .is_some_and(|s| !s.is_empty());
             if dirty { format!("{rev}-dirty") } else { rev }
         }
         _ => "unknown".to_string(),

@@ -26,8 +26,16 @@ const COLORS: [RGBColor; 6] = [
 
 /// Mean +- std against mass, one line per model, the interpolation range `(lo, hi)` shaded
 /// (the paper's Figure 3 layout). Written to a temp file and renamed into `path`.
-pub fn plot_sweep(path: &Path, title: &str, lines: &[Line], shade: (f64, f64)) -> Result<(), ClientError> {
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+pub fn plot_sweep(
+    path: &Path,
+    title: &str,
+    lines: &[Line],
+    shade: (f64, f64),
+) -> Result<(), ClientError> {
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
     let tmp = path.with_file_name(format!(".tmp-{name}"));
     draw(&tmp, title, lines, shade).map_err(|message| ClientError::Plot {
         path: path.display().to_string(),
@@ -77,19 +85,26 @@ fn draw(path: &Path, title: &str, lines: &[Line], shade: (f64, f64)) -> Result<(
     for (i, line) in lines.iter().enumerate() {
         let color = COLORS[i % COLORS.len()];
         chart
-            .draw_series(LineSeries::new(line.points.iter().map(|&(x, m, _)| (x, m)), color.stroke_width(2)))
+            .draw_series(LineSeries::new(
+                line.points.iter().map(|&(x, m, _)| (x, m)),
+                color.stroke_width(2),
+            ))
             .map_err(|e| e.to_string())?
             .label(line.label.clone())
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+            });
+        chart
+            .draw_series(line.points.iter().map(|&(x, m, s)| {
+                ErrorBar::new_vertical(x, m - s, m, m + s, color.stroke_width(1), 8)
+            }))
+            .map_err(|e| e.to_string())?;
         chart
             .draw_series(
                 line.points
                     .iter()
-                    .map(|&(x, m, s)| ErrorBar::new_vertical(x, m - s, m, m + s, color.stroke_width(1), 8)),
+                    .map(|&(x, m, _)| Circle::new((x, m), 4, color.filled())),
             )
-            .map_err(|e| e.to_string())?;
-        chart
-            .draw_series(line.points.iter().map(|&(x, m, _)| Circle::new((x, m), 4, color.filled())))
             .map_err(|e| e.to_string())?;
     }
     chart

@@ -124,7 +124,13 @@ mod tests {
     fn percentiles_interpolate_like_numpy() {
         // numpy.percentile([1, 2, 3, 4], [0, 50, 90, 99, 100]) = 1, 2.5, 3.7, 3.97, 4.
         let xs = [1.0, 2.0, 3.0, 4.0];
-        let want = [(0.0, 1.0), (50.0, 2.5), (90.0, 3.7), (99.0, 3.97), (100.0, 4.0)];
+        let want = [
+            (0.0, 1.0),
+            (50.0, 2.5),
+            (90.0, 3.7),
+            (99.0, 3.97),
+            (100.0, 4.0),
+        ];
         for (q, v) in want {
             let got = percentile(&xs, q).expect("non-empty");
             assert!((got - v).abs() < 1e-9, "p{q}: {got} != {v}");

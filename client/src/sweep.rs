@@ -17,7 +17,9 @@ use crate::plot::{Line, plot_sweep};
 use crate::stats::Summary;
 
 /// The paper's masses: 3..=14 kg.
-pub const PAPER_MASSES: [f64; 12] = [3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0, 10.0, 11.0, 12.0, 13.0, 14.0];
+pub const PAPER_MASSES: [f64; 12] = [
+    3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0, 10.0, 11.0, 12.0, 13.0, 14.0,
+];
 
 /// One line of the plot: a served model under a label.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -37,11 +39,17 @@ impl std::str::FromStr for SweepModel {
             Some((l, m)) => (l.trim(), m.trim()),
             None => (s.trim(), s.trim()),
         };
-        let ok = |x: &str| !x.is_empty() && x.chars().all(|c| c.is_ascii_alphanumeric() || "-_.+".contains(c));
+        let ok = |x: &str| {
+            !x.is_empty()
+                && x.chars()
+                    .all(|c| c.is_ascii_alphanumeric() || "-_.+".contains(c))
+        };
         if !ok(label) || !ok(model) {
             return Err(ClientError::invalid(
                 "--model",
-                format!("{s:?}: expected NAME or LABEL=NAME using letters, digits, '-', '_', '.', '+'"),
+                format!(
+                    "{s:?}: expected NAME or LABEL=NAME using letters, digits, '-', '_', '.', '+'"
+                ),
             ));
         }
         Ok(SweepModel {
@@ -72,8 +80,15 @@ impl SweepConfig {
             return Err(ClientError::invalid("--model", "give at least one model"));
         }
         let mut labels = std::collections::BTreeSet::new();
-        if let Some(m) = self.models.iter().find(|m| !labels.insert(m.label.as_str())) {
-            return Err(ClientError::invalid("--model", format!("label `{}` is given twice", m.label)));
+        if let Some(m) = self
+            .models
+            .iter()
+            .find(|m| !labels.insert(m.label.as_str()))
+        {
+            return Err(ClientError::invalid(
+                "--model",
+                format!("label `{}` is given twice", m.label),
+            ));
         }
         if self.masses.is_empty() {
             return Err(ClientError::invalid("--masses", "give at least one mass"));
@@ -150,7 +165,8 @@ pub async fn run_sweep(
 ) -> Result<SweepResult, ClientError> {
     config.validate()?;
     prepare_run_dir(out, POINTS_FILE, overwrite)?;
-    let probe = halfcheetah_mass(PAPER_MASSES[0]).map_err(|e| ClientError::invalid("--masses", e.to_string()))?;
+    let probe = halfcheetah_mass(PAPER_MASSES[0])
+        .map_err(|e| ClientError::invalid("--masses", e.to_string()))?;
     let mut models = Vec::new();
     for m in &config.models {
         let info = pool.get_model(&m.model).await?;
@@ -161,7 +177,8 @@ pub async fn run_sweep(
     let mut points = Vec::new();
     for m in &config.models {
         for &mass in &config.masses {
-            let variant = halfcheetah_mass(mass).map_err(|e| ClientError::invalid("--masses", e.to_string()))?;
+            let variant = halfcheetah_mass(mass)
+                .map_err(|e| ClientError::invalid("--masses", e.to_string()))?;
             let context = config.schedule.context_at(mass);
             let eval = EvalConfig {
                 model: m.model.clone(),
@@ -229,14 +246,24 @@ pub fn plot_points(result: &SweepResult, path: &Path) -> Result<(), ClientError>
 
 /// Human-readable table of a sweep.
 pub fn report(r: &SweepResult, out: &Path) -> String {
-    let mut t = format!("sweep: {} model(s) x {} masses via {}\n", r.config.models.len(), r.config.masses.len(), r.servers.join(", "));
-    t.push_str("label            mass  context               return (mean +- std)   score   ok/failed\n");
+    let mut t = format!(
+        "sweep: {} model(s) x {} masses via {}\n",
+        r.config.models.len(),
+        r.config.masses.len(),
+        r.servers.join(", ")
+    );
+    t.push_str(
+        "label            mass  context               return (mean +- std)   score   ok/failed\n",
+    );
     for p in &r.points {
         t.push_str(&format!(
             "{:<16} {:>5} {:<21} {:>10.2} +- {:<8.2} {:>7.2}   {}/{}\n",
             p.label,
             p.mass,
-            format!("[{:.3}, {:.3}, {:.3}]", p.context.0[0], p.context.0[1], p.context.0[2]),
+            format!(
+                "[{:.3}, {:.3}, {:.3}]",
+                p.context.0[0], p.context.0[1], p.context.0[2]
+            ),
             p.episode_return.mean,
             p.episode_return.std,
             p.normalized_score.mean,
@@ -259,7 +286,10 @@ mod tests {
     #[test]
     fn model_labels_parse() {
         let m: SweepModel = "ours=cheetah-r+ds+id".parse().expect("valid");
-        assert_eq!((m.label.as_str(), m.model.as_str()), ("ours", "cheetah-r+ds+id"));
+        assert_eq!(
+            (m.label.as_str(), m.model.as_str()),
+            ("ours", "cheetah-r+ds+id")
+        );
         let m: SweepModel = "cheetah".parse().expect("valid");
         assert_eq!(m.label, "cheetah");
         assert!("a b=c".parse::<SweepModel>().is_err());
