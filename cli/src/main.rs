@@ -6,6 +6,7 @@
 
 mod data_cmds;
 mod sac_cmds;
+mod train_cmds;
 mod util;
 
 use clap::{Parser, Subcommand};
@@ -33,6 +34,8 @@ enum Command {
     Collect(data_cmds::CollectArgs),
     /// Print a table of every dataset under a data directory.
     Datasets(data_cmds::DatasetsArgs),
+    /// Train the conditional diffusion planner of one setting (Algorithm 1), resumable.
+    Train(train_cmds::TrainArgs),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -47,5 +50,6 @@ fn main() -> anyhow::Result<()> {
         Command::EvalPolicy(a) => sac_cmds::run_eval(a),
         Command::Collect(a) => data_cmds::run_collect(a),
         Command::Datasets(a) => data_cmds::run_datasets(a),
+        Command::Train(a) => train_cmds::run_train(a),
     }
 }
