@@ -6,10 +6,14 @@
 //! transitions to `offdyn-data`.
 #![deny(missing_docs)]
 
+pub mod bcq;
+pub mod cql;
+pub mod dara;
 pub mod error;
 pub mod eval;
 pub mod io;
 pub mod nets;
+pub mod offline;
 pub mod plot;
 pub mod policy;
 pub mod replay;

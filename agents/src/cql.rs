@@ -1,0 +1,455 @@
+//! Conservative Q-Learning (Kumar et al. 2020), the `CQL(H)` variant with importance-sampled
+//! log-sum-exp as in the authors' code and CORL: a tanh-Gaussian actor with automatic entropy
+//! tuning, twin critics (3 x 256 in the paper preset) with Polyak-averaged targets, and the
+//! conservative penalty that pushes Q down on sampled actions and up on dataset actions.
+//!
+//! Observations fed to a [`Cql`] are whatever the caller gives (the offline loop normalizes
+//! them); actions are in `[-1, 1]`.
+
+use std::path::Path;
+
+use burn::module::Module;
+use burn::optim::{GradientsParams, ModuleOptimizer};
+use burn::prelude::*;
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use rand_chacha::rand_core::SeedableRng;
+use serde::{Deserialize, Serialize};
+
+use crate::error::{AgentError, Result};
+use crate::io::{read_json, write_json};
+use crate::nets::{Actor, TwinCritic, tensor2};
+use crate::offline::{
+    adam, load_module, load_optim, normal_tensor, repeat_rows, save_module, scalar,
+};
+use crate::replay::Batch;
+use crate::sac::ScalarAdam;
+
+/// CQL hyperparameters (REFERENCE.md section 7; CORL's defaults where the paper is silent).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CqlConfig {
+    /// Hidden widths of the actor.
+    pub actor_hidden: Vec<usize>,
+    /// Hidden widths of each critic.
+    pub critic_hidden: Vec<usize>,
+    /// Discount factor.
+    pub gamma: f64,
+    /// Polyak coefficient of the target critics.
+    pub tau: f64,
+    /// Adam learning rate of the actor and the temperature.
+    pub actor_lr: f64,
+    /// Adam learning rate of the critics.
+    pub critic_lr: f64,
+    /// Minibatch size.
+    pub batch_size: usize,
+    /// Weight of the conservative penalty (the paper's alpha: 5 or 10).
+    pub cql_alpha: f64,
+    /// Sampled actions per state and per proposal (uniform, policy at `s`, policy at `s'`).
+    pub n_actions: usize,
+    /// Temperature of the log-sum-exp.
+    pub temperature: f64,
+    /// Initial entropy temperature.
+    pub init_alpha: f64,
+    /// Target entropy; `None` means `-act_dim`.
+    pub target_entropy: Option<f64>,
+}
+
+impl Default for CqlConfig {
+    fn default() -> Self {
+        Self {
+            actor_hidden: vec![256, 256, 256],
+            critic_hidden: vec![256, 256, 256],
+            gamma: 0.99,
+            tau: 0.005,
+            actor_lr: 1e-4,
+            critic_lr: 3e-4,
+            batch_size: 256,
+            cql_alpha: 10.0,
+            n_actions: 10,
+            temperature: 1.0,
+            init_alpha: 1.0,
+            target_entropy: None,
+        }
+    }
+}
+
+impl CqlConfig {
+    /// Checks every field's range.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |field, value: String, why| Err(AgentError::Config { field, value, why });
+        for (field, h) in [
+            ("cql.actor_hidden", &self.actor_hidden),
+            ("cql.critic_hidden", &self.critic_hidden),
+        ] {
+            if h.is_empty() || h.contains(&0) {
+                return bad(field, format!("{h:?}"), "non-empty, all > 0");
+            }
+        }
+        if !(0.0..1.0).contains(&self.gamma) {
+            return bad("cql.gamma", self.gamma.to_string(), "in [0, 1)");
+        }
+        if !(self.tau > 0.0 && self.tau <= 1.0) {
+            return bad("cql.tau", self.tau.to_string(), "in (0, 1]");
+        }
+        for (field, lr) in [
+            ("cql.actor_lr", self.actor_lr),
+            ("cql.critic_lr", self.critic_lr),
+        ] {
+            if !(lr > 0.0 && lr.is_finite()) {
+                return bad(field, lr.to_string(), "positive and finite");
+            }
+        }
+        if self.batch_size == 0 {
+            return bad("cql.batch_size", "0".into(), "at least 1");
+        }
+        if !(self.cql_alpha >= 0.0 && self.cql_alpha.is_finite()) {
+            return bad(
+                "cql.cql_alpha",
+                self.cql_alpha.to_string(),
+                "non-negative and finite",
+            );
+        }
+        if self.n_actions == 0 {
+            return bad("cql.n_actions", "0".into(), "at least 1");
+        }
+        if !(self.temperature > 0.0 && self.temperature.is_finite()) {
+            return bad(
+                "cql.temperature",
+                self.temperature.to_string(),
+                "positive and finite",
+            );
+        }
+        if !(self.init_alpha > 0.0 && self.init_alpha.is_finite()) {
+            return bad(
+                "cql.init_alpha",
+                self.init_alpha.to_string(),
+                "positive and finite",
+            );
+        }
+        if self.target_entropy.is_some_and(|t| !t.is_finite()) {
+            return bad(
+                "cql.target_entropy",
+                format!("{:?}", self.target_entropy),
+                "finite",
+            );
+        }
+        Ok(())
+    }
+}
+
+/// Losses and statistics of one CQL update.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CqlMetrics {
+    /// `MSE(Q1, y) + MSE(Q2, y)`.
+    pub td_loss: f64,
+    /// Mean over both critics of the conservative penalty (before the `cql_alpha` weight).
+    pub cql_penalty: f64,
+    /// `td_loss + cql_alpha * (penalty_1 + penalty_2)`.
+    pub critic_loss: f64,
+    /// `E[alpha log pi - min Q]`.
+    pub actor_loss: f64,
+    /// Temperature after the update.
+    pub alpha: f64,
+    /// `-E[log pi]`.
+    pub entropy: f64,
+    /// Mean `Q1` on dataset actions.
+    pub q_data: f64,
+}
+
+// CQL(H) conservative penalty
+/// The conservative penalty of CQL(H) for one critic, averaged over the batch:
+/// `mean_i [ T * logsumexp_j(q_ood[i, j] / T) - q_data[i] ]`.
+///
+/// `q_ood` is `[batch, m]`: Q of the sampled actions minus their log proposal densities
+/// (importance sampling), `q_data` is `[batch, 1]`: Q of the dataset actions. Minimising it
+/// lowers Q on sampled (out-of-distribution) actions and raises it on dataset actions.
+pub fn conservative_penalty(q_ood: Tensor<2>, q_data: Tensor<2>, temperature: f64) -> Tensor<1> {
+    let x = q_ood.div_scalar(temperature);
+    // Stable log-sum-exp: the shift is a constant, so gradients are unchanged.
+    let m = x.clone().max_dim(1).detach();
+    let lse = (x - m.clone()).exp().sum_dim(1).log() + m;
+    (lse.mul_scalar(temperature) - q_data).mean()
+}
+
+/// The scalar state of a CQL learner that is not in burn records (`cql.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CqlState {
+    /// Hyperparameters.
+    pub config: CqlConfig,
+    /// Observation dimension.
+    pub obs_dim: usize,
+    /// Action dimension.
+    pub act_dim: usize,
+    /// `ln alpha` (entropy temperature).
+    pub log_alpha: f64,
+    /// Adam state of `ln alpha`.
+    pub alpha_adam: ScalarAdam,
+    /// Gradient updates done.
+    pub updates: u64,
+}
+
+/// A CQL learner: actor and critics on the autodiff device, target critics on the plain device.
+pub struct Cql {
+    /// Hyperparameters.
+    pub config: CqlConfig,
+    obs_dim: usize,
+    act_dim: usize,
+    device: Device,
+    plain: Device,
+    /// The policy (autodiff device).
+    pub actor: Actor,
+    /// The online twin critics (autodiff device).
+    pub critic: TwinCritic,
+    /// The target twin critics (plain device).
+    pub target: TwinCritic,
+    actor_opt: ModuleOptimizer,
+    critic_opt: ModuleOptimizer,
+    log_alpha: f64,
+    alpha_adam: ScalarAdam,
+    updates: u64,
+}
+
+impl std::fmt::Debug for Cql {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Cql")
+            .field("obs_dim", &self.obs_dim)
+            .field("act_dim", &self.act_dim)
+            .field("updates", &self.updates)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Cql {
+    /// A fresh learner; `seed` fixes every initial weight.
+    pub fn new(config: CqlConfig, obs_dim: usize, act_dim: usize, seed: u64) -> Result<Self> {
+        config.validate()?;
+        if obs_dim == 0 || act_dim == 0 {
+            return Err(AgentError::Config {
+                field: "obs_dim/act_dim",
+                value: format!("{obs_dim}/{act_dim}"),
+                why: "both at least 1",
+            });
+        }
+        let plain = Device::flex();
+        let device = plain.clone().autodiff();
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let actor = Actor::new(obs_dim, act_dim, &config.actor_hidden, &mut rng, &device);
+        let critic = TwinCritic::new(obs_dim, act_dim, &config.critic_hidden, &mut rng, &device);
+        let target = critic.plain_copy();
+        Ok(Self {
+            log_alpha: config.init_alpha.ln(),
+            config,
+            obs_dim,
+            act_dim,
+            device,
+            plain,
+            actor,
+            critic,
+            target,
+            actor_opt: adam(),
+            critic_opt: adam(),
+            alpha_adam: ScalarAdam::new(),
+            updates: 0,
+        })
+    }
+
+    /// Observation dimension.
+    pub fn obs_dim(&self) -> usize {
+        self.obs_dim
+    }
+    /// Action dimension.
+    pub fn act_dim(&self) -> usize {
+        self.act_dim
+    }
+    /// Current entropy temperature.
+    pub fn alpha(&self) -> f64 {
+        self.log_alpha.exp()
+    }
+    /// Gradient updates done so far.
+    pub fn updates(&self) -> u64 {
+        self.updates
+    }
+    fn target_entropy(&self) -> f64 {
+        self.config.target_entropy.unwrap_or(-(self.act_dim as f64))
+    }
+
+    /// `Q1(s, a)` of the online critic for `n` rows (plain device, no gradients).
+    pub fn q1_values(&self, obs: &[f32], act: &[f32]) -> Vec<f32> {
+        let n = obs.len() / self.obs_dim;
+        let critic = self.critic.valid();
+        let (q1, _) = critic.forward(
+            tensor2(obs.to_vec(), n, self.obs_dim, &self.plain),
+            tensor2(act.to_vec(), n, self.act_dim, &self.plain),
+        );
+        q1.into_data().iter::<f32>().collect()
+    }
+
+    /// One CQL update: actor and temperature on the current critics, then the critics with the
+    /// TD loss plus the conservative penalty, then the targets.
+    pub fn update(&mut self, batch: &Batch, rng: &mut ChaCha8Rng) -> CqlMetrics {
+        let (n, o, a) = (batch.len, self.obs_dim, self.act_dim);
+        let k = self.config.n_actions;
+        let alpha = self.alpha();
+        let obs = tensor2(batch.obs.clone(), n, o, &self.device);
+
+        // Actor: minimise E[alpha log pi(a|s) - min_j Q_j(s, a)], a reparameterised.
+        let pi = self
+            .actor
+            .sample(obs.clone(), normal_tensor(rng, n, a, &self.device));
+        let (pq1, pq2) = self.critic.forward(obs.clone(), pi.action);
+        let actor_loss = (pi.log_prob.clone().mul_scalar(alpha) - pq1.min_pair(pq2)).mean();
+        let actor_loss_v = scalar(actor_loss.clone().inner());
+        let grads = GradientsParams::from_grads(actor_loss.backward(), &self.actor);
+        self.actor = self
+            .actor_opt
+            .step(self.config.actor_lr, self.actor.clone(), grads);
+        // Temperature: dJ / d ln alpha = -(E[log pi] + target_entropy).
+        let mean_log_pi = scalar(pi.log_prob.inner().mean());
+        let g = -(mean_log_pi + self.target_entropy());
+        self.log_alpha = self
+            .alpha_adam
+            .step(self.log_alpha, g, self.config.actor_lr);
+
+        // TD target without entropy backup (CORL's default): y = r + gamma (1 - d) min Q'(s', a').
+        let plain = &self.plain;
+        let actor_p = self.actor.valid();
+        let next_obs_p = tensor2(batch.next_obs.clone(), n, o, plain);
+        let next = actor_p.sample(next_obs_p.clone(), normal_tensor(rng, n, a, plain));
+        let (tq1, tq2) = self.target.forward(next_obs_p, next.action);
+        let rew = tensor2(batch.rew.clone(), n, 1, plain);
+        let not_done = tensor2(batch.done.iter().map(|d| 1.0 - d).collect(), n, 1, plain);
+        let y = (rew + not_done * tq1.min_pair(tq2).mul_scalar(self.config.gamma))
+            .detach()
+            .autodiff();
+
+        // Proposals for the penalty, rows grouped per state: k uniform actions, k policy actions
+        // at s, k policy actions at s' (all evaluated at s), each with its log density.
+        let obs_k = repeat_rows(&batch.obs, o, k);
+        let next_k = repeat_rows(&batch.next_obs, o, k);
+        let cur = actor_p.sample(
+            tensor2(obs_k.clone(), n * k, o, plain),
+            normal_tensor(rng, n * k, a, plain),
+        );
+        let nxt = actor_p.sample(
+            tensor2(next_k, n * k, o, plain),
+            normal_tensor(rng, n * k, a, plain),
+        );
+        let cur_a: Vec<f32> = cur.action.into_data().iter::<f32>().collect();
+        let cur_lp: Vec<f32> = cur.log_prob.into_data().iter::<f32>().collect();
+        let nxt_a: Vec<f32> = nxt.action.into_data().iter::<f32>().collect();
+        let nxt_lp: Vec<f32> = nxt.log_prob.into_data().iter::<f32>().collect();
+        let uniform_lp = -(a as f32) * std::f32::consts::LN_2; // log density of U(-1, 1)^a
+        let m = 3 * k;
+        let mut p_obs = Vec::with_capacity(n * m * o);
+        let mut p_act = Vec::with_capacity(n * m * a);
+        let mut p_lp = Vec::with_capacity(n * m);
+        for i in 0..n {
+            let s = &batch.obs[i * o..(i + 1) * o];
+            for _ in 0..m {
+                p_obs.extend_from_slice(s);
+            }
+            for _ in 0..k * a {
+                p_act.push(rng.random_range(-1.0f32..1.0));
+            }
+            p_lp.extend(std::iter::repeat_n(uniform_lp, k));
+            p_act.extend_from_slice(&cur_a[i * k * a..(i + 1) * k * a]);
+            p_lp.extend_from_slice(&cur_lp[i * k..(i + 1) * k]);
+            p_act.extend_from_slice(&nxt_a[i * k * a..(i + 1) * k * a]);
+            p_lp.extend_from_slice(&nxt_lp[i * k..(i + 1) * k]);
+        }
+        let (oq1, oq2) = self.critic.forward(
+            tensor2(p_obs, n * m, o, &self.device),
+            tensor2(p_act, n * m, a, &self.device),
+        );
+        let log_density = tensor2(p_lp, n, m, &self.device);
+        let q_ood1 = oq1.reshape([n, m]) - log_density.clone();
+        let q_ood2 = oq2.reshape([n, m]) - log_density;
+
+        // Critic: TD loss plus the weighted penalty.
+        let act = tensor2(batch.act.clone(), n, a, &self.device);
+        let (q1, q2) = self.critic.forward(obs, act);
+        let q_data = scalar(q1.clone().inner().mean());
+        let td = (q1.clone() - y.clone()).square().mean() + (q2.clone() - y).square().mean();
+        let t = self.config.temperature;
+        let pen = conservative_penalty(q_ood1, q1, t) + conservative_penalty(q_ood2, q2, t);
+        let td_v = scalar(td.clone().inner());
+        let pen_v = scalar(pen.clone().inner());
+        let critic_loss = td + pen.mul_scalar(self.config.cql_alpha);
+        let critic_loss_v = scalar(critic_loss.clone().inner());
+        let grads = GradientsParams::from_grads(critic_loss.backward(), &self.critic);
+        self.critic = self
+            .critic_opt
+            .step(self.config.critic_lr, self.critic.clone(), grads);
+
+        self.target = self
+            .target
+            .clone()
+            .soft_update(&self.critic, self.config.tau);
+        self.updates += 1;
+        CqlMetrics {
+            td_loss: td_v,
+            cql_penalty: pen_v / 2.0,
+            critic_loss: critic_loss_v,
+            actor_loss: actor_loss_v,
+            alpha: self.alpha(),
+            entropy: -mean_log_pi,
+            q_data,
+        }
+    }
+
+    /// A plain-device copy of the actor, for acting (`tanh(mean)`).
+    pub fn acting_actor(&self) -> Actor {
+        self.actor.plain_copy()
+    }
+
+    /// The scalar state written to `cql.json`.
+    pub fn state(&self) -> CqlState {
+        CqlState {
+            config: self.config.clone(),
+            obs_dim: self.obs_dim,
+            act_dim: self.act_dim,
+            log_alpha: self.log_alpha,
+            alpha_adam: self.alpha_adam,
+            updates: self.updates,
+        }
+    }
+
+    /// Writes the learner into `dir`: `actor.bpk`, `critic.bpk`, `target.bpk`,
+    /// `actor_optim.bpk`, `critic_optim.bpk` and `cql.json`. Atomicity is the caller's (write a
+    /// fresh directory, then rename it).
+    pub fn save(&self, dir: &Path) -> Result<()> {
+        std::fs::create_dir_all(dir).map_err(|e| AgentError::io(dir, e))?;
+        save_module(&self.actor, &dir.join("actor.bpk"))?;
+        save_module(&self.critic, &dir.join("critic.bpk"))?;
+        save_module(&self.target, &dir.join("target.bpk"))?;
+        let opt = |r: std::result::Result<(), burn::store::RecordError>, name: &str| {
+            r.map_err(|e| AgentError::checkpoint(&dir.join(name), e.to_string()))
+        };
+        opt(
+            self.actor_opt.save(dir.join("actor_optim.bpk")),
+            "actor_optim.bpk",
+        )?;
+        opt(
+            self.critic_opt.save(dir.join("critic_optim.bpk")),
+            "critic_optim.bpk",
+        )?;
+        write_json(&dir.join("cql.json"), &self.state())
+    }
+
+    /// Reads a learner written by [`Cql::save`].
+    pub fn load(dir: &Path) -> Result<Self> {
+        let state: CqlState = read_json(&dir.join("cql.json"))?;
+        let mut cql = Self::new(state.config.clone(), state.obs_dim, state.act_dim, 0)?;
+        cql.actor = load_module(cql.actor, &dir.join("actor.bpk"))?;
+        cql.critic = load_module(cql.critic, &dir.join("critic.bpk"))?;
+        cql.target = load_module(cql.target, &dir.join("target.bpk"))?;
+        cql.actor_opt = load_optim(&dir.join("actor_optim.bpk"))?;
+        cql.critic_opt = load_optim(&dir.join("critic_optim.bpk"))?;
+        cql.log_alpha = state.log_alpha;
+        cql.alpha_adam = state.alpha_adam;
+        cql.updates = state.updates;
+        Ok(cql)
+    }
+}
