@@ -21,6 +21,7 @@ use offdyn_data::Normalizer;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
+use crate::ModelError;
 use crate::context::{ContextModels, ContextSet, ContextStats, context_mlp_configs};
 use crate::diffusion::DiffusionConfig;
 use crate::nn::{Mlp, MlpConfig};
@@ -28,7 +29,6 @@ use crate::planner::{ModelInfo, Planner, PlannerKind};
 use crate::preset::Preset;
 use crate::sampler::DiffusionPlanner;
 use crate::unet::{TemporalUnet, UnetConfig};
-use crate::ModelError;
 
 /// Manifest file name inside a bundle.
 pub const MANIFEST_FILE: &str = "manifest.json";
@@ -140,7 +140,10 @@ impl Manifest {
             ));
         }
         if self.kind != PlannerKind::ConditionalDiffusion {
-            return bad(format!("kind {:?} is not a diffusion planner bundle", self.kind));
+            return bad(format!(
+                "kind {:?} is not a diffusion planner bundle",
+                self.kind
+            ));
         }
         if self.obs_dim == 0 || self.act_dim == 0 {
             return bad(format!(
@@ -256,7 +259,12 @@ fn record_bytes<M: Module>(module: M, path: &Path) -> Result<Vec<u8>, ModelError
     Ok(bytes.to_vec())
 }
 
-fn weight_file(dir: &Path, file: &str, bytes: &[u8], params: usize) -> Result<WeightFile, ModelError> {
+fn weight_file(
+    dir: &Path,
+    file: &str,
+    bytes: &[u8],
+    params: usize,
+) -> Result<WeightFile, ModelError> {
     let path = dir.join(file);
     fs::write(&path, bytes).map_err(|e| bundle_err(&path, format!("cannot write: {e}")))?;
     Ok(WeightFile {
@@ -323,7 +331,12 @@ pub fn write_bundle(dir: &Path, parts: &PlannerParts) -> Result<(), ModelError> 
                 &cls_bytes,
                 parts.context.classifier.num_params(),
             )?,
-            inverse: weight_file(&tmp, INVERSE_FILE, &inv_bytes, parts.context.inverse.num_params())?,
+            inverse: weight_file(
+                &tmp,
+                INVERSE_FILE,
+                &inv_bytes,
+                parts.context.inverse.num_params(),
+            )?,
         };
         manifest.validate()?;
         let text = serde_json::to_string_pretty(&manifest)
@@ -338,9 +351,11 @@ pub fn write_bundle(dir: &Path, parts: &PlannerParts) -> Result<(), ModelError> 
     let old = parent.join(format!(".{base}.old-{stamp}"));
     let had_old = dir.exists();
     if had_old {
-        fs::rename(dir, &old).map_err(|e| bundle_err(dir, format!("cannot move old bundle aside: {e}")))?;
+        fs::rename(dir, &old)
+            .map_err(|e| bundle_err(dir, format!("cannot move old bundle aside: {e}")))?;
     }
-    fs::rename(&tmp, dir).map_err(|e| bundle_err(dir, format!("cannot rename bundle into place: {e}")))?;
+    fs::rename(&tmp, dir)
+        .map_err(|e| bundle_err(dir, format!("cannot rename bundle into place: {e}")))?;
     if had_old {
         let _ = fs::remove_dir_all(&old);
     }
@@ -362,18 +377,25 @@ pub fn read_manifest(dir: &Path) -> Result<Manifest, ModelError> {
 
 fn load_module<M: Module>(dir: &Path, w: &WeightFile, fresh: M) -> Result<M, ModelError> {
     let path: PathBuf = dir.join(&w.file);
-    let bytes = fs::read(&path).map_err(|e| bundle_err(&path, format!("missing or unreadable weights: {e}")))?;
+    let bytes = fs::read(&path)
+        .map_err(|e| bundle_err(&path, format!("missing or unreadable weights: {e}")))?;
     let hash = sha256_hex(&bytes);
     if hash != w.sha256 {
         return Err(bundle_err(
             &path,
-            format!("corrupt weights: sha256 {hash} does not match the manifest's {}", w.sha256),
+            format!(
+                "corrupt weights: sha256 {hash} does not match the manifest's {}",
+                w.sha256
+            ),
         ));
     }
     let record = ModuleRecord::from_bytes(Bytes::from_bytes_vec(bytes))
         .map_err(|e| bundle_err(&path, format!("unreadable weights: {e}")))?;
     let module = fresh.try_load_record(record).map_err(|e| {
-        bundle_err(&path, format!("weights do not match the manifest's shapes: {e}"))
+        bundle_err(
+            &path,
+            format!("weights do not match the manifest's shapes: {e}"),
+        )
     })?;
     if module.num_params() != w.params {
         return Err(bundle_err(
@@ -393,7 +415,11 @@ pub fn load_parts(dir: &Path, device: &Device) -> Result<PlannerParts, ModelErro
     let manifest = read_manifest(dir)?;
     let unet = load_module(dir, &manifest.weights.denoiser, manifest.unet.init(device))?;
     let cm = &manifest.context_models;
-    let classifier: Mlp = load_module(dir, &manifest.weights.classifier, cm.classifier.init(device))?;
+    let classifier: Mlp = load_module(
+        dir,
+        &manifest.weights.classifier,
+        cm.classifier.init(device),
+    )?;
     let inverse: Mlp = load_module(dir, &manifest.weights.inverse, cm.inverse.init(device))?;
     let context = ContextModels {
         classifier,

@@ -79,7 +79,10 @@ impl ContextSet {
 
     /// Whether contexts need the dynamics classifier.
     pub fn needs_classifier(self) -> bool {
-        matches!(self, ContextSet::RDs | ContextSet::RDsId | ContextSet::RDsIa)
+        matches!(
+            self,
+            ContextSet::RDs | ContextSet::RDsId | ContextSet::RDsIa
+        )
     }
 
     /// Whether the inverse model is used (as a context or after sampling).
@@ -260,7 +263,11 @@ pub struct ContextModels {
 }
 
 /// The MLP configs of the paper: 2 hidden layers of 32.
-pub fn context_mlp_configs(obs_dim: usize, act_dim: usize, hidden: &[usize]) -> (MlpConfig, MlpConfig) {
+pub fn context_mlp_configs(
+    obs_dim: usize,
+    act_dim: usize,
+    hidden: &[usize],
+) -> (MlpConfig, MlpConfig) {
     (
         MlpConfig {
             input: 2 * obs_dim + act_dim,

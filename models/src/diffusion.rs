@@ -36,7 +36,9 @@ impl DiffusionConfig {
     /// Check the values are usable.
     pub fn validate(&self) -> Result<(), ModelError> {
         if self.n_steps == 0 {
-            return Err(ModelError::Config("diffusion.n_steps must be positive".into()));
+            return Err(ModelError::Config(
+                "diffusion.n_steps must be positive".into(),
+            ));
         }
         if !(self.action_weight.is_finite() && self.action_weight >= 0.0) {
             return Err(ModelError::Config(format!(
@@ -66,7 +68,11 @@ impl DiffusionConfig {
 pub fn cosine_betas(n_steps: usize) -> Vec<f64> {
     let s = 0.008f64;
     let k = n_steps as f64;
-    let f = |t: f64| (((t / k) + s) / (1.0 + s) * std::f64::consts::FRAC_PI_2).cos().powi(2);
+    let f = |t: f64| {
+        (((t / k) + s) / (1.0 + s) * std::f64::consts::FRAC_PI_2)
+            .cos()
+            .powi(2)
+    };
     let f0 = f(0.0);
     (1..=n_steps)
         .map(|i| {
@@ -166,7 +172,12 @@ pub fn inpaint(x: Tensor<3>, state0: Tensor<2>, act_dim: usize) -> Tensor<3> {
 
 /// Per-element loss weights `[horizon, transition]`: 1 everywhere, `action_weight` on the first
 /// action (Diffuser).
-pub fn loss_weights(horizon: usize, act_dim: usize, obs_dim: usize, action_weight: f32) -> Vec<f32> {
+pub fn loss_weights(
+    horizon: usize,
+    act_dim: usize,
+    obs_dim: usize,
+    action_weight: f32,
+) -> Vec<f32> {
     let c = act_dim + obs_dim;
     let mut w = vec![1.0f32; horizon * c];
     for v in w.iter_mut().take(act_dim) {

@@ -58,8 +58,8 @@ pub fn collect_params<M: Module>(module: &M) -> Vec<Vec<f32>> {
 /// module of the same config). Returns the module and whether every parameter matched.
 pub fn write_params<M: Module>(module: M, values: &[Vec<f32>]) -> (M, bool) {
     let expected = collect_shapes(&module);
-    let ok = expected.len() == values.len()
-        && expected.iter().zip(values).all(|(n, v)| *n == v.len());
+    let ok =
+        expected.len() == values.len() && expected.iter().zip(values).all(|(n, v)| *n == v.len());
     let mut w = Write { values, next: 0 };
     (module.map(&mut w), ok)
 }

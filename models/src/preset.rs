@@ -42,7 +42,9 @@ impl Preset {
     }
 
     fn is_cheetah(env: &str) -> bool {
-        env.to_ascii_lowercase().replace(['-', '_'], "").contains("halfcheetah")
+        env.to_ascii_lowercase()
+            .replace(['-', '_'], "")
+            .contains("halfcheetah")
     }
 
     /// Planning horizon for `env`.

@@ -85,7 +85,9 @@ impl DiffusionPlanner {
         }
         let w = r.guidance.unwrap_or(m.guidance.weight);
         if !w.is_finite() || w.abs() > 100.0 {
-            return bad(format!("guidance {w} must be finite and within [-100, 100]"));
+            return bad(format!(
+                "guidance {w} must be finite and within [-100, 100]"
+            ));
         }
         let cands = r.candidates.unwrap_or(m.guidance.candidates);
         if cands == 0 || cands > m.guidance.max_candidates {
@@ -108,7 +110,10 @@ impl DiffusionPlanner {
         guidance: f32,
     ) -> Result<SampledPlans, ModelError> {
         let m = &self.manifest;
-        let mut rngs: Vec<ChaCha8Rng> = seeds.iter().map(|&s| ChaCha8Rng::seed_from_u64(s)).collect();
+        let mut rngs: Vec<ChaCha8Rng> = seeds
+            .iter()
+            .map(|&s| ChaCha8Rng::seed_from_u64(s))
+            .collect();
         let spec = SampleSpec {
             state0,
             context: contexts,
@@ -133,7 +138,11 @@ impl DiffusionPlanner {
     }
 
     /// Eq. 4 dynamics score of each normalized trajectory under the classifier.
-    pub fn trajectory_dynamics_scores(&self, trajectories: &[f32], rows: usize) -> Result<Vec<f32>, ModelError> {
+    pub fn trajectory_dynamics_scores(
+        &self,
+        trajectories: &[f32],
+        rows: usize,
+    ) -> Result<Vec<f32>, ModelError> {
         let m = &self.manifest;
         let (a, o, h) = (m.act_dim, m.obs_dim, m.horizon);
         if h < 2 {
@@ -156,8 +165,7 @@ impl DiffusionPlanner {
         }
         let p = self.context.classifier_probs(&s, &act, &s2, &self.device)?;
         let stats = &m.context_models.stats;
-        Ok(p
-            .chunks_exact(h - 1)
+        Ok(p.chunks_exact(h - 1)
             .map(|w| {
                 let pt: Vec<f32> = w.iter().map(|&v| stats.p_target(v)).collect();
                 dynamics_score(&pt, stats.eps, stats.kappa)
@@ -228,7 +236,9 @@ impl Planner for DiffusionPlanner {
                         best = Some(row);
                     }
                 }
-                let row = best.ok_or_else(|| ModelError::Request(format!("request {i}: no candidate sampled")))?;
+                let row = best.ok_or_else(|| {
+                    ModelError::Request(format!("request {i}: no candidate sampled"))
+                })?;
                 let traj = &sampled.trajectories[row * h * c..(row + 1) * h * c];
                 let mut states = Vec::with_capacity(h * o);
                 let mut actions = Vec::with_capacity(h * a);
@@ -237,9 +247,11 @@ impl Planner for DiffusionPlanner {
                     states.extend_from_slice(&traj[t * c + a..(t + 1) * c]);
                 }
                 if m.context_set.inverse_action() && h >= 2 {
-                    let inv = self
-                        .context
-                        .inverse_actions(&states[..o], &states[o..2 * o], &self.device)?;
+                    let inv = self.context.inverse_actions(
+                        &states[..o],
+                        &states[o..2 * o],
+                        &self.device,
+                    )?;
                     actions[..a].copy_from_slice(&inv);
                 }
                 m.obs_normalizer.unnormalize(&mut states);

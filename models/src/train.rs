@@ -26,20 +26,24 @@ use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use burn::grad_clipping::GradientClippingConfig;
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
-use burn::grad_clipping::GradientClippingConfig;
 use burn::store::ModuleRecord;
 use burn::tensor::{Bytes, Device, Tensor};
 use indicatif::{ProgressBar, ProgressStyle};
-use offdyn_data::{Dataset, Normalizer, StratifiedSampler, WindowIndex, window_index, window_returns};
+use offdyn_data::{
+    Dataset, Normalizer, StratifiedSampler, WindowIndex, window_index, window_returns,
+};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 
 use crate::ModelError;
-use crate::bundle::{PlannerParts, default_manifest, sha256_file, write_atomic, write_bundle, write_json_atomic};
+use crate::bundle::{
+    PlannerParts, default_manifest, sha256_file, write_atomic, write_bundle, write_json_atomic,
+};
 use crate::context::{
     ContextModels, ContextSet, ContextStats, DEFAULT_EPS, classifier_input, context_mlp_configs,
     dynamics_log_ratio, dynamics_score, inverse_context, inverse_input,
@@ -132,7 +136,13 @@ pub struct TrainConfig {
 impl TrainConfig {
     /// Defaults of `preset` (paper: Diffuser's and the paper's numbers; cpu: sized for this
     /// machine; tiny: for tests).
-    pub fn new(env: &str, source: PathBuf, target: PathBuf, run_dir: PathBuf, preset: Preset) -> Self {
+    pub fn new(
+        env: &str,
+        source: PathBuf,
+        target: PathBuf,
+        run_dir: PathBuf,
+        preset: Preset,
+    ) -> Self {
         let (cls_steps, den_steps, batch, log_every, ckpt) = match preset {
             Preset::Tiny => (40, 30, 8, 5, 10),
             Preset::Cpu => (5_000, 20_000, 32, 100, 1_000),
@@ -164,7 +174,11 @@ impl TrainConfig {
                 lr: if preset == Preset::Tiny { 1e-3 } else { 2e-4 },
                 grad_clip_norm: Some(1.0),
                 ema_decay: 0.995,
-                ema_start: if preset == Preset::Paper { 2_000 } else { den_steps / 10 },
+                ema_start: if preset == Preset::Paper {
+                    2_000
+                } else {
+                    den_steps / 10
+                },
                 ema_every: 10,
                 context_dropout: 0.5,
                 return_gamma: 0.99,
@@ -186,7 +200,8 @@ impl TrainConfig {
 
     /// The horizon this run uses.
     pub fn horizon(&self) -> usize {
-        self.horizon.unwrap_or_else(|| self.preset.horizon(&self.env))
+        self.horizon
+            .unwrap_or_else(|| self.preset.horizon(&self.env))
     }
 
     /// Check every value before any training starts.
@@ -215,7 +230,10 @@ impl TrainConfig {
                 return bad(format!("{name}.lr must be positive, got {}", s.lr));
             }
             if s.hidden.is_empty() || s.hidden.contains(&0) {
-                return bad(format!("{name}.hidden must be non-empty and positive, got {:?}", s.hidden));
+                return bad(format!(
+                    "{name}.hidden must be non-empty and positive, got {:?}",
+                    s.hidden
+                ));
             }
         }
         let d = &self.denoiser;
@@ -238,13 +256,19 @@ impl TrainConfig {
             ));
         }
         if !(0.0..=1.0).contains(&d.ema_decay) {
-            return bad(format!("denoiser.ema_decay must be in [0, 1], got {}", d.ema_decay));
+            return bad(format!(
+                "denoiser.ema_decay must be in [0, 1], got {}",
+                d.ema_decay
+            ));
         }
         if d.ema_every == 0 {
             return bad("denoiser.ema_every must be positive".into());
         }
         if !(0.0..=1.0).contains(&d.return_gamma) {
-            return bad(format!("denoiser.return_gamma must be in [0, 1], got {}", d.return_gamma));
+            return bad(format!(
+                "denoiser.return_gamma must be in [0, 1], got {}",
+                d.return_gamma
+            ));
         }
         if let Some(c) = d.grad_clip_norm
             && !(c.is_finite() && c > 0.0)
@@ -310,7 +334,10 @@ impl RunDir {
     /// Create (or reopen) the run directory at `path`.
     pub fn create(path: &Path) -> Result<Self, ModelError> {
         fs::create_dir_all(path.join("checkpoints")).map_err(|e| {
-            ModelError::Config(format!("cannot create run directory {}: {e}", path.display()))
+            ModelError::Config(format!(
+                "cannot create run directory {}: {e}",
+                path.display()
+            ))
         })?;
         Ok(RunDir {
             path: path.to_path_buf(),
@@ -349,10 +376,16 @@ impl RunDir {
     /// Append one JSON object to `metrics.jsonl`.
     pub fn log(&self, mut value: serde_json::Value) -> Result<(), ModelError> {
         if let Some(o) = value.as_object_mut() {
-            o.insert("elapsed_s".into(), self.started.elapsed().as_secs_f64().into());
+            o.insert(
+                "elapsed_s".into(),
+                self.started.elapsed().as_secs_f64().into(),
+            );
         }
         let path = self.path.join("metrics.jsonl");
-        let mut f = fs::OpenOptions::new().create(true).append(true).open(&path)?;
+        let mut f = fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&path)?;
         writeln!(f, "{value}")?;
         Ok(())
     }
@@ -400,10 +433,11 @@ fn load_into<M: Module>(path: &Path, m: M) -> Result<M, ModelError> {
         path: path.display().to_string(),
         message: format!("cannot read checkpoint: {e}"),
     })?;
-    let rec = ModuleRecord::from_bytes(Bytes::from_bytes_vec(bytes)).map_err(|e| ModelError::Bundle {
-        path: path.display().to_string(),
-        message: format!("unreadable checkpoint: {e}"),
-    })?;
+    let rec =
+        ModuleRecord::from_bytes(Bytes::from_bytes_vec(bytes)).map_err(|e| ModelError::Bundle {
+            path: path.display().to_string(),
+            message: format!("unreadable checkpoint: {e}"),
+        })?;
     m.try_load_record(rec).map_err(|e| ModelError::Bundle {
         path: path.display().to_string(),
         message: format!("checkpoint does not fit the model: {e}"),
@@ -411,7 +445,12 @@ fn load_into<M: Module>(path: &Path, m: M) -> Result<M, ModelError> {
 }
 
 /// Write a stage checkpoint atomically: files into `checkpoints/.<stage>.tmp`, then rename.
-fn save_checkpoint(run: &RunDir, stage: &str, files: &[(&str, Vec<u8>)], state: &StageState) -> Result<(), ModelError> {
+fn save_checkpoint(
+    run: &RunDir,
+    stage: &str,
+    files: &[(&str, Vec<u8>)],
+    state: &StageState,
+) -> Result<(), ModelError> {
     let dir = run.stage_dir(stage);
     let tmp = run.path.join("checkpoints").join(format!(".{stage}.tmp"));
     let old = run.path.join("checkpoints").join(format!(".{stage}.old"));
@@ -438,10 +477,12 @@ fn read_state(run: &RunDir, stage: &str) -> Result<Option<StageState>, ModelErro
         return Ok(None);
     }
     let text = fs::read_to_string(&p)?;
-    serde_json::from_str(&text).map(Some).map_err(|e| ModelError::Bundle {
-        path: p.display().to_string(),
-        message: format!("invalid stage state: {e}"),
-    })
+    serde_json::from_str(&text)
+        .map(Some)
+        .map_err(|e| ModelError::Bundle {
+            path: p.display().to_string(),
+            message: format!("invalid stage state: {e}"),
+        })
 }
 
 fn adam(lr_clip: Option<f32>) -> ModuleOptimizer {
@@ -456,7 +497,9 @@ fn plain_mlp(trained: &Mlp, cfg: &MlpConfig, device: &Device) -> Result<Mlp, Mod
     if ok {
         Ok(m)
     } else {
-        Err(ModelError::Config("internal: MLP parameter layout mismatch".into()))
+        Err(ModelError::Config(
+            "internal: MLP parameter layout mismatch".into(),
+        ))
     }
 }
 
@@ -468,8 +511,13 @@ fn bce_with_logits(z: Tensor<2>, y: Tensor<2>) -> Tensor<1> {
 
 /// What fitting one MLP stage needs to draw batches.
 enum MlpTask<'a> {
-    Classifier { source: &'a Prepared, target: &'a Prepared },
-    Inverse { target: &'a Prepared },
+    Classifier {
+        source: &'a Prepared,
+        target: &'a Prepared,
+    },
+    Inverse {
+        target: &'a Prepared,
+    },
 }
 
 fn gather_rows(src: &[f32], dim: usize, idx: &[usize], out: &mut Vec<f32>) {
@@ -503,11 +551,15 @@ fn fit_mlp(
         let bytes = fs::read(dir.join("optim.bpk"))?;
         optim = optim
             .from_bytes(Bytes::from_bytes_vec(bytes))
-            .map_err(|e| ModelError::Config(format!("{stage}: cannot restore the optimizer: {e}")))?;
+            .map_err(|e| {
+                ModelError::Config(format!("{stage}: cannot restore the optimizer: {e}"))
+            })?;
         start = s.step;
         tracing::info!(stage, step = start, "resuming");
     }
-    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ hash_str(stage) ^ (start as u64).wrapping_mul(0x9e37_79b9));
+    let mut rng = ChaCha8Rng::seed_from_u64(
+        cfg.seed ^ hash_str(stage) ^ (start as u64).wrapping_mul(0x9e37_79b9),
+    );
     let bar = run.progress(stage, scfg.steps, start);
     let (o, a) = match &task {
         MlpTask::Classifier { target, .. } | MlpTask::Inverse { target } => {
@@ -519,32 +571,51 @@ fn fit_mlp(
         if !run.take_step() {
             let files = [
                 ("model.bpk", record_to_bytes(model.clone())?),
-                ("optim.bpk", optim.into_bytes().map(|b| b.to_vec()).map_err(|e| ModelError::Config(format!("{e}")))?),
+                (
+                    "optim.bpk",
+                    optim
+                        .into_bytes()
+                        .map(|b| b.to_vec())
+                        .map_err(|e| ModelError::Config(format!("{e}")))?,
+                ),
             ];
             save_checkpoint(run, stage, &files, &StageState { step, done: false })?;
             bar.finish_and_clear();
-            return Err(ModelError::Paused { stage: stage.to_string(), step });
+            return Err(ModelError::Paused {
+                stage: stage.to_string(),
+                step,
+            });
         }
         let loss = match &task {
             MlpTask::Classifier { source, target } => {
                 // Balanced: half source (label 0), half target (label 1).
                 let half = b / 2;
-                let si: Vec<usize> = (0..half).map(|_| rng.random_range(0..source.data.len())).collect();
-                let ti: Vec<usize> = (0..b - half).map(|_| rng.random_range(0..target.data.len())).collect();
+                let si: Vec<usize> = (0..half)
+                    .map(|_| rng.random_range(0..source.data.len()))
+                    .collect();
+                let ti: Vec<usize> = (0..b - half)
+                    .map(|_| rng.random_range(0..target.data.len()))
+                    .collect();
                 let (mut s, mut ac, mut s2) = (Vec::new(), Vec::new(), Vec::new());
                 for (p, idx) in [(source, &si), (target, &ti)] {
                     gather_rows(&p.obs, o, idx, &mut s);
                     gather_rows(&p.act, a, idx, &mut ac);
                     gather_rows(&p.next_obs, o, idx, &mut s2);
                 }
-                let x = tensor2(classifier_input(&s, &ac, &s2, o, a), [b, 2 * o + a], &device);
+                let x = tensor2(
+                    classifier_input(&s, &ac, &s2, o, a),
+                    [b, 2 * o + a],
+                    &device,
+                );
                 let y: Vec<f32> = (0..b).map(|i| if i < half { 0.0 } else { 1.0 }).collect();
                 let y = tensor2(y, [b, 1], &device);
                 // Eq. 6: binary cross-entropy of the dynamics classifier.
                 bce_with_logits(model.forward(x), y)
             }
             MlpTask::Inverse { target } => {
-                let ti: Vec<usize> = (0..b).map(|_| rng.random_range(0..target.data.len())).collect();
+                let ti: Vec<usize> = (0..b)
+                    .map(|_| rng.random_range(0..target.data.len()))
+                    .collect();
                 let (mut s, mut ac, mut s2) = (Vec::new(), Vec::new(), Vec::new());
                 gather_rows(&target.obs, o, &ti, &mut s);
                 gather_rows(&target.act, a, &ti, &mut ac);
@@ -567,9 +638,23 @@ fn fit_mlp(
         if done % cfg.checkpoint_every == 0 && done < scfg.steps {
             let files = [
                 ("model.bpk", record_to_bytes(model.clone())?),
-                ("optim.bpk", optim.into_bytes().map(|b| b.to_vec()).map_err(|e| ModelError::Config(format!("{e}")))?),
+                (
+                    "optim.bpk",
+                    optim
+                        .into_bytes()
+                        .map(|b| b.to_vec())
+                        .map_err(|e| ModelError::Config(format!("{e}")))?,
+                ),
             ];
-            save_checkpoint(run, stage, &files, &StageState { step: done, done: false })?;
+            save_checkpoint(
+                run,
+                stage,
+                &files,
+                &StageState {
+                    step: done,
+                    done: false,
+                },
+            )?;
         }
     }
     bar.finish_and_clear();
@@ -577,8 +662,14 @@ fn fit_mlp(
     save_checkpoint(
         run,
         stage,
-        &[("model.bpk", record_to_bytes(plain_mlp(&model, mcfg, plain)?)?)],
-        &StageState { step: scfg.steps, done: true },
+        &[(
+            "model.bpk",
+            record_to_bytes(plain_mlp(&model, mcfg, plain)?)?,
+        )],
+        &StageState {
+            step: scfg.steps,
+            done: true,
+        },
     )?;
     plot_stage(run, stage);
     Ok(out)
@@ -586,7 +677,9 @@ fn fit_mlp(
 
 fn hash_str(s: &str) -> u64 {
     // FNV-1a: a stable per-stage seed offset.
-    s.bytes().fold(0xcbf2_9ce4_8422_2325, |h, b| (h ^ u64::from(b)).wrapping_mul(0x100_0000_01b3))
+    s.bytes().fold(0xcbf2_9ce4_8422_2325, |h, b| {
+        (h ^ u64::from(b)).wrapping_mul(0x100_0000_01b3)
+    })
 }
 
 /// Algorithm 1, lines 3-5: fit the dynamics classifier over source ∪ target (balanced batches)
@@ -610,7 +703,15 @@ pub fn train_context_models(
         cfg,
         device,
     )?;
-    let inverse = fit_mlp(run, "inverse", MlpTask::Inverse { target }, &icfg, &cfg.inverse, cfg, device)?;
+    let inverse = fit_mlp(
+        run,
+        "inverse",
+        MlpTask::Inverse { target },
+        &icfg,
+        &cfg.inverse,
+        cfg,
+        device,
+    )?;
     Ok(ContextModels {
         classifier,
         inverse,
@@ -629,7 +730,11 @@ pub struct TransitionOutputs {
 }
 
 /// Run both context models over every transition of `d`, in chunks.
-pub fn transition_outputs(models: &ContextModels, d: &Prepared, device: &Device) -> Result<TransitionOutputs, ModelError> {
+pub fn transition_outputs(
+    models: &ContextModels,
+    d: &Prepared,
+    device: &Device,
+) -> Result<TransitionOutputs, ModelError> {
     let (o, a) = (d.data.obs_dim, d.data.act_dim);
     let n = d.data.len();
     let chunk = 4096;
@@ -673,7 +778,12 @@ pub fn compute_contexts(
     let mut stats = ContextStats::identity(a);
     stats.eps = DEFAULT_EPS;
     // Min-max of the classifier probability over source ∪ target transitions.
-    let (lo, hi) = so.p.iter().chain(&to.p).fold((f32::INFINITY, f32::NEG_INFINITY), |(l, h), &v| (l.min(v), h.max(v)));
+    let (lo, hi) =
+        so.p.iter()
+            .chain(&to.p)
+            .fold((f32::INFINITY, f32::NEG_INFINITY), |(l, h), &v| {
+                (l.min(v), h.max(v))
+            });
     stats.classifier_min = lo;
     stats.classifier_max = hi;
     // Per-dimension min-max of inverse outputs over source ∪ target transitions.
@@ -707,7 +817,11 @@ pub fn compute_contexts(
     };
     let sr = mean_ratio(source, &so, &stats);
     let tr = mean_ratio(target, &to, &stats);
-    let kappa = sr.iter().chain(&tr).fold(0.0f32, |m, v| m.max(v.abs())).max(1e-6);
+    let kappa = sr
+        .iter()
+        .chain(&tr)
+        .fold(0.0f32, |m, v| m.max(v.abs()))
+        .max(1e-6);
     stats.kappa = kappa;
 
     // Returns: each dataset's window returns back to raw units, then one joint [0, 1] scale.
@@ -716,14 +830,23 @@ pub fn compute_contexts(
     let (rt, st) = window_returns(&target.data, &target.windows, gamma);
     let raw_s: Vec<f32> = rs.iter().map(|&r| ss.unscale(r)).collect();
     let raw_t: Vec<f32> = rt.iter().map(|&r| st.unscale(r)).collect();
-    let (rmin, rmax) = raw_s.iter().chain(&raw_t).fold((f32::INFINITY, f32::NEG_INFINITY), |(l, h), &v| (l.min(v), h.max(v)));
+    let (rmin, rmax) = raw_s
+        .iter()
+        .chain(&raw_t)
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |(l, h), &v| {
+            (l.min(v), h.max(v))
+        });
     stats.return_gamma = gamma;
     stats.return_min = rmin;
     stats.return_max = rmax;
     let scale = |r: f32| crate::context::minmax(r, rmin, rmax);
 
     let mut inv_max = 0.0f32;
-    let mut contexts = |d: &Prepared, out: &TransitionOutputs, raw: &[f32], label: f32| -> Vec<[f32; N_CONTEXTS]> {
+    let mut contexts = |d: &Prepared,
+                        out: &TransitionOutputs,
+                        raw: &[f32],
+                        label: f32|
+     -> Vec<[f32; N_CONTEXTS]> {
         (0..d.windows.len())
             .map(|w| {
                 let start = d.windows.windows[w].start;
@@ -732,7 +855,10 @@ pub fn compute_contexts(
                 if cfg.context_set == ContextSet::ROh {
                     return [ret, label, 0.0];
                 }
-                let pt: Vec<f32> = out.p[start..start + n].iter().map(|&p| stats.p_target(p)).collect();
+                let pt: Vec<f32> = out.p[start..start + n]
+                    .iter()
+                    .map(|&p| stats.p_target(p))
+                    .collect();
                 let ds = dynamics_score(&pt, stats.eps, stats.kappa);
                 let mut pred = out.inv[start * a..(start + n) * a].to_vec();
                 let mut act = d.act[start * a..(start + n) * a].to_vec();
@@ -759,7 +885,14 @@ pub fn compute_contexts(
 }
 
 /// Fill one trajectory row `[H, act | obs]` (normalized) for window `w` of `d`.
-fn window_row(d: &Prepared, w: usize, h: usize, obs_n: &Normalizer, act_n: &Normalizer, out: &mut Vec<f32>) {
+fn window_row(
+    d: &Prepared,
+    w: usize,
+    h: usize,
+    obs_n: &Normalizer,
+    act_n: &Normalizer,
+    out: &mut Vec<f32>,
+) {
     let (o, a) = (d.data.obs_dim, d.data.act_dim);
     let mut obs = vec![0.0; h * o];
     let mut act = vec![0.0; h * a];
@@ -820,7 +953,9 @@ pub fn train_denoiser(
         let bytes = fs::read(dir.join("optim.bpk"))?;
         optim = optim
             .from_bytes(Bytes::from_bytes_vec(bytes))
-            .map_err(|e| ModelError::Config(format!("denoiser: cannot restore the optimizer: {e}")))?;
+            .map_err(|e| {
+                ModelError::Config(format!("denoiser: cannot restore the optimizer: {e}"))
+            })?;
         let e = load_into(&dir.join("ema.bpk"), manifest.unet.init(plain))?;
         ema = Ema::new(d.ema_decay, collect_params(&e));
         start = s.step;
@@ -841,7 +976,9 @@ pub fn train_denoiser(
         if ok {
             Ok(m)
         } else {
-            Err(ModelError::Config("internal: U-Net parameter layout mismatch".into()))
+            Err(ModelError::Config(
+                "internal: U-Net parameter layout mismatch".into(),
+            ))
         }
     };
     for step in start..d.steps {
@@ -849,20 +986,39 @@ pub fn train_denoiser(
             let files = [
                 ("model.bpk", record_to_bytes(model.clone())?),
                 ("ema.bpk", record_to_bytes(ema_module(&ema)?)?),
-                ("optim.bpk", optim.into_bytes().map(|b| b.to_vec()).map_err(|e| ModelError::Config(format!("{e}")))?),
+                (
+                    "optim.bpk",
+                    optim
+                        .into_bytes()
+                        .map(|b| b.to_vec())
+                        .map_err(|e| ModelError::Config(format!("{e}")))?,
+                ),
             ];
             save_checkpoint(run, stage, &files, &StageState { step, done: false })?;
             bar.finish_and_clear();
-            return Err(ModelError::Paused { stage: stage.to_string(), step });
+            return Err(ModelError::Paused {
+                stage: stage.to_string(),
+                step,
+            });
         }
         // Algorithm 1, line 9: stratified batch.
         let batch = sampler.next_batch(b / 2);
         let mut x0 = Vec::with_capacity(b * h * c);
         let mut ctx = Vec::with_capacity(b * N_CONTEXTS);
         let mut keep = Vec::with_capacity(b * N_CONTEXTS);
-        for (p, idx, cs) in [(source, &batch.source, &contexts.source), (target, &batch.target, &contexts.target)] {
+        for (p, idx, cs) in [
+            (source, &batch.source, &contexts.source),
+            (target, &batch.target, &contexts.target),
+        ] {
             for &w in idx.iter() {
-                window_row(p, w, h, &manifest.obs_normalizer, &manifest.act_normalizer, &mut x0);
+                window_row(
+                    p,
+                    w,
+                    h,
+                    &manifest.obs_normalizer,
+                    &manifest.act_normalizer,
+                    &mut x0,
+                );
                 ctx.extend_from_slice(&cs[w]);
                 // Context dropout, each context independently.
                 for act in active {
@@ -910,9 +1066,23 @@ pub fn train_denoiser(
             let files = [
                 ("model.bpk", record_to_bytes(model.clone())?),
                 ("ema.bpk", record_to_bytes(ema_module(&ema)?)?),
-                ("optim.bpk", optim.into_bytes().map(|b| b.to_vec()).map_err(|e| ModelError::Config(format!("{e}")))?),
+                (
+                    "optim.bpk",
+                    optim
+                        .into_bytes()
+                        .map(|b| b.to_vec())
+                        .map_err(|e| ModelError::Config(format!("{e}")))?,
+                ),
             ];
-            save_checkpoint(run, stage, &files, &StageState { step: done, done: false })?;
+            save_checkpoint(
+                run,
+                stage,
+                &files,
+                &StageState {
+                    step: done,
+                    done: false,
+                },
+            )?;
         }
     }
     bar.finish_and_clear();
@@ -925,7 +1095,10 @@ pub fn train_denoiser(
         run,
         stage,
         &[("ema.bpk", record_to_bytes(ema_module(&ema)?)?)],
-        &StageState { step: d.steps, done: true },
+        &StageState {
+            step: d.steps,
+            done: true,
+        },
     )?;
     plot_stage(run, stage);
     let final_loss = if recent.is_empty() {
@@ -954,7 +1127,13 @@ pub fn git_revision() -> String {
 
 /// Check a dataset fits the run: dimensions agree with the other dataset and, when its metadata
 /// names an env, the env family matches the config's.
-pub fn check_dataset(path: &Path, ds: &Dataset, env: &str, obs_dim: usize, act_dim: usize) -> Result<(), ModelError> {
+pub fn check_dataset(
+    path: &Path,
+    ds: &Dataset,
+    env: &str,
+    obs_dim: usize,
+    act_dim: usize,
+) -> Result<(), ModelError> {
     if ds.obs_dim != obs_dim || ds.act_dim != act_dim {
         return Err(ModelError::Config(format!(
             "dataset {} has obs_dim {} / act_dim {}, expected {obs_dim} / {act_dim}",
@@ -964,7 +1143,10 @@ pub fn check_dataset(path: &Path, ds: &Dataset, env: &str, obs_dim: usize, act_d
         )));
     }
     if ds.is_empty() {
-        return Err(ModelError::Config(format!("dataset {} is empty", path.display())));
+        return Err(ModelError::Config(format!(
+            "dataset {} is empty",
+            path.display()
+        )));
     }
     let family = |s: &str| -> String {
         let s = s.to_ascii_lowercase().replace(['_', ' '], "-");
@@ -992,17 +1174,23 @@ pub fn check_dataset(path: &Path, ds: &Dataset, env: &str, obs_dim: usize, act_d
 }
 
 fn read_dataset(path: &Path) -> Result<Dataset, ModelError> {
-    offdyn_data::read_hdf5(path).map_err(|e| ModelError::Config(format!("dataset {}: {e}", path.display())))
+    offdyn_data::read_hdf5(path)
+        .map_err(|e| ModelError::Config(format!("dataset {}: {e}", path.display())))
 }
 
 /// Fit the joint normalizers on source ∪ target transitions.
-pub fn fit_normalizers(source: &Dataset, target: &Dataset) -> Result<(Normalizer, Normalizer), ModelError> {
+pub fn fit_normalizers(
+    source: &Dataset,
+    target: &Dataset,
+) -> Result<(Normalizer, Normalizer), ModelError> {
     let mut obs = source.observations.clone();
     obs.extend_from_slice(&target.observations);
     let mut act = source.actions.clone();
     act.extend_from_slice(&target.actions);
-    let on = Normalizer::fit(&obs, source.obs_dim).map_err(|e| ModelError::Config(format!("observation normalizer: {e}")))?;
-    let an = Normalizer::fit(&act, source.act_dim).map_err(|e| ModelError::Config(format!("action normalizer: {e}")))?;
+    let on = Normalizer::fit(&obs, source.obs_dim)
+        .map_err(|e| ModelError::Config(format!("observation normalizer: {e}")))?;
+    let an = Normalizer::fit(&act, source.act_dim)
+        .map_err(|e| ModelError::Config(format!("action normalizer: {e}")))?;
     Ok((on, an))
 }
 
@@ -1021,7 +1209,12 @@ pub fn context_model_report(
     let auc = auc(&to.p, &so.p);
     let mse = |out: &TransitionOutputs, d: &Prepared| -> f64 {
         let n = out.inv.len().max(1);
-        out.inv.iter().zip(&d.act).map(|(p, a)| f64::from((p - a) * (p - a))).sum::<f64>() / n as f64
+        out.inv
+            .iter()
+            .zip(&d.act)
+            .map(|(p, a)| f64::from((p - a) * (p - a)))
+            .sum::<f64>()
+            / n as f64
     };
     Ok(serde_json::json!({
         "classifier_accuracy_source": acc_s,
@@ -1039,7 +1232,11 @@ pub fn auc(pos: &[f32], neg: &[f32]) -> f64 {
     if pos.is_empty() || neg.is_empty() {
         return f64::NAN;
     }
-    let mut all: Vec<(f32, bool)> = pos.iter().map(|&p| (p, true)).chain(neg.iter().map(|&n| (n, false))).collect();
+    let mut all: Vec<(f32, bool)> = pos
+        .iter()
+        .map(|&p| (p, true))
+        .chain(neg.iter().map(|&n| (n, false)))
+        .collect();
     all.sort_by(|x, y| x.0.total_cmp(&y.0));
     let mut rank_sum = 0.0f64;
     let mut i = 0;
@@ -1212,7 +1409,11 @@ fn plot_stage_inner(run: &RunDir, stage: &str) -> Result<(), Box<dyn std::error:
             .x_label_area_size(36)
             .y_label_area_size(60)
             .build_cartesian_2d(0f64..xmax, (ymin * 0.9..ymax * 1.1).log_scale())?;
-        chart.configure_mesh().x_desc("step").y_desc("loss").draw()?;
+        chart
+            .configure_mesh()
+            .x_desc("step")
+            .y_desc("loss")
+            .draw()?;
         chart.draw_series(LineSeries::new(pts.iter().copied(), &BLUE))?;
         root.present()?;
     }
@@ -1228,7 +1429,11 @@ pub fn write_file_atomic(path: &Path, bytes: &[u8]) -> Result<(), ModelError> {
 /// Sanity check of a trained bundle: sample plans from target start states under the target
 /// context `[1, 1, 0]` and under `[1, -1, 0]`, and report their mean dynamics score (Eq. 4)
 /// under the classifier. A working planner scores the first higher.
-pub fn generation_check(bundle: &Path, target: &Prepared, seed: u64) -> Result<serde_json::Value, ModelError> {
+pub fn generation_check(
+    bundle: &Path,
+    target: &Prepared,
+    seed: u64,
+) -> Result<serde_json::Value, ModelError> {
     let device = Device::flex();
     let parts = crate::bundle::load_parts(bundle, &device)?;
     let planner = crate::sampler::DiffusionPlanner::new("sanity", parts, device);
@@ -1243,9 +1448,18 @@ pub fn generation_check(bundle: &Path, target: &Prepared, seed: u64) -> Result<s
     }
     let seeds: Vec<u64> = (0..n as u64).map(|k| seed.wrapping_add(1000 + k)).collect();
     let mut out = serde_json::Map::new();
-    for (name, ctx) in [("target_context", [1.0f32, 1.0, 0.0]), ("source_context", [1.0, -1.0, 0.0])] {
+    for (name, ctx) in [
+        ("target_context", [1.0f32, 1.0, 0.0]),
+        ("source_context", [1.0, -1.0, 0.0]),
+    ] {
         let contexts = vec![ctx; n];
-        let s = planner.sample_normalized(&state0, &contexts, &seeds, m.guidance.steps, m.guidance.weight)?;
+        let s = planner.sample_normalized(
+            &state0,
+            &contexts,
+            &seeds,
+            m.guidance.steps,
+            m.guidance.weight,
+        )?;
         let scores = planner.trajectory_dynamics_scores(&s.trajectories, s.rows)?;
         let mean = scores.iter().sum::<f32>() / scores.len().max(1) as f32;
         out.insert(format!("{name}_mean_dynamics_score"), mean.into());

@@ -41,7 +41,10 @@ impl UnetConfig {
             return bad("unet.transition_dim must be positive".into());
         }
         if self.dim == 0 || self.dim % 2 != 0 {
-            return bad(format!("unet.dim must be positive and even, got {}", self.dim));
+            return bad(format!(
+                "unet.dim must be positive and even, got {}",
+                self.dim
+            ));
         }
         if self.dim_mults.is_empty() || self.dim_mults.contains(&0) {
             return bad(format!(
@@ -50,7 +53,10 @@ impl UnetConfig {
             ));
         }
         if self.kernel_size % 2 == 0 {
-            return bad(format!("unet.kernel_size must be odd, got {}", self.kernel_size));
+            return bad(format!(
+                "unet.kernel_size must be odd, got {}",
+                self.kernel_size
+            ));
         }
         if self.groups == 0 {
             return bad("unet.groups must be positive".into());

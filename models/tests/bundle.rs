@@ -4,7 +4,9 @@ use std::fs;
 use std::path::Path;
 
 use offdyn_models::bundle::{DENOISER_FILE, MANIFEST_FILE, read_manifest};
-use offdyn_models::{ModelError, PlanRequest, Preset, TARGET_CONTEXT, load_planner, write_untrained_bundle};
+use offdyn_models::{
+    ModelError, PlanRequest, Preset, TARGET_CONTEXT, load_planner, write_untrained_bundle,
+};
 
 const OBS: usize = 3;
 const ACT: usize = 2;
@@ -22,7 +24,8 @@ fn request(seed: Option<u64>) -> PlanRequest {
 
 fn bundle(dir: &Path) -> std::path::PathBuf {
     let b = dir.join("tiny-bundle");
-    write_untrained_bundle(&b, "hopper-foot-friction", OBS, ACT, Preset::Tiny, 7).expect("write bundle");
+    write_untrained_bundle(&b, "hopper-foot-friction", OBS, ACT, Preset::Tiny, 7)
+        .expect("write bundle");
     b
 }
 
@@ -51,11 +54,18 @@ fn untrained_bundle_plans_with_right_shapes_and_is_deterministic() {
         assert_eq!(p.action.len(), ACT);
         assert_eq!(p.actions.len(), 8 * ACT);
         assert_eq!(p.states.len(), 8 * OBS);
-        assert_eq!(&p.states[..OBS], &reqs[0].state[..], "first state is inpainted");
+        assert_eq!(
+            &p.states[..OBS],
+            &reqs[0].state[..],
+            "first state is inpainted"
+        );
         assert_eq!(&p.action[..], &p.actions[..ACT]);
         assert!(p.actions.iter().all(|v| v.is_finite()));
     }
-    assert_eq!(plans[0], plans[2], "same seed, same plan (within one batch)");
+    assert_eq!(
+        plans[0], plans[2],
+        "same seed, same plan (within one batch)"
+    );
     assert_ne!(plans[0].actions, plans[1].actions, "different seeds differ");
 
     // Same seed alone in a batch gives the same plan as inside a batch.
@@ -123,12 +133,17 @@ fn manifest_that_disagrees_with_weights_is_refused() {
     let b = bundle(tmp.path());
     // Weights of a cpu-preset model under a tiny manifest: shapes differ.
     let other = tmp.path().join("cpu-bundle");
-    write_untrained_bundle(&other, "hopper-foot-friction", OBS, ACT, Preset::Cpu, 7).expect("write");
+    write_untrained_bundle(&other, "hopper-foot-friction", OBS, ACT, Preset::Cpu, 7)
+        .expect("write");
     let mut m = read_manifest(&b).expect("manifest");
     let cpu = read_manifest(&other).expect("manifest");
     fs::copy(other.join(DENOISER_FILE), b.join(DENOISER_FILE)).expect("copy");
     m.weights.denoiser.sha256 = cpu.weights.denoiser.sha256.clone();
-    fs::write(b.join(MANIFEST_FILE), serde_json::to_string(&m).expect("json")).expect("write");
+    fs::write(
+        b.join(MANIFEST_FILE),
+        serde_json::to_string(&m).expect("json"),
+    )
+    .expect("write");
     let e = err_text(load_planner(&b, "m"));
     assert!(e.contains("shape") || e.contains("parameters"), "{e}");
 
@@ -142,7 +157,11 @@ fn manifest_that_disagrees_with_weights_is_refused() {
     // Manifest dims inconsistent with the U-Net.
     let mut m2 = m.clone();
     m2.obs_dim = 4;
-    fs::write(b.join(MANIFEST_FILE), serde_json::to_string(&m2).expect("json")).expect("write");
+    fs::write(
+        b.join(MANIFEST_FILE),
+        serde_json::to_string(&m2).expect("json"),
+    )
+    .expect("write");
     let e = err_text(load_planner(&b, "m"));
     assert!(e.contains("transition_dim"), "{e}");
 }

@@ -1,7 +1,9 @@
 //! Each equation against hand-computed values.
 
 use burn::tensor::{Device, Tensor, TensorData};
-use offdyn_models::context::{ContextSet, dynamics_log_ratio, dynamics_score, inverse_context, minmax};
+use offdyn_models::context::{
+    ContextSet, dynamics_log_ratio, dynamics_score, inverse_context, minmax,
+};
 use offdyn_models::diffusion::{Schedule, cfg_combine, cosine_betas, inpaint, loss_weights};
 use offdyn_models::nn::{mish, to_vec};
 use offdyn_models::train::auc;
@@ -19,9 +21,17 @@ fn eq4_dynamics_score_on_known_classifier_outputs() {
     assert!(close(dynamics_log_ratio(0.5, eps), 0.0, 1e-7));
     let kappa = 2.0;
     let expected = (l1 + 0.0) / (kappa * 2.0);
-    assert!(close(dynamics_score(&[0.9, 0.5], eps, kappa), expected, 1e-5));
+    assert!(close(
+        dynamics_score(&[0.9, 0.5], eps, kappa),
+        expected,
+        1e-5
+    ));
     // Symmetric: swapping source and target flips the sign.
-    assert!(close(dynamics_score(&[0.1, 0.5], eps, kappa), -expected, 1e-5));
+    assert!(close(
+        dynamics_score(&[0.1, 0.5], eps, kappa),
+        -expected,
+        1e-5
+    ));
     // Clamped into [-1, 1] when kappa is too small for the window.
     assert_eq!(dynamics_score(&[1.0, 1.0], eps, 1.0), 1.0);
     assert_eq!(dynamics_score(&[0.0], eps, 1.0), -1.0);
@@ -53,7 +63,11 @@ fn minmax_normalization() {
 fn cosine_schedule_values() {
     // K = 2, s = 0.008: f(t) = cos^2(((t/2) + s)/(1+s) * pi/2).
     let s = 0.008f64;
-    let f = |t: f64| (((t / 2.0) + s) / (1.0 + s) * std::f64::consts::FRAC_PI_2).cos().powi(2);
+    let f = |t: f64| {
+        (((t / 2.0) + s) / (1.0 + s) * std::f64::consts::FRAC_PI_2)
+            .cos()
+            .powi(2)
+    };
     let b1 = 1.0 - f(1.0) / f(0.0);
     let betas = cosine_betas(2);
     assert!((betas[0] - b1).abs() < 1e-12, "{betas:?}");
@@ -61,7 +75,11 @@ fn cosine_schedule_values() {
     assert!(1.0 - f(2.0) / f(1.0) > 0.999);
     assert_eq!(betas[1], 0.999);
     // Known value for K = 20: beta_1 = 1 - f(1)/f(0).
-    let f20 = |t: f64| (((t / 20.0) + s) / (1.0 + s) * std::f64::consts::FRAC_PI_2).cos().powi(2);
+    let f20 = |t: f64| {
+        (((t / 20.0) + s) / (1.0 + s) * std::f64::consts::FRAC_PI_2)
+            .cos()
+            .powi(2)
+    };
     assert!((cosine_betas(20)[0] - (1.0 - f20(1.0) / f20(0.0))).abs() < 1e-12);
     assert!(cosine_betas(20).iter().all(|b| (0.0..=0.999).contains(b)));
     // abar is decreasing; the posterior at the first step has zero variance (clipped log).
@@ -109,7 +127,10 @@ fn closed_form_mish_matches_definition() {
     for (x, y) in xs.iter().zip(out) {
         let sp = (1.0f64 + f64::from(*x).exp()).ln();
         let want = (f64::from(*x) * sp.tanh()) as f32;
-        assert!((y - want).abs() <= 1e-5 * want.abs().max(1.0), "mish({x}) = {y}, want {want}");
+        assert!(
+            (y - want).abs() <= 1e-5 * want.abs().max(1.0),
+            "mish({x}) = {y}, want {want}"
+        );
     }
 }
 

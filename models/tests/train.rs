@@ -25,7 +25,11 @@ fn dataset(n_episodes: usize, len: usize, gain: f32, seed: u64, env: &str) -> Da
         let mut s: Vec<f32> = (0..OBS).map(|_| rng.random_range(-1.0..1.0)).collect();
         for t in 0..len {
             let a: Vec<f32> = (0..ACT).map(|_| rng.random_range(-1.0..1.0)).collect();
-            let s2: Vec<f32> = vec![s[0] + gain * a[0], s[1] + gain * a[1], s[2] + gain * (a[0] - a[1])];
+            let s2: Vec<f32> = vec![
+                s[0] + gain * a[0],
+                s[1] + gain * a[1],
+                s[2] + gain * (a[0] - a[1]),
+            ];
             d.observations.extend_from_slice(&s);
             d.actions.extend_from_slice(&a);
             d.next_observations.extend_from_slice(&s2);
@@ -92,9 +96,13 @@ fn bad_configs_are_refused_before_training() {
     let c = config(&tmp.path().join("run-env"));
     let src = dataset(2, 10, 0.3, 1, "halfcheetah");
     let tgt = dataset(2, 10, 0.1, 2, "hopper");
-    let e = run_algorithm1_on(&c, src, tgt, serde_json::Value::Null, quiet()).expect_err("wrong env");
+    let e =
+        run_algorithm1_on(&c, src, tgt, serde_json::Value::Null, quiet()).expect_err("wrong env");
     assert!(e.to_string().contains("halfcheetah"), "{e}");
-    assert!(!tmp.path().join("run-env").exists(), "nothing written before the checks pass");
+    assert!(
+        !tmp.path().join("run-env").exists(),
+        "nothing written before the checks pass"
+    );
 }
 
 #[test]
@@ -107,10 +115,18 @@ fn tiny_run_reduces_loss_writes_a_bundle_and_resumes() {
     c.checkpoint_every = 20;
     let src = dataset(6, 20, 0.3, 1, "hopper");
     let tgt = dataset(3, 20, 0.1, 2, "hopper");
-    let bundle = run_algorithm1_on(&c, src.clone(), tgt.clone(), serde_json::Value::Null, quiet()).expect("train");
+    let bundle = run_algorithm1_on(
+        &c,
+        src.clone(),
+        tgt.clone(),
+        serde_json::Value::Null,
+        quiet(),
+    )
+    .expect("train");
 
     let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).expect("summary")).expect("json");
+        serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).expect("summary"))
+            .expect("json");
     let first = summary["denoiser_first_loss"].as_f64().expect("first");
     let last = summary["denoiser_final_loss"].as_f64().expect("last");
     assert!(last < first, "loss went from {first} to {last}");
@@ -133,13 +149,21 @@ fn tiny_run_reduces_loss_writes_a_bundle_and_resumes() {
     assert_eq!(plan[0].action.len(), ACT);
 
     // Rerun on the finished run directory: every stage loads from its checkpoint.
-    let again = run_algorithm1_on(&c, src.clone(), tgt.clone(), serde_json::Value::Null, quiet()).expect("resume");
+    let again = run_algorithm1_on(
+        &c,
+        src.clone(),
+        tgt.clone(),
+        serde_json::Value::Null,
+        quiet(),
+    )
+    .expect("resume");
     assert_eq!(again, bundle);
 
     // A different config in the same run directory is refused.
     let mut c2 = c.clone();
     c2.seed = 99;
-    let e = run_algorithm1_on(&c2, src, tgt, serde_json::Value::Null, quiet()).expect_err("different config");
+    let e = run_algorithm1_on(&c2, src, tgt, serde_json::Value::Null, quiet())
+        .expect_err("different config");
     assert!(e.to_string().contains("different config"), "{e}");
 }
 
@@ -159,7 +183,9 @@ fn paused_run_resumes_from_its_checkpoints() {
         step_budget: Some(25),
     };
     match run_algorithm1_on(&c, src.clone(), tgt.clone(), serde_json::Value::Null, opts) {
-        Err(ModelError::Paused { stage, step }) => assert_eq!((stage.as_str(), step), ("denoiser", 5)),
+        Err(ModelError::Paused { stage, step }) => {
+            assert_eq!((stage.as_str(), step), ("denoiser", 5))
+        }
         other => panic!("expected a pause, got {other:?}"),
     }
     let ck = run.join("checkpoints").join("denoiser");
@@ -169,7 +195,8 @@ fn paused_run_resumes_from_its_checkpoints() {
         quiet: true,
         step_budget: Some(15),
     };
-    let bundle = run_algorithm1_on(&c, src, tgt, serde_json::Value::Null, opts).expect("resume to the end");
+    let bundle =
+        run_algorithm1_on(&c, src, tgt, serde_json::Value::Null, opts).expect("resume to the end");
     assert!(bundle.join("manifest.json").exists());
     let metrics = std::fs::read_to_string(run.join("metrics.jsonl")).expect("metrics");
     let last_step = metrics
