@@ -206,7 +206,7 @@ async fn shutdown_drains_in_flight_requests_then_stops() {
     let addr = server.grpc_addr();
     let admin = server.metrics_addr().expect("admin");
 
-    let mut health = HealthClient::connect(format!("http://{addr}")).await.expect("health");
+    let mut health = HealthClient::new(channel(addr).await);
     let status = health
         .check(HealthCheckRequest { service: offdyn_proto::PLANNER_SERVICE_NAME.into() })
         .await
@@ -222,7 +222,7 @@ async fn shutdown_drains_in_flight_requests_then_stops() {
     };
     tokio::time::sleep(Duration::from_millis(50)).await;
     server.trigger_shutdown();
-    let answered = in_flight.await.expect("task").expect("in-flight request answered");
+    let answered = in_flight.await.expect("task").expect("in-flight request answered").into_inner();
     assert_eq!(answered.action.len(), ACT_DIM);
     server.wait().await.expect("clean shutdown");
     assert!(
@@ -286,9 +286,7 @@ async fn bearer_token_is_required_except_for_health() {
     assert_eq!(status.code(), Code::Unauthenticated);
     client.plan(with("s3cret")).await.expect("right token");
 
-    let mut health = HealthClient::connect(format!("http://{}", server.grpc_addr()))
-        .await
-        .expect("health");
+    let mut health = HealthClient::new(channel(server.grpc_addr()).await);
     let resp = health
         .check(HealthCheckRequest { service: String::new() })
         .await
@@ -306,9 +304,7 @@ async fn reflection_lists_the_services() {
     };
     let tmp = tempfile::tempdir().expect("tempdir");
     let (server, _client) = start(config(tmp.path())).await;
-    let mut reflection = ServerReflectionClient::connect(format!("http://{}", server.grpc_addr()))
-        .await
-        .expect("connect");
+    let mut reflection = ServerReflectionClient::new(channel(server.grpc_addr()).await);
     let req = ServerReflectionRequest {
         host: String::new(),
         message_request: Some(MessageRequest::ListServices(String::new())),

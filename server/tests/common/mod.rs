@@ -50,6 +50,15 @@ pub async fn client(addr: SocketAddr) -> pb::planner_client::PlannerClient<Chann
         .expect("client connects")
 }
 
+/// A raw channel to `addr` (for the health and reflection clients).
+pub async fn channel(addr: SocketAddr) -> Channel {
+    Channel::from_shared(format!("http://{addr}"))
+        .expect("uri")
+        .connect()
+        .await
+        .expect("channel connects")
+}
+
 /// A good request for [`MODEL`] with `seed`.
 pub fn request(seed: u64) -> pb::PlanRequest {
     pb::PlanRequest {
