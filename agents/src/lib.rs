@@ -7,6 +7,7 @@
 #![deny(missing_docs)]
 
 pub mod bcq;
+pub mod collect;
 pub mod cql;
 pub mod dara;
 pub mod error;
