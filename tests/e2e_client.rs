@@ -430,7 +430,7 @@ fn stopping_one_of_two_servers_loses_no_episode() {
     let b = Server::start();
     let out = tempfile::tempdir().expect("tempdir");
     let run = out.path().join("run");
-    let mut child = Command::new(&bins().client)
+    let child = Command::new(&bins().client)
         .args([
             "eval",
             "--server",
@@ -482,7 +482,7 @@ fn server_dying_mid_run_fails_the_episodes_without_hanging() {
     let mut server = Server::start();
     let out = tempfile::tempdir().expect("tempdir");
     let run = out.path().join("run");
-    let mut child = Command::new(&bins().client)
+    let child = Command::new(&bins().client)
         .args([
             "eval",
             "--server",
