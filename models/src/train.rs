@@ -240,7 +240,7 @@ impl TrainConfig {
         if d.steps == 0 {
             return bad("denoiser.steps must be positive".into());
         }
-        if d.batch_size < 2 || d.batch_size % 2 != 0 {
+        if d.batch_size < 2 || !d.batch_size.is_multiple_of(2) {
             return bad(format!(
                 "denoiser.batch_size must be even and at least 2 (half source, half target), got {}",
                 d.batch_size
@@ -627,7 +627,7 @@ fn fit_mlp(
             }
         };
         let done = step + 1;
-        if done % cfg.log_every == 0 || done == scfg.steps {
+        if done.is_multiple_of(cfg.log_every) || done == scfg.steps {
             let l = to_vec(loss.clone())?.first().copied().unwrap_or(f32::NAN);
             run.log(serde_json::json!({"stage": stage, "step": done, "loss": l}))?;
             bar.set_message(format!("loss {l:.4}"));
@@ -635,7 +635,7 @@ fn fit_mlp(
         let grads = GradientsParams::from_grads(loss.backward(), &model);
         model = optim.step(scfg.lr, model, grads);
         bar.inc(1);
-        if done % cfg.checkpoint_every == 0 && done < scfg.steps {
+        if done.is_multiple_of(cfg.checkpoint_every) && done < scfg.steps {
             let files = [
                 ("model.bpk", record_to_bytes(model.clone())?),
                 (
@@ -1046,14 +1046,14 @@ pub fn train_denoiser(
         if recent.len() > cfg.log_every {
             recent.remove(0);
         }
-        if done % cfg.log_every == 0 || done == d.steps {
+        if done.is_multiple_of(cfg.log_every) || done == d.steps {
             let mean = recent.iter().sum::<f32>() / recent.len() as f32;
             run.log(serde_json::json!({"stage": stage, "step": done, "loss": mean}))?;
             bar.set_message(format!("loss {mean:.4}"));
         }
         let grads = GradientsParams::from_grads(loss.backward(), &model);
         model = optim.step(d.lr, model, grads);
-        if done % d.ema_every == 0 {
+        if done.is_multiple_of(d.ema_every) {
             let params = collect_params(&model);
             if done < d.ema_start {
                 ema.reset(params);
@@ -1062,7 +1062,7 @@ pub fn train_denoiser(
             }
         }
         bar.inc(1);
-        if done % cfg.checkpoint_every == 0 && done < d.steps {
+        if done.is_multiple_of(cfg.checkpoint_every) && done < d.steps {
             let files = [
                 ("model.bpk", record_to_bytes(model.clone())?),
                 ("ema.bpk", record_to_bytes(ema_module(&ema)?)?),

@@ -40,7 +40,7 @@ impl UnetConfig {
         if self.transition_dim == 0 {
             return bad("unet.transition_dim must be positive".into());
         }
-        if self.dim == 0 || self.dim % 2 != 0 {
+        if self.dim == 0 || !self.dim.is_multiple_of(2) {
             return bad(format!(
                 "unet.dim must be positive and even, got {}",
                 self.dim
@@ -52,7 +52,7 @@ impl UnetConfig {
                 self.dim_mults
             ));
         }
-        if self.kernel_size % 2 == 0 {
+        if self.kernel_size.is_multiple_of(2) {
             return bad(format!(
                 "unet.kernel_size must be odd, got {}",
                 self.kernel_size
@@ -62,7 +62,7 @@ impl UnetConfig {
             return bad("unet.groups must be positive".into());
         }
         for m in &self.dim_mults {
-            if (self.dim * m) % self.groups != 0 {
+            if !(self.dim * m).is_multiple_of(self.groups) {
                 return bad(format!(
                     "unet.groups {} must divide every level width (dim {} x mult {m})",
                     self.groups, self.dim
@@ -70,7 +70,7 @@ impl UnetConfig {
             }
         }
         let factor = 1usize << (self.dim_mults.len() - 1);
-        if horizon == 0 || horizon % factor != 0 {
+        if horizon == 0 || !horizon.is_multiple_of(factor) {
             return bad(format!(
                 "horizon {horizon} must be a positive multiple of {factor} for dim_mults {:?}",
                 self.dim_mults
