@@ -23,7 +23,10 @@ const OBS_DIM: usize = 11;
 const ACT_DIM: usize = 3;
 
 fn env_or<T: std::str::FromStr>(key: &str, default: T) -> T {
-    std::env::var(key).ok().and_then(|v| v.parse().ok()).unwrap_or(default)
+    std::env::var(key)
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(default)
 }
 
 fn percentile(sorted: &[Duration], p: f64) -> Duration {
@@ -39,7 +42,9 @@ fn ms(d: Duration) -> f64 {
 }
 
 fn state(i: usize) -> Vec<f32> {
-    (0..OBS_DIM).map(|k| ((i * 7 + k) % 13) as f32 * 0.05 - 0.3).collect()
+    (0..OBS_DIM)
+        .map(|k| ((i * 7 + k) % 13) as f32 * 0.05 - 0.3)
+        .collect()
 }
 
 fn domain_request(i: usize) -> PlanRequest {
@@ -84,7 +89,10 @@ fn main() -> anyhow::Result<()> {
     let tmp = tempfile::tempdir()?;
     let dir = tmp.path().join("bundle");
     offdyn_models::bundle::write_untrained_bundle(&dir, "hopper", OBS_DIM, ACT_DIM, preset, 1)?;
-    println!("preset {} (hopper dims {OBS_DIM}/{ACT_DIM}), {secs} s per point", preset.name());
+    println!(
+        "preset {} (hopper dims {OBS_DIM}/{ACT_DIM}), {secs} s per point",
+        preset.name()
+    );
 
     // 1. Bare in-process loop.
     let mut planner = offdyn_models::load_planner(&dir, "bench")?;
@@ -120,10 +128,15 @@ fn main() -> anyhow::Result<()> {
         bare_thr1,
         bare.len()
     );
-    println!("bare plan_batch(32): {bare_thr32:.1} plans/s ({:.2}x batch-1)", bare_thr32 / bare_thr1);
+    println!(
+        "bare plan_batch(32): {bare_thr32:.1} plans/s ({:.2}x batch-1)",
+        bare_thr32 / bare_thr1
+    );
 
     // 2./3. The service on loopback.
-    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()?;
     runtime.block_on(async move {
         let mut config = ServerConfig::new(vec![ModelSource {
             name: "bench".into(),

@@ -29,7 +29,9 @@ fn authed<T>(msg: T) -> anyhow::Result<Request<T>> {
 }
 
 async fn reflect(url: &str, req: MessageRequest) -> anyhow::Result<MessageResponse> {
-    let channel = tonic::transport::Channel::from_shared(url.to_string())?.connect().await?;
+    let channel = tonic::transport::Channel::from_shared(url.to_string())?
+        .connect()
+        .await?;
     let mut client = ServerReflectionClient::new(channel);
     let msg = ServerReflectionRequest {
         host: String::new(),
@@ -89,7 +91,9 @@ async fn main() -> anyhow::Result<()> {
         }
         "health" => {
             let service = args.get(2).cloned().unwrap_or_default();
-            let channel = tonic::transport::Channel::from_shared(url.clone())?.connect().await?;
+            let channel = tonic::transport::Channel::from_shared(url.clone())?
+                .connect()
+                .await?;
             let mut client = tonic_health::pb::health_client::HealthClient::new(channel);
             let resp = client
                 .check(tonic_health::pb::HealthCheckRequest { service })
@@ -99,7 +103,9 @@ async fn main() -> anyhow::Result<()> {
         }
         "models" => {
             let mut client = pb::planner_client::PlannerClient::connect(url.clone()).await?;
-            let models = client.list_models(authed(pb::ListModelsRequest {})?).await?;
+            let models = client
+                .list_models(authed(pb::ListModelsRequest {})?)
+                .await?;
             println!("{:#?}", models.into_inner());
         }
         "plan" => {
@@ -107,7 +113,9 @@ async fn main() -> anyhow::Result<()> {
             let seed: u64 = args.get(3).map_or(Ok(0), |s| s.parse())?;
             let mut client = pb::planner_client::PlannerClient::connect(url.clone()).await?;
             let info = client
-                .get_model(authed(pb::GetModelRequest { name: model.clone() })?)
+                .get_model(authed(pb::GetModelRequest {
+                    name: model.clone(),
+                })?)
                 .await?
                 .into_inner();
             let req = pb::PlanRequest {

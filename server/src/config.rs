@@ -41,7 +41,12 @@ pub struct Args {
     pub config: Option<PathBuf>,
 
     /// A model to serve, as NAME=BUNDLE_DIR; repeat (or comma-separate) for several.
-    #[arg(long = "model", env = "OFFDYN_MODELS", value_name = "NAME=DIR", value_delimiter = ',')]
+    #[arg(
+        long = "model",
+        env = "OFFDYN_MODELS",
+        value_name = "NAME=DIR",
+        value_delimiter = ','
+    )]
     pub models: Vec<String>,
 
     /// Address the gRPC service listens on. Loopback by default; use 0.0.0.0:PORT to expose it.
@@ -88,15 +93,30 @@ pub struct Args {
     pub shutdown_grace_s: u64,
 
     /// Require `authorization: Bearer TOKEN` on every call except grpc.health.v1.
-    #[arg(long, env = "OFFDYN_AUTH_TOKEN", value_name = "TOKEN", hide_env_values = true)]
+    #[arg(
+        long,
+        env = "OFFDYN_AUTH_TOKEN",
+        value_name = "TOKEN",
+        hide_env_values = true
+    )]
     pub auth_token: Option<String>,
 
     /// PEM certificate chain; with --tls-key, serve gRPC over TLS (build with feature `tls`).
-    #[arg(long, env = "OFFDYN_TLS_CERT", value_name = "PEM", requires = "tls_key")]
+    #[arg(
+        long,
+        env = "OFFDYN_TLS_CERT",
+        value_name = "PEM",
+        requires = "tls_key"
+    )]
     pub tls_cert: Option<PathBuf>,
 
     /// PEM private key for --tls-cert.
-    #[arg(long, env = "OFFDYN_TLS_KEY", value_name = "PEM", requires = "tls_cert")]
+    #[arg(
+        long,
+        env = "OFFDYN_TLS_KEY",
+        value_name = "PEM",
+        requires = "tls_cert"
+    )]
     pub tls_key: Option<PathBuf>,
 
     /// Log format.
@@ -242,11 +262,19 @@ impl ServerConfig {
     pub fn validate(&self) -> Result<(), ServerError> {
         let bad = |msg: String| Err(ServerError::Config(msg));
         if self.models.is_empty() {
-            return bad("no models to serve: name at least one with --model NAME=DIR or --config FILE".into());
+            return bad(
+                "no models to serve: name at least one with --model NAME=DIR or --config FILE"
+                    .into(),
+            );
         }
         let mut seen = std::collections::BTreeSet::new();
         for m in &self.models {
-            if m.name.is_empty() || !m.name.chars().all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c)) {
+            if m.name.is_empty()
+                || !m
+                    .name
+                    .chars()
+                    .all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c))
+            {
                 return bad(format!(
                     "model name `{}` must be non-empty and use only letters, digits, '-', '_' and '.'",
                     m.name
@@ -274,7 +302,11 @@ impl ServerConfig {
         if self.limits.request_timeout.is_zero() {
             return bad("request_timeout must be positive".into());
         }
-        if self.auth_token.as_deref().is_some_and(|t| t.trim().is_empty()) {
+        if self
+            .auth_token
+            .as_deref()
+            .is_some_and(|t| t.trim().is_empty())
+        {
             return bad("auth token must not be empty".into());
         }
         Ok(())
@@ -306,7 +338,11 @@ pub fn read_config_file(path: &Path) -> Result<Vec<ModelSource>, ServerError> {
         .into_iter()
         .map(|(name, dir)| ModelSource {
             name,
-            dir: if dir.is_absolute() { dir } else { base.join(dir) },
+            dir: if dir.is_absolute() {
+                dir
+            } else {
+                base.join(dir)
+            },
         })
         .collect())
 }
@@ -338,11 +374,17 @@ mod tests {
             (&["--model", "a=/x", "--model", "a=/y"], "given twice"),
             (&["--model", "a b=/x"], "letters, digits"),
             (&["--model", "a=/x", "--max-batch", "0"], "max_batch"),
-            (&["--config", "/nonexistent/offdyn.json"], "/nonexistent/offdyn.json"),
+            (
+                &["--config", "/nonexistent/offdyn.json"],
+                "/nonexistent/offdyn.json",
+            ),
         ];
         for (argv, want) in cases {
             let err = args(argv).expect_err("must be refused");
-            assert!(err.contains(want), "{argv:?}: `{err}` should mention `{want}`");
+            assert!(
+                err.contains(want),
+                "{argv:?}: `{err}` should mention `{want}`"
+            );
         }
     }
 
@@ -350,13 +392,19 @@ mod tests {
     fn config_file_resolves_relative_dirs_and_denies_unknown_fields() {
         let dir = tempfile::tempdir().expect("tempdir");
         let path = dir.path().join("models.json");
-        std::fs::write(&path, r#"{"models": {"hop": "bundles/hop", "abs": "/abs"}}"#).expect("write");
+        std::fs::write(
+            &path,
+            r#"{"models": {"hop": "bundles/hop", "abs": "/abs"}}"#,
+        )
+        .expect("write");
         let models = read_config_file(&path).expect("reads");
         assert_eq!(models[0].name, "abs");
         assert_eq!(models[1].dir, dir.path().join("bundles/hop"));
 
         std::fs::write(&path, r#"{"models": {}, "modles": {}}"#).expect("write");
-        let err = read_config_file(&path).expect_err("unknown field").to_string();
+        let err = read_config_file(&path)
+            .expect_err("unknown field")
+            .to_string();
         assert!(err.contains("modles"), "{err}");
     }
 }

@@ -40,7 +40,11 @@ impl PlannerService {
     }
 
     /// Validate, queue and await one plan; records metrics and the request's span.
-    async fn plan_one(&self, method: &'static str, msg: pb::PlanRequest) -> Result<pb::PlanResponse, Status> {
+    async fn plan_one(
+        &self,
+        method: &'static str,
+        msg: pb::PlanRequest,
+    ) -> Result<pb::PlanResponse, Status> {
         let arrived = Instant::now();
         let span = tracing::info_span!(
             "plan",
@@ -85,7 +89,11 @@ impl PlannerService {
         result
     }
 
-    async fn plan_inner(&self, msg: pb::PlanRequest, arrived: Instant) -> Result<pb::PlanResponse, Status> {
+    async fn plan_inner(
+        &self,
+        msg: pb::PlanRequest,
+        arrived: Instant,
+    ) -> Result<pb::PlanResponse, Status> {
         let queue = self.models.get(&msg.model).ok_or_else(|| {
             to_status(PlanError::UnknownModel(format!(
                 "no model named `{}` is loaded; loaded: {}",
@@ -114,8 +122,13 @@ type PlanStreamOut = Pin<Box<dyn Stream<Item = Result<pb::PlanStreamResponse, St
 
 #[tonic::async_trait]
 impl pb::planner_server::Planner for PlannerService {
-    async fn plan(&self, request: Request<pb::PlanRequest>) -> Result<Response<pb::PlanResponse>, Status> {
-        self.plan_one("Plan", request.into_inner()).await.map(Response::new)
+    async fn plan(
+        &self,
+        request: Request<pb::PlanRequest>,
+    ) -> Result<Response<pb::PlanResponse>, Status> {
+        self.plan_one("Plan", request.into_inner())
+            .await
+            .map(Response::new)
     }
 
     type PlanStreamStream = PlanStreamOut;
@@ -170,7 +183,10 @@ impl pb::planner_server::Planner for PlannerService {
         Ok(Response::new(pb::ListModelsResponse { models }))
     }
 
-    async fn get_model(&self, request: Request<pb::GetModelRequest>) -> Result<Response<pb::ModelInfo>, Status> {
+    async fn get_model(
+        &self,
+        request: Request<pb::GetModelRequest>,
+    ) -> Result<Response<pb::ModelInfo>, Status> {
         let name = request.into_inner().name;
         let queue = self.models.get(&name).ok_or_else(|| {
             Status::not_found(format!(
@@ -178,7 +194,11 @@ impl pb::planner_server::Planner for PlannerService {
                 self.models.keys().cloned().collect::<Vec<_>>().join(", ")
             ))
         })?;
-        Ok(Response::new(to_model_info(queue.info(), &self.limits, queue.max_batch())))
+        Ok(Response::new(to_model_info(
+            queue.info(),
+            &self.limits,
+            queue.max_batch(),
+        )))
     }
 }
 
@@ -245,14 +265,20 @@ fn micros(d: std::time::Duration) -> u64 {
     u64::try_from(d.as_micros()).unwrap_or(u64::MAX)
 }
 
-fn to_response(planned: Planned, info: &ModelInfo, request_id: String, arrived: Instant) -> pb::PlanResponse {
+fn to_response(
+    planned: Planned,
+    info: &ModelInfo,
+    request_id: String,
+    arrived: Instant,
+) -> pb::PlanResponse {
     let Planned {
-        plan: Plan {
-            action,
-            states,
-            actions,
-            kind,
-        },
+        plan:
+            Plan {
+                action,
+                states,
+                actions,
+                kind,
+            },
         batch_size,
         queue_time,
         inference_time,
@@ -316,7 +342,11 @@ impl tonic::service::Interceptor for BearerAuth {
         let Some(expected) = &self.expected else {
             return Ok(request);
         };
-        match request.metadata().get("authorization").map(|v| v.as_bytes()) {
+        match request
+            .metadata()
+            .get("authorization")
+            .map(|v| v.as_bytes())
+        {
             None => Err(Status::unauthenticated(
                 "missing `authorization: Bearer <token>` metadata",
             )),

@@ -43,7 +43,10 @@ impl Metrics {
     pub fn new() -> Result<Self, prometheus::Error> {
         let registry = Registry::new();
         let requests = IntCounterVec::new(
-            Opts::new("offdyn_requests_total", "Plan requests by model, method and gRPC code."),
+            Opts::new(
+                "offdyn_requests_total",
+                "Plan requests by model, method and gRPC code.",
+            ),
             &["model", "method", "code"],
         )?;
         let hist = |name: &str, help: &str, buckets: Vec<f64>| {
@@ -70,7 +73,10 @@ impl Metrics {
             vec![1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0, 128.0, 256.0],
         )?;
         let queue_depth = IntGaugeVec::new(
-            Opts::new("offdyn_queue_depth", "Requests queued, not yet taken by the model thread."),
+            Opts::new(
+                "offdyn_queue_depth",
+                "Requests queued, not yet taken by the model thread.",
+            ),
             &["model"],
         )?;
         let dropped = IntCounterVec::new(

@@ -51,6 +51,18 @@ struct Entry {
     _permit: OwnedSemaphorePermit,
 }
 
+impl Entry {
+    /// Release the permit, then answer: a caller that sends its next request the moment it
+    /// has this answer must find the permit free.
+    fn answer(self, reply: Reply) {
+        let Entry {
+            reply: tx, _permit, ..
+        } = self;
+        drop(_permit);
+        let _ = tx.send(reply);
+    }
+}
+
 /// The queue of one model and the handle of the thread that owns it.
 pub struct ModelQueue {
     info: ModelInfo,
@@ -236,7 +248,11 @@ fn warm_up(planner: &mut dyn Planner) -> Result<(), String> {
 
 /// A plan must have the shapes its model declares.
 fn check_shape(plan: &Plan, info: &ModelInfo) -> Result<(), String> {
-    let want = (info.act_dim, info.horizon * info.obs_dim, info.horizon * info.act_dim);
+    let want = (
+        info.act_dim,
+        info.horizon * info.obs_dim,
+        info.horizon * info.act_dim,
+    );
     let got = (plan.action.len(), plan.states.len(), plan.actions.len());
     if want != got {
         return Err(format!(
@@ -319,7 +335,7 @@ impl ModelThread {
                     .dropped
                     .with_label_values(&[&self.model, "deadline"])
                     .inc();
-                let _ = e.reply.send(Err(PlanError::DeadlineExceeded(
+                e.answer(Err(PlanError::DeadlineExceeded(
                     "deadline passed while queued".into(),
                 )));
             } else {
@@ -336,7 +352,10 @@ impl ModelThread {
         let outcome = self.plan_guarded(&requests);
         let inference_time = started.elapsed();
         let model = self.model.as_str();
-        self.metrics.batch_size.with_label_values(&[model]).observe(n as f64);
+        self.metrics
+            .batch_size
+            .with_label_values(&[model])
+            .observe(n as f64);
         self.metrics
             .inference_time
             .with_label_values(&[model])
@@ -345,7 +364,7 @@ impl ModelThread {
             Ok(plans) => {
                 for (entry, plan) in entries.into_iter().zip(plans) {
                     let queue_time = started.saturating_duration_since(entry.enqueued);
-                    let _ = entry.reply.send(Ok(Planned {
+                    entry.answer(Ok(Planned {
                         plan,
                         batch_size: n,
                         queue_time,
@@ -354,10 +373,9 @@ impl ModelThread {
                 }
             }
             Err(e) if n == 1 => {
-                let _ = entries
-                    .into_iter()
-                    .next()
-                    .map(|entry| entry.reply.send(Err(e)));
+                if let Some(entry) = entries.into_iter().next() {
+                    entry.answer(Err(e));
+                }
             }
             Err(e) => {
                 tracing::warn!(model, batch = n, error = %e, "batch failed; retrying one by one");
@@ -371,7 +389,7 @@ impl ModelThread {
                         queue_time,
                         inference_time: one_started.elapsed(),
                     });
-                    let _ = entry.reply.send(reply);
+                    entry.answer(reply);
                 }
             }
         }
@@ -393,7 +411,9 @@ impl ModelThread {
                 fail("panic");
                 let msg = panic_message(&panic);
                 tracing::error!(model, panic = %msg, "model panicked; batch failed, still serving");
-                Err(PlanError::Internal(format!("model `{model}` failed: {msg}")))
+                Err(PlanError::Internal(format!(
+                    "model `{model}` failed: {msg}"
+                )))
             }
             Ok(Err(ModelError::Request(msg))) => {
                 fail("error");

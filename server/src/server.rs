@@ -74,7 +74,8 @@ impl RunningServer {
                 .register_encoded_file_descriptor_set(offdyn_proto::FILE_DESCRIPTOR_SET)
                 .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
         };
-        let reflection_err = |e: tonic_reflection::server::Error| ServerError::Config(format!("reflection: {e}"));
+        let reflection_err =
+            |e: tonic_reflection::server::Error| ServerError::Config(format!("reflection: {e}"));
         let reflection_v1 = reflection().build_v1().map_err(reflection_err)?;
         let reflection_v1alpha = reflection().build_v1alpha().map_err(reflection_err)?;
 
@@ -132,11 +133,17 @@ impl RunningServer {
         let (shutdown_tx, shutdown_rx) = oneshot::channel::<()>();
         let drain_started = Arc::new(Notify::new());
         let signal = {
-            let (drain_started, ready, health) = (Arc::clone(&drain_started), Arc::clone(&ready), health.clone());
+            let (drain_started, ready, health) = (
+                Arc::clone(&drain_started),
+                Arc::clone(&ready),
+                health.clone(),
+            );
             async move {
                 let _ = shutdown_rx.await;
                 ready.store(false, Ordering::SeqCst);
-                health.set_service_status("", ServingStatus::NotServing).await;
+                health
+                    .set_service_status("", ServingStatus::NotServing)
+                    .await;
                 health
                     .set_service_status(PLANNER_SERVICE_NAME, ServingStatus::NotServing)
                     .await;
@@ -213,7 +220,10 @@ impl RunningServer {
 }
 
 /// Start the server from `config`, serve until `shutdown` resolves, then shut down gracefully.
-pub async fn run(config: ServerConfig, shutdown: impl Future<Output = ()>) -> Result<(), ServerError> {
+pub async fn run(
+    config: ServerConfig,
+    shutdown: impl Future<Output = ()>,
+) -> Result<(), ServerError> {
     let mut server = RunningServer::start(config).await?;
     shutdown.await;
     server.trigger_shutdown();

@@ -28,8 +28,15 @@ pub fn validate(request: &PlanRequest, info: &ModelInfo, limits: &Limits) -> Res
             info.obs_dim
         ));
     }
-    if let Some((i, v)) = request.state.iter().enumerate().find(|(_, v)| !v.is_finite()) {
-        return bad(format!("state[{i}] is {v}; every state value must be finite"));
+    if let Some((i, v)) = request
+        .state
+        .iter()
+        .enumerate()
+        .find(|(_, v)| !v.is_finite())
+    {
+        return bad(format!(
+            "state[{i}] is {v}; every state value must be finite"
+        ));
     }
     for (name, v) in CONTEXT_NAMES.iter().zip(request.context) {
         if !v.is_finite() || v.abs() > CONTEXT_LIMIT {
@@ -130,7 +137,9 @@ mod tests {
             let mut r = ok();
             edit(&mut r);
             match validate(&r, &info(), &limits()) {
-                Err(PlanError::Invalid(msg)) => assert!(msg.contains(want), "`{msg}` lacks `{want}`"),
+                Err(PlanError::Invalid(msg)) => {
+                    assert!(msg.contains(want), "`{msg}` lacks `{want}`")
+                }
                 other => panic!("{r:?}: expected Invalid, got {other:?}"),
             }
         }

@@ -23,7 +23,10 @@ async fn plan_has_the_right_shapes_and_is_deterministic_for_a_seed() {
         .models;
     assert_eq!(models.len(), 1);
     let info = &models[0];
-    assert_eq!((info.name.as_str(), info.obs_dim, info.act_dim), (MODEL, 11, 3));
+    assert_eq!(
+        (info.name.as_str(), info.obs_dim, info.act_dim),
+        (MODEL, 11, 3)
+    );
     assert_eq!(info.preset, "tiny");
     let horizon = info.horizon as usize;
     assert!(horizon > 1);
@@ -35,7 +38,12 @@ async fn plan_has_the_right_shapes_and_is_deterministic_for_a_seed() {
     assert_eq!((a.horizon as usize, a.obs_dim, a.act_dim), (horizon, 11, 3));
     assert_eq!(a.kind(), pb::ModelKind::DiffusionPlanner);
     assert_eq!(a.request_id, "req-7");
-    assert!(a.action.iter().chain(&a.planned_states).all(|v| v.is_finite()));
+    assert!(
+        a.action
+            .iter()
+            .chain(&a.planned_states)
+            .all(|v| v.is_finite())
+    );
     let t = a.timings.expect("timings");
     assert!(t.total_us >= t.inference_us && t.inference_us > 0, "{t:?}");
     // The first action of the plan is the action to take.
@@ -45,7 +53,10 @@ async fn plan_has_the_right_shapes_and_is_deterministic_for_a_seed() {
     assert_eq!(a.planned_states, b.planned_states, "same seed, same plan");
     assert_eq!(a.action, b.action);
     let c = client.plan(request(8)).await.expect("plan").into_inner();
-    assert_ne!(a.planned_states, c.planned_states, "another seed, another plan");
+    assert_ne!(
+        a.planned_states, c.planned_states,
+        "another seed, another plan"
+    );
 
     // No context = the target context [1, 1, 0].
     let mut no_ctx = request(7);
@@ -63,32 +74,128 @@ async fn each_bad_input_gets_its_code_and_the_server_keeps_serving() {
 
     type Edit = fn(&mut pb::PlanRequest);
     let cases: &[(&str, Edit, Code, &str)] = &[
-        ("short state", |r| { r.state.pop(); }, Code::InvalidArgument, "state has 10 values"),
-        ("long state", |r| r.state.push(0.0), Code::InvalidArgument, "observes 11"),
-        ("NaN state", |r| r.state[3] = f32::NAN, Code::InvalidArgument, "state[3] is NaN"),
-        ("Inf state", |r| r.state[0] = f32::NEG_INFINITY, Code::InvalidArgument, "finite"),
-        ("return out of range", |r| r.context.as_mut().map_or((), |c| c.r#return = 3.0), Code::InvalidArgument, "context.return"),
-        ("NaN dynamics score", |r| r.context.as_mut().map_or((), |c| c.dynamics_score = f32::NAN), Code::InvalidArgument, "context.dynamics_score"),
-        ("zero steps", |r| r.overrides.as_mut().map_or((), |o| o.denoising_steps = Some(0)), Code::InvalidArgument, "denoising_steps is 0"),
-        ("too many steps", |r| r.overrides.as_mut().map_or((), |o| o.denoising_steps = Some(10_000)), Code::InvalidArgument, "denoising_steps is 10000"),
-        ("zero candidates", |r| r.overrides.as_mut().map_or((), |o| o.candidates = Some(0)), Code::InvalidArgument, "candidates is 0"),
-        ("too many candidates", |r| r.overrides.as_mut().map_or((), |o| o.candidates = Some(1_000_000)), Code::InvalidArgument, "candidates"),
-        ("negative guidance", |r| r.overrides.as_mut().map_or((), |o| o.guidance_weight = Some(-1.0)), Code::InvalidArgument, "guidance_weight"),
-        ("unknown model", |r| r.model = "nope".into(), Code::NotFound, "no model named `nope`"),
-        ("empty model", |r| r.model.clear(), Code::NotFound, "loaded: hopper-tiny"),
+        (
+            "short state",
+            |r| {
+                r.state.pop();
+            },
+            Code::InvalidArgument,
+            "state has 10 values",
+        ),
+        (
+            "long state",
+            |r| r.state.push(0.0),
+            Code::InvalidArgument,
+            "observes 11",
+        ),
+        (
+            "NaN state",
+            |r| r.state[3] = f32::NAN,
+            Code::InvalidArgument,
+            "state[3] is NaN",
+        ),
+        (
+            "Inf state",
+            |r| r.state[0] = f32::NEG_INFINITY,
+            Code::InvalidArgument,
+            "finite",
+        ),
+        (
+            "return out of range",
+            |r| r.context.as_mut().map_or((), |c| c.r#return = 3.0),
+            Code::InvalidArgument,
+            "context.return",
+        ),
+        (
+            "NaN dynamics score",
+            |r| {
+                r.context
+                    .as_mut()
+                    .map_or((), |c| c.dynamics_score = f32::NAN)
+            },
+            Code::InvalidArgument,
+            "context.dynamics_score",
+        ),
+        (
+            "zero steps",
+            |r| {
+                r.overrides
+                    .as_mut()
+                    .map_or((), |o| o.denoising_steps = Some(0))
+            },
+            Code::InvalidArgument,
+            "denoising_steps is 0",
+        ),
+        (
+            "too many steps",
+            |r| {
+                r.overrides
+                    .as_mut()
+                    .map_or((), |o| o.denoising_steps = Some(10_000))
+            },
+            Code::InvalidArgument,
+            "denoising_steps is 10000",
+        ),
+        (
+            "zero candidates",
+            |r| r.overrides.as_mut().map_or((), |o| o.candidates = Some(0)),
+            Code::InvalidArgument,
+            "candidates is 0",
+        ),
+        (
+            "too many candidates",
+            |r| {
+                r.overrides
+                    .as_mut()
+                    .map_or((), |o| o.candidates = Some(1_000_000))
+            },
+            Code::InvalidArgument,
+            "candidates",
+        ),
+        (
+            "negative guidance",
+            |r| {
+                r.overrides
+                    .as_mut()
+                    .map_or((), |o| o.guidance_weight = Some(-1.0))
+            },
+            Code::InvalidArgument,
+            "guidance_weight",
+        ),
+        (
+            "unknown model",
+            |r| r.model = "nope".into(),
+            Code::NotFound,
+            "no model named `nope`",
+        ),
+        (
+            "empty model",
+            |r| r.model.clear(),
+            Code::NotFound,
+            "loaded: hopper-tiny",
+        ),
     ];
     for (what, edit, code, fragment) in cases {
         let mut req = request(1);
         edit(&mut req);
         let status = client.plan(req).await.expect_err(what);
         assert_eq!(status.code(), *code, "{what}: {status:?}");
-        assert!(status.message().contains(fragment), "{what}: `{}` lacks `{fragment}`", status.message());
+        assert!(
+            status.message().contains(fragment),
+            "{what}: `{}` lacks `{fragment}`",
+            status.message()
+        );
         // Still serving.
-        client.plan(request(2)).await.unwrap_or_else(|e| panic!("after {what}: {e:?}"));
+        client
+            .plan(request(2))
+            .await
+            .unwrap_or_else(|e| panic!("after {what}: {e:?}"));
     }
 
     let status = client
-        .get_model(pb::GetModelRequest { name: "nope".into() })
+        .get_model(pb::GetModelRequest {
+            name: "nope".into(),
+        })
         .await
         .expect_err("unknown model");
     assert_eq!(status.code(), Code::NotFound);
@@ -139,15 +246,24 @@ async fn concurrent_requests_are_batched_and_each_gets_its_own_answer() {
             .zip(&want.planned_states)
             .map(|(a, b)| (a - b).abs())
             .fold(0.0f32, f32::max);
-        assert!(diff < 1e-3, "seed {seed}: batched plan differs from alone by {diff}");
+        assert!(
+            diff < 1e-3,
+            "seed {seed}: batched plan differs from alone by {diff}"
+        );
         max_batch_seen = max_batch_seen.max(got.batch_size);
     }
-    assert!(max_batch_seen > 1, "no request ran in a batch of more than one");
+    assert!(
+        max_batch_seen > 1,
+        "no request ran in a batch of more than one"
+    );
 
     let (_, body) = http_get(server.metrics_addr().expect("admin"), "/metrics").await;
     let count = metric_value(&body, "offdyn_batch_size_count");
     let sum = metric_value(&body, "offdyn_batch_size_sum");
-    assert!(sum > count, "batch sizes in /metrics never exceeded 1: sum {sum}, count {count}");
+    assert!(
+        sum > count,
+        "batch sizes in /metrics never exceeded 1: sum {sum}, count {count}"
+    );
     server.shutdown().await.expect("clean shutdown");
 }
 
@@ -178,8 +294,19 @@ async fn a_full_queue_answers_resource_exhausted_and_a_deadline_drops_the_entry(
             }
         });
     }
-    assert_eq!(codes.iter().filter(|c| **c == Code::Ok).count(), 1, "{codes:?}");
-    assert_eq!(codes.iter().filter(|c| **c == Code::ResourceExhausted).count(), 3, "{codes:?}");
+    assert_eq!(
+        codes.iter().filter(|c| **c == Code::Ok).count(),
+        1,
+        "{codes:?}"
+    );
+    assert_eq!(
+        codes
+            .iter()
+            .filter(|c| **c == Code::ResourceExhausted)
+            .count(),
+        3,
+        "{codes:?}"
+    );
 
     // A client deadline shorter than the batch wait: the call fails with DEADLINE_EXCEEDED and
     // the model thread drops the abandoned entry before inference.
@@ -187,10 +314,16 @@ async fn a_full_queue_answers_resource_exhausted_and_a_deadline_drops_the_entry(
     let mut req = tonic::Request::new(request(5));
     req.set_timeout(Duration::from_millis(50));
     let status = c.plan(req).await.expect_err("deadline");
-    assert!(matches!(status.code(), Code::DeadlineExceeded | Code::Cancelled), "{status:?}");
+    assert!(
+        matches!(status.code(), Code::DeadlineExceeded | Code::Cancelled),
+        "{status:?}"
+    );
     tokio::time::sleep(Duration::from_millis(600)).await;
     let (_, body) = http_get(server.metrics_addr().expect("admin"), "/metrics").await;
-    assert!(metric_value(&body, "offdyn_dropped_requests_total") >= 1.0, "{body}");
+    assert!(
+        metric_value(&body, "offdyn_dropped_requests_total") >= 1.0,
+        "{body}"
+    );
 
     let mut c = client.clone();
     c.plan(request(6)).await.expect("still serving");
@@ -208,7 +341,9 @@ async fn shutdown_drains_in_flight_requests_then_stops() {
 
     let mut health = HealthClient::new(channel(addr).await);
     let status = health
-        .check(HealthCheckRequest { service: offdyn_proto::PLANNER_SERVICE_NAME.into() })
+        .check(HealthCheckRequest {
+            service: offdyn_proto::PLANNER_SERVICE_NAME.into(),
+        })
         .await
         .expect("health")
         .into_inner();
@@ -222,11 +357,17 @@ async fn shutdown_drains_in_flight_requests_then_stops() {
     };
     tokio::time::sleep(Duration::from_millis(50)).await;
     server.trigger_shutdown();
-    let answered = in_flight.await.expect("task").expect("in-flight request answered").into_inner();
+    let answered = in_flight
+        .await
+        .expect("task")
+        .expect("in-flight request answered")
+        .into_inner();
     assert_eq!(answered.action.len(), ACT_DIM);
     server.wait().await.expect("clean shutdown");
     assert!(
-        pb::planner_client::PlannerClient::connect(format!("http://{addr}")).await.is_err()
+        pb::planner_client::PlannerClient::connect(format!("http://{addr}"))
+            .await
+            .is_err()
             || client.clone().plan(request(2)).await.is_err(),
         "server still answers after shutdown"
     );
@@ -249,7 +390,12 @@ async fn plan_stream_answers_every_step_in_order_and_survives_a_bad_one() {
         got.push(msg);
     }
     assert_eq!(got.len(), 3);
-    assert_eq!(got.iter().map(|r| r.request_id.as_str()).collect::<Vec<_>>(), ["req-1", "req-2", "req-3"]);
+    assert_eq!(
+        got.iter()
+            .map(|r| r.request_id.as_str())
+            .collect::<Vec<_>>(),
+        ["req-1", "req-2", "req-3"]
+    );
     use pb::plan_stream_response::Outcome;
     assert!(matches!(&got[0].outcome, Some(Outcome::Plan(p)) if p.action.len() == ACT_DIM));
     match &got[1].outcome {
@@ -261,7 +407,9 @@ async fn plan_stream_answers_every_step_in_order_and_survives_a_bad_one() {
     }
     // Same seed on the stream and on Plan: same plan.
     let unary = client.plan(request(3)).await.expect("plan").into_inner();
-    assert!(matches!(&got[2].outcome, Some(Outcome::Plan(p)) if p.planned_states == unary.planned_states));
+    assert!(
+        matches!(&got[2].outcome, Some(Outcome::Plan(p)) if p.planned_states == unary.planned_states)
+    );
     server.shutdown().await.expect("clean shutdown");
 }
 
@@ -278,8 +426,10 @@ async fn bearer_token_is_required_except_for_health() {
 
     let with = |token: &str| {
         let mut r = tonic::Request::new(request(1));
-        r.metadata_mut()
-            .insert("authorization", format!("Bearer {token}").parse().expect("ascii"));
+        r.metadata_mut().insert(
+            "authorization",
+            format!("Bearer {token}").parse().expect("ascii"),
+        );
         r
     };
     let status = client.plan(with("wrong")).await.expect_err("wrong token");
@@ -288,7 +438,9 @@ async fn bearer_token_is_required_except_for_health() {
 
     let mut health = HealthClient::new(channel(server.grpc_addr()).await);
     let resp = health
-        .check(HealthCheckRequest { service: String::new() })
+        .check(HealthCheckRequest {
+            service: String::new(),
+        })
         .await
         .expect("health needs no token")
         .into_inner();
@@ -314,7 +466,11 @@ async fn reflection_lists_the_services() {
         .await
         .expect("reflection")
         .into_inner();
-    let resp = stream.message().await.expect("message").expect("one response");
+    let resp = stream
+        .message()
+        .await
+        .expect("message")
+        .expect("one response");
     let Some(MessageResponse::ListServicesResponse(list)) = resp.message_response else {
         panic!("unexpected reflection response {resp:?}");
     };
@@ -328,23 +484,34 @@ async fn reflection_lists_the_services() {
 #[tokio::test]
 async fn start_refuses_missing_corrupt_and_mis_shaped_bundles() {
     let tmp = tempfile::tempdir().expect("tempdir");
-    let source = |name: &str, dir: std::path::PathBuf| offdyn_server::ModelSource { name: name.into(), dir };
+    let source = |name: &str, dir: std::path::PathBuf| offdyn_server::ModelSource {
+        name: name.into(),
+        dir,
+    };
 
     let missing = tmp.path().join("does-not-exist");
-    let err = offdyn_server::RunningServer::start(offdyn_server::ServerConfig::new(vec![source("m", missing.clone())]))
-        .await
-        .err()
-        .expect("missing bundle refused")
-        .to_string();
-    assert!(err.contains("does-not-exist") && err.contains("`m`"), "{err}");
+    let err = offdyn_server::RunningServer::start(offdyn_server::ServerConfig::new(vec![source(
+        "m",
+        missing.clone(),
+    )]))
+    .await
+    .err()
+    .expect("missing bundle refused")
+    .to_string();
+    assert!(
+        err.contains("does-not-exist") && err.contains("`m`"),
+        "{err}"
+    );
 
     let corrupt = write_bundle(tmp.path(), "corrupt");
     std::fs::write(corrupt.join("manifest.json"), "{ not json").expect("write");
-    let err = offdyn_server::RunningServer::start(offdyn_server::ServerConfig::new(vec![source("c", corrupt)]))
-        .await
-        .err()
-        .expect("corrupt bundle refused")
-        .to_string();
+    let err = offdyn_server::RunningServer::start(offdyn_server::ServerConfig::new(vec![source(
+        "c", corrupt,
+    )]))
+    .await
+    .err()
+    .expect("corrupt bundle refused")
+    .to_string();
     assert!(err.contains("manifest.json"), "{err}");
 
     // A manifest that disagrees with its weights (obs_dim edited).
@@ -354,10 +521,12 @@ async fn start_refuses_missing_corrupt_and_mis_shaped_bundles() {
         serde_json::from_str(&std::fs::read_to_string(&path).expect("read")).expect("json");
     manifest["obs_dim"] = serde_json::json!(17);
     std::fs::write(&path, manifest.to_string()).expect("write");
-    let err = offdyn_server::RunningServer::start(offdyn_server::ServerConfig::new(vec![source("s", shaped)]))
-        .await
-        .err()
-        .expect("mis-shaped bundle refused")
-        .to_string();
+    let err = offdyn_server::RunningServer::start(offdyn_server::ServerConfig::new(vec![source(
+        "s", shaped,
+    )]))
+    .await
+    .err()
+    .expect("mis-shaped bundle refused")
+    .to_string();
     assert!(err.contains("`s`"), "{err}");
 }

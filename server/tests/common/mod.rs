@@ -22,8 +22,15 @@ pub const MODEL: &str = "hopper-tiny";
 /// Write an untrained Tiny bundle for hopper under `root/name`.
 pub fn write_bundle(root: &Path, name: &str) -> std::path::PathBuf {
     let dir = root.join(name);
-    offdyn_models::bundle::write_untrained_bundle(&dir, "hopper", OBS_DIM, ACT_DIM, Preset::Tiny, 3)
-        .expect("write tiny bundle");
+    offdyn_models::bundle::write_untrained_bundle(
+        &dir,
+        "hopper",
+        OBS_DIM,
+        ACT_DIM,
+        Preset::Tiny,
+        3,
+    )
+    .expect("write tiny bundle");
     dir
 }
 
@@ -37,7 +44,9 @@ pub fn config(root: &Path) -> ServerConfig {
 }
 
 /// Start a server and connect a client to it.
-pub async fn start(config: ServerConfig) -> (RunningServer, pb::planner_client::PlannerClient<Channel>) {
+pub async fn start(
+    config: ServerConfig,
+) -> (RunningServer, pb::planner_client::PlannerClient<Channel>) {
     let server = RunningServer::start(config).await.expect("server starts");
     let client = client(server.grpc_addr()).await;
     (server, client)
@@ -79,7 +88,9 @@ pub fn request(seed: u64) -> pb::PlanRequest {
 
 /// `GET path` on the admin server; returns (status code, body).
 pub async fn http_get(addr: SocketAddr, path: &str) -> (u16, String) {
-    let mut stream = tokio::net::TcpStream::connect(addr).await.expect("connect admin");
+    let mut stream = tokio::net::TcpStream::connect(addr)
+        .await
+        .expect("connect admin");
     let req = format!("GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n");
     stream.write_all(req.as_bytes()).await.expect("write");
     let mut buf = String::new();
@@ -89,7 +100,10 @@ pub async fn http_get(addr: SocketAddr, path: &str) -> (u16, String) {
         .nth(1)
         .and_then(|s| s.parse().ok())
         .expect("status line");
-    let body = buf.split_once("\r\n\r\n").map(|(_, b)| b.to_string()).unwrap_or_default();
+    let body = buf
+        .split_once("\r\n\r\n")
+        .map(|(_, b)| b.to_string())
+        .unwrap_or_default();
     (status, body)
 }
 
