@@ -123,6 +123,8 @@ fn collect_target(a: &CollectArgs, v: &Variant) -> anyhow::Result<PathBuf> {
 
 /// Runs `collect`.
 pub fn run_collect(a: CollectArgs) -> anyhow::Result<()> {
+    std::fs::create_dir_all(&a.data_dir)
+        .with_context(|| format!("creating {}", a.data_dir.display()))?;
     if let Some(env) = &a.source {
         collect_source(&a, env)?;
     }
