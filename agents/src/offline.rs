@@ -205,14 +205,20 @@ impl OfflineConfig {
     }
 
     /// The CPU preset: the paper's networks and hyperparameters with step counts this 2-core
-    /// machine can afford (see the crate report for measured update speeds): 20,000 main
-    /// updates, 2,000 fine-tuning updates, 2,000 classifier steps.
+    /// machine can afford. Measured here (`examples/offline_update_speed`, dev profile, shared
+    /// machine under load): a CQL update 538 ms, a BCQ update 107 ms (hopper sizes). So CQL
+    /// gets 5,000 main and 1,000 fine-tuning updates (about 55 min), BCQ 10,000 and 2,000
+    /// (about 21 min); DARA's classifiers 2,000 steps.
     pub fn cpu(algo: Algo, mode: Mode, env: &str, seed: u64) -> Self {
+        let (updates, finetune_updates) = match algo {
+            Algo::Cql => (5_000, 1_000),
+            Algo::Bcq => (10_000, 2_000),
+        };
         Self {
-            updates: 20_000,
-            finetune_updates: 2_000,
+            updates,
+            finetune_updates,
             log_every: 250,
-            checkpoint_every: 2_000,
+            checkpoint_every: 1_000,
             dara: DaraConfig {
                 steps: 2_000,
                 ..DaraConfig::default()
