@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The README's main job, on the embedded default model (models/bundles/default, trained by our
-# own pipeline; its provenance is in models/bundles/default/manifest.json and PROVENANCE.md):
+# own pipeline; its provenance is in models/bundles/default/provenance.json):
 #   1. set up a fresh machine (Debian packages, MuJoCo from the PyPI wheel),
 #   2. build the server and client (release),
 #   3. start offdyn-server on the default bundle (loopback, a free port),
@@ -54,4 +54,4 @@ trap - EXIT
 echo "demo: summary      $out/eval/summary.json"
 echo "demo: episodes     $out/eval/episodes.jsonl"
 echo "demo: server log   $out/server.log"
-echo "demo: bundle       $bundle (provenance in manifest.json, PROVENANCE.md)"
+echo "demo: bundle       $bundle (provenance: manifest.json, provenance.json)"

@@ -186,7 +186,8 @@ pub fn collect(
                 let last = t + 1 == ep.len();
                 ds.terminals.push(last && ep.terminal);
                 // The time limit, or the segment's size cut.
-                ds.timeouts.push((last && !ep.terminal) || (t + 1 == take && take < ep.len()));
+                ds.timeouts
+                    .push((last && !ep.terminal) || (t + 1 == take && take < ep.len()));
             }
             if take == ep.len() {
                 complete.push(ep.ret);

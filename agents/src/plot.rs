@@ -58,7 +58,11 @@ pub fn plot_learning_curve(
             .label("evaluation (deterministic, mean)")
             .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], RED.stroke_width(2)));
         chart
-            .draw_series(evals.iter().map(|&(x, y)| Circle::new((x, y), 3, RED.filled())))
+            .draw_series(
+                evals
+                    .iter()
+                    .map(|&(x, y)| Circle::new((x, y), 3, RED.filled())),
+            )
             .map_err(|e| err(e.to_string()))?;
         chart
             .configure_series_labels()

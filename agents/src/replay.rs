@@ -111,7 +111,8 @@ impl ReplayBuffer {
             b.obs.extend_from_slice(&self.obs[i * o..(i + 1) * o]);
             b.act.extend_from_slice(&self.act[i * a..(i + 1) * a]);
             b.rew.push(self.rew[i]);
-            b.next_obs.extend_from_slice(&self.next_obs[i * o..(i + 1) * o]);
+            b.next_obs
+                .extend_from_slice(&self.next_obs[i * o..(i + 1) * o]);
             b.done.push(self.done[i]);
         }
         b
@@ -121,7 +122,13 @@ impl ReplayBuffer {
     pub fn save(&self, path: &Path) -> Result<()> {
         let mut buf = Vec::with_capacity(64 + 4 * self.len * (2 * self.obs_dim + self.act_dim + 2));
         buf.write_all(MAGIC)?;
-        for v in [self.obs_dim, self.act_dim, self.capacity, self.head, self.len] {
+        for v in [
+            self.obs_dim,
+            self.act_dim,
+            self.capacity,
+            self.head,
+            self.len,
+        ] {
             buf.write_all(&(v as u64).to_le_bytes())?;
         }
         for field in [&self.obs, &self.act, &self.rew, &self.next_obs, &self.done] {

@@ -89,7 +89,11 @@ impl SacConfig {
             return bad("init_alpha", self.init_alpha.to_string(), "positive");
         }
         if self.target_entropy.is_some_and(|t| !t.is_finite()) {
-            return bad("target_entropy", format!("{:?}", self.target_entropy), "finite");
+            return bad(
+                "target_entropy",
+                format!("{:?}", self.target_entropy),
+                "finite",
+            );
         }
         if self.updates_per_step == 0 {
             return bad("updates_per_step", "0".into(), "at least 1");
@@ -113,7 +117,11 @@ pub struct ScalarAdam {
 impl ScalarAdam {
     /// Fresh state.
     pub fn new() -> Self {
-        Self { m: 0.0, v: 0.0, t: 0 }
+        Self {
+            m: 0.0,
+            v: 0.0,
+            t: 0,
+        }
     }
     /// One Adam step (beta1 0.9, beta2 0.999, eps 1e-8) on `x` with gradient `g`.
     pub fn step(&mut self, x: f64, g: f64, lr: f64) -> f64 {
@@ -208,7 +216,10 @@ fn normal_tensor(rng: &mut ChaCha8Rng, rows: usize, cols: usize, device: &Device
 }
 
 fn scalar(t: Tensor<1>) -> f64 {
-    t.into_data().iter::<f32>().next().map_or(f64::NAN, f64::from)
+    t.into_data()
+        .iter::<f32>()
+        .next()
+        .map_or(f64::NAN, f64::from)
 }
 
 fn adam(eps: f32) -> ModuleOptimizer {
@@ -267,9 +278,7 @@ impl Sac {
     }
     /// Target entropy in use.
     pub fn target_entropy(&self) -> f64 {
-        self.config
-            .target_entropy
-            .unwrap_or(-(self.act_dim as f64))
+        self.config.target_entropy.unwrap_or(-(self.act_dim as f64))
     }
 
     /// One SAC update on `batch`; `rng` supplies the reparameterisation noise.
@@ -287,14 +296,17 @@ impl Sac {
         let soft_v = tq1.min_pair(tq2) - next.log_prob.mul_scalar(alpha);
         let rew = tensor2(batch.rew.clone(), n, 1, plain);
         let not_done = tensor2(batch.done.iter().map(|d| 1.0 - d).collect(), n, 1, plain);
-        let y = (rew + not_done * soft_v.mul_scalar(gamma)).detach().autodiff();
+        let y = (rew + not_done * soft_v.mul_scalar(gamma))
+            .detach()
+            .autodiff();
 
         // Critic step.
         let obs = tensor2(batch.obs.clone(), n, o, &self.device);
         let act = tensor2(batch.act.clone(), n, a, &self.device);
         let (q1, q2) = self.critic.forward(obs.clone(), act);
         let q_mean = scalar(q1.clone().inner().mean());
-        let critic_loss = ((q1 - y.clone()).square().mean() + (q2 - y).square().mean()).mul_scalar(0.5);
+        let critic_loss =
+            ((q1 - y.clone()).square().mean() + (q2 - y).square().mean()).mul_scalar(0.5);
         let critic_loss_v = scalar(critic_loss.clone().inner());
         let grads = GradientsParams::from_grads(critic_loss.backward(), &self.critic);
         self.critic = self
@@ -302,12 +314,16 @@ impl Sac {
             .step(self.config.lr, self.critic.clone(), grads);
 
         // Actor step: minimise E[alpha log pi(a|s) - min_j Q_j(s, a)], a reparameterised.
-        let pi = self.actor.sample(obs.clone(), normal_tensor(rng, n, a, &self.device));
+        let pi = self
+            .actor
+            .sample(obs.clone(), normal_tensor(rng, n, a, &self.device));
         let (pq1, pq2) = self.critic.forward(obs, pi.action);
         let actor_loss = (pi.log_prob.clone().mul_scalar(alpha) - pq1.min_pair(pq2)).mean();
         let actor_loss_v = scalar(actor_loss.clone().inner());
         let grads = GradientsParams::from_grads(actor_loss.backward(), &self.actor);
-        self.actor = self.actor_opt.step(self.config.lr, self.actor.clone(), grads);
+        self.actor = self
+            .actor_opt
+            .step(self.config.lr, self.actor.clone(), grads);
 
         // Temperature step: J(alpha) = E[-ln alpha (log pi + target_entropy)], so
         // dJ / d ln alpha = -(E[log pi] + target_entropy).
@@ -316,7 +332,10 @@ impl Sac {
         self.log_alpha = self.alpha_adam.step(self.log_alpha, g, self.config.lr);
 
         // Polyak averaging of the targets.
-        self.target = self.target.clone().soft_update(&self.critic, self.config.tau);
+        self.target = self
+            .target
+            .clone()
+            .soft_update(&self.critic, self.config.tau);
         self.updates += 1;
         UpdateMetrics {
             critic_loss: critic_loss_v,
@@ -341,11 +360,26 @@ impl Sac {
         let rec = |r: std::result::Result<(), burn::store::RecordError>, name: &str| {
             r.map_err(|e| AgentError::checkpoint(&dir.join(name), e.to_string()))
         };
-        rec(self.actor.clone().save_file(dir.join("actor.bpk")), "actor.bpk")?;
-        rec(self.critic.clone().save_file(dir.join("critic.bpk")), "critic.bpk")?;
-        rec(self.target.clone().save_file(dir.join("target.bpk")), "target.bpk")?;
-        rec(self.actor_opt.save(dir.join("actor_optim.bpk")), "actor_optim.bpk")?;
-        rec(self.critic_opt.save(dir.join("critic_optim.bpk")), "critic_optim.bpk")?;
+        rec(
+            self.actor.clone().save_file(dir.join("actor.bpk")),
+            "actor.bpk",
+        )?;
+        rec(
+            self.critic.clone().save_file(dir.join("critic.bpk")),
+            "critic.bpk",
+        )?;
+        rec(
+            self.target.clone().save_file(dir.join("target.bpk")),
+            "target.bpk",
+        )?;
+        rec(
+            self.actor_opt.save(dir.join("actor_optim.bpk")),
+            "actor_optim.bpk",
+        )?;
+        rec(
+            self.critic_opt.save(dir.join("critic_optim.bpk")),
+            "critic_optim.bpk",
+        )?;
         write_json(&dir.join("sac.json"), &self.state())
     }
 

@@ -407,11 +407,15 @@ pub fn train(
             }
         };
         let action: Vec<f32> = if state.step < config.sac.warmup_steps {
-            (0..act_dim).map(|_| rng.random_range(-1.0f32..1.0)).collect()
+            (0..act_dim)
+                .map(|_| rng.random_range(-1.0f32..1.0))
+                .collect()
         } else {
             let actor = sac.actor.valid();
             let x = tensor2(o.iter().map(|&v| v as f32).collect(), 1, obs_dim, &plain);
-            let noise: Vec<f32> = (0..act_dim).map(|_| StandardNormal.sample(&mut rng)).collect();
+            let noise: Vec<f32> = (0..act_dim)
+                .map(|_| StandardNormal.sample(&mut rng))
+                .collect();
             let s = actor.sample(x, tensor2(noise, 1, act_dim, &plain));
             s.action.into_data().iter::<f32>().collect()
         };
@@ -424,12 +428,15 @@ pub fn train(
         ep_len += 1;
         state.step += 1;
         if r.terminated || r.truncated {
-            write_log(&mut log, &LogRecord::Episode {
-                step: state.step,
-                episode: state.episodes,
-                ret: ep_ret,
-                length: ep_len,
-            })?;
+            write_log(
+                &mut log,
+                &LogRecord::Episode {
+                    step: state.step,
+                    episode: state.episodes,
+                    ret: ep_ret,
+                    length: ep_len,
+                },
+            )?;
             progress.last_return = Some(ep_ret);
             state.episodes += 1;
             obs = None;
@@ -448,11 +455,14 @@ pub fn train(
             && let Some(m) = last_metrics
         {
             let sps = (state.step - step_rec) as f64 / t_rec.elapsed().as_secs_f64().max(1e-9);
-            write_log(&mut log, &LogRecord::Update {
-                step: state.step,
-                metrics: m,
-                steps_per_s: sps,
-            })?;
+            write_log(
+                &mut log,
+                &LogRecord::Update {
+                    step: state.step,
+                    metrics: m,
+                    steps_per_s: sps,
+                },
+            )?;
             t_rec = Instant::now();
             step_rec = state.step;
         }
@@ -470,11 +480,14 @@ pub fn train(
                 "evaluation"
             );
             progress.last_eval = Some(stats.return_mean);
-            write_log(&mut log, &LogRecord::Eval {
-                step: state.step,
-                stats: stats.clone(),
-                snapshot: rel,
-            })?;
+            write_log(
+                &mut log,
+                &LogRecord::Eval {
+                    step: state.step,
+                    stats: stats.clone(),
+                    snapshot: rel,
+                },
+            )?;
             last_eval = Some(stats);
             if let Err(e) = redraw_curve(&run, &format!("SAC {}", config.env)) {
                 tracing::warn!(error = %e, "learning curve not drawn");

@@ -70,7 +70,13 @@ fn train_resume_pick_and_collect_deterministically() {
         revision: "test-rev".into(),
     };
     let write = |seed: u64, name: &str| {
-        let (ds, stats) = collect(&v, &[(&medium, 150), (&expert, 150)], "source-medium-expert", &cfg(seed)).unwrap();
+        let (ds, stats) = collect(
+            &v,
+            &[(&medium, 150), (&expert, 150)],
+            "source-medium-expert",
+            &cfg(seed),
+        )
+        .unwrap();
         assert_eq!(ds.len(), 300);
         assert_eq!(stats.len(), 2);
         assert_eq!(ds.obs_dim, 11);
@@ -101,6 +107,8 @@ fn train_resume_pick_and_collect_deterministically() {
 #[test]
 fn missing_policy_file_names_the_file() {
     let dir = tempfile::tempdir().unwrap();
-    let err = Policy::load(&dir.path().join("nope.ckpt")).unwrap_err().to_string();
+    let err = Policy::load(&dir.path().join("nope.ckpt"))
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("nope.json"), "{err}");
 }

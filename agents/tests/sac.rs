@@ -31,7 +31,10 @@ fn filled_buffer(o: usize, a: usize, n: usize, seed: u64) -> ReplayBuffer {
 
 fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
     assert_eq!(a.len(), b.len());
-    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f32::max)
 }
 
 #[test]
@@ -51,7 +54,10 @@ fn update_changes_actor_critic_and_moves_targets_by_tau() {
     let critic1 = sac.critic.q1.flat_params();
     let target1 = sac.target.q1.flat_params();
     assert!(max_abs_diff(&actor0, &actor1) > 0.0, "actor did not change");
-    assert!(max_abs_diff(&critic0, &critic1) > 0.0, "critic did not change");
+    assert!(
+        max_abs_diff(&critic0, &critic1) > 0.0,
+        "critic did not change"
+    );
     // target1 = (1 - tau) target0 + tau critic1.
     let tau = sac.config.tau as f32;
     let expect: Vec<f32> = target0

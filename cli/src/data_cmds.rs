@@ -193,10 +193,7 @@ fn env_of(meta: &serde_json::Value, path: &Path) -> Option<EnvKind> {
         .get("env")
         .and_then(|v| v.as_str())
         .map(str::to_string)
-        .or_else(|| {
-            path.file_name()
-                .map(|f| f.to_string_lossy().to_lowercase())
-        })?;
+        .or_else(|| path.file_name().map(|f| f.to_string_lossy().to_lowercase()))?;
     EnvKind::ALL
         .into_iter()
         .find(|k| name.starts_with(k.name()))
@@ -233,7 +230,10 @@ pub fn run_datasets(a: DatasetsArgs) -> anyhow::Result<()> {
             "| {} | {} | {} | {} | {} | {:.1} | {:.1} | {} | {} |",
             rel.display(),
             kind.map_or("?", |k| k.name()),
-            ds.metadata.get("kind").and_then(|v| v.as_str()).unwrap_or("-"),
+            ds.metadata
+                .get("kind")
+                .and_then(|v| v.as_str())
+                .unwrap_or("-"),
             s.transitions,
             s.episodes,
             s.return_mean,

@@ -58,7 +58,8 @@ impl From<ContextArg> for ContextSet {
 
 /// Flags of `offdyn train`.
 #[derive(Debug, Args)]
-#[command(long_about = "Run Algorithm 1 end to end for one off-dynamics setting: fit the \
+#[command(
+    long_about = "Run Algorithm 1 end to end for one off-dynamics setting: fit the \
 dynamics classifier on source and target transitions, fit the target inverse-dynamics model, \
 compute the contexts y = [return, dynamics score, inverse context] of every training window, \
 then train the conditional U-Net with context dropout on stratified 1:1 batches.\n\n\
@@ -66,7 +67,8 @@ Every stage checkpoints atomically into the run directory; running the same comm
 resumes where it stopped. The run directory ends up with config.json, provenance.json, \
 metrics.jsonl, loss PNGs, summary.json and bundle/ (what offdyn-server loads).\n\n\
 Either give --config FILE (a JSON TrainConfig; unknown fields are refused) or the flags below, \
-which start from the preset's defaults.")]
+which start from the preset's defaults."
+)]
 pub struct TrainArgs {
     /// JSON TrainConfig file; when given, the other flags must be absent.
     #[arg(long, value_name = "FILE", conflicts_with_all = ["env", "source", "target", "preset", "context_set", "seed", "denoiser_steps", "context_steps"])]
@@ -142,8 +144,8 @@ pub fn run_train(a: TrainArgs) -> anyhow::Result<()> {
         println!("{}", serde_json::to_string_pretty(&cfg)?);
         return Ok(());
     }
-    let bundle = run_algorithm1(&cfg)
-        .with_context(|| format!("training run {}", cfg.run_dir.display()))?;
+    let bundle =
+        run_algorithm1(&cfg).with_context(|| format!("training run {}", cfg.run_dir.display()))?;
     let summary = cfg.run_dir.join("summary.json");
     println!("bundle:  {}", bundle.display());
     println!("summary: {}", summary.display());

@@ -58,6 +58,19 @@ pub fn write_hdf5(ds: &Dataset, path: impl AsRef<Path>) -> Result<()> {
         source,
     })?;
     let tmp = tmp_path(path);
+    // HDF5's own error for a missing directory is empty; say what is wrong instead.
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty())
+        && !dir.is_dir()
+    {
+        return Err(DataError::Io {
+            path: path.to_path_buf(),
+            op: "create (its directory does not exist)",
+            source: std::io::Error::new(
+                std::io::ErrorKind::NotFound,
+                format!("no directory {}", dir.display()),
+            ),
+        });
+    }
     let result = write_file(ds, &json, path, &tmp).and_then(|()| {
         std::fs::File::open(&tmp)
             .and_then(|f| f.sync_all())

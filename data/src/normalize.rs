@@ -52,7 +52,7 @@ impl Normalizer {
                 "normalizer dimension must be positive".into(),
             ));
         }
-        if data.is_empty() || data.len() % dim != 0 {
+        if data.is_empty() || !data.len().is_multiple_of(dim) {
             return Err(DataError::Invalid(format!(
                 "normalizer data has {} values, not a positive multiple of dim {dim}",
                 data.len()
@@ -171,7 +171,7 @@ impl Normalizer {
 
     fn check_len(&self, len: usize) {
         assert!(
-            len % self.dim == 0,
+            len.is_multiple_of(self.dim),
             "normalizer of dim {} given {len} values",
             self.dim
         );

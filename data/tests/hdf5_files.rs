@@ -370,3 +370,14 @@ fn bad_files_written_around_our_validation() {
     assert!(matches!(err, DataError::Metadata { .. }), "{err}");
     assert_names(&err, "bad_meta.hdf5", METADATA_ATTR);
 }
+
+#[test]
+fn writing_into_a_missing_directory_says_so() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("no-such-dir").join("d.hdf5");
+    let err = write_hdf5(&own_dataset(4), &path).unwrap_err();
+    let msg = err.to_string();
+    assert!(msg.contains("does not exist"), "{msg}");
+    assert!(msg.contains("no-such-dir"), "{msg}");
+    assert!(!path.exists());
+}

@@ -12,7 +12,7 @@ use burn::tensor::{Device, Tensor, TensorData};
 use criterion::{Criterion, criterion_group, criterion_main};
 use offdyn_models::bundle::{default_manifest, load_parts, write_untrained_bundle};
 use offdyn_models::diffusion::{LossBatch, diffusion_loss};
-use offdyn_models::{ContextSet, PlanRequest, Planner, Preset, TARGET_CONTEXT, load_planner};
+use offdyn_models::{ContextSet, PlanRequest, Preset, TARGET_CONTEXT, load_planner};
 
 const OBS: usize = 11;
 const ACT: usize = 3;
@@ -75,7 +75,13 @@ fn bench(c: &mut Criterion) {
             candidates: None,
         };
         g.bench_function(format!("batch1_{steps}steps"), |bn| {
-            bn.iter(|| black_box(planner.plan_batch(std::slice::from_ref(&req)).expect("plan")))
+            bn.iter(|| {
+                black_box(
+                    planner
+                        .plan_batch(std::slice::from_ref(&req))
+                        .expect("plan"),
+                )
+            })
         });
         g.finish();
 
