@@ -16,6 +16,11 @@ fn to_tracing(message: &MjLogMessage) {
     let body = message.body().unwrap_or_default();
     match message.level() {
         MjtLogLevel::mjLOG_ERROR => tracing::error!(target: "mujoco", "{subject} {body}"),
+        // Gymnasium's half_cheetah.xml uses `settotalmass`, which MuJoCo 3.17 flags as
+        // deprecated on every compile; that is expected here, so it is not a warning for users.
+        MjtLogLevel::mjLOG_WARNING if body.contains("settotalmass") => {
+            tracing::debug!(target: "mujoco", "{subject} {body}")
+        }
         MjtLogLevel::mjLOG_WARNING => tracing::warn!(target: "mujoco", "{subject} {body}"),
         MjtLogLevel::mjLOG_INFO => tracing::debug!(target: "mujoco", "{subject} {body}"),
         MjtLogLevel::mjLOG_DEBUG => tracing::trace!(target: "mujoco", "{subject} {body}"),
