@@ -3,7 +3,8 @@
 //! training loop with resumable checkpoints, and dataset collection.
 //!
 //! This crate never edits environments or dataset formats: it drives `offdyn-envs` and hands
-//! transitions to `offdyn-data`.
+//! transitions to `offdyn-data`. [`serve`] puts exported offline policies behind the planning
+//! service's `Planner` trait.
 #![deny(missing_docs)]
 
 pub mod bcq;
@@ -19,6 +20,7 @@ pub mod plot;
 pub mod policy;
 pub mod replay;
 pub mod sac;
+pub mod serve;
 pub mod train;
 
 pub use error::{AgentError, Result};

@@ -102,7 +102,7 @@ impl ModelQueue {
             .name(thread_name)
             .spawn(move || {
                 let loaded = catch_unwind(AssertUnwindSafe(|| {
-                    offdyn_models::load_planner(&dir_owned, &name_owned)
+                    offdyn_agents::serve::load_servable(&dir_owned, &name_owned)
                 }));
                 let mut planner = match loaded {
                     Ok(Ok(p)) => p,
