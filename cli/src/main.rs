@@ -1,11 +1,15 @@
-//! The offdyn command line: the offline pipeline (collect, train, evaluate, report).
+//! The offdyn command line: the offline pipeline (collect, train, evaluate, report), and the
+//! experiment grids of the paper (`experiment`) with their results page (`report`).
 //!
 //! A thin layer of glue: every subcommand parses its flags, calls one library function and
 //! prints what it returned. Add a subcommand as a variant of [`Command`] plus a `run_*`
 //! function in its own module.
 
 mod data_cmds;
+mod experiment;
+mod report;
 mod sac_cmds;
+mod sweep_cmd;
 mod train_cmds;
 mod util;
 
@@ -36,6 +40,10 @@ enum Command {
     Datasets(data_cmds::DatasetsArgs),
     /// Train the conditional diffusion planner of one setting (Algorithm 1), resumable.
     Train(train_cmds::TrainArgs),
+    /// Run the paper's experiment grids (setting x method x seed): train, serve, evaluate.
+    Experiment(experiment::ExperimentArgs),
+    /// Build docs/results.md (Table 1, Figure 2, Figure 3, compute) from run directories.
+    Report(report::ReportArgs),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -51,5 +59,7 @@ fn main() -> anyhow::Result<()> {
         Command::Collect(a) => data_cmds::run_collect(a),
         Command::Datasets(a) => data_cmds::run_datasets(a),
         Command::Train(a) => train_cmds::run_train(a),
+        Command::Experiment(a) => experiment::run(a),
+        Command::Report(a) => report::run(a),
     }
 }

@@ -1,0 +1,1274 @@
+//! `offdyn experiment`: the paper's experiments as a grid of runs (setting x method x seed)
+//! under a named budget, each run trained, served by the planning service and evaluated by
+//! the same client, into one run directory.
+//!
+//! # Grid file (`experiments/<name>.json`)
+//! ```json
+//! { "name": "cpu-main", "about": "...", "budget": "cpu", "datasets_dir": "runs/datasets",
+//!   "blocks": [ { "settings": ["hopper-leg-size"], "methods": ["ours", "bcq-ft"], "seeds": [0] } ] }
+//! ```
+//! Each block is a cross product `settings x methods x seeds`; the grid is the blocks'
+//! runs, ordered by seed first (so seed 0 of everything comes before seed 1), then block,
+//! setting and method, with duplicates dropped. A run's index is its position in that order.
+//!
+//! # Methods
+//! `ours` (alias `r+ds+id`: Algorithm 1 with the context set r+ds+id), the ablations `r`,
+//! `r+oh`, `r+ds`, `r+ds+ia` (the same trainer, another context set), and the baselines
+//! `cql-ft`, `bcq-ft` (source pre-training, target fine-tuning) and `cql-dara`, `bcq-dara`
+//! (joint training with DARA's reward correction). `diffuser-source`, `diffuser-target` and
+//! `diffuser-ft` (value-guided Diffuser) are part of the schema but not implemented: their
+//! runs are reported as unavailable, never faked.
+//!
+//! # Run directory (`<runs-dir>/<setting>__<method>__seed<k>/`)
+//! - `run.json`: the resolved [`RunSpec`] (a resumed run must present the same one) and who
+//!   started it (command, revision);
+//! - `train/`: the trainer's own run directory (checkpoints, logs, plots; `train/bundle/` for
+//!   a diffusion planner, `train/policy/` for a CQL/BCQ policy: what the server loads);
+//! - `eval/`: the client's `episodes.jsonl` and `summary.json`;
+//! - `compute.json`: wall-clock and CPU seconds of every finished stage call;
+//! - `summary.json`: the [`RunSummary`], written last: its presence means the run is done;
+//! - `error.json`: the last failure, if any (removed when the run later succeeds).
+//!
+//! Datasets: `<datasets_dir>/<base>-medium-expert.hdf5` (source) and
+//! `<datasets_dir>/<setting>-target.hdf5` (target). A run whose datasets are missing is
+//! reported as such and skipped; the grid goes on.
+
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context as _, anyhow, bail};
+use clap::{Args, Subcommand};
+use offdyn_agents::offline::{Algo, Mode, OfflineConfig, train_offline};
+use offdyn_client::stats::Summary;
+use offdyn_client::{ConnectOptions, EvalConfig, EvalSummary, Pool, prepare, run_eval};
+use offdyn_models::train::{TrainConfig, run_algorithm1};
+use offdyn_models::{ContextSet, Preset};
+use offdyn_server::{ModelSource, RunningServer, ServerConfig};
+use serde::{Deserialize, Serialize};
+
+use crate::util::{command_line, git_revision};
+
+// ---------------------------------------------------------------------------------------------
+// Methods and budgets.
+
+/// A method of Table 1 or of the Figure 2 ablation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+pub enum Method {
+    /// The paper's method: Algorithm 1 with contexts r+ds+id.
+    #[serde(rename = "ours", alias = "r+ds+id")]
+    Ours,
+    /// Ablation: return context only.
+    #[serde(rename = "r")]
+    R,
+    /// Ablation: return + one-hot source/target label.
+    #[serde(rename = "r+oh")]
+    ROh,
+    /// Ablation: return + dynamics score.
+    #[serde(rename = "r+ds")]
+    RDs,
+    /// Ablation: return + dynamics score, inverse action applied after sampling.
+    #[serde(rename = "r+ds+ia")]
+    RDsIa,
+    /// CQL, source pre-training then target fine-tuning.
+    #[serde(rename = "cql-ft")]
+    CqlFt,
+    /// BCQ, source pre-training then target fine-tuning.
+    #[serde(rename = "bcq-ft")]
+    BcqFt,
+    /// CQL on source ∪ target with DARA's reward correction.
+    #[serde(rename = "cql-dara")]
+    CqlDara,
+    /// BCQ on source ∪ target with DARA's reward correction.
+    #[serde(rename = "bcq-dara")]
+    BcqDara,
+    /// Value-guided Diffuser on source only (not implemented).
+    #[serde(rename = "diffuser-source")]
+    DiffuserSource,
+    /// Value-guided Diffuser on target only (not implemented).
+    #[serde(rename = "diffuser-target")]
+    DiffuserTarget,
+    /// Value-guided Diffuser, source pre-training then target fine-tuning (not implemented).
+    #[serde(rename = "diffuser-ft")]
+    DiffuserFt,
+}
+
+/// What trains a method.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Trainer {
+    /// Algorithm 1 with this context set.
+    Diffusion(ContextSet),
+    /// An offline baseline.
+    Offline(Algo, Mode),
+    /// Not implemented in this repository.
+    Unavailable,
+}
+
+impl Method {
+    /// The name used in grids, run directories and reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Ours => "ours",
+            Method::R => "r",
+            Method::ROh => "r+oh",
+            Method::RDs => "r+ds",
+            Method::RDsIa => "r+ds+ia",
+            Method::CqlFt => "cql-ft",
+            Method::BcqFt => "bcq-ft",
+            Method::CqlDara => "cql-dara",
+            Method::BcqDara => "bcq-dara",
+            Method::DiffuserSource => "diffuser-source",
+            Method::DiffuserTarget => "diffuser-target",
+            Method::DiffuserFt => "diffuser-ft",
+        }
+    }
+
+    /// How the method is trained.
+    pub fn trainer(self) -> Trainer {
+        match self {
+            Method::Ours => Trainer::Diffusion(ContextSet::RDsId),
+            Method::R => Trainer::Diffusion(ContextSet::R),
+            Method::ROh => Trainer::Diffusion(ContextSet::ROh),
+            Method::RDs => Trainer::Diffusion(ContextSet::RDs),
+            Method::RDsIa => Trainer::Diffusion(ContextSet::RDsIa),
+            Method::CqlFt => Trainer::Offline(Algo::Cql, Mode::Finetune),
+            Method::BcqFt => Trainer::Offline(Algo::Bcq, Mode::Finetune),
+            Method::CqlDara => Trainer::Offline(Algo::Cql, Mode::Joint),
+            Method::BcqDara => Trainer::Offline(Algo::Bcq, Mode::Joint),
+            Method::DiffuserSource | Method::DiffuserTarget | Method::DiffuserFt => {
+                Trainer::Unavailable
+            }
+        }
+    }
+}
+
+impl std::fmt::Display for Method {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// A named budget: training steps and evaluation size.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BudgetName {
+    /// Seconds per run; for tests only (episodes are cut short, scores mean nothing).
+    Tiny,
+    /// About 3-5 minutes per run on one core of this machine (release build).
+    Cpu,
+    /// The paper's step counts and 300 evaluation episodes per seed.
+    Paper,
+}
+
+impl BudgetName {
+    /// `tiny`, `cpu` or `paper`.
+    pub fn name(self) -> &'static str {
+        match self {
+            BudgetName::Tiny => "tiny",
+            BudgetName::Cpu => "cpu",
+            BudgetName::Paper => "paper",
+        }
+    }
+}
+
+/// The evaluation protocol of a run.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EvalSpec {
+    /// Evaluation seeds (each runs `episodes_per_seed` episodes).
+    pub seeds: Vec<u64>,
+    /// Episodes per evaluation seed.
+    pub episodes_per_seed: usize,
+    /// Episodes run at once (the server batches their plans).
+    pub concurrency: usize,
+    /// Episode step cap (1000 = the env's own limit).
+    pub max_steps: usize,
+}
+
+impl BudgetName {
+    /// The evaluation protocol of this budget.
+    pub fn eval(self) -> EvalSpec {
+        match self {
+            BudgetName::Tiny => EvalSpec {
+                seeds: vec![0],
+                episodes_per_seed: 1,
+                concurrency: 1,
+                max_steps: 5,
+            },
+            // Measured: see docs/results.md's compute table for what one run costs.
+            BudgetName::Cpu => EvalSpec {
+                seeds: vec![0, 1, 2],
+                episodes_per_seed: 2,
+                concurrency: 6,
+                max_steps: offdyn_envs::MAX_EPISODE_STEPS,
+            },
+            BudgetName::Paper => EvalSpec {
+                seeds: vec![0, 1, 2],
+                episodes_per_seed: 300,
+                concurrency: 32,
+                max_steps: offdyn_envs::MAX_EPISODE_STEPS,
+            },
+        }
+    }
+
+    /// Algorithm 1's config for `setting` with `context_set` under this budget.
+    pub fn diffusion_config(
+        self,
+        setting: &str,
+        context_set: ContextSet,
+        seed: u64,
+        source: &Path,
+        target: &Path,
+        run_dir: &Path,
+    ) -> TrainConfig {
+        let preset = match self {
+            BudgetName::Tiny => Preset::Tiny,
+            BudgetName::Cpu => Preset::Cpu,
+            BudgetName::Paper => Preset::Paper,
+        };
+        let mut cfg = TrainConfig::new(
+            setting,
+            source.to_path_buf(),
+            target.to_path_buf(),
+            run_dir.to_path_buf(),
+            preset,
+        );
+        cfg.context_set = context_set;
+        cfg.seed = seed;
+        if self == BudgetName::Cpu {
+            // The cpu preset's networks with a quarter of its denoiser updates (a CPU run of
+            // the whole grid must fit in hours): about 30 ms per update on one core.
+            cfg.denoiser.steps = CPU_DENOISER_STEPS;
+            cfg.denoiser.ema_start = CPU_DENOISER_STEPS / 10;
+            cfg.classifier.steps = CPU_CONTEXT_STEPS;
+            cfg.inverse.steps = CPU_CONTEXT_STEPS;
+            cfg.checkpoint_every = 500;
+        }
+        cfg
+    }
+
+    /// The offline baseline's config for `setting` under this budget.
+    pub fn offline_config(self, algo: Algo, mode: Mode, setting: &str, seed: u64) -> OfflineConfig {
+        match self {
+            BudgetName::Paper => OfflineConfig::paper(algo, mode, setting, seed),
+            BudgetName::Cpu => {
+                let mut c = OfflineConfig::cpu(algo, mode, setting, seed);
+                let (updates, finetune) = match algo {
+                    Algo::Cql => CPU_CQL_UPDATES,
+                    Algo::Bcq => CPU_BCQ_UPDATES,
+                };
+                c.updates = updates;
+                c.finetune_updates = finetune;
+                c.dara.steps = CPU_DARA_STEPS;
+                c.log_every = 100;
+                c.checkpoint_every = 250;
+                c
+            }
+            BudgetName::Tiny => {
+                let mut c = OfflineConfig::cpu(algo, mode, setting, seed);
+                c.updates = 4;
+                c.finetune_updates = 3;
+                c.dara.steps = 5;
+                c.log_every = 2;
+                c.checkpoint_every = 2;
+                c
+            }
+        }
+    }
+}
+
+/// `cpu` budget: denoiser updates.
+pub const CPU_DENOISER_STEPS: usize = 5_000;
+/// `cpu` budget: classifier and inverse-model updates each.
+pub const CPU_CONTEXT_STEPS: usize = 3_000;
+/// `cpu` budget: CQL (pre-training or joint, fine-tuning) updates.
+pub const CPU_CQL_UPDATES: (u64, u64) = (600, 200);
+/// `cpu` budget: BCQ (pre-training or joint, fine-tuning) updates.
+pub const CPU_BCQ_UPDATES: (u64, u64) = (2_000, 600);
+/// `cpu` budget: DARA classifier steps.
+pub const CPU_DARA_STEPS: u64 = 2_000;
+
+// ---------------------------------------------------------------------------------------------
+// The grid.
+
+fn default_datasets_dir() -> PathBuf {
+    PathBuf::from("runs/datasets")
+}
+
+/// One cross product of the grid.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Block {
+    /// Table 1 settings (names of `envs/variants.json`).
+    pub settings: Vec<String>,
+    /// Methods.
+    pub methods: Vec<Method>,
+    /// Training seeds.
+    pub seeds: Vec<u64>,
+}
+
+/// A grid file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Grid {
+    /// Name (default run directory: `runs/experiments/<name>`).
+    pub name: String,
+    /// What the grid is for.
+    #[serde(default)]
+    pub about: String,
+    /// Budget of every run.
+    pub budget: BudgetName,
+    /// Where the datasets are (relative to the working directory).
+    #[serde(default = "default_datasets_dir")]
+    pub datasets_dir: PathBuf,
+    /// The cross products.
+    pub blocks: Vec<Block>,
+}
+
+/// One run of a grid.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct RunKey {
+    /// Table 1 setting.
+    pub setting: String,
+    /// Method.
+    pub method: Method,
+    /// Training seed.
+    pub seed: u64,
+}
+
+impl RunKey {
+    /// The run directory's name: `<setting>__<method>__seed<k>`.
+    pub fn dir_name(&self) -> String {
+        format!("{}__{}__seed{}", self.setting, self.method, self.seed)
+    }
+}
+
+impl Grid {
+    /// Reads and validates a grid file.
+    pub fn load(path: &Path) -> anyhow::Result<Self> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read grid {}", path.display()))?;
+        let grid: Grid = serde_json::from_str(&text)
+            .with_context(|| format!("grid {}: invalid", path.display()))?;
+        grid.runs()
+            .with_context(|| format!("grid {}", path.display()))?;
+        Ok(grid)
+    }
+
+    /// Every run, in index order (seed first, then block, setting, method; no duplicates).
+    pub fn runs(&self) -> anyhow::Result<Vec<RunKey>> {
+        if self.name.is_empty()
+            || !self
+                .name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c))
+        {
+            bail!(
+                "name {:?}: use letters, digits, '-', '_', '.' (it names a directory)",
+                self.name
+            );
+        }
+        if self.blocks.is_empty() {
+            bail!("blocks: give at least one block");
+        }
+        let valid = offdyn_envs::table1_names();
+        let mut keyed = Vec::new();
+        for (b, block) in self.blocks.iter().enumerate() {
+            if block.settings.is_empty() || block.methods.is_empty() || block.seeds.is_empty() {
+                bail!("blocks[{b}]: settings, methods and seeds must each be non-empty");
+            }
+            for s in &block.settings {
+                if !valid.contains(&s.as_str()) {
+                    bail!(
+                        "blocks[{b}].settings: unknown setting {s:?}; the Table 1 settings are {}",
+                        valid.join(", ")
+                    );
+                }
+            }
+            for &seed in &block.seeds {
+                for (si, s) in block.settings.iter().enumerate() {
+                    for (mi, &m) in block.methods.iter().enumerate() {
+                        keyed.push((
+                            (seed, b, si, mi),
+                            RunKey {
+                                setting: s.clone(),
+                                method: m,
+                                seed,
+                            },
+                        ));
+                    }
+                }
+            }
+        }
+        keyed.sort_by_key(|(k, _)| *k);
+        let mut seen = BTreeSet::new();
+        Ok(keyed
+            .into_iter()
+            .map(|(_, r)| r)
+            .filter(|r| seen.insert(r.dir_name()))
+            .collect())
+    }
+
+    /// The source and target dataset paths of `setting`.
+    pub fn datasets(&self, setting: &str) -> anyhow::Result<(PathBuf, PathBuf)> {
+        let v = offdyn_envs::variant(setting)?;
+        Ok((
+            self.datasets_dir
+                .join(format!("{}-medium-expert.hdf5", v.kind.name())),
+            self.datasets_dir.join(format!("{setting}-target.hdf5")),
+        ))
+    }
+
+    /// The default run directory: `runs/experiments/<name>`.
+    pub fn default_runs_dir(&self) -> PathBuf {
+        PathBuf::from("runs/experiments").join(&self.name)
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Run files.
+
+/// What a run trains, as resolved from its grid and budget.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "trainer", content = "config")]
+pub enum TrainSpec {
+    /// Algorithm 1.
+    Diffusion(Box<TrainConfig>),
+    /// An offline baseline.
+    Offline(Box<OfflineConfig>),
+}
+
+/// The resolved definition of one run (`run.json`'s `spec`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunSpec {
+    /// Grid name.
+    pub grid: String,
+    /// Setting, method, seed.
+    pub key: RunKey,
+    /// Budget.
+    pub budget: BudgetName,
+    /// Source dataset.
+    pub source: PathBuf,
+    /// Target dataset.
+    pub target: PathBuf,
+    /// Training.
+    pub train: TrainSpec,
+    /// Evaluation.
+    pub eval: EvalSpec,
+}
+
+/// Who started a run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Provenance {
+    /// The command line.
+    pub command: String,
+    /// `git rev-parse HEAD`.
+    pub git_revision: String,
+    /// Seconds since the Unix epoch.
+    pub unix: u64,
+}
+
+/// `run.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunFile {
+    /// Index in the grid when it was started.
+    pub index: usize,
+    /// The definition (a resumed run must match it).
+    pub spec: RunSpec,
+    /// The first start.
+    pub started: Provenance,
+}
+
+/// Wall-clock and CPU seconds of one stage, over its finished calls.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct StageCost {
+    /// Wall-clock seconds.
+    pub wall_s: f64,
+    /// CPU seconds of the process (user + system, all threads, in-process server included).
+    pub cpu_s: f64,
+    /// Calls that finished the stage or part of it.
+    pub calls: u32,
+}
+
+/// `compute.json`: what each stage cost. Time of a call that was killed is not counted.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Compute {
+    /// Training.
+    pub train: StageCost,
+    /// Serving + evaluation.
+    pub eval: StageCost,
+}
+
+impl Compute {
+    /// Wall-clock seconds of both stages.
+    pub fn wall_s(&self) -> f64 {
+        self.train.wall_s + self.eval.wall_s
+    }
+    /// CPU seconds of both stages.
+    pub fn cpu_s(&self) -> f64 {
+        self.train.cpu_s + self.eval.cpu_s
+    }
+}
+
+/// `summary.json` of a finished run: what the report reads.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunSummary {
+    /// Grid name.
+    pub grid: String,
+    /// Index in the grid.
+    pub index: usize,
+    /// Setting, method, seed.
+    pub key: RunKey,
+    /// Budget.
+    pub budget: BudgetName,
+    /// Kind of the served model as `GetModel` reported it (`diffusion_planner`, `policy`).
+    pub served_kind: String,
+    /// The directory the server loaded, relative to the run directory.
+    pub bundle: PathBuf,
+    /// Evaluation protocol.
+    pub eval: EvalSpec,
+    /// D4RL normalized score over completed episodes.
+    pub normalized_score: Summary,
+    /// Spread of the per-evaluation-seed mean normalized scores.
+    pub normalized_score_over_eval_seeds: Summary,
+    /// Returns over completed episodes.
+    #[serde(rename = "return")]
+    pub episode_return: Summary,
+    /// Episodes completed / failed.
+    pub episodes_completed: usize,
+    /// Episodes that failed.
+    pub episodes_failed: usize,
+    /// What the run cost.
+    pub compute: Compute,
+    /// The command that finished it.
+    pub command: String,
+    /// Revision that finished it.
+    pub git_revision: String,
+    /// Revision that started it.
+    pub started_revision: String,
+    /// Seconds since the Unix epoch at the end.
+    pub finished_unix: u64,
+}
+
+/// `error.json`: the last failure of a run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunErrorFile {
+    /// The error chain.
+    pub error: String,
+    /// The command.
+    pub command: String,
+    /// Seconds since the Unix epoch.
+    pub unix: u64,
+}
+
+/// Run directory file names.
+pub const RUN_FILE: &str = "run.json";
+/// See [`RunSummary`].
+pub const SUMMARY_FILE: &str = "summary.json";
+/// See [`RunErrorFile`].
+pub const ERROR_FILE: &str = "error.json";
+/// See [`Compute`].
+pub const COMPUTE_FILE: &str = "compute.json";
+
+fn unix_now() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs())
+}
+
+/// Writes `value` as pretty JSON to `path` through a temporary file and a rename.
+pub fn write_json_atomic<T: Serialize>(path: &Path, value: &T) -> anyhow::Result<()> {
+    let mut bytes = serde_json::to_vec_pretty(value)?;
+    bytes.push(b'\n');
+    let tmp = path.with_extension("json.tmp");
+    std::fs::write(&tmp, &bytes).with_context(|| format!("cannot write {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("cannot rename to {}", path.display()))
+}
+
+/// Reads a JSON file, naming it in the error.
+pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> anyhow::Result<T> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{}: invalid", path.display()))
+}
+
+/// CPU seconds (user + system) of this process so far, from `/proc/self/stat` (Linux;
+/// `USER_HZ` is 100 on every Linux architecture offdyn runs on). `None` elsewhere.
+pub fn process_cpu_seconds() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    let after = stat.rsplit_once(')')?.1;
+    let f: Vec<&str> = after.split_whitespace().collect();
+    let utime: f64 = f.get(11)?.parse().ok()?;
+    let stime: f64 = f.get(12)?.parse().ok()?;
+    Some((utime + stime) / 100.0)
+}
+
+// ---------------------------------------------------------------------------------------------
+// Status.
+
+/// Where a run stands.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Status {
+    /// `summary.json` exists.
+    Done(Box<RunSummary>),
+    /// Started (`run.json`) but not finished: rerunning resumes it.
+    Interrupted,
+    /// The last attempt failed with this error; rerunning retries it.
+    Failed(String),
+    /// Not started.
+    Pending,
+    /// The method is not implemented.
+    Unavailable,
+    /// A dataset is missing.
+    NoData(String),
+}
+
+impl Status {
+    /// A short label for tables.
+    pub fn label(&self) -> String {
+        match self {
+            Status::Done(s) => format!(
+                "done: score {:.1} +- {:.1} ({} episodes)",
+                s.normalized_score.mean, s.normalized_score.std, s.normalized_score.n
+            ),
+            Status::Interrupted => "interrupted (rerun resumes it)".into(),
+            Status::Failed(e) => format!("failed: {e}"),
+            Status::Pending => "pending".into(),
+            Status::Unavailable => "unavailable: value-guided Diffuser is not implemented".into(),
+            Status::NoData(m) => format!("no data: {m}"),
+        }
+    }
+}
+
+fn missing_data(grid: &Grid, key: &RunKey) -> anyhow::Result<Option<String>> {
+    let (s, t) = grid.datasets(&key.setting)?;
+    let missing: Vec<String> = [s, t]
+        .iter()
+        .filter(|p| !p.is_file())
+        .map(|p| p.display().to_string())
+        .collect();
+    Ok((!missing.is_empty()).then(|| {
+        format!(
+            "{} missing (collect it with `offdyn collect`)",
+            missing.join(" and ")
+        )
+    }))
+}
+
+/// The status of `key` in `runs_dir`.
+pub fn status(grid: &Grid, key: &RunKey, runs_dir: &Path) -> anyhow::Result<Status> {
+    let dir = runs_dir.join(key.dir_name());
+    if dir.join(SUMMARY_FILE).is_file() {
+        return Ok(Status::Done(Box::new(read_json(&dir.join(SUMMARY_FILE))?)));
+    }
+    if key.method.trainer() == Trainer::Unavailable {
+        return Ok(Status::Unavailable);
+    }
+    if let Some(m) = missing_data(grid, key)? {
+        return Ok(Status::NoData(m));
+    }
+    if dir.join(ERROR_FILE).is_file() {
+        let e: RunErrorFile = read_json(&dir.join(ERROR_FILE))?;
+        return Ok(Status::Failed(e.error));
+    }
+    if dir.join(RUN_FILE).is_file() {
+        return Ok(Status::Interrupted);
+    }
+    Ok(Status::Pending)
+}
+
+// ---------------------------------------------------------------------------------------------
+// Running one run.
+
+/// Why a run did not produce a result.
+#[derive(Debug)]
+pub enum RunError {
+    /// The method is not implemented.
+    Unavailable(Method),
+    /// A dataset is missing.
+    NoData(String),
+    /// Training or evaluation failed.
+    Failed(anyhow::Error),
+}
+
+impl std::fmt::Display for RunError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            RunError::Unavailable(m) => write!(
+                f,
+                "method {m} is not available: the value-guided Diffuser baseline is not \
+                 implemented in this repository"
+            ),
+            RunError::NoData(m) => write!(f, "no data: {m}"),
+            RunError::Failed(e) => write!(f, "{e:#}"),
+        }
+    }
+}
+
+impl std::error::Error for RunError {}
+
+fn resolve(grid: &Grid, key: &RunKey, dir: &Path) -> Result<RunSpec, RunError> {
+    let (source, target) = grid.datasets(&key.setting).map_err(RunError::Failed)?;
+    let train =
+        match key.method.trainer() {
+            Trainer::Unavailable => return Err(RunError::Unavailable(key.method)),
+            Trainer::Diffusion(cs) => TrainSpec::Diffusion(Box::new(grid.budget.diffusion_config(
+                &key.setting,
+                cs,
+                key.seed,
+                &source,
+                &target,
+                &dir.join("train"),
+            ))),
+            Trainer::Offline(algo, mode) => TrainSpec::Offline(Box::new(
+                grid.budget
+                    .offline_config(algo, mode, &key.setting, key.seed),
+            )),
+        };
+    Ok(RunSpec {
+        grid: grid.name.clone(),
+        key: key.clone(),
+        budget: grid.budget,
+        source,
+        target,
+        train,
+        eval: grid.budget.eval(),
+    })
+}
+
+/// Runs (or resumes, or skips when finished) run `index` of `grid` in `runs_dir`.
+pub fn run_index(grid: &Grid, index: usize, runs_dir: &Path) -> Result<RunSummary, RunError> {
+    let runs = grid.runs().map_err(RunError::Failed)?;
+    let key = runs.get(index).ok_or_else(|| {
+        RunError::Failed(anyhow!(
+            "index {index} is out of range: grid `{}` has {} runs (0..{})",
+            grid.name,
+            runs.len(),
+            runs.len()
+        ))
+    })?;
+    let dir = runs_dir.join(key.dir_name());
+    if dir.join(SUMMARY_FILE).is_file() {
+        return read_json(&dir.join(SUMMARY_FILE)).map_err(RunError::Failed);
+    }
+    let spec = resolve(grid, key, &dir)?;
+    if let Some(m) = missing_data(grid, key).map_err(RunError::Failed)? {
+        return Err(RunError::NoData(m));
+    }
+    match execute(&spec, index, &dir) {
+        Ok(s) => {
+            let _ = std::fs::remove_file(dir.join(ERROR_FILE));
+            Ok(s)
+        }
+        Err(e) => {
+            let file = RunErrorFile {
+                error: format!("{e:#}"),
+                command: command_line(),
+                unix: unix_now(),
+            };
+            if dir.is_dir()
+                && let Err(w) = write_json_atomic(&dir.join(ERROR_FILE), &file)
+            {
+                tracing::warn!(error = %w, "cannot record the failure");
+            }
+            Err(RunError::Failed(e))
+        }
+    }
+}
+
+fn execute(spec: &RunSpec, index: usize, dir: &Path) -> anyhow::Result<RunSummary> {
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let run_path = dir.join(RUN_FILE);
+    let run_file = if run_path.is_file() {
+        let old: RunFile = read_json(&run_path)?;
+        if old.spec != spec.clone() {
+            bail!(
+                "{} holds a different run (the grid or budget changed); move it away or use \
+                 another --runs-dir",
+                run_path.display()
+            );
+        }
+        tracing::info!(run = %spec.key.dir_name(), "resuming");
+        old
+    } else {
+        let f = RunFile {
+            index,
+            spec: spec.clone(),
+            started: Provenance {
+                command: command_line(),
+                git_revision: git_revision(),
+                unix: unix_now(),
+            },
+        };
+        write_json_atomic(&run_path, &f)?;
+        f
+    };
+    let compute_path = dir.join(COMPUTE_FILE);
+    let mut compute: Compute = if compute_path.is_file() {
+        read_json(&compute_path)?
+    } else {
+        Compute::default()
+    };
+    let train_dir = dir.join("train");
+    let (bundle, done) = match &spec.train {
+        TrainSpec::Diffusion(_) => (train_dir.join("bundle"), train_dir.join("summary.json")),
+        TrainSpec::Offline(_) => (train_dir.join("policy"), train_dir.join("summary.json")),
+    };
+
+    // Training (each trainer resumes from its own checkpoints).
+    if !done.is_file() {
+        let (t, c) = (Instant::now(), process_cpu_seconds());
+        tracing::info!(run = %spec.key.dir_name(), "training");
+        match &spec.train {
+            TrainSpec::Diffusion(cfg) => {
+                run_algorithm1(cfg).context("Algorithm 1")?;
+            }
+            TrainSpec::Offline(cfg) => {
+                let source = offdyn_data::read_hdf5(&spec.source)
+                    .with_context(|| format!("source dataset {}", spec.source.display()))?;
+                let target = offdyn_data::read_hdf5(&spec.target)
+                    .with_context(|| format!("target dataset {}", spec.target.display()))?;
+                let s = train_offline(&train_dir, cfg, &source, &target, None)
+                    .with_context(|| format!("offline training ({})", spec.key.method))?;
+                if !s.complete {
+                    bail!("offline training stopped before its last update");
+                }
+            }
+        }
+        compute.train.wall_s += t.elapsed().as_secs_f64();
+        compute.train.cpu_s += cpu_since(c);
+        compute.train.calls += 1;
+        write_json_atomic(&compute_path, &compute)?;
+    }
+
+    // Evaluation through the planning service.
+    let (t, c) = (Instant::now(), process_cpu_seconds());
+    tracing::info!(run = %spec.key.dir_name(), bundle = %bundle.display(), "evaluating");
+    let eval = evaluate(&bundle, spec, &dir.join("eval"))?;
+    compute.eval.wall_s += t.elapsed().as_secs_f64();
+    compute.eval.cpu_s += cpu_since(c);
+    compute.eval.calls += 1;
+    write_json_atomic(&compute_path, &compute)?;
+
+    let summary = RunSummary {
+        grid: spec.grid.clone(),
+        index,
+        key: spec.key.clone(),
+        budget: spec.budget,
+        served_kind: eval.model.kind.clone(),
+        bundle: bundle
+            .strip_prefix(dir)
+            .map_or_else(|_| bundle.clone(), Path::to_path_buf),
+        eval: spec.eval.clone(),
+        normalized_score: eval.normalized_score,
+        normalized_score_over_eval_seeds: eval.normalized_score_over_seeds,
+        episode_return: eval.episode_return,
+        episodes_completed: eval.episodes.completed,
+        episodes_failed: eval.episodes.failed,
+        compute,
+        command: command_line(),
+        git_revision: git_revision(),
+        started_revision: run_file.started.git_revision,
+        finished_unix: unix_now(),
+    };
+    write_json_atomic(&dir.join(SUMMARY_FILE), &summary)?;
+    Ok(summary)
+}
+
+fn cpu_since(start: Option<f64>) -> f64 {
+    match (start, process_cpu_seconds()) {
+        (Some(a), Some(b)) => (b - a).max(0.0),
+        _ => f64::NAN,
+    }
+}
+
+/// Serves `bundle` from an in-process server on an ephemeral loopback port and evaluates it
+/// with the client's evaluation library into `out` (the same path for every method).
+pub fn evaluate(bundle: &Path, spec: &RunSpec, out: &Path) -> anyhow::Result<EvalSummary> {
+    let name = spec.key.method.name().replace('+', "-");
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .context("cannot start the async runtime")?;
+    rt.block_on(async {
+        let mut cfg = ServerConfig::new(vec![ModelSource {
+            name: name.clone(),
+            dir: bundle.to_path_buf(),
+        }]);
+        cfg.metrics_listen = None;
+        let server = RunningServer::start(cfg)
+            .await
+            .with_context(|| format!("cannot serve {}", bundle.display()))?;
+        let addr = server.grpc_addr();
+        let result = async {
+            let pool = Pool::connect(&ConnectOptions::new(vec![format!("http://{addr}")])).await?;
+            let mut ec = EvalConfig::new(&name, &spec.key.setting);
+            ec.seeds = spec.eval.seeds.clone();
+            ec.episodes_per_seed = spec.eval.episodes_per_seed;
+            ec.concurrency = spec.eval.concurrency;
+            ec.max_steps = spec.eval.max_steps;
+            ec.validate()?;
+            let prepared = prepare(&pool, &ec).await?;
+            let s = run_eval(&pool, &prepared, &ec, out, true, false).await?;
+            anyhow::Ok(s)
+        }
+        .await;
+        let stopped = server.shutdown().await;
+        let s = result.context("evaluation")?;
+        stopped.context("server shutdown")?;
+        if s.episodes.completed == 0 {
+            bail!(
+                "no episode completed ({} failed); see {}",
+                s.episodes.failed,
+                out.join("episodes.jsonl").display()
+            );
+        }
+        Ok(s)
+    })
+}
+
+// ---------------------------------------------------------------------------------------------
+// The command line.
+
+/// `offdyn experiment ...`.
+#[derive(Debug, Args)]
+#[command(
+    long_about = "Run the paper's experiments as a grid of runs (setting x method x seed) under a \
+named budget. Every run trains its method, serves the result from an in-process planning server \
+on a loopback port and evaluates it with the client's evaluation library, so every method goes \
+through the same service and the same client. Finished runs are skipped; interrupted ones \
+resume from their checkpoints. Build the report with `offdyn report`."
+)]
+pub struct ExperimentArgs {
+    #[command(subcommand)]
+    command: ExperimentCommand,
+}
+
+#[derive(Debug, Subcommand)]
+enum ExperimentCommand {
+    /// Run every run of a grid in index order, one at a time; a run that cannot run (no data,
+    /// unavailable method) or fails is reported and the grid goes on.
+    Run(GridArgs),
+    /// Run one index of a grid (the Kubernetes Indexed Job's entry point); exits non-zero
+    /// when the run cannot run or fails.
+    RunIndex(RunIndexArgs),
+    /// Print every index of a grid with its run and status.
+    List(GridArgs),
+    /// Figure 3: sweep the finished halfcheetah-total-mass runs of `ours` and `cql-ft` over
+    /// total masses 3..14 kg through the planning service (optional; `offdyn report` picks
+    /// up its points.json and sweep.png).
+    Sweep(crate::sweep_cmd::SweepArgs),
+}
+
+#[derive(Debug, Args)]
+struct GridArgs {
+    /// Grid file (JSON; see experiments/).
+    #[arg(long, value_name = "FILE")]
+    grid: PathBuf,
+    /// Directory of the run directories [default: runs/experiments/<grid name>].
+    #[arg(long, value_name = "DIR")]
+    runs_dir: Option<PathBuf>,
+}
+
+#[derive(Debug, Args)]
+struct RunIndexArgs {
+    #[command(flatten)]
+    grid: GridArgs,
+    /// Index of the run (see `offdyn experiment list`).
+    #[arg(long)]
+    index: usize,
+}
+
+/// Run `offdyn experiment`.
+pub fn run(a: ExperimentArgs) -> anyhow::Result<()> {
+    match a.command {
+        ExperimentCommand::Run(g) => {
+            let (grid, dir) = open(&g)?;
+            let runs = grid.runs()?;
+            let (mut ok, mut not_run) = (0usize, 0usize);
+            for (i, key) in runs.iter().enumerate() {
+                eprintln!("[{i}/{}] {}", runs.len(), key.dir_name());
+                match run_index(&grid, i, &dir) {
+                    Ok(s) => {
+                        ok += 1;
+                        eprintln!(
+                            "[{i}] done: normalized score {:.1} +- {:.1}, {:.0} s wall, {:.0} CPU-s",
+                            s.normalized_score.mean,
+                            s.normalized_score.std,
+                            s.compute.wall_s(),
+                            s.compute.cpu_s()
+                        );
+                    }
+                    Err(e) => {
+                        not_run += 1;
+                        eprintln!("[{i}] not run: {e}");
+                    }
+                }
+            }
+            println!(
+                "grid {}: {ok} of {} runs done, {not_run} not run; runs in {}",
+                grid.name,
+                runs.len(),
+                dir.display()
+            );
+            Ok(())
+        }
+        ExperimentCommand::RunIndex(r) => {
+            let (grid, dir) = open(&r.grid)?;
+            let s = run_index(&grid, r.index, &dir)?;
+            println!(
+                "{}: normalized score {:.2} +- {:.2} over {} episodes; {:.0} s wall, {:.0} CPU-s; {}",
+                s.key.dir_name(),
+                s.normalized_score.mean,
+                s.normalized_score.std,
+                s.normalized_score.n,
+                s.compute.wall_s(),
+                s.compute.cpu_s(),
+                dir.join(s.key.dir_name()).join(SUMMARY_FILE).display()
+            );
+            Ok(())
+        }
+        ExperimentCommand::Sweep(s) => crate::sweep_cmd::run(s),
+        ExperimentCommand::List(g) => {
+            let (grid, dir) = open(&g)?;
+            println!(
+                "grid {} (budget {}), runs in {}",
+                grid.name,
+                grid.budget.name(),
+                dir.display()
+            );
+            for (i, key) in grid.runs()?.iter().enumerate() {
+                println!(
+                    "{i:4}  {:<60} {}",
+                    key.dir_name(),
+                    status(&grid, key, &dir)?.label()
+                );
+            }
+            Ok(())
+        }
+    }
+}
+
+fn open(g: &GridArgs) -> anyhow::Result<(Grid, PathBuf)> {
+    let grid = Grid::load(&g.grid)?;
+    let dir = g
+        .runs_dir
+        .clone()
+        .unwrap_or_else(|| grid.default_runs_dir());
+    Ok((grid, dir))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use offdyn_data::Dataset;
+    use rand::{Rng, SeedableRng};
+
+    /// A small hopper-shaped dataset (random transitions, episodes of 20) written as HDF5.
+    fn write_dataset(path: &Path, n: usize, seed: u64) {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let mut d = Dataset::new(11, 3);
+        for i in 0..n {
+            let s: Vec<f32> = (0..11).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let a: Vec<f32> = (0..3).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let s2: Vec<f32> = s.iter().map(|x| 0.9 * x + 0.05).collect();
+            d.push(&s, &a, rng.random_range(0.0..3.0), &s2, false, i % 20 == 19)
+                .expect("push");
+        }
+        d.metadata = serde_json::json!({"env": "hopper"});
+        offdyn_data::write_hdf5(&d, path).expect("write dataset");
+    }
+
+    fn tiny_grid(root: &Path) -> Grid {
+        let data = root.join("datasets");
+        std::fs::create_dir_all(&data).unwrap();
+        write_dataset(&data.join("hopper-medium-expert.hdf5"), 400, 1);
+        write_dataset(&data.join("hopper-leg-size-target.hdf5"), 100, 2);
+        Grid {
+            name: "tiny".into(),
+            about: String::new(),
+            budget: BudgetName::Tiny,
+            datasets_dir: data,
+            blocks: vec![
+                Block {
+                    settings: vec!["hopper-leg-size".into()],
+                    methods: vec![
+                        Method::BcqFt,
+                        Method::CqlDara,
+                        Method::Ours,
+                        Method::DiffuserFt,
+                    ],
+                    seeds: vec![0],
+                },
+                Block {
+                    settings: vec!["walker2d-foot-gear".into()],
+                    methods: vec![Method::Ours],
+                    seeds: vec![0],
+                },
+            ],
+        }
+    }
+
+    #[test]
+    fn grid_order_is_seed_first_and_bad_settings_are_named() {
+        let mut g = tiny_grid(tempfile::tempdir().unwrap().path());
+        g.blocks[0].seeds = vec![1, 0];
+        let runs = g.runs().unwrap();
+        assert_eq!(runs.len(), 9);
+        assert!(runs[..5].iter().all(|r| r.seed == 0));
+        assert_eq!(runs[4].setting, "walker2d-foot-gear");
+        g.blocks[1].settings = vec!["hopper-moon".into()];
+        let e = format!("{:#}", g.runs().unwrap_err());
+        assert!(
+            e.contains("hopper-moon") && e.contains("hopper-leg-size"),
+            "{e}"
+        );
+        let bad: Result<Grid, _> =
+            serde_json::from_str(r#"{"name":"x","budget":"cpu","blocks":[],"extra":1}"#);
+        assert!(bad.is_err());
+        let m: Method = serde_json::from_str("\"r+ds+id\"").unwrap();
+        assert_eq!(m, Method::Ours);
+    }
+
+    /// Every kind of run on tiny real data: trained, served by the real server on loopback,
+    /// evaluated in real MuJoCo by the real client; resumed, skipped, reported.
+    #[test]
+    fn tiny_grid_runs_every_kind_through_the_server() {
+        let tmp = tempfile::tempdir().unwrap();
+        let grid = tiny_grid(tmp.path());
+        let runs_dir = tmp.path().join("runs");
+        let keys = grid.runs().unwrap();
+        let names: Vec<String> = keys.iter().map(RunKey::dir_name).collect();
+        assert_eq!(names[0], "hopper-leg-size__bcq-ft__seed0");
+
+        // Interrupt the BCQ run after 2 of its 7 updates; the runner must resume it.
+        let dir0 = runs_dir.join(&names[0]);
+        let spec0 = resolve(&grid, &keys[0], &dir0).unwrap();
+        let TrainSpec::Offline(cfg0) = &spec0.train else {
+            panic!("bcq-ft is an offline run")
+        };
+        let src = offdyn_data::read_hdf5(&spec0.source).unwrap();
+        let tgt = offdyn_data::read_hdf5(&spec0.target).unwrap();
+        let part = train_offline(&dir0.join("train"), cfg0, &src, &tgt, Some(2)).unwrap();
+        assert!(!part.complete);
+        assert!(matches!(
+            status(&grid, &keys[0], &runs_dir).unwrap(),
+            Status::Pending
+        ));
+
+        let bcq = run_index(&grid, 0, &runs_dir).expect("bcq-ft runs");
+        assert_eq!(bcq.served_kind, "policy");
+        assert_eq!(bcq.normalized_score.n, 1);
+        assert_eq!(bcq.episodes_completed, 1);
+        assert!(bcq.normalized_score.mean.is_finite());
+        let trained: offdyn_agents::offline::OfflineSummary =
+            read_json(&dir0.join("train/summary.json")).unwrap();
+        assert_eq!(trained.updates, 7, "4 pre-training + 3 fine-tuning updates");
+        assert!(dir0.join("eval/summary.json").is_file());
+        assert!(bcq.compute.train.wall_s > 0.0 && bcq.compute.eval.wall_s > 0.0);
+
+        let dara = run_index(&grid, 1, &runs_dir).expect("cql-dara runs");
+        assert_eq!(dara.served_kind, "policy");
+        assert!(runs_dir.join(&names[1]).join("train/dara").is_dir());
+
+        let ours = run_index(&grid, 2, &runs_dir).expect("ours runs");
+        assert_eq!(ours.served_kind, "diffusion_planner");
+        assert_eq!(ours.bundle, PathBuf::from("train/bundle"));
+
+        match run_index(&grid, 3, &runs_dir) {
+            Err(RunError::Unavailable(Method::DiffuserFt)) => {}
+            other => panic!("diffuser-ft: expected unavailable, got {other:?}"),
+        }
+        assert!(!runs_dir.join(&names[3]).exists(), "nothing faked");
+        match run_index(&grid, 4, &runs_dir) {
+            Err(RunError::NoData(m)) => assert!(m.contains("walker2d"), "{m}"),
+            other => panic!("walker2d: expected no data, got {other:?}"),
+        }
+        assert!(matches!(
+            run_index(&grid, 9, &runs_dir),
+            Err(RunError::Failed(_))
+        ));
+
+        // A finished run is skipped: same summary, no new training call.
+        let again = run_index(&grid, 0, &runs_dir).unwrap();
+        assert_eq!(again, bcq);
+        assert!(matches!(
+            status(&grid, &keys[0], &runs_dir).unwrap(),
+            Status::Done(_)
+        ));
+        assert_eq!(
+            status(&grid, &keys[3], &runs_dir).unwrap(),
+            Status::Unavailable
+        );
+
+        // The report renders what exists and marks the rest.
+        let out = tmp.path().join("docs/results.md");
+        std::fs::create_dir_all(out.parent().unwrap()).unwrap();
+        let page =
+            crate::report::build(&runs_dir, &out, &[grid], &tmp.path().join("datasets")).unwrap();
+        let row = page
+            .lines()
+            .find(|l| l.starts_with("| hopper-leg-size |"))
+            .unwrap();
+        assert!(row.contains("not run") && row.contains("n/a"), "{row}");
+        assert!(page.contains("3 run(s) finished"), "{page}");
+        assert!(
+            page.contains("| 4 | walker2d-foot-gear__ours__seed0 | no data"),
+            "{page}"
+        );
+    }
+
+    /// The real server, serving a tiny trained policy, answers Plan with a valid one-step plan
+    /// and reports the kind `policy`.
+    #[test]
+    fn served_policy_answers_plan_with_a_valid_action() {
+        let tmp = tempfile::tempdir().unwrap();
+        let grid = tiny_grid(tmp.path());
+        let src =
+            offdyn_data::read_hdf5(grid.datasets_dir.join("hopper-medium-expert.hdf5")).unwrap();
+        let tgt =
+            offdyn_data::read_hdf5(grid.datasets_dir.join("hopper-leg-size-target.hdf5")).unwrap();
+        let cfg = BudgetName::Tiny.offline_config(Algo::Cql, Mode::Finetune, "hopper-leg-size", 3);
+        let run = tmp.path().join("cql");
+        let s = train_offline(&run, &cfg, &src, &tgt, None).unwrap();
+        let policy = s.policy.expect("policy dir");
+        let rt = tokio::runtime::Runtime::new().unwrap();
+        rt.block_on(async {
+            let mut c = ServerConfig::new(vec![ModelSource {
+                name: "cql".into(),
+                dir: policy.clone(),
+            }]);
+            c.metrics_listen = None;
+            let server = RunningServer::start(c).await.expect("server starts");
+            let pool = Pool::connect(&ConnectOptions::new(vec![format!(
+                "http://{}",
+                server.grpc_addr()
+            )]))
+            .await
+            .unwrap();
+            let model = pool.get_model("cql").await.unwrap();
+            assert_eq!((model.kind.as_str(), model.horizon), ("policy", 1));
+            assert_eq!((model.obs_dim, model.act_dim), (11, 3));
+            let input = offdyn_client::grpc::PlanInput {
+                model: "cql".into(),
+                state: vec![0.1; 11],
+                context: None,
+                overrides: Default::default(),
+            };
+            let plan = pool.plan(0, &input).await.expect("plan");
+            assert_eq!(plan.action.len(), 3);
+            assert_eq!(plan.horizon, 1);
+            assert!(plan.action.iter().all(|a| a.is_finite() && a.abs() <= 1.0));
+            // CQL acts deterministically: the in-process policy gives the same action.
+            let local = offdyn_agents::offline::OfflinePolicy::load(&policy)
+                .unwrap()
+                .act(&[0.1; 11], None, 0)
+                .unwrap();
+            assert_eq!(plan.action, local);
+            server.shutdown().await.unwrap();
+        });
+    }
+}
