@@ -277,14 +277,21 @@ impl BudgetName {
     }
 }
 
+// The `cpu` budget, sized from measured speeds (release build, RAYON_NUM_THREADS=1, nice 5,
+// on this 2-core machine while other jobs ran; `log.jsonl` / `metrics.jsonl` of probe runs):
+// denoiser 21 ms/update on halfcheetah (horizon 4) and 48 ms/update on hopper (horizon 16);
+// classifier + inverse model 3,000 steps each in about 6 s; CQL 2.5 updates/s; BCQ about
+// 19 updates/s on one dataset and 10-13 in joint batches; DARA's classifiers 2,000 steps in
+// 7.6 s. So one run trains for about 2-4 minutes, plus its evaluation.
+
 /// `cpu` budget: denoiser updates.
 pub const CPU_DENOISER_STEPS: usize = 5_000;
 /// `cpu` budget: classifier and inverse-model updates each.
 pub const CPU_CONTEXT_STEPS: usize = 3_000;
-/// `cpu` budget: CQL (pre-training or joint, fine-tuning) updates.
-pub const CPU_CQL_UPDATES: (u64, u64) = (600, 200);
-/// `cpu` budget: BCQ (pre-training or joint, fine-tuning) updates.
-pub const CPU_BCQ_UPDATES: (u64, u64) = (2_000, 600);
+/// `cpu` budget: CQL updates (pre-training or joint, fine-tuning).
+pub const CPU_CQL_UPDATES: (u64, u64) = (400, 100);
+/// `cpu` budget: BCQ updates (pre-training or joint, fine-tuning).
+pub const CPU_BCQ_UPDATES: (u64, u64) = (2_000, 500);
 /// `cpu` budget: DARA classifier steps.
 pub const CPU_DARA_STEPS: u64 = 2_000;
 
