@@ -2,6 +2,8 @@
 //! unconditional halves in one batch) at batch 1, 2 and 64, a full plan, and one training step
 //! at batch 32, for the `cpu` and `paper` presets (hopper sizes: obs 11, act 3).
 //!
+//! Each U-Net figure is taken with burn's layers and with [`Kernels::Unfold`].
+//!
 //! Run: `cargo bench -p offdyn-models --bench planner`.
 
 use std::hint::black_box;
@@ -11,7 +13,8 @@ use burn::optim::{AdamConfig, GradientsParams};
 use burn::tensor::{Device, Tensor, TensorData};
 use criterion::{Criterion, criterion_group, criterion_main};
 use offdyn_models::bundle::{default_manifest, load_parts, write_untrained_bundle};
-use offdyn_models::diffusion::{LossBatch, diffusion_loss};
+use offdyn_models::diffusion::{LossBatch, diffusion_loss_with};
+use offdyn_models::kernels::Kernels;
 use offdyn_models::{ContextSet, PlanRequest, Preset, TARGET_CONTEXT, load_planner};
 
 const OBS: usize = 11;
@@ -39,16 +42,20 @@ fn bench(c: &mut Criterion) {
         g.sample_size(10)
             .warm_up_time(Duration::from_millis(500))
             .measurement_time(Duration::from_secs(3));
-        for b in [1usize, 2, 64] {
+        for (b, kernels) in [1usize, 2, 64]
+            .into_iter()
+            .flat_map(|b| [Kernels::Burn, Kernels::Unfold, Kernels::Fused].map(|k| (b, k)))
+        {
             // One guided pass = one U-Net call on 2b rows (conditional + unconditional).
             let rows = 2 * b;
             let x = vec![0.1f32; rows * h * ch];
             let ctx = vec![1.0f32; rows * 3];
             let mut keep = vec![1.0f32; b * 3];
             keep.extend(vec![0.0f32; b * 3]);
-            g.bench_function(format!("batch{b}"), |bn| {
+            g.bench_function(format!("{}_batch{b}", kernels.name()), |bn| {
                 bn.iter(|| {
-                    let out = parts.unet.forward(
+                    let out = parts.unet.forward_with(
+                        kernels,
                         t3(x.clone(), [rows, h, ch], &device),
                         &vec![5; rows],
                         t2(ctx.clone(), [rows, 3], &device),
@@ -88,27 +95,29 @@ fn bench(c: &mut Criterion) {
         // One training step at batch 32 (forward, backward, Adam).
         let ad = Device::flex().autodiff();
         let m = default_manifest(ENV, OBS, ACT, preset, ContextSet::RDsId);
-        let mut model = m.unet.init(&ad);
-        let mut optim = AdamConfig::new().init();
-        let b = 32;
         let mut g = c.benchmark_group(format!("{}_train", preset.name()));
         g.sample_size(10)
             .warm_up_time(Duration::from_millis(500))
             .measurement_time(Duration::from_secs(5));
-        g.bench_function("step_batch32", |bn| {
-            bn.iter(|| {
-                let lb = LossBatch {
-                    x0: t3(vec![0.2; b * h * ch], [b, h, ch], &ad),
-                    context: t2(vec![0.5; b * 3], [b, 3], &ad),
-                    keep: t2(vec![1.0; b * 3], [b, 3], &ad),
-                    steps: (0..b).map(|i| i % m.diffusion.n_steps).collect(),
-                    noise: t3(vec![0.3; b * h * ch], [b, h, ch], &ad),
-                };
-                let loss = diffusion_loss(&model, &m.diffusion, ACT, lb);
-                let grads = GradientsParams::from_grads(loss.backward(), &model);
-                model = optim.step(2e-4, model.clone(), grads);
-            })
-        });
+        for kernels in [Kernels::Burn, Kernels::Unfold] {
+            let mut model = m.unet.init(&ad);
+            let mut optim = AdamConfig::new().init();
+            let b = 32;
+            g.bench_function(format!("{}_step_batch32", kernels.name()), |bn| {
+                bn.iter(|| {
+                    let lb = LossBatch {
+                        x0: t3(vec![0.2; b * h * ch], [b, h, ch], &ad),
+                        context: t2(vec![0.5; b * 3], [b, 3], &ad),
+                        keep: t2(vec![1.0; b * 3], [b, 3], &ad),
+                        steps: (0..b).map(|i| i % m.diffusion.n_steps).collect(),
+                        noise: t3(vec![0.3; b * h * ch], [b, h, ch], &ad),
+                    };
+                    let loss = diffusion_loss_with(&model, &m.diffusion, ACT, lb, kernels);
+                    let grads = GradientsParams::from_grads(loss.backward(), &model);
+                    model = optim.step(2e-4, model.clone(), grads);
+                })
+            });
+        }
         g.finish();
     }
 }

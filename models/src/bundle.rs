@@ -23,7 +23,7 @@ use sha2::{Digest, Sha256};
 
 use crate::ModelError;
 use crate::context::{ContextModels, ContextSet, ContextStats, context_mlp_configs};
-use crate::diffusion::DiffusionConfig;
+use crate::diffusion::{DiffusionConfig, Sampler};
 use crate::nn::{Mlp, MlpConfig};
 use crate::planner::{ModelInfo, Planner, PlannerKind};
 use crate::preset::Preset;
@@ -53,6 +53,9 @@ pub struct GuidanceDefaults {
     pub candidates: usize,
     /// Largest candidates per request accepted.
     pub max_candidates: usize,
+    /// Default sampler (absent in older manifests: DDPM, their behaviour).
+    #[serde(default)]
+    pub sampler: Sampler,
 }
 
 /// The two context MLPs and the statistics that turn their outputs into contexts.
@@ -194,6 +197,9 @@ impl Manifest {
                 g.steps, self.diffusion.n_steps
             ));
         }
+        g.sampler
+            .validate()
+            .map_err(|e| ModelError::Config(format!("guidance.{e}")))?;
         if g.candidates == 0 || g.candidates > g.max_candidates {
             return bad(format!(
                 "guidance.candidates {} must be in 1..=max_candidates {}",
@@ -481,6 +487,7 @@ pub fn default_manifest(
             steps: diffusion.n_steps,
             candidates: 1,
             max_candidates: 64,
+            sampler: Sampler::default(),
         },
         diffusion,
         obs_normalizer: identity(obs_dim),

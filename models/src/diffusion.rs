@@ -11,6 +11,7 @@ use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 
 use crate::ModelError;
+use crate::kernels::Kernels;
 use crate::nn::{tensor2, tensor3, to_vec};
 use crate::unet::{N_CONTEXTS, TemporalUnet};
 
@@ -60,6 +61,73 @@ impl DiffusionConfig {
             )));
         }
         Ok(())
+    }
+}
+
+/// The reverse process the sampler runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SamplerKind {
+    /// Ancestral DDPM over the (possibly respaced) schedule: the behaviour of every bundle
+    /// written before samplers were selectable.
+    #[default]
+    Ddpm,
+    /// DDIM (Song et al. 2021) over a strided subsequence of the trained schedule; `eta = 0`
+    /// is deterministic after the initial noise, `eta = 1` is the same process as DDPM.
+    Ddim,
+}
+
+/// Which sampler to run, and DDIM's `eta`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Sampler {
+    /// The reverse process.
+    pub kind: SamplerKind,
+    /// DDIM's noise level in `[0, 1]` (ignored by DDPM): `sigma_i = eta sqrt(beta~_i)`.
+    #[serde(default)]
+    pub eta: f32,
+}
+
+impl Default for Sampler {
+    fn default() -> Self {
+        Sampler::ddpm()
+    }
+}
+
+impl Sampler {
+    /// Ancestral DDPM.
+    pub fn ddpm() -> Self {
+        Sampler {
+            kind: SamplerKind::Ddpm,
+            eta: 0.0,
+        }
+    }
+
+    /// DDIM with the given `eta`.
+    pub fn ddim(eta: f32) -> Self {
+        Sampler {
+            kind: SamplerKind::Ddim,
+            eta,
+        }
+    }
+
+    /// Check `eta` is usable.
+    pub fn validate(&self) -> Result<(), ModelError> {
+        if !(self.eta.is_finite() && (0.0..=1.0).contains(&self.eta)) {
+            return Err(ModelError::Config(format!(
+                "sampler.eta must be within [0, 1], got {}",
+                self.eta
+            )));
+        }
+        Ok(())
+    }
+
+    /// Short label, e.g. `ddpm` or `ddim(eta=0)`.
+    pub fn label(&self) -> String {
+        match self.kind {
+            SamplerKind::Ddpm => "ddpm".into(),
+            SamplerKind::Ddim => format!("ddim(eta={})", self.eta),
+        }
     }
 }
 
@@ -151,6 +219,21 @@ impl Schedule {
         let var = beta * (1.0 - acp) / (1.0 - ac);
         (c0, ct, var.max(1e-20).ln())
     }
+
+    /// DDIM update at entry `i`: `(a, b, sigma)` with
+    /// `x_prev = a x0 + b x_k + sigma z`. With `eps = (x_k - sqrt(abar) x0) / sqrt(1 - abar)`
+    /// the update is `sqrt(abar_prev) x0 + sqrt(1 - abar_prev - sigma^2) eps + sigma z`,
+    /// `sigma = eta sqrt((1 - abar_prev) / (1 - abar) (1 - abar / abar_prev))`; at `eta = 1`
+    /// these are the DDPM posterior's coefficients ([`Schedule::posterior`]).
+    pub fn ddim(&self, i: usize, eta: f64) -> (f64, f64, f64) {
+        let ac = self.alphas_cumprod[i];
+        let acp = self.alphas_cumprod_prev[i];
+        let var = ((1.0 - acp) / (1.0 - ac) * (1.0 - ac / acp)).max(0.0);
+        let sigma = eta * var.sqrt();
+        let b = (1.0 - acp - sigma * sigma).max(0.0).sqrt() / (1.0 - ac).sqrt();
+        let a = acp.sqrt() - b * ac.sqrt();
+        (a, b, sigma)
+    }
 }
 
 /// Classifier-free guidance, `out = uncond + w (cond - uncond)`.
@@ -210,6 +293,17 @@ pub fn diffusion_loss(
     act_dim: usize,
     batch: LossBatch,
 ) -> Tensor<1> {
+    diffusion_loss_with(model, cfg, act_dim, batch, Kernels::default())
+}
+
+/// [`diffusion_loss`] with a chosen implementation of the U-Net's layers.
+pub fn diffusion_loss_with(
+    model: &TemporalUnet,
+    cfg: &DiffusionConfig,
+    act_dim: usize,
+    batch: LossBatch,
+    kernels: Kernels,
+) -> Tensor<1> {
     let device = batch.x0.device();
     let [b, h, c] = batch.x0.dims();
     let full = Schedule::full_alphas_cumprod(cfg.n_steps);
@@ -228,7 +322,7 @@ pub fn diffusion_loss(
         .reshape([b, c - act_dim]);
     let xk = batch.x0.clone() * sa + batch.noise.clone() * s1;
     let xk = inpaint(xk, state0.clone(), act_dim);
-    let mut out = model.forward(xk, &batch.steps, batch.context, batch.keep);
+    let mut out = model.forward_with(kernels, xk, &batch.steps, batch.context, batch.keep);
     let target = if cfg.predict_epsilon {
         batch.noise
     } else {
@@ -254,11 +348,13 @@ pub struct SampleSpec<'a> {
     pub keep: [f32; N_CONTEXTS],
     /// Guidance weight w.
     pub guidance: f32,
-    /// Reverse steps to take (respaced when fewer than K).
+    /// Reverse steps to take (a strided subsequence of the K trained steps when fewer).
     pub steps: usize,
+    /// The reverse process.
+    pub sampler: Sampler,
 }
 
-/// Sample trajectories with classifier-free guidance, the conditional and unconditional passes
+/// Sample trajectories with classifier-free guidance (DDPM or DDIM, [`SampleSpec::sampler`]), the conditional and unconditional passes
 /// in one batch, the first state inpainted after every reverse step. `rngs[i]` draws all noise
 /// of row `i`, so a row's plan depends only on its own seed. Returns `rows * horizon * (act +
 /// obs)` normalized values.
@@ -283,6 +379,7 @@ pub fn sample(
             spec.context.len()
         )));
     }
+    spec.sampler.validate()?;
     let sched = Schedule::respaced(cfg.n_steps, spec.steps);
     let per_row = horizon * c;
     let draw = |rngs: &mut [ChaCha8Rng], scale: f32| -> Vec<f32> {
@@ -339,10 +436,18 @@ pub fn sample(
         if let Some(clip) = cfg.clip_denoised {
             x0 = x0.clamp(-clip, clip);
         }
-        let (c0, ct, logvar) = sched.posterior(i);
+        let (c0, ct, sd) = match spec.sampler.kind {
+            SamplerKind::Ddpm => {
+                let (c0, ct, logvar) = sched.posterior(i);
+                (c0, ct, (0.5 * logvar).exp())
+            }
+            SamplerKind::Ddim => sched.ddim(i, f64::from(spec.sampler.eta)),
+        };
         let mean = x0 * c0 as f32 + x.clone() * ct as f32;
-        x = if i > 0 {
-            let sd = (0.5 * logvar).exp() as f32 * cfg.noise_scale;
+        // DDIM with eta = 0 adds no noise and draws none.
+        let noisy = i > 0 && (spec.sampler.kind == SamplerKind::Ddpm || sd > 0.0);
+        x = if noisy {
+            let sd = sd as f32 * cfg.noise_scale;
             mean + tensor3(draw(rngs, sd), [rows, horizon, c], device)
         } else {
             mean

@@ -4,13 +4,15 @@
 //! Map: [`unet`] (the denoiser), [`diffusion`] (cosine schedule, Eq. 10 loss, inpainting,
 //! classifier-free guided sampler), [`context`] (classifier, inverse model, Eq. 4, Eq. 5,
 //! context sets), [`preset`] (model sizes), [`bundle`] (the on-disk model format the server
-//! loads), [`sampler`] (the [`Planner`] implementation). Backend: burn's flex CPU backend,
+//! loads), [`sampler`] (the [`Planner`] implementation), [`kernels`] (faster formulations of
+//! the U-Net's layers on flex). Backend: burn's flex CPU backend,
 //! chosen at run time by `Device`.
 #![deny(missing_docs)]
 
 pub mod bundle;
 pub mod context;
 pub mod diffusion;
+pub mod kernels;
 pub mod nn;
 pub mod params;
 pub mod planner;
@@ -21,7 +23,11 @@ pub mod unet;
 
 pub use bundle::{Manifest, load_planner, write_untrained_bundle};
 pub use context::ContextSet;
-pub use planner::{ModelInfo, Plan, PlanRequest, Planner, PlannerKind, TARGET_CONTEXT};
+pub use diffusion::{Sampler, SamplerKind};
+pub use kernels::Kernels;
+pub use planner::{
+    ModelInfo, Plan, PlanOptions, PlanRequest, Planner, PlannerKind, TARGET_CONTEXT,
+};
 pub use preset::Preset;
 pub use sampler::DiffusionPlanner;
 

@@ -65,6 +65,18 @@ pub struct PlanRequest {
     pub candidates: Option<usize>,
 }
 
+/// Per-request sampling options beyond [`PlanRequest`], kept in their own type so that
+/// existing `PlanRequest` literals stay valid. The default changes nothing.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlanOptions {
+    /// Sampler override (DDPM or DDIM with its eta); `None` uses the bundle's default
+    /// (`guidance.sampler` in the manifest). The number of denoising steps stays
+    /// [`PlanRequest::steps`].
+    #[serde(default)]
+    pub sampler: Option<crate::diffusion::Sampler>,
+}
+
 /// A planned trajectory.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Plan {
@@ -84,4 +96,21 @@ pub trait Planner: Send {
     fn info(&self) -> &ModelInfo;
     /// Plan for every request of a batch; `result[i]` answers `requests[i]`.
     fn plan_batch(&mut self, requests: &[PlanRequest]) -> Result<Vec<Plan>, crate::ModelError>;
+
+    /// [`Planner::plan_batch`] with per-request [`PlanOptions`]; `options` is empty (all
+    /// defaults) or has one entry per request. Planners without sampler choices refuse
+    /// non-default options.
+    fn plan_batch_with(
+        &mut self,
+        requests: &[PlanRequest],
+        options: &[PlanOptions],
+    ) -> Result<Vec<Plan>, crate::ModelError> {
+        if let Some(i) = options.iter().position(|o| *o != PlanOptions::default()) {
+            return Err(crate::ModelError::Request(format!(
+                "request {i}: model `{}` takes no sampler options",
+                self.info().name
+            )));
+        }
+        self.plan_batch(requests)
+    }
 }

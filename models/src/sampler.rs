@@ -13,8 +13,8 @@ use rand_chacha::ChaCha8Rng;
 use crate::ModelError;
 use crate::bundle::{Manifest, PlannerParts};
 use crate::context::{ContextModels, dynamics_score};
-use crate::diffusion::{SampleSpec, sample};
-use crate::planner::{ModelInfo, Plan, PlanRequest, Planner, PlannerKind};
+use crate::diffusion::{SampleSpec, Sampler, sample};
+use crate::planner::{ModelInfo, Plan, PlanOptions, PlanRequest, Planner, PlannerKind};
 use crate::unet::{N_CONTEXTS, TemporalUnet};
 
 /// The conditional diffusion planner of the paper.
@@ -59,7 +59,12 @@ impl DiffusionPlanner {
         &self.context
     }
 
-    fn validate(&self, r: &PlanRequest, i: usize) -> Result<(usize, f32, usize), ModelError> {
+    fn validate(
+        &self,
+        r: &PlanRequest,
+        o: &PlanOptions,
+        i: usize,
+    ) -> Result<(usize, f32, usize, Sampler), ModelError> {
         let m = &self.manifest;
         let bad = |msg: String| Err(ModelError::Request(format!("request {i}: {msg}")));
         if r.state.len() != m.obs_dim {
@@ -96,11 +101,16 @@ impl DiffusionPlanner {
                 m.guidance.max_candidates
             ));
         }
-        Ok((steps, w, cands))
+        let sampler = o.sampler.unwrap_or(m.guidance.sampler);
+        if let Err(e) = sampler.validate() {
+            return bad(e.to_string());
+        }
+        Ok((steps, w, cands, sampler))
     }
 
     /// Sample `rows` normalized trajectories from normalized first states with one shared
-    /// step count and guidance weight; `seeds[i]` seeds row `i`.
+    /// step count and guidance weight, with the bundle's default sampler; `seeds[i]` seeds
+    /// row `i`.
     pub fn sample_normalized(
         &self,
         state0: &[f32],
@@ -108,6 +118,20 @@ impl DiffusionPlanner {
         seeds: &[u64],
         steps: usize,
         guidance: f32,
+    ) -> Result<SampledPlans, ModelError> {
+        let sampler = self.manifest.guidance.sampler;
+        self.sample_normalized_with(state0, contexts, seeds, steps, guidance, sampler)
+    }
+
+    /// [`DiffusionPlanner::sample_normalized`] with a chosen sampler.
+    pub fn sample_normalized_with(
+        &self,
+        state0: &[f32],
+        contexts: &[[f32; N_CONTEXTS]],
+        seeds: &[u64],
+        steps: usize,
+        guidance: f32,
+        sampler: Sampler,
     ) -> Result<SampledPlans, ModelError> {
         let m = &self.manifest;
         let mut rngs: Vec<ChaCha8Rng> = seeds
@@ -120,6 +144,7 @@ impl DiffusionPlanner {
             keep: m.context_set.active(),
             guidance,
             steps,
+            sampler,
         };
         let trajectories = sample(
             &self.unet,
@@ -180,22 +205,40 @@ impl Planner for DiffusionPlanner {
     }
 
     fn plan_batch(&mut self, requests: &[PlanRequest]) -> Result<Vec<Plan>, ModelError> {
+        self.plan_batch_with(requests, &[])
+    }
+
+    fn plan_batch_with(
+        &mut self,
+        requests: &[PlanRequest],
+        options: &[PlanOptions],
+    ) -> Result<Vec<Plan>, ModelError> {
         if requests.is_empty() {
             return Ok(Vec::new());
         }
+        if !options.is_empty() && options.len() != requests.len() {
+            return Err(ModelError::Request(format!(
+                "{} plan options for {} requests (give none or one per request)",
+                options.len(),
+                requests.len()
+            )));
+        }
+        let default_options = PlanOptions::default();
         let m = &self.manifest;
         let (a, o, h) = (m.act_dim, m.obs_dim, m.horizon);
         let c = a + o;
-        let checked: Vec<(usize, f32, usize)> = requests
+        let checked: Vec<(usize, f32, usize, Sampler)> = requests
             .iter()
             .enumerate()
-            .map(|(i, r)| self.validate(r, i))
+            .map(|(i, r)| self.validate(r, options.get(i).unwrap_or(&default_options), i))
             .collect::<Result<_, _>>()?;
 
-        // Requests sharing (steps, guidance) are sampled together; usually that is all of them.
-        let mut groups: Vec<((usize, u32), Vec<usize>)> = Vec::new();
-        for (i, &(steps, w, _)) in checked.iter().enumerate() {
-            let key = (steps, w.to_bits());
+        // Requests sharing (steps, guidance, sampler) are sampled together; usually that is
+        // all of them.
+        type Key = (usize, u32, Sampler);
+        let mut groups: Vec<(Key, Vec<usize>)> = Vec::new();
+        for (i, &(steps, w, _, sampler)) in checked.iter().enumerate() {
+            let key = (steps, w.to_bits(), sampler);
             match groups.iter_mut().find(|(k, _)| *k == key) {
                 Some((_, v)) => v.push(i),
                 None => groups.push((key, vec![i])),
@@ -203,7 +246,7 @@ impl Planner for DiffusionPlanner {
         }
 
         let mut plans: Vec<Option<Plan>> = vec![None; requests.len()];
-        for ((steps, wbits), members) in groups {
+        for ((steps, wbits, sampler), members) in groups {
             let w = f32::from_bits(wbits);
             let mut state0 = Vec::new();
             let mut contexts = Vec::new();
@@ -222,7 +265,8 @@ impl Planner for DiffusionPlanner {
                     owner.push(i);
                 }
             }
-            let sampled = self.sample_normalized(&state0, &contexts, &seeds, steps, w)?;
+            let sampled =
+                self.sample_normalized_with(&state0, &contexts, &seeds, steps, w, sampler)?;
             let scores = if owner.len() > members.len() {
                 self.trajectory_dynamics_scores(&sampled.trajectories, sampled.rows)?
             } else {

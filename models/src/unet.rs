@@ -11,6 +11,7 @@ use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
 use crate::ModelError;
+use crate::kernels::{Kernels, conv_block_fused_cm, conv_transpose1d_cm, conv1d_cm, group_norm_cm};
 use crate::nn::{mish, sinusoidal_embedding};
 
 /// Number of context entries: `[return, dynamics score, inverse context]` (Eq. 9).
@@ -77,6 +78,50 @@ impl UnetConfig {
             ));
         }
         Ok(())
+    }
+
+    /// Floating-point operations of one forward pass per trajectory at `horizon`, counting
+    /// the convolutions and linear layers as `2 x multiply-adds` (the convention of PyTorch's
+    /// `FlopCounterMode`; norms and activations are not counted).
+    pub fn flops_per_sample(&self, horizon: usize) -> u64 {
+        let dim = self.dim as u64;
+        let k = self.kernel_size as u64;
+        let mut dims = vec![self.transition_dim as u64];
+        dims.extend(self.dim_mults.iter().map(|m| dim * *m as u64));
+        let n = dims.len() - 1;
+        let conv = |cin: u64, cout: u64, k: u64, lout: u64| 2 * cin * cout * k * lout;
+        // Residual block at length l: two k-convs, the embedding linear, the 1x1 skip.
+        let res = |cin: u64, cout: u64, l: u64| {
+            conv(cin, cout, k, l)
+                + conv(cout, cout, k, l)
+                + 2 * dim * cout
+                + if cin != cout {
+                    conv(cin, cout, 1, l)
+                } else {
+                    0
+                }
+        };
+        // Step embedding and the three context embeddings.
+        let mut f = 2 * dim * 4 * dim * 2 + N_CONTEXTS as u64 * (2 * dim + 2 * dim * dim);
+        let mut l = horizon as u64;
+        for i in 0..n {
+            let (din, dout) = (dims[i], dims[i + 1]);
+            f += res(din, dout, l) + res(dout, dout, l);
+            if i + 1 < n {
+                f += conv(dout, dout, 3, l / 2);
+                l /= 2;
+            }
+        }
+        let mid = dims[n];
+        f += 2 * res(mid, mid, l);
+        for i in (1..n).rev() {
+            let (din, dout) = (dims[i], dims[i + 1]);
+            f += res(2 * dout, din, l) + res(din, din, l);
+            // Transposed k4 s2: every input position meets every tap.
+            f += 2 * din * din * 4 * l;
+            l *= 2;
+        }
+        f + conv(dim, dim, k, l) + conv(dim, self.transition_dim as u64, 1, l)
     }
 
     /// Build the network with fresh random weights on `device`.
@@ -158,6 +203,11 @@ impl ConvBlock {
     fn forward(&self, x: Tensor<3>) -> Tensor<3> {
         mish(self.norm.forward(self.conv.forward(x)))
     }
+
+    /// The same on channel-major `[channels, batch, length]` ([`crate::kernels`]).
+    fn forward_cm(&self, x: Tensor<3>) -> Tensor<3> {
+        mish(group_norm_cm(&self.norm, conv1d_cm(&self.conv, x)))
+    }
 }
 
 /// Residual temporal block: two conv blocks, the embedding (Mish -> Linear) added after the
@@ -188,6 +238,37 @@ impl ResidualBlock {
             None => x,
         };
         h + skip
+    }
+
+    /// The same on channel-major `[channels, batch, length]`; `emb` is `mish` of the
+    /// embedding, `[batch, emb]`.
+    fn forward_cm(&self, x: Tensor<3>, mish_emb: Tensor<2>) -> Tensor<3> {
+        let e = self.emb.forward(mish_emb).transpose().unsqueeze_dim::<3>(2);
+        let h = self
+            .block1
+            .forward_cm(self.block0.forward_cm(x.clone()) + e);
+        let skip = match &self.skip {
+            Some(c) => conv1d_cm(c, x),
+            None => x,
+        };
+        h + skip
+    }
+
+    /// [`ResidualBlock::forward_cm`] with [`conv_block_fused_cm`] (inference only).
+    fn forward_fused(&self, x: Tensor<3>, mish_emb: Tensor<2>) -> Result<Tensor<3>, ModelError> {
+        let e = self.emb.forward(mish_emb).transpose();
+        let h = conv_block_fused_cm(
+            &self.block0.conv,
+            &self.block0.norm,
+            x.clone(),
+            Some(e),
+            None,
+        )?;
+        let skip = match &self.skip {
+            Some(c) => conv1d_cm(c, x),
+            None => x,
+        };
+        conv_block_fused_cm(&self.block1.conv, &self.block1.norm, h, None, Some(skip))
     }
 }
 
@@ -230,6 +311,7 @@ impl TemporalUnet {
     /// Denoise: `x` is `[batch, horizon, transition]`, `steps` the diffusion step per row,
     /// `context` `[batch, 3]` and `keep` `[batch, 3]` with 1 where a context is given and 0
     /// where it is dropped (all zeros = unconditional). Returns `[batch, horizon, transition]`.
+    /// Uses the default [`Kernels`].
     pub fn forward(
         &self,
         x: Tensor<3>,
@@ -237,9 +319,45 @@ impl TemporalUnet {
         context: Tensor<2>,
         keep: Tensor<2>,
     ) -> Tensor<3> {
-        let device = x.device();
-        let [batch, _, _] = x.dims();
-        let t = sinusoidal_embedding(steps, self.dim, &device);
+        self.forward_with(Kernels::default(), x, steps, context, keep)
+    }
+
+    /// [`TemporalUnet::forward`] with a chosen implementation of the layers; both give the
+    /// same result to float round-off (tested) and read the same parameters.
+    pub fn forward_with(
+        &self,
+        kernels: Kernels,
+        x: Tensor<3>,
+        steps: &[usize],
+        context: Tensor<2>,
+        keep: Tensor<2>,
+    ) -> Tensor<3> {
+        let emb = self.embedding(&x.device(), steps, context, keep);
+        match kernels {
+            Kernels::Burn => self.body_burn(x, emb),
+            Kernels::Unfold => self.body_cm(x, emb),
+            Kernels::Fused if x.is_autodiff() => self.body_cm(x, emb),
+            Kernels::Fused => match self.body_fused(x.clone(), emb.clone()) {
+                Ok(out) => out,
+                Err(e) => {
+                    tracing::warn!("fused U-Net kernels failed ({e}); using the unfused ones");
+                    self.body_cm(x, emb)
+                }
+            },
+        }
+    }
+
+    /// Step embedding plus the context embeddings (a dropped context gets the learned null
+    /// embedding), `[batch, dim]`.
+    fn embedding(
+        &self,
+        device: &Device,
+        steps: &[usize],
+        context: Tensor<2>,
+        keep: Tensor<2>,
+    ) -> Tensor<2> {
+        let [batch, _] = context.dims();
+        let t = sinusoidal_embedding(steps, self.dim, device);
         let t = self.time_out.forward(mish(self.time_in.forward(t)));
         let null = self.ctx_null.val();
         let mut emb = t;
@@ -250,7 +368,11 @@ impl TemporalUnet {
             let n = null.clone().narrow(0, i, 1).expand([batch, self.dim]);
             emb = emb + e * m.clone() + n * (m.neg() + 1.0);
         }
+        emb
+    }
 
+    /// The convolutional body with burn's layers, `[batch, channels, length]` inside.
+    fn body_burn(&self, x: Tensor<3>, emb: Tensor<2>) -> Tensor<3> {
         let mut h = x.swap_dims(1, 2);
         let mut skips = Vec::with_capacity(self.downs.len());
         for level in &self.downs {
@@ -272,5 +394,92 @@ impl TemporalUnet {
         }
         let out = self.final_conv.forward(self.final_block.forward(h));
         out.swap_dims(1, 2)
+    }
+
+    /// The convolutional body with [`crate::kernels`], channel-major `[channels, batch,
+    /// length]` inside.
+    fn body_cm(&self, x: Tensor<3>, emb: Tensor<2>) -> Tensor<3> {
+        let memb = mish(emb);
+        let mut h = x.permute([2, 0, 1]);
+        let mut skips = Vec::with_capacity(self.downs.len());
+        for level in &self.downs {
+            h = level.res0.forward_cm(h, memb.clone());
+            h = level.res1.forward_cm(h, memb.clone());
+            skips.push(h.clone());
+            if let Some(down) = &level.down {
+                h = conv1d_cm(down, h);
+            }
+        }
+        h = self.mid0.forward_cm(h, memb.clone());
+        h = self.mid1.forward_cm(h, memb.clone());
+        for level in &self.ups {
+            let skip = skips.pop().unwrap_or_else(|| h.clone());
+            h = Tensor::cat(vec![h, skip], 0);
+            h = level.res0.forward_cm(h, memb.clone());
+            h = level.res1.forward_cm(h, memb.clone());
+            h = conv_transpose1d_cm(&level.up, h);
+        }
+        let out = conv1d_cm(&self.final_conv, self.final_block.forward_cm(h));
+        out.permute([1, 2, 0])
+    }
+
+    /// [`TemporalUnet::body_cm`] with the conv blocks fused ([`Kernels::Fused`]).
+    fn body_fused(&self, x: Tensor<3>, emb: Tensor<2>) -> Result<Tensor<3>, ModelError> {
+        let memb = mish(emb);
+        let mut h = x.permute([2, 0, 1]);
+        let mut skips = Vec::with_capacity(self.downs.len());
+        for level in &self.downs {
+            h = level.res0.forward_fused(h, memb.clone())?;
+            h = level.res1.forward_fused(h, memb.clone())?;
+            skips.push(h.clone());
+            if let Some(down) = &level.down {
+                h = conv1d_cm(down, h);
+            }
+        }
+        h = self.mid0.forward_fused(h, memb.clone())?;
+        h = self.mid1.forward_fused(h, memb.clone())?;
+        for level in &self.ups {
+            let skip = skips.pop().unwrap_or_else(|| h.clone());
+            h = Tensor::cat(vec![h, skip], 0);
+            h = level.res0.forward_fused(h, memb.clone())?;
+            h = level.res1.forward_fused(h, memb.clone())?;
+            h = conv_transpose1d_cm(&level.up, h);
+        }
+        let fb = &self.final_block;
+        let h = conv_block_fused_cm(&fb.conv, &fb.norm, h, None, None)?;
+        Ok(conv1d_cm(&self.final_conv, h).permute([1, 2, 0]))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use burn::tensor::{Device, Distribution, Tensor};
+
+    use super::*;
+    use crate::preset::Preset;
+
+    #[test]
+    fn unfold_kernels_match_burn_layers() {
+        let device = Device::flex();
+        device.seed(3);
+        for (env, preset) in [("hopper", Preset::Cpu), ("halfcheetah", Preset::Paper)] {
+            let (obs, act) = (11, 3);
+            let h = preset.horizon(env);
+            let unet = preset.unet(env, obs + act).init(&device);
+            let b = 3;
+            let x = Tensor::<3>::random([b, h, obs + act], Distribution::Normal(0.0, 1.0), &device);
+            let ctx = Tensor::<2>::random([b, N_CONTEXTS], Distribution::Default, &device);
+            let keep = Tensor::<2>::ones([b, N_CONTEXTS], &device);
+            let steps = [0, 3, 7];
+            let a = unet.forward_with(Kernels::Burn, x.clone(), &steps, ctx.clone(), keep.clone());
+            let u = unet.forward_with(Kernels::Unfold, x, &steps, ctx, keep);
+            let d = (a - u)
+                .abs()
+                .max()
+                .into_data()
+                .try_to_vec::<f32>()
+                .expect("f32")[0];
+            assert!(d < 1e-4, "{env} {preset}: max diff {d}");
+        }
     }
 }

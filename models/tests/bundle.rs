@@ -165,3 +165,70 @@ fn manifest_that_disagrees_with_weights_is_refused() {
     let e = err_text(load_planner(&b, "m"));
     assert!(e.contains("transition_dim"), "{e}");
 }
+
+#[test]
+fn samplers_are_chosen_per_request_and_per_bundle() {
+    use offdyn_models::{PlanOptions, Sampler};
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let dir = bundle(tmp.path());
+    let mut planner = load_planner(&dir, "tiny").expect("load");
+    let req = [request(Some(3))];
+    let ddim = [PlanOptions {
+        sampler: Some(Sampler::ddim(0.0)),
+    }];
+    let ddpm = planner.plan_batch(&req).expect("ddpm");
+    let a = planner.plan_batch_with(&req, &ddim).expect("ddim");
+    let b = planner.plan_batch_with(&req, &ddim).expect("ddim again");
+    assert_eq!(a, b);
+    assert_ne!(a, ddpm);
+    // Mixed batch: each request gets its own sampler.
+    let two = [request(Some(3)), request(Some(3))];
+    let mixed = planner
+        .plan_batch_with(&two, &[PlanOptions::default(), ddim[0]])
+        .expect("mixed");
+    assert_eq!(mixed[0], ddpm[0]);
+    assert_eq!(mixed[1], a[0]);
+    // Bad options are refused with the request named.
+    let bad = [PlanOptions {
+        sampler: Some(Sampler::ddim(2.0)),
+    }];
+    let e = planner.plan_batch_with(&req, &bad).expect_err("eta 2");
+    assert!(e.to_string().contains("eta"), "{e}");
+    assert!(planner.plan_batch_with(&two, &ddim).is_err());
+
+    // A bundle whose manifest defaults to DDIM plans like the per-request choice; a manifest
+    // without the field (every bundle written before) keeps DDPM.
+    let path = dir.join(MANIFEST_FILE);
+    let mut m: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(&path).expect("read")).expect("json");
+    assert!(m["guidance"].get("sampler").is_some());
+    m["guidance"]
+        .as_object_mut()
+        .expect("guidance")
+        .remove("sampler");
+    fs::write(&path, m.to_string()).expect("write");
+    let mut old = load_planner(&dir, "old").expect("old manifest loads");
+    assert_eq!(old.plan_batch(&req).expect("plan"), ddpm);
+    m["guidance"]["sampler"] = serde_json::json!({ "kind": "ddim", "eta": 0.0 });
+    fs::write(&path, m.to_string()).expect("write");
+    let mut new = load_planner(&dir, "ddim").expect("ddim manifest loads");
+    assert_eq!(new.plan_batch(&req).expect("plan"), a);
+}
+
+#[test]
+fn committed_default_bundle_still_loads_and_plans() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("bundles/default");
+    let mut planner = load_planner(&dir, "default").expect("default bundle loads");
+    let info = planner.info().clone();
+    let req = PlanRequest {
+        state: vec![0.0; info.obs_dim],
+        context: TARGET_CONTEXT,
+        guidance: None,
+        steps: None,
+        seed: Some(1),
+        candidates: None,
+    };
+    let plan = planner.plan_batch(&[req]).expect("plan");
+    assert_eq!(plan[0].action.len(), info.act_dim);
+    assert!(plan[0].actions.iter().all(|v| v.is_finite()));
+}

@@ -1,0 +1,470 @@
+//! Faster formulations of the U-Net's layers for burn's flex CPU backend.
+//!
+//! burn's flex convolutions run a tiled im2col and one small gemm per batch row, and copy the
+//! weights into a transposed layout on every call; at the U-Net's sizes (horizon 4..32,
+//! 32..256 channels) that is several times slower than PyTorch (REFERENCE.md section 10).
+//! Here the network works in the *channel-major* layout `[channels, batch, length]`, in which
+//! every convolution is one matmul over all rows at once and the weights are used in their
+//! stored layout (a free reshape):
+//!
+//! - [`conv1d_cm`]: unfold (im2col, `K` shifted views stacked) + `W[out, in*K] @ cols[in*K,
+//!   batch*length]`; stride 2 through stepped views; 1x1 convolutions skip the unfold.
+//! - [`conv_transpose1d_cm`]: one matmul `W^T[out*K, in] @ x[in, batch*length]` gives every
+//!   tap's contribution, then the stride-2 output is the interleave of its even and odd
+//!   positions, each a sum of two shifted taps (a transposed convolution is two interleaved
+//!   convolutions).
+//! - [`group_norm_cm`]: GroupNorm over `[groups, channels/groups, batch, length]`.
+//!
+//! Every function reads the parameters of burn's own module (`Conv1d`, `ConvTranspose1d`,
+//! `GroupNorm`), so records and checkpoints are unchanged; each is checked against the burn
+//! layer's output in this module's tests. Everything is built from burn tensor ops, so it runs
+//! under autodiff too. Shapes the fast path does not cover (groups, dilation, `Same` padding,
+//! other strides) fall back to burn's layer.
+
+use burn::nn::conv::{Conv1d, ConvTranspose1d};
+use burn::nn::{GroupNorm, PaddingConfig1d};
+use burn::tensor::{Slice, Tensor};
+use serde::{Deserialize, Serialize};
+
+use crate::ModelError;
+use crate::nn::{tensor3, to_vec};
+
+/// Which implementation of the convolutions and norms the U-Net uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Kernels {
+    /// burn's own layers, in `[batch, channels, length]`.
+    Burn,
+    /// This module's channel-major formulations (unfold + matmul), all burn tensor ops.
+    Unfold,
+    /// [`Kernels::Unfold`] with each conv block's bias, GroupNorm, Mish, embedding add and
+    /// residual add fused into one host loop over the matmul's output
+    /// ([`conv_block_fused_cm`]). Inference only: on an autodiff device it runs
+    /// [`Kernels::Unfold`], so gradients are never lost. The default (docs/performance.md).
+    #[default]
+    Fused,
+}
+
+impl Kernels {
+    /// Name used on command lines and in reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            Kernels::Burn => "burn",
+            Kernels::Unfold => "unfold",
+            Kernels::Fused => "fused",
+        }
+    }
+}
+
+/// `[batch, channels, length]` to channel-major `[channels, batch, length]` (and back: the
+/// permutation is its own inverse).
+pub fn to_channel_major(x: Tensor<3>) -> Tensor<3> {
+    x.swap_dims(0, 1)
+}
+
+/// Zero-pad the last (length) axis by `left` and `right`.
+fn pad_length(x: Tensor<3>, left: usize, right: usize) -> Tensor<3> {
+    if left == 0 && right == 0 {
+        return x;
+    }
+    let [c, b, _] = x.dims();
+    let device = x.device();
+    let mut parts = Vec::with_capacity(3);
+    if left > 0 {
+        parts.push(Tensor::zeros([c, b, left], &device));
+    }
+    parts.push(x);
+    if right > 0 {
+        parts.push(Tensor::zeros([c, b, right], &device));
+    }
+    Tensor::cat(parts, 2)
+}
+
+fn add_bias(y: Tensor<3>, bias: Option<Tensor<1>>) -> Tensor<3> {
+    match bias {
+        Some(b) => {
+            let [c] = b.dims();
+            y + b.reshape([c, 1, 1])
+        }
+        None => y,
+    }
+}
+
+/// burn's layer applied to a channel-major input (the fallback for uncovered shapes).
+fn conv1d_fallback(conv: &Conv1d, x: Tensor<3>) -> Tensor<3> {
+    to_channel_major(conv.forward(to_channel_major(x)))
+}
+
+/// `conv.forward` for a channel-major input `[in, batch, length]`, giving `[out, batch,
+/// length_out]`: unfold the input into `[in * K, batch * length_out]` and multiply once by the
+/// weight `[out, in * K]` (its stored layout).
+pub fn conv1d_cm(conv: &Conv1d, x: Tensor<3>) -> Tensor<3> {
+    match conv1d_cm_unbiased(conv, x) {
+        ConvOut::Unbiased(y) => add_bias(y, conv.bias.as_ref().map(|p| p.val())),
+        ConvOut::Complete(y) => y,
+    }
+}
+
+/// What [`conv1d_cm_unbiased`] produced.
+enum ConvOut {
+    /// `W @ unfold(x)`, the bias still to add.
+    Unbiased(Tensor<3>),
+    /// burn's complete layer output (bias included), for shapes the fast path does not cover.
+    Complete(Tensor<3>),
+}
+
+/// The matmul part of [`conv1d_cm`], without the bias.
+fn conv1d_cm_unbiased(conv: &Conv1d, x: Tensor<3>) -> ConvOut {
+    let [cin, b, l] = x.dims();
+    let w = conv.weight.val();
+    let [cout, cin_w, k] = w.dims();
+    let (pl, pr) = match conv.padding {
+        PaddingConfig1d::Explicit(a, z) => (a, z),
+        PaddingConfig1d::Valid => (0, 0),
+        PaddingConfig1d::Same => return ConvOut::Complete(conv1d_fallback(conv, x)),
+    };
+    let s = conv.stride;
+    if conv.groups != 1 || conv.dilation != 1 || cin_w != cin || s == 0 || l + pl + pr < k {
+        return ConvOut::Complete(conv1d_fallback(conv, x));
+    }
+    let lo = (l + pl + pr - k) / s + 1;
+    if k == 1 && s == 1 && pl == 0 && pr == 0 {
+        return ConvOut::Unbiased(
+            w.reshape([cout, cin])
+                .matmul(x.reshape([cin, b * l]))
+                .reshape([cout, b, l]),
+        );
+    }
+    let xp = pad_length(x, pl, pr);
+    let taps: Vec<Tensor<3>> = (0..k)
+        .map(|j| {
+            if s == 1 {
+                xp.clone().narrow(2, j, lo)
+            } else {
+                let end = j + s * (lo - 1) + 1;
+                xp.clone()
+                    .slice_dim(2, Slice::new(j as isize, Some(end as isize), s as isize))
+            }
+        })
+        .collect();
+    // [in, K, batch, length_out]: row (c, j) of the unfolded matrix is tap j of channel c,
+    // matching the weight's `[out, in, K]` order.
+    let cols: Tensor<4> = Tensor::stack(taps, 1);
+    ConvOut::Unbiased(
+        w.reshape([cout, cin * k])
+            .matmul(cols.reshape([cin * k, b * lo]))
+            .reshape([cout, b, lo]),
+    )
+}
+
+/// `conv.forward` for a channel-major input `[in, batch, length]`, giving `[out, batch,
+/// length_out]`. Stride 2 with `kernel = 2 (padding + 1)` (the U-Net's k4 s2 p1) runs as one
+/// matmul plus an interleave; other shapes fall back to burn's layer.
+pub fn conv_transpose1d_cm(conv: &ConvTranspose1d, x: Tensor<3>) -> Tensor<3> {
+    let [cin, b, l] = x.dims();
+    let device = x.device();
+    let w = conv.weight.val();
+    let [cin_w, cout, k] = w.dims();
+    let p = conv.padding;
+    let covered = conv.groups == 1
+        && conv.dilation == 1
+        && conv.stride == 2
+        && conv.padding_out == 0
+        && cin_w == cin
+        && k == 2 * p + 2;
+    if !covered {
+        return to_channel_major(conv.forward(to_channel_major(x)));
+    }
+    // out[o] = sum_i x[i] W[o + p - 2 i]. Output 2m + r (r = 0, 1) takes taps j = 2t + q with
+    // q = (r + p) mod 2 from input m + (r + p - j) / 2 = m + floor((r+p)/2) - t.
+    //
+    // taps[(o, j), (b, i)] = sum_c W[c, o, j] x[c, b, i], i.e. W^T @ x with W viewed [in, out*K].
+    let taps = w
+        .reshape([cin, cout * k])
+        .transpose()
+        .matmul(x.reshape([cin, b * l]))
+        .reshape([cout, k, b, l]);
+    let half = k / 2; // taps per output phase
+    let bias = conv.bias.as_ref().map(|p| p.val());
+    let mut phases = Vec::with_capacity(2);
+    for r in 0..2usize {
+        let q = (r + p) % 2;
+        let base = (r + p) / 2; // input offset of tap t = 0
+        let mut acc: Option<Tensor<3>> = None;
+        for t in 0..half {
+            let j = 2 * t + q;
+            // Contribution at output m reads input m + base - t: shift the tap's row by
+            // (base - t), zero-filling what falls outside [0, l).
+            let tap = taps.clone().narrow(1, j, 1).reshape([cout, b, l]);
+            let shift = base as isize - t as isize;
+            let shifted = shift_length(tap, shift);
+            acc = Some(match acc {
+                Some(a) => a + shifted,
+                None => shifted,
+            });
+        }
+        let phase = acc.unwrap_or_else(|| Tensor::zeros([cout, b, l], &device));
+        phases.push(phase);
+    }
+    // Interleave even and odd outputs: [out, batch, l, 2] -> [out, batch, 2l].
+    let y: Tensor<4> = Tensor::stack(phases, 3);
+    add_bias(y.reshape([cout, b, 2 * l]), bias)
+}
+
+/// `y[.., m] = x[.., m + shift]`, zero where `m + shift` is outside the length.
+fn shift_length(x: Tensor<3>, shift: isize) -> Tensor<3> {
+    let [_, _, l] = x.dims();
+    let s = shift.unsigned_abs();
+    if shift == 0 {
+        x
+    } else if s >= l {
+        x.zeros_like()
+    } else if shift > 0 {
+        pad_length(x.narrow(2, s, l - s), 0, s)
+    } else {
+        pad_length(x.narrow(2, 0, l - s), s, 0)
+    }
+}
+
+/// `norm.forward` for a channel-major input `[channels, batch, length]`: statistics per
+/// (group, batch row) over the group's channels and the length, biased variance, then the
+/// affine transform per channel.
+pub fn group_norm_cm(norm: &GroupNorm, x: Tensor<3>) -> Tensor<3> {
+    let [c, b, l] = x.dims();
+    let g = norm.num_groups;
+    if g == 0 || !c.is_multiple_of(g) {
+        return to_channel_major(norm.forward(to_channel_major(x)));
+    }
+    let n = ((c / g) * l) as f64;
+    let xg = x.reshape([g, c / g, b, l]);
+    let mean = xg.clone().sum_dim(3).sum_dim(1) / n;
+    let centered = xg - mean;
+    let var = centered.clone().square().sum_dim(3).sum_dim(1) / n;
+    let y = (centered / (var + norm.epsilon).sqrt()).reshape([c, b, l]);
+    match (&norm.gamma, &norm.beta) {
+        (Some(gamma), Some(beta)) => {
+            y * gamma.val().reshape([c, 1, 1]) + beta.val().reshape([c, 1, 1])
+        }
+        (Some(gamma), None) => y * gamma.val().reshape([c, 1, 1]),
+        (None, Some(beta)) => y + beta.val().reshape([c, 1, 1]),
+        (None, None) => y,
+    }
+}
+
+/// Mish in the closed form of [`crate::nn::mish`], on one value.
+#[inline]
+fn mish_scalar(x: f32) -> f32 {
+    let e = x.min(20.0).exp();
+    let n = e * (e + 2.0);
+    x * n / (n + 2.0)
+}
+
+/// A whole conv block for inference on channel-major `[in, batch, length]`:
+/// `mish(GroupNorm(conv(x))) + add + residual`, where `add` is `[out, batch]` (the residual
+/// block's embedding, broadcast over the length) and `residual` `[out, batch, length]`.
+/// The convolution is [`conv1d_cm`]'s matmul; bias, norm statistics (in f64), affine, Mish and
+/// both adds then happen in one pass over its output on the host, in place of about twenty
+/// tensor ops. No autodiff graph is recorded: use it only where no gradient is needed.
+pub fn conv_block_fused_cm(
+    conv: &Conv1d,
+    norm: &GroupNorm,
+    x: Tensor<3>,
+    add: Option<Tensor<2>>,
+    residual: Option<Tensor<3>>,
+) -> Result<Tensor<3>, ModelError> {
+    let device = x.device();
+    let y = match conv1d_cm_unbiased(conv, x) {
+        ConvOut::Unbiased(y) => y,
+        // Uncovered conv shape: burn's output already has its bias; norm it the tensor way.
+        ConvOut::Complete(y) => {
+            let mut h = crate::nn::mish(group_norm_cm(norm, y));
+            if let Some(a) = add {
+                h = h + a.unsqueeze_dim::<3>(2);
+            }
+            if let Some(r) = residual {
+                h = h + r;
+            }
+            return Ok(h);
+        }
+    };
+    let [c, b, l] = y.dims();
+    let g = norm.num_groups;
+    if g == 0 || !c.is_multiple_of(g) {
+        return Err(ModelError::Config(format!(
+            "group norm of {c} channels in {g} groups"
+        )));
+    }
+    let mut v = to_vec(y)?;
+    let host = |t: Option<Tensor<1>>| -> Result<Option<Vec<f32>>, ModelError> {
+        t.map(to_vec).transpose()
+    };
+    let bias = host(conv.bias.as_ref().map(|p| p.val()))?;
+    let gamma = host(norm.gamma.as_ref().map(|p| p.val()))?;
+    let beta = host(norm.beta.as_ref().map(|p| p.val()))?;
+    let add = add.map(to_vec).transpose()?;
+    let residual = residual.map(to_vec).transpose()?;
+    let cg = c / g;
+    let n = (cg * l) as f64;
+    for gi in 0..g {
+        for bi in 0..b {
+            let (mut s1, mut s2) = (0f64, 0f64);
+            for ci in gi * cg..(gi + 1) * cg {
+                let bc = bias.as_ref().map_or(0.0, |v| v[ci]);
+                let row = &mut v[(ci * b + bi) * l..(ci * b + bi + 1) * l];
+                for y in row.iter_mut() {
+                    *y += bc;
+                    let z = f64::from(*y);
+                    s1 += z;
+                    s2 += z * z;
+                }
+            }
+            let mean = s1 / n;
+            let var = (s2 / n - mean * mean).max(0.0);
+            let rstd = 1.0 / (var + norm.epsilon).sqrt();
+            for ci in gi * cg..(gi + 1) * cg {
+                let scale = (rstd * gamma.as_ref().map_or(1.0, |v| f64::from(v[ci]))) as f32;
+                let shift = beta.as_ref().map_or(0.0, |v| v[ci]) - (mean as f32) * scale;
+                let a = add.as_ref().map_or(0.0, |v| v[ci * b + bi]);
+                let start = (ci * b + bi) * l;
+                let row = &mut v[start..start + l];
+                match &residual {
+                    Some(r) => {
+                        for (y, r) in row.iter_mut().zip(&r[start..start + l]) {
+                            *y = mish_scalar(*y * scale + shift) + a + r;
+                        }
+                    }
+                    None => {
+                        for y in row.iter_mut() {
+                            *y = mish_scalar(*y * scale + shift) + a;
+                        }
+                    }
+                }
+            }
+        }
+    }
+    Ok(tensor3(v, [c, b, l], &device))
+}
+
+#[cfg(test)]
+mod tests {
+    use burn::module::Param;
+    use burn::nn::conv::{Conv1dConfig, ConvTranspose1dConfig};
+    use burn::nn::{GroupNormConfig, PaddingConfig1d};
+    use burn::tensor::{Device, Distribution, Tensor};
+
+    use super::*;
+
+    fn max_abs_diff(a: Tensor<3>, b: Tensor<3>) -> f32 {
+        assert_eq!(a.dims(), b.dims());
+        let d = (a - b).abs().max().into_data();
+        d.try_to_vec::<f32>().expect("f32")[0]
+    }
+
+    fn rand3(shape: [usize; 3], device: &Device) -> Tensor<3> {
+        Tensor::random(shape, Distribution::Normal(0.0, 1.0), device)
+    }
+
+    #[test]
+    fn conv1d_matches_burn() {
+        let device = Device::flex();
+        device.seed(7);
+        // (in, out, kernel, stride, padding, batch, length): the U-Net's k5 p2, k3 s2 p1, 1x1.
+        for &(cin, cout, k, s, p, b, l) in &[
+            (14, 32, 5, 1, 2, 2, 32),
+            (64, 32, 5, 1, 2, 3, 8),
+            (32, 32, 3, 2, 1, 2, 16),
+            (16, 16, 3, 2, 1, 1, 4),
+            (64, 32, 1, 1, 0, 4, 8),
+            (7, 5, 4, 1, 0, 2, 9),
+            (6, 4, 3, 3, 2, 2, 11),
+        ] {
+            let conv = Conv1dConfig::new(cin, cout, k)
+                .with_stride(s)
+                .with_padding(PaddingConfig1d::Explicit(p, p))
+                .init(&device);
+            let x = rand3([b, cin, l], &device);
+            let want = conv.forward(x.clone());
+            let got = to_channel_major(conv1d_cm(&conv, to_channel_major(x)));
+            let d = max_abs_diff(want, got);
+            assert!(
+                d < 1e-5,
+                "conv1d {cin}->{cout} k{k} s{s} p{p} b{b} l{l}: {d}"
+            );
+        }
+    }
+
+    #[test]
+    fn conv_transpose1d_matches_burn() {
+        let device = Device::flex();
+        device.seed(8);
+        for &(cin, cout, k, p, b, l) in &[
+            (64, 64, 4, 1, 2, 4),
+            (32, 32, 4, 1, 3, 16),
+            (16, 8, 4, 1, 1, 1),
+            (8, 6, 6, 2, 2, 5),
+            (8, 6, 2, 0, 2, 5),
+        ] {
+            let conv = ConvTranspose1dConfig::new([cin, cout], k)
+                .with_stride(2)
+                .with_padding(p)
+                .init(&device);
+            let x = rand3([b, cin, l], &device);
+            let want = conv.forward(x.clone());
+            let got = to_channel_major(conv_transpose1d_cm(&conv, to_channel_major(x)));
+            let d = max_abs_diff(want, got);
+            assert!(d < 1e-5, "conv_t {cin}->{cout} k{k} p{p} b{b} l{l}: {d}");
+        }
+    }
+
+    #[test]
+    fn fused_conv_block_matches_burn_layers() {
+        let device = Device::flex();
+        device.seed(10);
+        for &(cin, cout, g, b, l) in &[(14, 32, 8, 2, 32), (64, 32, 8, 3, 8), (256, 256, 8, 2, 4)] {
+            let conv = Conv1dConfig::new(cin, cout, 5)
+                .with_padding(PaddingConfig1d::Explicit(2, 2))
+                .init(&device);
+            let mut norm = GroupNormConfig::new(g, cout).init(&device);
+            norm.gamma = Some(Param::from_tensor(Tensor::random(
+                [cout],
+                Distribution::Normal(1.0, 0.5),
+                &device,
+            )));
+            let x = rand3([b, cin, l], &device);
+            let add = Tensor::<2>::random([cout, b], Distribution::Default, &device);
+            let res = rand3([cout, b, l], &device);
+            let want = crate::nn::mish(norm.forward(conv.forward(x.clone())))
+                + to_channel_major(add.clone().unsqueeze_dim::<3>(2))
+                + to_channel_major(res.clone());
+            let got = conv_block_fused_cm(&conv, &norm, to_channel_major(x), Some(add), Some(res))
+                .expect("fused");
+            let d = max_abs_diff(want, to_channel_major(got));
+            assert!(d < 1e-5, "fused block {cin}->{cout} b{b} l{l}: {d}");
+        }
+    }
+
+    #[test]
+    fn group_norm_matches_burn() {
+        let device = Device::flex();
+        device.seed(9);
+        for &(c, g, b, l) in &[(32, 8, 2, 32), (256, 8, 3, 4), (16, 8, 1, 16), (6, 3, 2, 5)] {
+            let mut norm = GroupNormConfig::new(g, c).init(&device);
+            // Non-trivial affine parameters.
+            norm.gamma = Some(Param::from_tensor(Tensor::random(
+                [c],
+                Distribution::Normal(1.0, 0.5),
+                &device,
+            )));
+            norm.beta = Some(Param::from_tensor(Tensor::random(
+                [c],
+                Distribution::Normal(0.0, 0.5),
+                &device,
+            )));
+            let x = rand3([b, c, l], &device) * 3.0 + 1.0;
+            let want = norm.forward(x.clone());
+            let got = to_channel_major(group_norm_cm(&norm, to_channel_major(x)));
+            let d = max_abs_diff(want, got);
+            assert!(d < 1e-5, "group norm c{c} g{g} b{b} l{l}: {d}");
+        }
+    }
+}
