@@ -582,7 +582,7 @@ pub fn build(
         match &r.summary {
             Some(s) => writeln!(
                 w,
-                "| {name} | {} | done | {:.1} ± {:.1} (n={}) | {} | {:.0} / {:.0} | {:.0} / {:.0} | `{}` |",
+                "| {name} | {} | done | {:.1} ± {:.1} (n={}) | {} | {:.0} / {:.0} | {:.0} / {:.0} | {} |",
                 s.budget.name(),
                 s.normalized_score.mean,
                 s.normalized_score.std,
@@ -592,7 +592,15 @@ pub fn build(
                 s.compute.train.cpu_s,
                 s.compute.eval.wall_s,
                 s.compute.eval.cpu_s,
-                short(&s.git_revision)
+                if s.started_revision == s.git_revision {
+                    format!("`{}`", short(&s.git_revision))
+                } else {
+                    format!(
+                        "`{}` (finished at `{}`)",
+                        short(&s.started_revision),
+                        short(&s.git_revision)
+                    )
+                }
             )?,
             None => writeln!(
                 w,
@@ -870,7 +878,10 @@ mod tests {
             page.contains("| tiny | bcq-ft | 2 | 2.000 | 60.0 | 1.0 |"),
             "{page}"
         );
-        assert!(page.contains("fedcba987654"));
+        assert!(
+            page.contains("`0123456789ab` (finished at `fedcba987654`)"),
+            "{page}"
+        );
         let png = tmp.path().join("docs").join("results").join("ablation.png");
         assert!(std::fs::metadata(&png).unwrap().len() > 1000);
         assert!(page.contains("![ablation](results/ablation.png)"));

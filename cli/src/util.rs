@@ -1,7 +1,14 @@
 //! Small helpers shared by subcommands.
 
-/// `git rev-parse HEAD` of the working directory, or `unknown` outside a repository.
+/// The revision the binary was built from when `OFFDYN_GIT_REVISION` says so (set it for long
+/// jobs: the checkout's HEAD moves while they run), else `git rev-parse HEAD` of the working
+/// directory, or `unknown` outside a repository.
 pub fn git_revision() -> String {
+    if let Ok(rev) = std::env::var("OFFDYN_GIT_REVISION")
+        && !rev.trim().is_empty()
+    {
+        return rev.trim().to_string();
+    }
     std::process::Command::new("git")
         .args(["rev-parse", "HEAD"])
         .output()
