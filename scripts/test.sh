@@ -2,8 +2,39 @@
 # The README's test command: set up a fresh machine if needed, then run every test of the
 # workspace (unit, integration and end-to-end: real MuJoCo, real files, a real gRPC server on
 # loopback). Extra arguments go to `cargo test`.
+#
+# The end-to-end tests in tests/ run the real offdyn-server and offdyn-client binaries. They are
+# built here once, with the profile the tests use, and handed to the tests through
+# OFFDYN_SERVER_BIN / OFFDYN_CLIENT_BIN, so no test runs a nested `cargo build` of its own.
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$root"
 scripts/setup.sh
+
+# The profile `cargo test "$@"` will use: dev (target/debug) unless --release or --profile P.
+profile=dev
+dir=debug
+prev=
+for arg in "$@"; do
+  [[ "$arg" == "--" ]] && break
+  case "$arg" in
+    --release|-r) profile=release ;;
+    --profile=*) profile="${arg#--profile=}" ;;
+  esac
+  [[ "$prev" == "--profile" ]] && profile="$arg"
+  prev="$arg"
+done
+case "$profile" in
+  dev|test) dir=debug ;;
+  release|bench) dir=release ;;
+  *) dir="$profile" ;;
+esac
+[[ "$profile" == test ]] && profile=dev
+[[ "$profile" == bench ]] && profile=release
+
+cargo build --locked -p offdyn-server -p offdyn-client --bins --profile "$profile"
+target="${CARGO_TARGET_DIR:-$root/target}"
+[[ "$target" == /* ]] || target="$root/$target"   # the tests run in their package folders
+export OFFDYN_SERVER_BIN="$target/$dir/offdyn-server"
+export OFFDYN_CLIENT_BIN="$target/$dir/offdyn-client"
 cargo test --workspace --locked "$@"

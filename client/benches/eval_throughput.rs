@@ -6,7 +6,9 @@
 //! `OFFDYN_BENCH_ENV` (default `halfcheetah`, which never terminates early, so every episode
 //! runs the full length), `OFFDYN_BENCH_PRESET` (`tiny`, `cpu` or `paper`; default `tiny`),
 //! `OFFDYN_BENCH_STEPS` (steps per episode, default 200), `OFFDYN_BENCH_LEVELS` (default
-//! `1,8,32`). Prints a table and the speed-up of the last level over the first.
+//! `1,8,32`), `OFFDYN_BENCH_BUNDLE` (serve this bundle instead, e.g. the committed
+//! `models/bundles/default`; relative to the workspace root; the env then defaults to the
+//! bundle's own). Prints a table and the speed-up of the last level over the first.
 
 use std::str::FromStr;
 
@@ -25,7 +27,30 @@ fn main() -> anyhow::Result<()> {
     if std::env::args().any(|a| a == "--list") {
         return Ok(());
     }
-    let env = var("OFFDYN_BENCH_ENV", "halfcheetah");
+    let given = std::env::var_os("OFFDYN_BENCH_BUNDLE").map(|p| {
+        let p = std::path::PathBuf::from(p);
+        if p.is_absolute() {
+            p
+        } else {
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("..")
+                .join(p)
+        }
+    });
+    let bundle_env = match &given {
+        None => None,
+        Some(dir) => {
+            let path = dir.join("manifest.json");
+            let text = std::fs::read_to_string(&path)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+            let manifest: serde_json::Value = serde_json::from_str(&text)?;
+            manifest["env"].as_str().map(str::to_string)
+        }
+    };
+    let env = std::env::var("OFFDYN_BENCH_ENV")
+        .ok()
+        .or(bundle_env)
+        .unwrap_or_else(|| "halfcheetah".into());
     let preset = Preset::from_str(&var("OFFDYN_BENCH_PRESET", "tiny"))?;
     let steps: usize = var("OFFDYN_BENCH_STEPS", "200").parse()?;
     let levels: Vec<usize> = var("OFFDYN_BENCH_LEVELS", "1,8,32")
@@ -35,15 +60,21 @@ fn main() -> anyhow::Result<()> {
 
     let variant = offdyn_envs::variant(&env)?;
     let dir = tempfile::tempdir()?;
-    let bundle = dir.path().join("bundle");
-    write_untrained_bundle(
-        &bundle,
-        &env,
-        variant.kind.obs_dim(),
-        variant.kind.act_dim(),
-        preset,
-        0,
-    )?;
+    let bundle = match given {
+        Some(b) => b,
+        None => {
+            let bundle = dir.path().join("bundle");
+            write_untrained_bundle(
+                &bundle,
+                &env,
+                variant.kind.obs_dim(),
+                variant.kind.act_dim(),
+                preset,
+                0,
+            )?;
+            bundle
+        }
+    };
 
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
@@ -64,7 +95,11 @@ fn main() -> anyhow::Result<()> {
         eval.max_steps = steps;
         let prepared = prepare(&pool, &eval).await?;
         let r = run_bench(&pool, &prepared, &eval, &levels).await?;
-        println!("preset {}", preset.name());
+        println!(
+            "bundle {} ({}), env {env}",
+            bundle.display(),
+            prepared.model.preset
+        );
         print!("{}", report(&r));
         server.shutdown().await?;
         anyhow::Ok(())

@@ -6,6 +6,7 @@
 //! there while it works; a broken stream or an UNAVAILABLE answer moves it to the next server,
 //! with exponential backoff, so stopping one server of several loses no episode.
 
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use offdyn_proto::planner::v1 as pb;
@@ -16,7 +17,7 @@ use tokio_stream::wrappers::ReceiverStream;
 use tonic::metadata::{Ascii, MetadataValue};
 use tonic::service::Interceptor;
 use tonic::service::interceptor::InterceptedService;
-use tonic::transport::{Channel, Endpoint};
+use tonic::transport::{Certificate, Channel, ClientTlsConfig, Endpoint};
 use tonic::{Code, Request, Status, Streaming};
 
 use crate::ClientError;
@@ -34,6 +35,14 @@ pub struct ConnectOptions {
     /// Bearer token sent as `authorization: Bearer TOKEN`, if the server requires one.
     #[serde(skip)]
     pub token: Option<String>,
+    /// PEM file of the CA (or the self-signed certificate) to trust: connect over TLS. Bare
+    /// `host:port` addresses then get `https://`; `http://` addresses are refused.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tls_ca: Option<PathBuf>,
+    /// Server name to check the certificate against, when it differs from the address's host
+    /// (e.g. connecting to an IP address with a certificate for `planner.example`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tls_domain: Option<String>,
 }
 
 impl ConnectOptions {
@@ -44,6 +53,8 @@ impl ConnectOptions {
             connect_timeout: Duration::from_secs(5),
             request_timeout: Duration::from_secs(30),
             token: None,
+            tls_ca: None,
+            tls_domain: None,
         }
     }
 }
@@ -218,6 +229,36 @@ fn status_message(s: &Status) -> String {
     msg
 }
 
+/// The TLS settings of `opts`: `None` for plaintext; the CA file is read (and must hold a
+/// PEM certificate) before anything connects.
+fn tls_config(opts: &ConnectOptions) -> Result<Option<ClientTlsConfig>, ClientError> {
+    let Some(path) = &opts.tls_ca else {
+        if opts.tls_domain.is_some() {
+            return Err(ClientError::invalid(
+                "--tls-domain",
+                "needs --tls-ca (the certificate to trust)",
+            ));
+        }
+        return Ok(None);
+    };
+    let pem = std::fs::read(path)
+        .map_err(|e| ClientError::invalid("--tls-ca", format!("{}: {e}", path.display())))?;
+    if !pem
+        .windows(b"-----BEGIN CERTIFICATE-----".len())
+        .any(|w| w == b"-----BEGIN CERTIFICATE-----")
+    {
+        return Err(ClientError::invalid(
+            "--tls-ca",
+            format!("{} holds no PEM certificate", path.display()),
+        ));
+    }
+    let mut config = ClientTlsConfig::new().ca_certificate(Certificate::from_pem(pem));
+    if let Some(domain) = &opts.tls_domain {
+        config = config.domain_name(domain.clone());
+    }
+    Ok(Some(config))
+}
+
 /// The canonical upper-case name of a gRPC code.
 pub fn code_name(code: Code) -> &'static str {
     match code {
@@ -273,12 +314,28 @@ pub struct Pool {
 
 /// Normalize `host:port` to `http://host:port` and check it parses as a URI.
 pub fn normalize_addr(addr: &str) -> Result<String, ClientError> {
+    normalize_addr_for(addr, false)
+}
+
+/// Normalize `host:port` to `http://host:port` (`https://` when `tls`) and check it parses as
+/// a URI; with `tls`, an `http://` address is refused (it would silently skip TLS).
+pub fn normalize_addr_for(addr: &str, tls: bool) -> Result<String, ClientError> {
     let a = addr.trim();
     if a.is_empty() {
         return Err(ClientError::invalid("--server", "empty address"));
     }
+    if tls && a.starts_with("http://") {
+        return Err(ClientError::invalid(
+            "--server",
+            format!(
+                "{addr:?} is plaintext http:// but --tls-ca asks for TLS; use https:// or host:port"
+            ),
+        ));
+    }
     let full = if a.contains("://") {
         a.to_string()
+    } else if tls {
+        format!("https://{a}")
     } else {
         format!("http://{a}")
     };
@@ -305,15 +362,21 @@ impl Pool {
                 ClientError::invalid("--token", "the token must be printable ASCII")
             })?)),
         };
+        let tls = tls_config(opts)?;
         let mut tasks = tokio::task::JoinSet::new();
         for (i, raw) in opts.servers.iter().enumerate() {
-            let addr = normalize_addr(raw)?;
-            let endpoint = Endpoint::from_shared(addr.clone())
+            let addr = normalize_addr_for(raw, tls.is_some())?;
+            let mut endpoint = Endpoint::from_shared(addr.clone())
                 .map_err(|e| ClientError::invalid("--server", format!("{addr}: {e}")))?
                 .connect_timeout(opts.connect_timeout)
                 .tcp_nodelay(true)
                 .http2_keep_alive_interval(Duration::from_secs(10))
                 .keep_alive_timeout(Duration::from_secs(5));
+            if let Some(tls) = &tls {
+                endpoint = endpoint
+                    .tls_config(tls.clone())
+                    .map_err(|e| ClientError::invalid("--tls-ca", format!("{addr}: {e}")))?;
+            }
             let limit = opts.connect_timeout;
             let auth = auth.clone();
             tasks.spawn(async move {
@@ -323,7 +386,15 @@ impl Pool {
                     let channel = endpoint.connect().await.map_err(|e| error_chain(&e))?;
                     let mut client = PlannerClient::with_interceptor(channel.clone(), auth);
                     match client.list_models(pb::ListModelsRequest {}).await {
-                        Err(s) if s.code() == Code::Unavailable => Err(status_message(&s)),
+                        // UNAVAILABLE, or a status made on this side from a transport error
+                        // (it carries the error as its source; e.g. plaintext to a TLS port):
+                        // no gRPC server answered.
+                        Err(s)
+                            if s.code() == Code::Unavailable
+                                || std::error::Error::source(&s).is_some() =>
+                        {
+                            Err(status_message(&s))
+                        }
                         // Any other answer (even UNAUTHENTICATED) comes from a live server;
                         // GetModel reports it clearly.
                         _ => Ok(channel),

@@ -74,6 +74,19 @@ struct ServerArgs {
     /// Bearer token for a server started with --auth-token.
     #[arg(long, env = "OFFDYN_AUTH_TOKEN", hide_env_values = true)]
     token: Option<String>,
+    /// Connect over TLS, trusting the CA (or self-signed server certificate) in this PEM file;
+    /// host:port addresses then mean https://host:port.
+    #[arg(long, env = "OFFDYN_TLS_CA", value_name = "PEM")]
+    tls_ca: Option<std::path::PathBuf>,
+    /// Name to verify the server certificate against, if not the address's host (e.g. when
+    /// connecting by IP address).
+    #[arg(
+        long,
+        env = "OFFDYN_TLS_DOMAIN",
+        value_name = "NAME",
+        requires = "tls_ca"
+    )]
+    tls_domain: Option<String>,
 }
 
 impl ServerArgs {
@@ -83,6 +96,8 @@ impl ServerArgs {
             connect_timeout: self.connect_timeout,
             request_timeout: self.request_timeout,
             token: self.token.clone(),
+            tls_ca: self.tls_ca.clone(),
+            tls_domain: self.tls_domain.clone(),
         }
     }
 }

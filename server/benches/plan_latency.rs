@@ -3,15 +3,23 @@
 //! ```text
 //! cargo bench -p offdyn-server --bench plan_latency
 //! OFFDYN_BENCH_PRESET=tiny OFFDYN_BENCH_SECS=2 OFFDYN_BENCH_CLIENTS=1,8,32,64 cargo bench ...
+//! OFFDYN_BENCH_BUNDLE=models/bundles/default cargo bench -p offdyn-server --bench plan_latency
 //! ```
 //!
-//! Measures, on an untrained bundle of the chosen preset (default `cpu`; hopper dims 11/3):
-//! 1. bare: `plan_batch` of one request in a loop on this thread (p50/p99), and of 32 requests
-//!    (throughput) — what the model alone can do;
-//! 2. service, 1 client: sequential `Plan` calls over loopback gRPC (p50/p99), and the ratio to
-//!    the bare p50;
+//! `OFFDYN_BENCH_MAX_BATCH` and `OFFDYN_BENCH_MAX_WAIT_US` set the server's batching (defaults:
+//! the server's, 64 and 0).
+//!
+//! Measures, on the bundle `OFFDYN_BENCH_BUNDLE` names (a trained model; relative paths are
+//! resolved against the workspace root) or else on an untrained bundle of the chosen preset
+//! (default `cpu`; hopper dims 11/3; weights do not change the cost):
+//! 1. bare: `plan_batch` of one request in a loop on a thread of its own, as the server's model
+//!    thread runs it (p50/p99), and of C requests for each client count C (throughput) — what
+//!    the model alone can do, and so the most batching can gain ("bare gain");
+//! 2. service, 1 client: sequential `Plan` calls over loopback gRPC (p50/p99);
 //! 3. service, C concurrent clients (own channel each) for a fixed time: throughput and the
-//!    batching gain = throughput(C) / throughput(1), plus the mean batch size.
+//!    batching gain = throughput(C) / throughput(1), plus the mean batch size;
+//! 4. bare batch-1 again (drift on a shared machine), then the service/bare p50 ratio against
+//!    the faster of the two bare runs.
 
 use std::time::{Duration, Instant};
 
@@ -19,6 +27,7 @@ use offdyn_models::{PlanRequest, Preset, TARGET_CONTEXT};
 use offdyn_proto::planner::v1 as pb;
 use offdyn_server::{ModelSource, RunningServer, ServerConfig};
 
+/// Hopper's dims (Gymnasium v4), for the untrained bundle.
 const OBS_DIM: usize = 11;
 const ACT_DIM: usize = 3;
 
@@ -41,15 +50,15 @@ fn ms(d: Duration) -> f64 {
     d.as_secs_f64() * 1e3
 }
 
-fn state(i: usize) -> Vec<f32> {
-    (0..OBS_DIM)
+fn state(obs_dim: usize, i: usize) -> Vec<f32> {
+    (0..obs_dim)
         .map(|k| ((i * 7 + k) % 13) as f32 * 0.05 - 0.3)
         .collect()
 }
 
-fn domain_request(i: usize) -> PlanRequest {
+fn domain_request(obs_dim: usize, i: usize) -> PlanRequest {
     PlanRequest {
-        state: state(i),
+        state: state(obs_dim, i),
         context: TARGET_CONTEXT,
         guidance: None,
         steps: None,
@@ -58,10 +67,10 @@ fn domain_request(i: usize) -> PlanRequest {
     }
 }
 
-fn grpc_request(i: usize) -> pb::PlanRequest {
+fn grpc_request(obs_dim: usize, i: usize) -> pb::PlanRequest {
     pb::PlanRequest {
         model: "bench".into(),
-        state: state(i),
+        state: state(obs_dim, i),
         context: None,
         overrides: Some(pb::Overrides {
             seed: Some(i as u64),
@@ -87,87 +96,88 @@ fn main() -> anyhow::Result<()> {
     let window = Duration::from_secs_f64(secs);
 
     let tmp = tempfile::tempdir()?;
-    let dir = tmp.path().join("bundle");
-    offdyn_models::bundle::write_untrained_bundle(&dir, "hopper", OBS_DIM, ACT_DIM, preset, 1)?;
-    println!(
-        "preset {} (hopper dims {OBS_DIM}/{ACT_DIM}), {secs} s per point",
-        preset.name()
-    );
+    let dir = match std::env::var_os("OFFDYN_BENCH_BUNDLE") {
+        Some(path) => {
+            // cargo runs benches in the package directory; a relative path means the root.
+            let path = std::path::PathBuf::from(path);
+            let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+            let dir = if path.is_absolute() {
+                path
+            } else {
+                root.join(path)
+            };
+            println!("bundle {}, {secs} s per point", dir.display());
+            dir
+        }
+        None => {
+            let dir = tmp.path().join("bundle");
+            offdyn_models::bundle::write_untrained_bundle(
+                &dir, "hopper", OBS_DIM, ACT_DIM, preset, 1,
+            )?;
+            println!(
+                "untrained bundle, preset {} (hopper dims {OBS_DIM}/{ACT_DIM}), {secs} s per point",
+                preset.name()
+            );
+            dir
+        }
+    };
 
-    // 1. Bare in-process loop.
-    let mut planner = offdyn_models::load_planner(&dir, "bench")?;
-    let info = planner.info().clone();
-    println!(
-        "model: horizon {}, {} denoising steps",
-        info.horizon, info.default_steps
-    );
-    planner.plan_batch(&[domain_request(0)])?;
-    let mut bare = Vec::new();
-    let start = Instant::now();
-    while start.elapsed() < window || bare.len() < 5 {
-        let t = Instant::now();
-        planner.plan_batch(&[domain_request(bare.len())])?;
-        bare.push(t.elapsed());
-    }
-    bare.sort();
-    let bare_p50 = percentile(&bare, 0.5);
-    let bare_thr1 = bare.len() as f64 / bare.iter().sum::<Duration>().as_secs_f64();
-    let batch32: Vec<PlanRequest> = (0..32).map(domain_request).collect();
-    let t = Instant::now();
-    let mut rows = 0;
-    while t.elapsed() < window || rows == 0 {
-        planner.plan_batch(&batch32)?;
-        rows += 32;
-    }
-    let bare_thr32 = rows as f64 / t.elapsed().as_secs_f64();
-    drop(planner);
-    println!(
-        "bare plan_batch(1): p50 {:.3} ms  p99 {:.3} ms  ({:.1} plans/s, n={})",
-        ms(bare_p50),
-        ms(percentile(&bare, 0.99)),
-        bare_thr1,
-        bare.len()
-    );
-    println!(
-        "bare plan_batch(32): {bare_thr32:.1} plans/s ({:.2}x batch-1)",
-        bare_thr32 / bare_thr1
-    );
-
+    // 1. Bare in-process loop, on its own thread like the server's model thread (the main
+    // thread's allocator arena behaves differently; see docs/service.md).
+    let sizes: Vec<usize> = {
+        let mut v: Vec<usize> = clients.iter().copied().filter(|&c| c > 1).collect();
+        v.sort_unstable();
+        v.dedup();
+        v
+    };
+    let before = bare_on_thread(&dir, window, &sizes)?;
+    let obs_dim = before.obs_dim;
+    before.print("before the service");
     // 2./3. The service on loopback.
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()?;
-    runtime.block_on(async move {
+    let service_dir = dir.clone();
+    let (ceilings, bare_thr1_before) = (before.batch_thr.clone(), before.thr1);
+    let (service_p50, service_thr1) = runtime.block_on(async move {
         let mut config = ServerConfig::new(vec![ModelSource {
             name: "bench".into(),
-            dir,
+            dir: service_dir,
         }]);
         config.metrics_listen = None;
         config.limits.max_concurrent = 1024;
+        config.batch.max_batch = env_or("OFFDYN_BENCH_MAX_BATCH", config.batch.max_batch);
+        config.batch.max_wait = Duration::from_micros(env_or("OFFDYN_BENCH_MAX_WAIT_US", 0));
+        println!(
+            "server: max batch {}, max wait {:?}",
+            config.batch.max_batch, config.batch.max_wait
+        );
         let server = RunningServer::start(config).await?;
         let url = format!("http://{}", server.grpc_addr());
 
         let mut client = pb::planner_client::PlannerClient::connect(url.clone()).await?;
-        client.plan(grpc_request(0)).await?;
+        client.plan(grpc_request(obs_dim, 0)).await?;
         let mut lat = Vec::new();
         let start = Instant::now();
         while start.elapsed() < window || lat.len() < 5 {
             let t = Instant::now();
-            client.plan(grpc_request(lat.len())).await?;
+            client.plan(grpc_request(obs_dim, lat.len())).await?;
             lat.push(t.elapsed());
         }
         lat.sort();
         let p50 = percentile(&lat, 0.5);
+        let thr1 = lat.len() as f64 / lat.iter().sum::<Duration>().as_secs_f64();
         println!(
-            "service 1 client: p50 {:.3} ms  p99 {:.3} ms  (n={}); p50 / bare p50 = {:.3}",
+            "service 1 client: p50 {:.3} ms  p99 {:.3} ms  ({thr1:.1} plans/s, n={})",
             ms(p50),
             ms(percentile(&lat, 0.99)),
             lat.len(),
-            p50.as_secs_f64() / bare_p50.as_secs_f64()
         );
 
         let mut base = None;
-        println!("clients  plans/s   gain(x1)  mean batch  p50 ms   p99 ms");
+        println!(
+            "clients  plans/s   gain(x1)  bare gain(batch=clients)  mean batch  p50 ms   p99 ms"
+        );
         for &c in &clients {
             let mut tasks = Vec::new();
             let deadline = Instant::now() + window;
@@ -179,7 +189,7 @@ fn main() -> anyhow::Result<()> {
                     let mut i = k * 100_000;
                     while Instant::now() < deadline {
                         let t = Instant::now();
-                        let r = cl.plan(grpc_request(i)).await?.into_inner();
+                        let r = cl.plan(grpc_request(obs_dim, i)).await?.into_inner();
                         out.push(t.elapsed());
                         batch_sum += u64::from(r.batch_size);
                         i += 1;
@@ -199,8 +209,13 @@ fn main() -> anyhow::Result<()> {
             let thr = all.len() as f64 / elapsed.as_secs_f64();
             let base_thr = *base.get_or_insert(thr);
             all.sort();
+            let ceiling = ceilings
+                .iter()
+                .find(|(b, _)| *b == c)
+                .map(|(_, t)| format!("{:.2}", t / bare_thr1_before))
+                .unwrap_or_else(|| "1.00".into());
             println!(
-                "{c:>7}  {thr:>8.1}  {:>8.2}  {:>10.2}  {:>7.2}  {:>7.2}",
+                "{c:>7}  {thr:>8.1}  {:>8.2}  {ceiling:>24}  {:>10.2}  {:>7.2}  {:>7.2}",
                 thr / base_thr,
                 batch_sum as f64 / all.len().max(1) as f64,
                 ms(percentile(&all, 0.5)),
@@ -208,6 +223,97 @@ fn main() -> anyhow::Result<()> {
             );
         }
         server.shutdown().await?;
-        Ok::<_, anyhow::Error>(())
-    })
+        Ok::<_, anyhow::Error>((p50, thr1))
+    })?;
+
+    // 4. Bare again, so that drift of a shared machine shows; the ratio uses the faster one.
+    let after = bare_on_thread(&dir, window, &[])?;
+    after.print("after the service");
+    let bare_p50 = before.p50.min(after.p50);
+    let bare_thr1 = before.thr1.max(after.thr1);
+    println!(
+        "service 1-client p50 / bare p50 = {:.3}; bare throughput / service 1-client throughput = {:.3}",
+        service_p50.as_secs_f64() / bare_p50.as_secs_f64(),
+        bare_thr1 / service_thr1
+    );
+    Ok(())
+}
+
+/// What the model alone does: batch-1 latencies and throughput at each batch size.
+struct Bare {
+    obs_dim: usize,
+    p50: Duration,
+    p99: Duration,
+    n: usize,
+    thr1: f64,
+    batch_thr: Vec<(usize, f64)>,
+}
+
+impl Bare {
+    fn print(&self, when: &str) {
+        println!(
+            "bare plan_batch(1) {when}: p50 {:.3} ms  p99 {:.3} ms  ({:.1} plans/s, n={})",
+            ms(self.p50),
+            ms(self.p99),
+            self.thr1,
+            self.n
+        );
+        for (b, t) in &self.batch_thr {
+            println!(
+                "bare plan_batch({b}) {when}: {t:.1} plans/s ({:.2}x batch-1)",
+                t / self.thr1
+            );
+        }
+    }
+}
+
+/// Load the bundle on a fresh thread and time `plan_batch` there for `window` per point.
+fn bare_on_thread(
+    dir: &std::path::Path,
+    window: Duration,
+    sizes: &[usize],
+) -> anyhow::Result<Bare> {
+    let (dir, sizes) = (dir.to_path_buf(), sizes.to_vec());
+    let handle = std::thread::spawn(move || -> anyhow::Result<Bare> {
+        let mut planner = offdyn_models::load_planner(&dir, "bench")?;
+        let info = planner.info().clone();
+        let obs_dim = info.obs_dim;
+        println!(
+            "model: {} preset {}, dims {}/{}, horizon {}, {} denoising steps",
+            info.env, info.preset, info.obs_dim, info.act_dim, info.horizon, info.default_steps
+        );
+        planner.plan_batch(&[domain_request(obs_dim, 0)])?;
+        let mut lat = Vec::new();
+        let start = Instant::now();
+        while start.elapsed() < window || lat.len() < 5 {
+            let t = Instant::now();
+            planner.plan_batch(&[domain_request(obs_dim, lat.len())])?;
+            lat.push(t.elapsed());
+        }
+        lat.sort();
+        let thr1 = lat.len() as f64 / lat.iter().sum::<Duration>().as_secs_f64();
+        let mut batch_thr = Vec::new();
+        for &b in &sizes {
+            let batch: Vec<PlanRequest> = (0..b).map(|i| domain_request(obs_dim, i)).collect();
+            planner.plan_batch(&batch)?;
+            let t = Instant::now();
+            let mut rows = 0;
+            while t.elapsed() < window || rows == 0 {
+                planner.plan_batch(&batch)?;
+                rows += b;
+            }
+            batch_thr.push((b, rows as f64 / t.elapsed().as_secs_f64()));
+        }
+        Ok(Bare {
+            obs_dim,
+            p50: percentile(&lat, 0.5),
+            p99: percentile(&lat, 0.99),
+            n: lat.len(),
+            thr1,
+            batch_thr,
+        })
+    });
+    handle
+        .join()
+        .map_err(|_| anyhow::anyhow!("bare benchmark thread panicked"))?
 }

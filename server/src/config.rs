@@ -87,6 +87,13 @@ pub struct Args {
     #[arg(long, env = "OFFDYN_REQUEST_TIMEOUT_MS", default_value_t = 30_000)]
     pub request_timeout_ms: u64,
 
+    /// Close each client connection gracefully (HTTP/2 GOAWAY) once it is this many seconds
+    /// old, so that clients reconnect and re-resolve DNS (a headless Service gains new pods this
+    /// way). 0 = never. Calls in flight and open streams finish on the old connection; new calls
+    /// go over a new one.
+    #[arg(long, env = "OFFDYN_MAX_CONNECTION_AGE_S", default_value_t = 300)]
+    pub max_connection_age_s: u64,
+
     /// After SIGTERM/ctrl-c, how long (seconds) in-flight requests and open streams may take to
     /// finish before the server exits anyway.
     #[arg(long, env = "OFFDYN_SHUTDOWN_GRACE_S", default_value_t = 30)]
@@ -192,6 +199,9 @@ pub struct ServerConfig {
     pub limits: Limits,
     /// Time allowed for draining on shutdown.
     pub shutdown_grace: Duration,
+    /// Connections older than this get a graceful GOAWAY so clients reconnect and re-resolve;
+    /// what runs on them finishes. `None` = never.
+    pub max_connection_age: Option<Duration>,
     /// Bearer token every non-health call must carry.
     pub auth_token: Option<String>,
     /// TLS, if any.
@@ -218,6 +228,7 @@ impl ServerConfig {
                 request_timeout: Duration::from_secs(30),
             },
             shutdown_grace: Duration::from_secs(30),
+            max_connection_age: Some(Duration::from_secs(300)),
             auth_token: None,
             tls: None,
         }
@@ -246,6 +257,8 @@ impl ServerConfig {
             request_timeout: Duration::from_millis(args.request_timeout_ms),
         };
         config.shutdown_grace = Duration::from_secs(args.shutdown_grace_s);
+        config.max_connection_age =
+            (args.max_connection_age_s > 0).then(|| Duration::from_secs(args.max_connection_age_s));
         config.auth_token = args.auth_token.clone();
         config.tls = match (&args.tls_cert, &args.tls_key) {
             (Some(cert), Some(key)) => Some(TlsPaths {
@@ -364,6 +377,9 @@ mod tests {
         assert_eq!(c.models.len(), 2);
         assert_eq!(c.models[1].dir, PathBuf::from("/y"));
         assert!(c.listen.ip().is_loopback());
+        assert_eq!(c.max_connection_age, Some(Duration::from_secs(300)));
+        let c = args(&["--model", "a=/x", "--max-connection-age-s", "0"]).expect("parses");
+        assert_eq!(c.max_connection_age, None, "0 disables the age limit");
     }
 
     #[test]

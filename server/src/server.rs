@@ -35,6 +35,19 @@ impl RunningServer {
     /// Fails (naming the model and bundle) if any model cannot be loaded or warmed up.
     pub async fn start(config: ServerConfig) -> Result<Self, ServerError> {
         config.validate()?;
+        // TLS key material first: a bad certificate fails before any model is loaded.
+        let mut builder = tonic::transport::Server::builder()
+            .timeout(config.limits.request_timeout)
+            .tcp_nodelay(true);
+        // No `max_connection_age_grace`: in tonic 0.14 setting it replaces the graceful GOAWAY
+        // at `age` by a hard close at `age + grace`. Without it, streams open at `age` finish
+        // (bounded at shutdown by the drain grace period).
+        if let Some(age) = config.max_connection_age {
+            builder = builder.max_connection_age(age);
+        }
+        if let Some(tls) = &config.tls {
+            builder = with_tls(builder, tls)?;
+        }
         let metrics = Metrics::new().map_err(|e| ServerError::Config(format!("metrics: {e}")))?;
 
         // 1. Load and warm up every model on its own thread; nothing listens yet.
@@ -122,13 +135,6 @@ impl RunningServer {
                 Some(bound)
             }
         };
-
-        let mut builder = tonic::transport::Server::builder()
-            .timeout(config.limits.request_timeout)
-            .tcp_nodelay(true);
-        if let Some(tls) = &config.tls {
-            builder = with_tls(builder, tls)?;
-        }
 
         let (shutdown_tx, shutdown_rx) = oneshot::channel::<()>();
         let drain_started = Arc::new(Notify::new());
