@@ -251,6 +251,147 @@ pub fn group_norm_cm(norm: &GroupNorm, x: Tensor<3>) -> Tensor<3> {
     }
 }
 
+/// Padding of a covered convolution, or `None` where the fast paths do not apply.
+fn covered_padding(conv: &Conv1d, cin: usize, l: usize) -> Option<(usize, usize, usize)> {
+    let [_, cin_w, k] = conv.weight.dims();
+    let (pl, pr) = match conv.padding {
+        PaddingConfig1d::Explicit(a, z) => (a, z),
+        PaddingConfig1d::Valid => (0, 0),
+        PaddingConfig1d::Same => return None,
+    };
+    let s = conv.stride;
+    if conv.groups != 1 || conv.dilation != 1 || cin_w != cin || s == 0 || l + pl + pr < k {
+        return None;
+    }
+    Some((pl, pr, (l + pl + pr - k) / s + 1))
+}
+
+/// Unfold on the host: `x` `[in, batch, length]` to `[in * K, batch * lo]`, row `(c, j)`
+/// holding tap `j` of channel `c` (`x[c, b, o s + j - pl]`, zero outside).
+#[allow(clippy::too_many_arguments)]
+fn unfold_host(
+    x: &[f32],
+    cin: usize,
+    b: usize,
+    l: usize,
+    k: usize,
+    s: usize,
+    pl: usize,
+    lo: usize,
+) -> Vec<f32> {
+    let n = b * lo;
+    let mut cols = vec![0f32; cin * k * n];
+    for ci in 0..cin {
+        for j in 0..k {
+            let row = &mut cols[(ci * k + j) * n..(ci * k + j + 1) * n];
+            for bi in 0..b {
+                let src = &x[(ci * b + bi) * l..(ci * b + bi + 1) * l];
+                let dst = &mut row[bi * lo..(bi + 1) * lo];
+                if s == 1 {
+                    // dst[o] = src[o + j - pl] where that index exists.
+                    let o0 = pl.saturating_sub(j);
+                    let o1 = (l + pl).saturating_sub(j).min(lo);
+                    if o0 < o1 {
+                        dst[o0..o1].copy_from_slice(&src[o0 + j - pl..o1 + j - pl]);
+                    }
+                } else {
+                    for (o, d) in dst.iter_mut().enumerate() {
+                        let i = o * s + j;
+                        if i >= pl && i - pl < l {
+                            *d = src[i - pl];
+                        }
+                    }
+                }
+            }
+        }
+    }
+    cols
+}
+
+/// [`conv1d_cm_unbiased`] for inference, with the unfold done on the host in one pass.
+fn conv1d_host_unbiased(conv: &Conv1d, x: Tensor<3>) -> Result<ConvOut, ModelError> {
+    let [cin, b, l] = x.dims();
+    let Some((pl, pr, lo)) = covered_padding(conv, cin, l) else {
+        return Ok(ConvOut::Complete(conv1d_fallback(conv, x)));
+    };
+    let w = conv.weight.val();
+    let [cout, _, k] = w.dims();
+    let s = conv.stride;
+    let device = x.device();
+    if k == 1 && s == 1 && pl == 0 && pr == 0 {
+        return Ok(conv1d_cm_unbiased(conv, x));
+    }
+    let xv = to_vec(x)?;
+    let cols = unfold_host(&xv, cin, b, l, k, s, pl, lo);
+    let cols = crate::nn::tensor2(cols, [cin * k, b * lo], &device);
+    Ok(ConvOut::Unbiased(
+        w.reshape([cout, cin * k])
+            .matmul(cols)
+            .reshape([cout, b, lo]),
+    ))
+}
+
+/// [`conv1d_cm`] for inference (host unfold); no autodiff graph is recorded.
+pub fn conv1d_fused_cm(conv: &Conv1d, x: Tensor<3>) -> Result<Tensor<3>, ModelError> {
+    Ok(match conv1d_host_unbiased(conv, x)? {
+        ConvOut::Unbiased(y) => add_bias(y, conv.bias.as_ref().map(|p| p.val())),
+        ConvOut::Complete(y) => y,
+    })
+}
+
+/// [`conv_transpose1d_cm`] for inference: the taps matmul, then shift, sum, interleave and
+/// bias in one host pass; no autodiff graph is recorded.
+pub fn conv_transpose1d_fused_cm(
+    conv: &ConvTranspose1d,
+    x: Tensor<3>,
+) -> Result<Tensor<3>, ModelError> {
+    let [cin, b, l] = x.dims();
+    let [cin_w, cout, k] = conv.weight.dims();
+    let p = conv.padding;
+    let covered = conv.groups == 1
+        && conv.dilation == 1
+        && conv.stride == 2
+        && conv.padding_out == 0
+        && cin_w == cin
+        && k == 2 * p + 2;
+    if !covered {
+        return Ok(conv_transpose1d_cm(conv, x));
+    }
+    let device = x.device();
+    let taps = to_vec(
+        conv.weight
+            .val()
+            .reshape([cin, cout * k])
+            .transpose()
+            .matmul(x.reshape([cin, b * l])),
+    )?;
+    let bias = conv.bias.as_ref().map(|p| to_vec(p.val())).transpose()?;
+    let n = b * l;
+    let mut out = vec![0f32; cout * b * 2 * l];
+    for o in 0..cout {
+        let bo = bias.as_ref().map_or(0.0, |v| v[o]);
+        for bi in 0..b {
+            let dst = &mut out[(o * b + bi) * 2 * l..(o * b + bi + 1) * 2 * l];
+            for r in 0..2usize {
+                let q = (r + p) % 2;
+                let base = (r + p) / 2;
+                for m in 0..l {
+                    let mut acc = bo;
+                    for t in 0..k / 2 {
+                        // Input m + base - t, tap 2t + q (see conv_transpose1d_cm).
+                        if m + base >= t && m + base - t < l {
+                            let row = o * k + 2 * t + q;
+                            acc += taps[row * n + bi * l + m + base - t];
+                        }
+                    }
+                    dst[2 * m + r] = acc;
+                }
+            }
+        }
+    }
+    Ok(tensor3(out, [cout, b, 2 * l], &device))
+}
+
 /// Mish in the closed form of [`crate::nn::mish`], on one value.
 #[inline]
 fn mish_scalar(x: f32) -> f32 {
@@ -273,7 +414,7 @@ pub fn conv_block_fused_cm(
     residual: Option<Tensor<3>>,
 ) -> Result<Tensor<3>, ModelError> {
     let device = x.device();
-    let y = match conv1d_cm_unbiased(conv, x) {
+    let y = match conv1d_host_unbiased(conv, x)? {
         ConvOut::Unbiased(y) => y,
         // Uncovered conv shape: burn's output already has its bias; norm it the tensor way.
         ConvOut::Complete(y) => {
@@ -410,9 +551,15 @@ mod tests {
                 .init(&device);
             let x = rand3([b, cin, l], &device);
             let want = conv.forward(x.clone());
-            let got = to_channel_major(conv_transpose1d_cm(&conv, to_channel_major(x)));
-            let d = max_abs_diff(want, got);
+            let got = to_channel_major(conv_transpose1d_cm(&conv, to_channel_major(x.clone())));
+            let d = max_abs_diff(want.clone(), got);
             assert!(d < 1e-5, "conv_t {cin}->{cout} k{k} p{p} b{b} l{l}: {d}");
+            let host = conv_transpose1d_fused_cm(&conv, to_channel_major(x)).expect("host");
+            let d = max_abs_diff(want, to_channel_major(host));
+            assert!(
+                d < 1e-5,
+                "host conv_t {cin}->{cout} k{k} p{p} b{b} l{l}: {d}"
+            );
         }
     }
 

@@ -11,7 +11,10 @@ use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
 use crate::ModelError;
-use crate::kernels::{Kernels, conv_block_fused_cm, conv_transpose1d_cm, conv1d_cm, group_norm_cm};
+use crate::kernels::{
+    Kernels, conv_block_fused_cm, conv_transpose1d_cm, conv_transpose1d_fused_cm, conv1d_cm,
+    conv1d_fused_cm, group_norm_cm,
+};
 use crate::nn::{mish, sinusoidal_embedding};
 
 /// Number of context entries: `[return, dynamics score, inverse context]` (Eq. 9).
@@ -265,7 +268,7 @@ impl ResidualBlock {
             None,
         )?;
         let skip = match &self.skip {
-            Some(c) => conv1d_cm(c, x),
+            Some(c) => conv1d_fused_cm(c, x)?,
             None => x,
         };
         conv_block_fused_cm(&self.block1.conv, &self.block1.norm, h, None, Some(skip))
@@ -433,7 +436,7 @@ impl TemporalUnet {
             h = level.res1.forward_fused(h, memb.clone())?;
             skips.push(h.clone());
             if let Some(down) = &level.down {
-                h = conv1d_cm(down, h);
+                h = conv1d_fused_cm(down, h)?;
             }
         }
         h = self.mid0.forward_fused(h, memb.clone())?;
@@ -443,11 +446,11 @@ impl TemporalUnet {
             h = Tensor::cat(vec![h, skip], 0);
             h = level.res0.forward_fused(h, memb.clone())?;
             h = level.res1.forward_fused(h, memb.clone())?;
-            h = conv_transpose1d_cm(&level.up, h);
+            h = conv_transpose1d_fused_cm(&level.up, h)?;
         }
         let fb = &self.final_block;
         let h = conv_block_fused_cm(&fb.conv, &fb.norm, h, None, None)?;
-        Ok(conv1d_cm(&self.final_conv, h).permute([1, 2, 0]))
+        Ok(conv1d_fused_cm(&self.final_conv, h)?.permute([1, 2, 0]))
     }
 }
 
