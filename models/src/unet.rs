@@ -462,10 +462,16 @@ mod tests {
     use crate::preset::Preset;
 
     #[test]
-    fn unfold_kernels_match_burn_layers() {
+    fn unfold_and_fused_kernels_match_burn_layers() {
         let device = Device::flex();
         device.seed(3);
-        for (env, preset) in [("hopper", Preset::Cpu), ("halfcheetah", Preset::Paper)] {
+        for (env, preset) in [
+            ("hopper", Preset::Cpu),
+            ("hopper", Preset::Paper),
+            ("halfcheetah", Preset::Cpu),
+            ("halfcheetah", Preset::Paper),
+            ("walker2d", Preset::Tiny),
+        ] {
             let (obs, act) = (11, 3);
             let h = preset.horizon(env);
             let unet = preset.unet(env, obs + act).init(&device);
@@ -475,14 +481,16 @@ mod tests {
             let keep = Tensor::<2>::ones([b, N_CONTEXTS], &device);
             let steps = [0, 3, 7];
             let a = unet.forward_with(Kernels::Burn, x.clone(), &steps, ctx.clone(), keep.clone());
-            let u = unet.forward_with(Kernels::Unfold, x, &steps, ctx, keep);
-            let d = (a - u)
-                .abs()
-                .max()
-                .into_data()
-                .try_to_vec::<f32>()
-                .expect("f32")[0];
-            assert!(d < 1e-4, "{env} {preset}: max diff {d}");
+            for kernels in [Kernels::Unfold, Kernels::Fused] {
+                let u = unet.forward_with(kernels, x.clone(), &steps, ctx.clone(), keep.clone());
+                let d = (a.clone() - u)
+                    .abs()
+                    .max()
+                    .into_data()
+                    .try_to_vec::<f32>()
+                    .expect("f32")[0];
+                assert!(d < 1e-4, "{env} {preset} {kernels:?}: max diff {d}");
+            }
         }
     }
 }
