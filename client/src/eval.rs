@@ -163,6 +163,16 @@ pub async fn prepare(pool: &Pool, config: &EvalConfig) -> Result<Prepared, Clien
     let variant = check_env(&config.env)?;
     let model = pool.get_model(&config.model).await?;
     check_dims(&variant, &model)?;
+    if config.overrides.warm_start_steps.is_some() && config.actions_per_plan >= model.horizon {
+        return Err(ClientError::invalid(
+            "--actions-per-plan",
+            format!(
+                "{} leaves nothing of model `{}`'s {}-step plan to warm-start from; use fewer \
+                 than {} with --warm-start-steps",
+                config.actions_per_plan, model.name, model.horizon, model.horizon
+            ),
+        ));
+    }
     let v = variant.clone();
     let env_model = tokio::task::spawn_blocking(move || EnvModel::new(&v))
         .await
@@ -354,6 +364,8 @@ async fn run_episode(
     let mut session = FailoverSession::new(pool.clone(), spec.index, config.retry);
     let (mut ret, mut steps, mut terminated, mut truncated) = (0.0, 0usize, false, false);
     let mut error = None;
+    // Actions executed from the previous plan: how far a warm start shifts it.
+    let mut executed = 1usize;
 
     let reset = tokio::task::spawn_blocking(move || {
         let mut env = Env::new(env_model);
@@ -379,6 +391,7 @@ async fn run_episode(
                     .wrapping_mul(0x9E37_79B9_7F4A_7C15)
                     .wrapping_add(steps as u64),
             )),
+            warm_start_shift: config.overrides.warm_start_steps.map(|_| executed as u32),
             ..config.overrides
         };
         let input = PlanInput {
@@ -442,6 +455,7 @@ async fn run_episode(
             Ok((e, c)) => {
                 ret += c.reward;
                 steps += c.steps;
+                executed = c.steps.max(1);
                 terminated = c.terminated;
                 truncated = c.truncated;
                 if !c.obs.is_empty() {

@@ -103,6 +103,29 @@ pub struct Overrides {
     pub seed: Option<u64>,
     /// Candidate plans.
     pub candidates: Option<u32>,
+    /// Reverse process (the model's default when unset).
+    #[serde(default)]
+    pub sampler: Option<SamplerName>,
+    /// DDIM's eta in [0, 1]; only with `sampler = Ddim`.
+    #[serde(default)]
+    pub ddim_eta: Option<f32>,
+    /// PlanStream only: warm-start from the stream's previous plan, re-noised to this
+    /// diffusion step (see the proto's `warm_start_steps`).
+    #[serde(default)]
+    pub warm_start_steps: Option<u32>,
+    /// Rows to shift the previous plan by (the server's default is 1).
+    #[serde(default)]
+    pub warm_start_shift: Option<u32>,
+}
+
+/// A reverse diffusion process the service offers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SamplerName {
+    /// Ancestral DDPM.
+    Ddpm,
+    /// DDIM with `ddim_eta`.
+    Ddim,
 }
 
 /// One plan request.
@@ -772,8 +795,7 @@ impl FailoverSession {
 
 fn to_request(input: &PlanInput, request_id: String) -> pb::PlanRequest {
     let o = input.overrides;
-    let any_override =
-        o.guidance.is_some() || o.steps.is_some() || o.seed.is_some() || o.candidates.is_some();
+    let any_override = o != Overrides::default();
     pb::PlanRequest {
         model: input.model.clone(),
         state: input.state.clone(),
@@ -787,6 +809,13 @@ fn to_request(input: &PlanInput, request_id: String) -> pb::PlanRequest {
             denoising_steps: o.steps,
             seed: o.seed,
             candidates: o.candidates,
+            sampler: o.sampler.map(|s| match s {
+                SamplerName::Ddpm => pb::Sampler::Ddpm as i32,
+                SamplerName::Ddim => pb::Sampler::Ddim as i32,
+            }),
+            ddim_eta: o.ddim_eta,
+            warm_start_steps: o.warm_start_steps,
+            warm_start_shift: o.warm_start_shift,
         }),
         request_id,
     }

@@ -99,6 +99,12 @@ impl LoadConfig {
                 format!("{} must be positive", self.state_scale),
             ));
         }
+        if self.overrides.warm_start_steps.is_some() && self.mode != LoadMode::Stream {
+            return Err(ClientError::invalid(
+                "--warm-start-steps",
+                "needs --mode stream: the server keeps the previous plan per PlanStream",
+            ));
+        }
         Ok(())
     }
 }

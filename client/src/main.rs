@@ -9,7 +9,7 @@ use clap::{Args, Parser, Subcommand};
 use offdyn_client::bench::{self, run_bench};
 use offdyn_client::context::{Context, SweepSchedule};
 use offdyn_client::eval::{self, EvalConfig, check_env, prepare, run_eval};
-use offdyn_client::grpc::{ConnectOptions, Overrides, Pool, RetryPolicy};
+use offdyn_client::grpc::{ConnectOptions, Overrides, Pool, RetryPolicy, SamplerName};
 use offdyn_client::load::{self, LoadConfig, LoadMode, Stop, parse_duration, run_load};
 use offdyn_client::output::{unix_time, write_json_atomic};
 use offdyn_client::sweep::{self, PAPER_MASSES, SweepConfig, SweepModel, run_sweep};
@@ -141,6 +141,28 @@ struct SamplingArgs {
     /// Fixed noise seed for every plan (default: derived from the episode and step).
     #[arg(long)]
     noise_seed: Option<u64>,
+    /// Reverse process: ddpm (ancestral) or ddim (deterministic with --ddim-eta 0); default:
+    /// the model's (its bundle manifest's guidance.sampler).
+    #[arg(long, value_enum)]
+    sampler: Option<SamplerArg>,
+    /// DDIM's eta in [0, 1] (0: no noise after the initial draw; 1: the DDPM process).
+    /// Needs --sampler ddim.
+    #[arg(long, requires = "sampler")]
+    ddim_eta: Option<f32>,
+    /// Warm start (PlanStream only: eval and load --mode stream): plan from the stream's
+    /// previous plan shifted forward, re-noised to this diffusion step and denoised from there
+    /// with min(--denoising-steps, N) steps; 0 reuses the shifted plan without denoising.
+    #[arg(long, value_name = "N")]
+    warm_start_steps: Option<u32>,
+}
+
+/// `--sampler` values.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum SamplerArg {
+    /// Ancestral DDPM over the (respaced) trained schedule.
+    Ddpm,
+    /// DDIM over a strided subsequence of the trained schedule.
+    Ddim,
 }
 
 impl SamplingArgs {
@@ -150,6 +172,13 @@ impl SamplingArgs {
             steps: self.denoising_steps,
             seed: self.noise_seed,
             candidates: self.candidates,
+            sampler: self.sampler.map(|s| match s {
+                SamplerArg::Ddpm => SamplerName::Ddpm,
+                SamplerArg::Ddim => SamplerName::Ddim,
+            }),
+            ddim_eta: self.ddim_eta,
+            warm_start_steps: self.warm_start_steps,
+            warm_start_shift: None,
         }
     }
 }

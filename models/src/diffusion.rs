@@ -185,15 +185,21 @@ impl Schedule {
     /// including the last (most noisy) step; the posterior between visited steps uses
     /// `beta' = 1 - abar_k / abar_prev` (respaced DDPM).
     pub fn respaced(n_steps: usize, visit: usize) -> Self {
-        let visit = visit.clamp(1, n_steps.max(1));
+        Self::respaced_to(n_steps, visit, n_steps.max(1) - 1)
+    }
+
+    /// [`Schedule::respaced`] over the model steps `0..=top` only (`top < n_steps`): `visit`
+    /// of them, evenly spaced, always including `top`. A warm start ([`sample_warm`]) enters
+    /// the reverse process at `top`.
+    pub fn respaced_to(n_steps: usize, visit: usize, top: usize) -> Self {
+        let span = top.min(n_steps.max(1) - 1) + 1;
+        let visit = visit.clamp(1, span);
         let full = Self::full_alphas_cumprod(n_steps);
-        let steps: Vec<usize> = if visit == n_steps {
-            (0..n_steps).collect()
+        let steps: Vec<usize> = if visit == span {
+            (0..span).collect()
         } else {
-            // Evenly spaced, last = n_steps - 1, strictly increasing.
-            let mut s: Vec<usize> = (0..visit)
-                .map(|i| ((i + 1) * n_steps) / visit - 1)
-                .collect();
+            // Evenly spaced, last = top, strictly increasing.
+            let mut s: Vec<usize> = (0..visit).map(|i| ((i + 1) * span) / visit - 1).collect();
             s.dedup();
             s
         };
@@ -371,6 +377,100 @@ pub fn sample(
 ) -> Result<Vec<f32>, ModelError> {
     let rows = rngs.len();
     let c = act_dim + obs_dim;
+    check_rows(spec, rows, obs_dim)?;
+    spec.sampler.validate()?;
+    let sched = Schedule::respaced(cfg.n_steps, spec.steps);
+    let x = draw_noise(rngs, horizon * c, 1.0);
+    reverse(
+        model, cfg, act_dim, obs_dim, horizon, spec, &sched, x, rngs, device,
+    )
+}
+
+/// `rows * per_row` standard normal values times `scale`, row `i` drawn from `rngs[i]`.
+fn draw_noise(rngs: &mut [ChaCha8Rng], per_row: usize, scale: f32) -> Vec<f32> {
+    let mut v = Vec::with_capacity(rngs.len() * per_row);
+    for rng in rngs.iter_mut() {
+        for _ in 0..per_row {
+            let z: f32 = rng.sample(StandardNormal);
+            v.push(z * scale);
+        }
+    }
+    v
+}
+
+/// Shift a normalized plan `[horizon, transition]` forward by `shift` rows (the actions
+/// executed since it was made): row `t` becomes row `t + shift`, and the freed tail repeats
+/// the last row. `shift = 0` returns the plan unchanged.
+pub fn shift_plan(prev: &[f32], horizon: usize, transition: usize, shift: usize) -> Vec<f32> {
+    let mut out = Vec::with_capacity(horizon * transition);
+    for t in 0..horizon {
+        let src = (t + shift).min(horizon.saturating_sub(1));
+        out.extend_from_slice(&prev[src * transition..(src + 1) * transition]);
+    }
+    out
+}
+
+/// Warm-started sampling: re-enter the reverse process from earlier plans instead of noise.
+///
+/// `init` holds one normalized trajectory per row (the previous plan already shifted with
+/// [`shift_plan`]). With `noise_steps = n >= 1` each row is re-noised to model step
+/// `t = n - 1` of the trained schedule, `x_t = sqrt(abar_t) init + sqrt(1 - abar_t) z`
+/// (the forward process `q(x_t | x0)` of Eq. 10's training), its first state inpainted, and
+/// then denoised with `min(spec.steps, n)` reverse steps of `spec.sampler` evenly spaced over
+/// model steps `t..=0` ([`Schedule::respaced_to`]). `n = 0` takes no reverse step and calls no
+/// model: it returns `init` with the first state inpainted, exactly. `n = K` with
+/// `spec.steps` steps is a cold plan whose initial noise is shrunk by `sqrt(1 - abar_{K-1})`
+/// around `sqrt(abar_{K-1}) init` (nearly pure noise under the cosine schedule).
+#[allow(clippy::too_many_arguments)]
+pub fn sample_warm(
+    model: &TemporalUnet,
+    cfg: &DiffusionConfig,
+    act_dim: usize,
+    obs_dim: usize,
+    horizon: usize,
+    spec: &SampleSpec<'_>,
+    init: &[f32],
+    noise_steps: usize,
+    rngs: &mut [ChaCha8Rng],
+    device: &Device,
+) -> Result<Vec<f32>, ModelError> {
+    let rows = rngs.len();
+    let c = act_dim + obs_dim;
+    check_rows(spec, rows, obs_dim)?;
+    spec.sampler.validate()?;
+    if init.len() != rows * horizon * c {
+        return Err(ModelError::Request(format!(
+            "warm start got {} trajectory values for {rows} rows of {horizon} x {c}",
+            init.len()
+        )));
+    }
+    if noise_steps > cfg.n_steps {
+        return Err(ModelError::Request(format!(
+            "warm start noise steps {noise_steps} out of range 0..={}",
+            cfg.n_steps
+        )));
+    }
+    if noise_steps == 0 {
+        let state0 = tensor2(spec.state0.to_vec(), [rows, obs_dim], device);
+        let x = tensor3(init.to_vec(), [rows, horizon, c], device);
+        return to_vec(inpaint(x, state0, act_dim));
+    }
+    let top = noise_steps - 1;
+    let abar = Schedule::full_alphas_cumprod(cfg.n_steps)[top];
+    let (sa, s1) = (abar.sqrt() as f32, (1.0 - abar).sqrt() as f32);
+    let z = draw_noise(rngs, horizon * c, 1.0);
+    let x: Vec<f32> = init
+        .iter()
+        .zip(&z)
+        .map(|(&x0, &e)| sa * x0 + s1 * e)
+        .collect();
+    let sched = Schedule::respaced_to(cfg.n_steps, spec.steps.min(noise_steps), top);
+    reverse(
+        model, cfg, act_dim, obs_dim, horizon, spec, &sched, x, rngs, device,
+    )
+}
+
+fn check_rows(spec: &SampleSpec<'_>, rows: usize, obs_dim: usize) -> Result<(), ModelError> {
     if spec.state0.len() != rows * obs_dim || spec.context.len() != rows {
         return Err(ModelError::Request(format!(
             "sampler got {} rows of noise, {} state values and {} contexts",
@@ -379,21 +479,28 @@ pub fn sample(
             spec.context.len()
         )));
     }
-    spec.sampler.validate()?;
-    let sched = Schedule::respaced(cfg.n_steps, spec.steps);
-    let per_row = horizon * c;
-    let draw = |rngs: &mut [ChaCha8Rng], scale: f32| -> Vec<f32> {
-        let mut v = Vec::with_capacity(rows * per_row);
-        for rng in rngs.iter_mut() {
-            for _ in 0..per_row {
-                let z: f32 = rng.sample(StandardNormal);
-                v.push(z * scale);
-            }
-        }
-        v
-    };
+    Ok(())
+}
+
+/// The guided reverse process over `sched` from `x` (`rows * horizon * transition`, at the
+/// schedule's last entry), the first state inpainted before the first and after every step.
+#[allow(clippy::too_many_arguments)]
+fn reverse(
+    model: &TemporalUnet,
+    cfg: &DiffusionConfig,
+    act_dim: usize,
+    obs_dim: usize,
+    horizon: usize,
+    spec: &SampleSpec<'_>,
+    sched: &Schedule,
+    x: Vec<f32>,
+    rngs: &mut [ChaCha8Rng],
+    device: &Device,
+) -> Result<Vec<f32>, ModelError> {
+    let rows = rngs.len();
+    let c = act_dim + obs_dim;
     let state0 = tensor2(spec.state0.to_vec(), [rows, obs_dim], device);
-    let mut x = tensor3(draw(rngs, 1.0), [rows, horizon, c], device);
+    let mut x = tensor3(x, [rows, horizon, c], device);
     x = inpaint(x, state0.clone(), act_dim);
 
     let guided = spec.guidance != 1.0 && spec.keep.iter().any(|&k| k > 0.0);
@@ -448,7 +555,11 @@ pub fn sample(
         let noisy = i > 0 && (spec.sampler.kind == SamplerKind::Ddpm || sd > 0.0);
         x = if noisy {
             let sd = sd as f32 * cfg.noise_scale;
-            mean + tensor3(draw(rngs, sd), [rows, horizon, c], device)
+            mean + tensor3(
+                draw_noise(rngs, horizon * c, sd),
+                [rows, horizon, c],
+                device,
+            )
         } else {
             mean
         };

@@ -26,7 +26,7 @@ pub use context::ContextSet;
 pub use diffusion::{Sampler, SamplerKind};
 pub use kernels::Kernels;
 pub use planner::{
-    ModelInfo, Plan, PlanOptions, PlanRequest, Planner, PlannerKind, TARGET_CONTEXT,
+    ModelInfo, Plan, PlanOptions, PlanRequest, Planner, PlannerKind, TARGET_CONTEXT, WarmStart,
 };
 pub use preset::Preset;
 pub use sampler::DiffusionPlanner;

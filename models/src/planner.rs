@@ -77,6 +77,22 @@ pub struct PlanOptions {
     pub sampler: Option<crate::diffusion::Sampler>,
 }
 
+/// Warm start of one request from the plan made for the same controller one replanning
+/// earlier (the math is [`crate::diffusion::sample_warm`]): that plan is shifted forward by
+/// `shift` rows, re-noised to diffusion step `noise_steps` and denoised from there, taking
+/// `min(steps, noise_steps)` reverse steps instead of a cold plan's `steps`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct WarmStart {
+    /// The previous plan's states, unnormalized, `horizon` rows of `obs_dim` ([`Plan::states`]).
+    pub states: Vec<f32>,
+    /// The previous plan's actions, unnormalized, `horizon` rows of `act_dim` ([`Plan::actions`]).
+    pub actions: Vec<f32>,
+    /// Rows to shift by: the number of actions executed since that plan, in `0..horizon`.
+    pub shift: usize,
+    /// Diffusion step to re-noise to, in `0..=K`; 0 returns the shifted plan without denoising.
+    pub noise_steps: usize,
+}
+
 /// A planned trajectory.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Plan {
@@ -112,5 +128,23 @@ pub trait Planner: Send {
             )));
         }
         self.plan_batch(requests)
+    }
+
+    /// [`Planner::plan_batch_with`] where request `i` may be warm-started from `warm[i]`
+    /// ([`WarmStart`]); `warm` is empty (all cold) or has one entry per request. Planners
+    /// without warm starts refuse any `Some`.
+    fn plan_batch_warm(
+        &mut self,
+        requests: &[PlanRequest],
+        options: &[PlanOptions],
+        warm: &[Option<WarmStart>],
+    ) -> Result<Vec<Plan>, crate::ModelError> {
+        if let Some(i) = warm.iter().position(Option::is_some) {
+            return Err(crate::ModelError::Request(format!(
+                "request {i}: model `{}` takes no warm start",
+                self.info().name
+            )));
+        }
+        self.plan_batch_with(requests, options)
     }
 }

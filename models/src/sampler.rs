@@ -13,8 +13,8 @@ use rand_chacha::ChaCha8Rng;
 use crate::ModelError;
 use crate::bundle::{Manifest, PlannerParts};
 use crate::context::{ContextModels, dynamics_score};
-use crate::diffusion::{SampleSpec, Sampler, sample};
-use crate::planner::{ModelInfo, Plan, PlanOptions, PlanRequest, Planner, PlannerKind};
+use crate::diffusion::{SampleSpec, Sampler, sample, sample_warm, shift_plan};
+use crate::planner::{ModelInfo, Plan, PlanOptions, PlanRequest, Planner, PlannerKind, WarmStart};
 use crate::unet::{N_CONTEXTS, TemporalUnet};
 
 /// The conditional diffusion planner of the paper.
@@ -106,6 +106,58 @@ impl DiffusionPlanner {
             return bad(e.to_string());
         }
         Ok((steps, w, cands, sampler))
+    }
+
+    fn validate_warm(&self, warm: &WarmStart, i: usize) -> Result<(), ModelError> {
+        let m = &self.manifest;
+        let bad = |msg: String| {
+            Err(ModelError::Request(format!(
+                "request {i}: warm start {msg}"
+            )))
+        };
+        let (h, o, a) = (m.horizon, m.obs_dim, m.act_dim);
+        if warm.states.len() != h * o || warm.actions.len() != h * a {
+            return bad(format!(
+                "has {} state and {} action values, model `{}` plans {h} x {o} and {h} x {a}",
+                warm.states.len(),
+                warm.actions.len(),
+                self.info.name
+            ));
+        }
+        if warm
+            .states
+            .iter()
+            .chain(&warm.actions)
+            .any(|v| !v.is_finite())
+        {
+            return bad("holds a value that is not finite".into());
+        }
+        if warm.shift >= h {
+            return bad(format!("shift {} out of range 0..{h}", warm.shift));
+        }
+        if warm.noise_steps > m.diffusion.n_steps {
+            return bad(format!(
+                "noise steps {} out of range 0..={}",
+                warm.noise_steps, m.diffusion.n_steps
+            ));
+        }
+        Ok(())
+    }
+
+    /// The shifted previous plan of `warm` in normalized `[horizon, act | obs]` layout.
+    fn warm_trajectory(&self, warm: &WarmStart) -> Vec<f32> {
+        let m = &self.manifest;
+        let (h, o, a) = (m.horizon, m.obs_dim, m.act_dim);
+        let mut states = warm.states.clone();
+        let mut actions = warm.actions.clone();
+        m.obs_normalizer.normalize(&mut states);
+        m.act_normalizer.normalize(&mut actions);
+        let mut traj = Vec::with_capacity(h * (a + o));
+        for t in 0..h {
+            traj.extend_from_slice(&actions[t * a..(t + 1) * a]);
+            traj.extend_from_slice(&states[t * o..(t + 1) * o]);
+        }
+        shift_plan(&traj, h, a + o, warm.shift)
     }
 
     /// Sample `rows` normalized trajectories from normalized first states with one shared
@@ -213,6 +265,15 @@ impl Planner for DiffusionPlanner {
         requests: &[PlanRequest],
         options: &[PlanOptions],
     ) -> Result<Vec<Plan>, ModelError> {
+        self.plan_batch_warm(requests, options, &[])
+    }
+
+    fn plan_batch_warm(
+        &mut self,
+        requests: &[PlanRequest],
+        options: &[PlanOptions],
+        warm: &[Option<WarmStart>],
+    ) -> Result<Vec<Plan>, ModelError> {
         if requests.is_empty() {
             return Ok(Vec::new());
         }
@@ -222,6 +283,19 @@ impl Planner for DiffusionPlanner {
                 options.len(),
                 requests.len()
             )));
+        }
+        if !warm.is_empty() && warm.len() != requests.len() {
+            return Err(ModelError::Request(format!(
+                "{} warm starts for {} requests (give none or one per request)",
+                warm.len(),
+                requests.len()
+            )));
+        }
+        let warm_of = |i: usize| warm.get(i).and_then(Option::as_ref);
+        for i in 0..requests.len() {
+            if let Some(w) = warm_of(i) {
+                self.validate_warm(w, i)?;
+            }
         }
         let default_options = PlanOptions::default();
         let m = &self.manifest;
@@ -233,12 +307,17 @@ impl Planner for DiffusionPlanner {
             .map(|(i, r)| self.validate(r, options.get(i).unwrap_or(&default_options), i))
             .collect::<Result<_, _>>()?;
 
-        // Requests sharing (steps, guidance, sampler) are sampled together; usually that is
-        // all of them.
-        type Key = (usize, u32, Sampler);
+        // Requests sharing (steps, guidance, sampler, warm-start noise steps) are sampled
+        // together; usually that is all of them.
+        type Key = (usize, u32, Sampler, Option<usize>);
         let mut groups: Vec<(Key, Vec<usize>)> = Vec::new();
         for (i, &(steps, w, _, sampler)) in checked.iter().enumerate() {
-            let key = (steps, w.to_bits(), sampler);
+            let key = (
+                steps,
+                w.to_bits(),
+                sampler,
+                warm_of(i).map(|w| w.noise_steps),
+            );
             match groups.iter_mut().find(|(k, _)| *k == key) {
                 Some((_, v)) => v.push(i),
                 None => groups.push((key, vec![i])),
@@ -246,18 +325,23 @@ impl Planner for DiffusionPlanner {
         }
 
         let mut plans: Vec<Option<Plan>> = vec![None; requests.len()];
-        for ((steps, wbits, sampler), members) in groups {
+        for ((steps, wbits, sampler, noise_steps), members) in groups {
             let w = f32::from_bits(wbits);
             let mut state0 = Vec::new();
             let mut contexts = Vec::new();
             let mut seeds = Vec::new();
             let mut owner = Vec::new();
+            let mut init = Vec::new();
             for &i in &members {
                 let r = &requests[i];
                 let mut s = r.state.clone();
                 m.obs_normalizer.normalize(&mut s);
                 let base = r.seed.unwrap_or_else(rand::random::<u64>);
+                let prev = warm_of(i).map(|ws| self.warm_trajectory(ws));
                 for k in 0..checked[i].2 {
+                    if let Some(p) = &prev {
+                        init.extend_from_slice(p);
+                    }
                     state0.extend_from_slice(&s);
                     contexts.push(r.context);
                     // Candidate k of seed s uses seed s + k: candidate 0 equals a 1-candidate plan.
@@ -265,8 +349,41 @@ impl Planner for DiffusionPlanner {
                     owner.push(i);
                 }
             }
-            let sampled =
-                self.sample_normalized_with(&state0, &contexts, &seeds, steps, w, sampler)?;
+            let sampled = match noise_steps {
+                None => {
+                    self.sample_normalized_with(&state0, &contexts, &seeds, steps, w, sampler)?
+                }
+                Some(n) => {
+                    let spec = SampleSpec {
+                        state0: &state0,
+                        context: &contexts,
+                        keep: m.context_set.active(),
+                        guidance: w,
+                        steps,
+                        sampler,
+                    };
+                    let mut rngs: Vec<ChaCha8Rng> = seeds
+                        .iter()
+                        .map(|&s| ChaCha8Rng::seed_from_u64(s))
+                        .collect();
+                    let trajectories = sample_warm(
+                        &self.unet,
+                        &m.diffusion,
+                        a,
+                        o,
+                        h,
+                        &spec,
+                        &init,
+                        n,
+                        &mut rngs,
+                        &self.device,
+                    )?;
+                    SampledPlans {
+                        trajectories,
+                        rows: seeds.len(),
+                    }
+                }
+            };
             let scores = if owner.len() > members.len() {
                 self.trajectory_dynamics_scores(&sampled.trajectories, sampled.rows)?
             } else {

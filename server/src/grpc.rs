@@ -6,7 +6,10 @@ use std::pin::Pin;
 use std::sync::Arc;
 use std::time::Instant;
 
-use offdyn_models::{ModelInfo, Plan, PlanRequest, PlannerKind, TARGET_CONTEXT};
+use offdyn_models::{
+    ModelInfo, Plan, PlanOptions, PlanRequest, PlannerKind, Sampler, SamplerKind, TARGET_CONTEXT,
+    WarmStart,
+};
 use offdyn_proto::planner::v1 as pb;
 use tokio_stream::{Stream, StreamExt, wrappers::ReceiverStream};
 use tonic::{Code, Request, Response, Status, Streaming};
@@ -16,10 +19,19 @@ use crate::config::Limits;
 use crate::error::PlanError;
 use crate::metrics::{Metrics, UNKNOWN_MODEL};
 use crate::queue::{ModelQueue, Planned};
-use crate::validate::validate;
+use crate::validate::{WarmAsk, validate, validate_sampling};
 
 /// The loaded models by name.
 pub type Models = Arc<BTreeMap<String, Arc<ModelQueue>>>;
+
+/// The last plan answered on one PlanStream: what a warm-started request of the same stream
+/// starts from.
+#[derive(Debug, Clone, Default)]
+struct PrevPlan {
+    model: String,
+    states: Vec<f32>,
+    actions: Vec<f32>,
+}
 
 /// Implementation of `offdyn.planner.v1.Planner`.
 #[derive(Clone)]
@@ -39,11 +51,14 @@ impl PlannerService {
         }
     }
 
-    /// Validate, queue and await one plan; records metrics and the request's span.
+    /// Validate, queue and await one plan; records metrics and the request's span. `stream`
+    /// is the PlanStream's previous plan (`None` on unary calls, where warm starts are
+    /// refused); a successful plan replaces it.
     async fn plan_one(
         &self,
         method: &'static str,
         msg: pb::PlanRequest,
+        stream: Option<&mut Option<PrevPlan>>,
     ) -> Result<pb::PlanResponse, Status> {
         let arrived = Instant::now();
         let span = tracing::info_span!(
@@ -62,7 +77,10 @@ impl PlannerService {
         } else {
             UNKNOWN_MODEL.to_string()
         };
-        let result = self.plan_inner(msg, arrived).instrument(span.clone()).await;
+        let result = self
+            .plan_inner(msg, arrived, stream)
+            .instrument(span.clone())
+            .await;
         let code = match &result {
             Ok(_) => Code::Ok,
             Err(s) => s.code(),
@@ -93,6 +111,7 @@ impl PlannerService {
         &self,
         msg: pb::PlanRequest,
         arrived: Instant,
+        stream: Option<&mut Option<PrevPlan>>,
     ) -> Result<pb::PlanResponse, Status> {
         let queue = self.models.get(&msg.model).ok_or_else(|| {
             to_status(PlanError::UnknownModel(format!(
@@ -102,10 +121,34 @@ impl PlannerService {
             )))
         })?;
         let request_id = msg.request_id.clone();
-        let request = to_domain(msg)?;
+        let model = msg.model.clone();
+        let (request, options, ask) = to_domain(msg)?;
         validate(&request, queue.info(), &self.limits).map_err(to_status)?;
+        validate_sampling(&options, ask.as_ref(), queue.info()).map_err(to_status)?;
+        let warm = match (ask, &stream) {
+            (None, _) => None,
+            (Some(_), None) => {
+                return Err(Status::invalid_argument(
+                    "overrides.warm_start_steps needs PlanStream: the server keeps the previous \
+                     plan per stream, and a unary Plan call has none",
+                ));
+            }
+            // The stream's first plan for this model is cold.
+            (Some(a), Some(prev)) => {
+                prev.as_ref()
+                    .filter(|p| p.model == model)
+                    .map(|p| WarmStart {
+                        states: p.states.clone(),
+                        actions: p.actions.clone(),
+                        shift: a.shift,
+                        noise_steps: a.noise_steps,
+                    })
+            }
+        };
         let deadline = Some(arrived + self.limits.request_timeout);
-        let rx = queue.submit(request, deadline).map_err(to_status)?;
+        let rx = queue
+            .submit_with(request, options, warm, deadline)
+            .map_err(to_status)?;
         let planned = rx
             .await
             .map_err(|_| to_status(PlanError::Unavailable("model thread stopped".into())))?
@@ -114,7 +157,15 @@ impl PlannerService {
             .queue_time
             .with_label_values(&[&queue.info().name])
             .observe(planned.queue_time.as_secs_f64());
-        Ok(to_response(planned, queue.info(), request_id, arrived))
+        let response = to_response(planned, queue.info(), request_id, arrived);
+        if let Some(prev) = stream {
+            *prev = Some(PrevPlan {
+                model,
+                states: response.planned_states.clone(),
+                actions: response.planned_actions.clone(),
+            });
+        }
+        Ok(response)
     }
 }
 
@@ -126,7 +177,7 @@ impl pb::planner_server::Planner for PlannerService {
         &self,
         request: Request<pb::PlanRequest>,
     ) -> Result<Response<pb::PlanResponse>, Status> {
-        self.plan_one("Plan", request.into_inner())
+        self.plan_one("Plan", request.into_inner(), None)
             .await
             .map(Response::new)
     }
@@ -142,6 +193,7 @@ impl pb::planner_server::Planner for PlannerService {
         let (tx, rx) = tokio::sync::mpsc::channel(4);
         let service = self.clone();
         tokio::spawn(async move {
+            let mut prev: Option<PrevPlan> = None;
             loop {
                 let msg = match inbound.next().await {
                     None => break,
@@ -152,7 +204,7 @@ impl pb::planner_server::Planner for PlannerService {
                     }
                 };
                 let request_id = msg.request_id.clone();
-                let outcome = match service.plan_one("PlanStream", msg).await {
+                let outcome = match service.plan_one("PlanStream", msg, Some(&mut prev)).await {
                     Ok(plan) => pb::plan_stream_response::Outcome::Plan(plan),
                     Err(status) => pb::plan_stream_response::Outcome::Error(pb::PlanError {
                         code: status.code() as i32,
@@ -236,21 +288,57 @@ fn code_name(code: Code) -> &'static str {
     }
 }
 
-/// prost request -> domain request (defaults filled in; ranges checked later by `validate`).
-fn to_domain(msg: pb::PlanRequest) -> Result<PlanRequest, Status> {
+/// prost request -> domain request, sampler options and warm start (defaults filled in;
+/// ranges checked later by `validate` and `validate_sampling`). An unknown sampler value, or
+/// a field given without the one it qualifies, is INVALID_ARGUMENT here.
+fn to_domain(msg: pb::PlanRequest) -> Result<(PlanRequest, PlanOptions, Option<WarmAsk>), Status> {
     let context = msg
         .context
         .map(|c| [c.r#return, c.dynamics_score, c.inverse_context])
         .unwrap_or(TARGET_CONTEXT);
     let o = msg.overrides.unwrap_or_default();
-    Ok(PlanRequest {
+    let sampler = match o.sampler.map(pb::Sampler::try_from) {
+        None | Some(Ok(pb::Sampler::Unspecified)) => None,
+        Some(Ok(pb::Sampler::Ddpm)) => Some(Sampler::ddpm()),
+        Some(Ok(pb::Sampler::Ddim)) => Some(Sampler::ddim(o.ddim_eta.unwrap_or(0.0))),
+        Some(Err(_)) => {
+            return Err(Status::invalid_argument(format!(
+                "overrides.sampler is {}; known values are 0 (SAMPLER_UNSPECIFIED: the model's \
+                 default), 1 (SAMPLER_DDPM) and 2 (SAMPLER_DDIM)",
+                o.sampler.unwrap_or_default()
+            )));
+        }
+    };
+    if let Some(eta) = o.ddim_eta
+        && !sampler.is_some_and(|s| s.kind == SamplerKind::Ddim)
+    {
+        return Err(Status::invalid_argument(format!(
+            "overrides.ddim_eta is {eta} but overrides.sampler is not SAMPLER_DDIM; eta only \
+             applies to DDIM"
+        )));
+    }
+    let warm = match (o.warm_start_steps, o.warm_start_shift) {
+        (None, None) => None,
+        (None, Some(shift)) => {
+            return Err(Status::invalid_argument(format!(
+                "overrides.warm_start_shift is {shift} but overrides.warm_start_steps is unset; \
+                 the shift only applies to a warm start"
+            )));
+        }
+        (Some(n), shift) => Some(WarmAsk {
+            noise_steps: n as usize,
+            shift: shift.unwrap_or(1) as usize,
+        }),
+    };
+    let request = PlanRequest {
         state: msg.state,
         context,
         guidance: o.guidance_weight,
         steps: o.denoising_steps.map(|s| s as usize),
         seed: o.seed,
         candidates: o.candidates.map(|c| c as usize),
-    })
+    };
+    Ok((request, PlanOptions { sampler }, warm))
 }
 
 fn to_kind(kind: PlannerKind) -> pb::ModelKind {

@@ -5,8 +5,9 @@
 //! thread blocks for the first entry, then packs whatever else queued meanwhile (optionally
 //! waiting up to `max_wait` for more) up to `max_batch` entries; entries whose caller has gone
 //! or whose deadline passed are dropped and counted before inference. The batch runs as one
-//! `plan_batch` call; requests with different overrides (steps, guidance) share the call and
-//! the model groups them internally (`offdyn_models::sampler`), so nothing is sequenced here.
+//! `plan_batch_warm` call; requests with different overrides (steps, guidance, sampler, warm
+//! start) share the call and the model groups them internally (`offdyn_models::sampler`), so
+//! nothing is sequenced here and one batch may mix options.
 //!
 //! A failing or panicking batch is retried one request at a time, so one bad request fails
 //! alone and never poisons the others; the thread keeps serving after a panic.
@@ -18,7 +19,9 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use offdyn_models::{ModelError, ModelInfo, Plan, PlanRequest, Planner, TARGET_CONTEXT};
+use offdyn_models::{
+    ModelError, ModelInfo, Plan, PlanOptions, PlanRequest, Planner, TARGET_CONTEXT, WarmStart,
+};
 use tokio::sync::{OwnedSemaphorePermit, Semaphore, oneshot};
 
 use crate::config::BatchConfig;
@@ -44,6 +47,8 @@ pub type Reply = Result<Planned, PlanError>;
 /// One queued request.
 struct Entry {
     request: PlanRequest,
+    options: PlanOptions,
+    warm: Option<WarmStart>,
     reply: oneshot::Sender<Reply>,
     enqueued: Instant,
     deadline: Option<Instant>,
@@ -175,6 +180,17 @@ impl ModelQueue {
         request: PlanRequest,
         deadline: Option<Instant>,
     ) -> Result<oneshot::Receiver<Reply>, PlanError> {
+        self.submit_with(request, PlanOptions::default(), None, deadline)
+    }
+
+    /// [`ModelQueue::submit`] with sampler options and an optional warm start.
+    pub fn submit_with(
+        &self,
+        request: PlanRequest,
+        options: PlanOptions,
+        warm: Option<WarmStart>,
+        deadline: Option<Instant>,
+    ) -> Result<oneshot::Receiver<Reply>, PlanError> {
         let permit = Arc::clone(&self.permits).try_acquire_owned().map_err(|_| {
             PlanError::Overloaded(format!(
                 "model `{}` already has {} requests queued or running (the limit); retry later",
@@ -184,6 +200,8 @@ impl ModelQueue {
         let (reply, rx) = oneshot::channel();
         let entry = Entry {
             request,
+            options,
+            warm,
             reply,
             enqueued: Instant::now(),
             deadline,
@@ -349,7 +367,9 @@ impl ModelThread {
         let started = Instant::now();
         let n = entries.len();
         let requests: Vec<PlanRequest> = entries.iter().map(|e| e.request.clone()).collect();
-        let outcome = self.plan_guarded(&requests);
+        let options: Vec<PlanOptions> = entries.iter().map(|e| e.options).collect();
+        let warm: Vec<Option<WarmStart>> = entries.iter().map(|e| e.warm.clone()).collect();
+        let outcome = self.plan_guarded(&requests, &options, &warm);
         let inference_time = started.elapsed();
         let model = self.model.as_str();
         self.metrics
@@ -381,7 +401,11 @@ impl ModelThread {
                 tracing::warn!(model, batch = n, error = %e, "batch failed; retrying one by one");
                 for entry in entries {
                     let one_started = Instant::now();
-                    let result = self.plan_guarded(std::slice::from_ref(&entry.request));
+                    let result = self.plan_guarded(
+                        std::slice::from_ref(&entry.request),
+                        std::slice::from_ref(&entry.options),
+                        std::slice::from_ref(&entry.warm),
+                    );
                     let queue_time = started.saturating_duration_since(entry.enqueued);
                     let reply = result.map(|mut plans| Planned {
                         plan: plans.remove(0),
@@ -395,11 +419,18 @@ impl ModelThread {
         }
     }
 
-    /// `plan_batch` with panics caught and the result count and shapes checked.
-    fn plan_guarded(&mut self, requests: &[PlanRequest]) -> Result<Vec<Plan>, PlanError> {
+    /// `plan_batch_warm` with panics caught and the result count and shapes checked.
+    fn plan_guarded(
+        &mut self,
+        requests: &[PlanRequest],
+        options: &[PlanOptions],
+        warm: &[Option<WarmStart>],
+    ) -> Result<Vec<Plan>, PlanError> {
         let model = self.model.clone();
         let planner = &mut self.planner;
-        let result = catch_unwind(AssertUnwindSafe(|| planner.plan_batch(requests)));
+        let result = catch_unwind(AssertUnwindSafe(|| {
+            planner.plan_batch_warm(requests, options, warm)
+        }));
         let fail = |cause: &str| {
             self.metrics
                 .batch_failures

@@ -1,7 +1,7 @@
 //! Validation of a domain [`PlanRequest`] against the model it is addressed to and the
 //! server's limits. Runs before a request is queued, so a bad request never reaches a batch.
 
-use offdyn_models::{ModelInfo, PlanRequest};
+use offdyn_models::{ModelInfo, PlanOptions, PlanRequest};
 
 use crate::config::Limits;
 use crate::error::PlanError;
@@ -15,6 +15,49 @@ pub const GUIDANCE_LIMIT: f32 = 100.0;
 
 /// Names of the three context entries, for messages.
 const CONTEXT_NAMES: [&str; 3] = ["return", "dynamics_score", "inverse_context"];
+
+/// A warm start a request asks for (`overrides.warm_start_steps`, PlanStream only); the
+/// server supplies the previous plan of the stream.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct WarmAsk {
+    /// Diffusion step to re-noise the previous plan to (0 = take it as it is).
+    pub noise_steps: usize,
+    /// Rows to shift the previous plan by.
+    pub shift: usize,
+}
+
+/// Check the sampler options and warm start of a request for `info`; the error names the
+/// field, its value and the allowed range.
+pub fn validate_sampling(
+    options: &PlanOptions,
+    warm: Option<&WarmAsk>,
+    info: &ModelInfo,
+) -> Result<(), PlanError> {
+    let bad = |msg: String| Err(PlanError::Invalid(msg));
+    if let Some(s) = options.sampler
+        && !(s.eta.is_finite() && (0.0..=1.0).contains(&s.eta))
+    {
+        return bad(format!(
+            "overrides.ddim_eta is {}; it must be finite and within [0, 1]",
+            s.eta
+        ));
+    }
+    if let Some(w) = warm {
+        if w.noise_steps > info.max_steps {
+            return bad(format!(
+                "overrides.warm_start_steps is {}; model `{}` allows 0..={}",
+                w.noise_steps, info.name, info.max_steps
+            ));
+        }
+        if w.shift >= info.horizon {
+            return bad(format!(
+                "overrides.warm_start_shift is {}; model `{}` plans {} rows, so it must be in 0..{}",
+                w.shift, info.name, info.horizon, info.horizon
+            ));
+        }
+    }
+    Ok(())
+}
 
 /// Check `request` for `info` under `limits`; the error says what is wrong and why.
 pub fn validate(request: &PlanRequest, info: &ModelInfo, limits: &Limits) -> Result<(), PlanError> {
@@ -143,6 +186,42 @@ mod tests {
                 other => panic!("{r:?}: expected Invalid, got {other:?}"),
             }
         }
+    }
+
+    #[test]
+    fn bad_sampling_fields_are_named() {
+        use offdyn_models::Sampler;
+        let ddim = |eta| PlanOptions {
+            sampler: Some(Sampler::ddim(eta)),
+        };
+        let warm = |noise_steps, shift| WarmAsk { noise_steps, shift };
+        let cases: &[(PlanOptions, Option<WarmAsk>, &str)] = &[
+            (ddim(1.5), None, "ddim_eta is 1.5"),
+            (ddim(-0.1), None, "ddim_eta is -0.1"),
+            (ddim(f32::NAN), None, "ddim_eta is NaN"),
+            (PlanOptions::default(), Some(warm(6, 1)), "allows 0..=5"),
+            (
+                PlanOptions::default(),
+                Some(warm(2, 8)),
+                "warm_start_shift is 8",
+            ),
+        ];
+        for (o, w, want) in cases {
+            match validate_sampling(o, w.as_ref(), &info()) {
+                Err(PlanError::Invalid(msg)) => {
+                    assert!(msg.contains(want), "`{msg}` lacks `{want}`")
+                }
+                other => panic!("{o:?} {w:?}: expected Invalid, got {other:?}"),
+            }
+        }
+        assert_eq!(
+            validate_sampling(&ddim(0.0), Some(&warm(0, 7)), &info()),
+            Ok(())
+        );
+        assert_eq!(
+            validate_sampling(&ddim(1.0), Some(&warm(5, 0)), &info()),
+            Ok(())
+        );
     }
 
     #[test]

@@ -530,3 +530,154 @@ async fn start_refuses_missing_corrupt_and_mis_shaped_bundles() {
     .to_string();
     assert!(err.contains("`s`"), "{err}");
 }
+
+fn with_overrides(seed: u64, edit: impl FnOnce(&mut pb::Overrides)) -> pb::PlanRequest {
+    let mut r = request(seed);
+    let mut o = r.overrides.take().unwrap_or_default();
+    edit(&mut o);
+    r.overrides = Some(o);
+    r
+}
+
+#[tokio::test]
+async fn the_sampler_is_chosen_per_request_and_bad_choices_are_invalid_argument() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let (server, mut client) = start(config(tmp.path())).await;
+    let ddim = |seed| {
+        with_overrides(seed, |o| {
+            o.sampler = Some(pb::Sampler::Ddim as i32);
+            o.ddim_eta = Some(0.0);
+        })
+    };
+    let cold = client.plan(request(5)).await.expect("plan").into_inner();
+    let ddpm = client
+        .plan(with_overrides(5, |o| {
+            o.sampler = Some(pb::Sampler::Ddpm as i32)
+        }))
+        .await
+        .expect("ddpm")
+        .into_inner();
+    assert_eq!(
+        cold.planned_states, ddpm.planned_states,
+        "the bundle's default is DDPM"
+    );
+    let a = client.plan(ddim(5)).await.expect("ddim").into_inner();
+    let b = client.plan(ddim(5)).await.expect("ddim").into_inner();
+    assert_eq!(
+        a.planned_states, b.planned_states,
+        "DDIM eta 0 with a seed is deterministic"
+    );
+    assert_ne!(
+        a.planned_states, ddpm.planned_states,
+        "DDIM is another sampler"
+    );
+
+    type Edit = fn(&mut pb::Overrides);
+    let cases: &[(Edit, &str)] = &[
+        (
+            |o| {
+                o.sampler = Some(pb::Sampler::Ddim as i32);
+                o.ddim_eta = Some(1.5);
+            },
+            "ddim_eta is 1.5",
+        ),
+        (
+            |o| {
+                o.sampler = Some(pb::Sampler::Ddim as i32);
+                o.ddim_eta = Some(f32::NAN);
+            },
+            "ddim_eta is NaN",
+        ),
+        (|o| o.sampler = Some(7), "overrides.sampler is 7"),
+        (|o| o.ddim_eta = Some(0.5), "not SAMPLER_DDIM"),
+        (|o| o.warm_start_steps = Some(2), "needs PlanStream"),
+        (
+            |o| o.warm_start_shift = Some(1),
+            "warm_start_steps is unset",
+        ),
+    ];
+    for (edit, want) in cases {
+        let status = client
+            .plan(with_overrides(5, edit))
+            .await
+            .expect_err("refused");
+        assert_eq!(status.code(), Code::InvalidArgument, "{status:?}");
+        assert!(
+            status.message().contains(want),
+            "`{}` lacks `{want}`",
+            status.message()
+        );
+        // Still serving, and still the same seeded plan.
+        let again = client
+            .plan(ddim(5))
+            .await
+            .expect("still serving")
+            .into_inner();
+        assert_eq!(again.planned_states, a.planned_states);
+    }
+    server.shutdown().await.expect("clean shutdown");
+}
+
+#[tokio::test]
+async fn plan_stream_warm_starts_from_its_previous_plan() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let (server, mut client) = start(config(tmp.path())).await;
+    let warm = |seed, steps, shift: Option<u32>| {
+        with_overrides(seed, |o| {
+            o.warm_start_steps = Some(steps);
+            o.warm_start_shift = shift;
+        })
+    };
+    // Cold first plan (nothing to warm-start from yet), then a zero-noise warm start (the
+    // previous plan shifted one row), a bad shift (the stream goes on), and a re-noised one.
+    let steps = vec![
+        warm(1, 0, None),
+        warm(2, 0, Some(1)),
+        warm(3, 2, Some(64)),
+        warm(4, 3, Some(2)),
+    ];
+    let mut responses = client
+        .plan_stream(tokio_stream::iter(steps))
+        .await
+        .expect("stream")
+        .into_inner();
+    use pb::plan_stream_response::Outcome;
+    let mut plans = Vec::new();
+    let mut errors = Vec::new();
+    while let Some(msg) = responses.message().await.expect("stream message") {
+        match msg.outcome {
+            Some(Outcome::Plan(p)) => plans.push(p),
+            Some(Outcome::Error(e)) => errors.push(e),
+            None => panic!("empty outcome"),
+        }
+    }
+    assert_eq!((plans.len(), errors.len()), (3, 1));
+    assert_eq!(errors[0].code, Code::InvalidArgument as i32);
+    assert!(
+        errors[0].message.contains("warm_start_shift is 64"),
+        "{}",
+        errors[0].message
+    );
+
+    // The first plan of a stream is cold: the same as a unary plan with its seed.
+    let unary = client.plan(request(1)).await.expect("plan").into_inner();
+    assert_eq!(plans[0].planned_states, unary.planned_states);
+    // Zero noise steps: rows 1.. are the previous plan's rows 2.. (the last row repeated).
+    let h = plans[0].horizon as usize;
+    let (prev, got) = (&plans[0], &plans[1]);
+    for t in 1..h {
+        let src = (t + 1).min(h - 1);
+        for j in 0..OBS_DIM {
+            let (x, y) = (
+                got.planned_states[t * OBS_DIM + j],
+                prev.planned_states[src * OBS_DIM + j],
+            );
+            assert!((x - y).abs() < 1e-4, "row {t} col {j}: {x} vs {y}");
+        }
+    }
+    // Re-noised and denoised: a new plan, unlike the cold plan of the same seed.
+    let cold4 = client.plan(request(4)).await.expect("plan").into_inner();
+    assert_ne!(plans[2].planned_states, cold4.planned_states);
+    assert_ne!(plans[2].planned_states, plans[1].planned_states);
+    server.shutdown().await.expect("clean shutdown");
+}

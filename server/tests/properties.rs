@@ -175,6 +175,7 @@ fn overrides() -> impl Strategy<Value = Option<pb::Overrides>> {
                 denoising_steps,
                 seed,
                 candidates,
+                ..Default::default()
             },
         ),
     )
