@@ -246,7 +246,7 @@ fn bundle_err(path: &Path, message: impl Into<String>) -> ModelError {
     }
 }
 
-fn sha256_hex(bytes: &[u8]) -> String {
+pub(crate) fn sha256_hex(bytes: &[u8]) -> String {
     let digest = Sha256::digest(bytes);
     digest.iter().map(|b| format!("{b:02x}")).collect()
 }
@@ -257,7 +257,7 @@ pub fn sha256_file(path: &Path) -> Result<String, ModelError> {
     Ok(sha256_hex(&bytes))
 }
 
-fn record_bytes<M: Module>(module: M, path: &Path) -> Result<Vec<u8>, ModelError> {
+pub(crate) fn record_bytes<M: Module>(module: M, path: &Path) -> Result<Vec<u8>, ModelError> {
     let bytes = module
         .into_record()
         .into_bytes()
@@ -265,7 +265,7 @@ fn record_bytes<M: Module>(module: M, path: &Path) -> Result<Vec<u8>, ModelError
     Ok(bytes.to_vec())
 }
 
-fn weight_file(
+pub(crate) fn weight_file(
     dir: &Path,
     file: &str,
     bytes: &[u8],
@@ -381,7 +381,11 @@ pub fn read_manifest(dir: &Path) -> Result<Manifest, ModelError> {
     Ok(manifest)
 }
 
-fn load_module<M: Module>(dir: &Path, w: &WeightFile, fresh: M) -> Result<M, ModelError> {
+pub(crate) fn load_module<M: Module>(
+    dir: &Path,
+    w: &WeightFile,
+    fresh: M,
+) -> Result<M, ModelError> {
     let path: PathBuf = dir.join(&w.file);
     let bytes = fs::read(&path)
         .map_err(|e| bundle_err(&path, format!("missing or unreadable weights: {e}")))?;

@@ -5,12 +5,14 @@
 //! classifier-free guided sampler), [`context`] (classifier, inverse model, Eq. 4, Eq. 5,
 //! context sets), [`preset`] (model sizes), [`bundle`] (the on-disk model format the server
 //! loads), [`sampler`] (the [`Planner`] implementation), [`kernels`] (faster formulations of
-//! the U-Net's layers on flex). Backend: burn's flex CPU backend,
+//! the U-Net's layers on flex), [`diffuser`] and [`value`] (the value-guided Diffuser baseline).
+//! Backend: burn's flex CPU backend,
 //! chosen at run time by `Device`.
 #![deny(missing_docs)]
 
 pub mod bundle;
 pub mod context;
+pub mod diffuser;
 pub mod diffusion;
 pub mod kernels;
 pub mod nn;
@@ -20,6 +22,7 @@ pub mod preset;
 pub mod sampler;
 pub mod train;
 pub mod unet;
+pub mod value;
 
 pub use bundle::{Manifest, load_planner, write_untrained_bundle};
 pub use context::ContextSet;

@@ -356,7 +356,7 @@ impl RunDir {
     }
 
     /// Consume one step of the budget; false when it is spent.
-    fn take_step(&self) -> bool {
+    pub fn take_step(&self) -> bool {
         match self.budget.get() {
             None => true,
             Some(0) => false,
@@ -390,7 +390,8 @@ impl RunDir {
         Ok(())
     }
 
-    fn progress(&self, stage: &str, total: usize, start: usize) -> ProgressBar {
+    /// A progress bar for `stage` (hidden when [`RunDir::quiet`]), positioned at `start`.
+    pub fn progress(&self, stage: &str, total: usize, start: usize) -> ProgressBar {
         let bar = if self.quiet {
             ProgressBar::hidden()
         } else {
@@ -406,7 +407,8 @@ impl RunDir {
         bar
     }
 
-    fn stage_dir(&self, stage: &str) -> PathBuf {
+    /// `checkpoints/<stage>/` of this run.
+    pub fn stage_dir(&self, stage: &str) -> PathBuf {
         self.path.join("checkpoints").join(stage)
     }
 }
@@ -421,14 +423,16 @@ pub struct StageState {
     pub done: bool,
 }
 
-fn record_to_bytes<M: Module>(m: M) -> Result<Vec<u8>, ModelError> {
+/// A module's record as burnpack bytes (a checkpoint file's contents).
+pub fn record_to_bytes<M: Module>(m: M) -> Result<Vec<u8>, ModelError> {
     m.into_record()
         .into_bytes()
         .map(|b| b.to_vec())
         .map_err(|e| ModelError::Config(format!("cannot serialize a checkpoint: {e}")))
 }
 
-fn load_into<M: Module>(path: &Path, m: M) -> Result<M, ModelError> {
+/// Load the checkpoint file at `path` (from [`record_to_bytes`]) into `m`.
+pub fn load_into<M: Module>(path: &Path, m: M) -> Result<M, ModelError> {
     let bytes = fs::read(path).map_err(|e| ModelError::Bundle {
         path: path.display().to_string(),
         message: format!("cannot read checkpoint: {e}"),
@@ -445,7 +449,7 @@ fn load_into<M: Module>(path: &Path, m: M) -> Result<M, ModelError> {
 }
 
 /// Write a stage checkpoint atomically: files into `checkpoints/.<stage>.tmp`, then rename.
-fn save_checkpoint(
+pub fn save_checkpoint(
     run: &RunDir,
     stage: &str,
     files: &[(&str, Vec<u8>)],
@@ -471,7 +475,8 @@ fn save_checkpoint(
     Ok(())
 }
 
-fn read_state(run: &RunDir, stage: &str) -> Result<Option<StageState>, ModelError> {
+/// The checkpoint state of `stage`, `None` when it has none yet.
+pub fn read_state(run: &RunDir, stage: &str) -> Result<Option<StageState>, ModelError> {
     let p = run.stage_dir(stage).join("state.json");
     if !p.exists() {
         return Ok(None);
@@ -485,7 +490,8 @@ fn read_state(run: &RunDir, stage: &str) -> Result<Option<StageState>, ModelErro
         })
 }
 
-fn adam(lr_clip: Option<f32>) -> ModuleOptimizer {
+/// Adam with optional gradient clipping by global norm.
+pub fn adam(lr_clip: Option<f32>) -> ModuleOptimizer {
     AdamConfig::new()
         .with_grad_clipping(lr_clip.map(GradientClippingConfig::Norm))
         .init()
@@ -675,7 +681,8 @@ fn fit_mlp(
     Ok(out)
 }
 
-fn hash_str(s: &str) -> u64 {
+/// A stable per-stage seed offset (FNV-1a of `s`).
+pub fn hash_str(s: &str) -> u64 {
     // FNV-1a: a stable per-stage seed offset.
     s.bytes().fold(0xcbf2_9ce4_8422_2325, |h, b| {
         (h ^ u64::from(b)).wrapping_mul(0x100_0000_01b3)
@@ -885,7 +892,7 @@ pub fn compute_contexts(
 }
 
 /// Fill one trajectory row `[H, act | obs]` (normalized) for window `w` of `d`.
-fn window_row(
+pub fn window_row(
     d: &Prepared,
     w: usize,
     h: usize,
@@ -1173,7 +1180,8 @@ pub fn check_dataset(
     Ok(())
 }
 
-fn read_dataset(path: &Path) -> Result<Dataset, ModelError> {
+/// Read an HDF5 dataset, naming the file in the error.
+pub fn read_dataset(path: &Path) -> Result<Dataset, ModelError> {
     offdyn_data::read_hdf5(path)
         .map_err(|e| ModelError::Config(format!("dataset {}: {e}", path.display())))
 }

@@ -224,7 +224,15 @@ pub struct ResidualBlock {
 }
 
 impl ResidualBlock {
-    fn new(cin: usize, cout: usize, emb: usize, k: usize, g: usize, device: &Device) -> Self {
+    /// A block from `cin` to `cout` channels with an `emb`-wide embedding, kernel `k`, `g` groups.
+    pub(crate) fn new(
+        cin: usize,
+        cout: usize,
+        emb: usize,
+        k: usize,
+        g: usize,
+        device: &Device,
+    ) -> Self {
         ResidualBlock {
             block0: ConvBlock::new(cin, cout, k, g, device),
             block1: ConvBlock::new(cout, cout, k, g, device),
@@ -233,7 +241,8 @@ impl ResidualBlock {
         }
     }
 
-    fn forward(&self, x: Tensor<3>, emb: Tensor<2>) -> Tensor<3> {
+    /// `x` is `[batch, channels, length]`, `emb` `[batch, emb]` (before Mish).
+    pub(crate) fn forward(&self, x: Tensor<3>, emb: Tensor<2>) -> Tensor<3> {
         let e = self.emb.forward(mish(emb)).unsqueeze_dim::<3>(2);
         let h = self.block1.forward(self.block0.forward(x.clone()) + e);
         let skip = match &self.skip {

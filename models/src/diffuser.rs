@@ -1,0 +1,1338 @@
+//! The value-guided Diffuser baseline (Janner et al. 2022): an unconditional temporal U-Net
+//! over trajectory windows, a value model ([`crate::value`]) and gradient guidance at sampling,
+//! trained on the source data, on the target data, or on source then fine-tuned on target.
+//!
+//! # Model
+//! The denoiser is the method's [`TemporalUnet`] with every context dropped (the keep mask is
+//! all zeros in training and sampling, so only its learned null embedding enters): Diffuser's
+//! unconditional U-Net, trained with the same loss ([`diffusion_loss`], Eq. 10 with no
+//! condition). The value model is trained with [`value_loss`] on the window's discounted
+//! return-to-go, min-max scaled into `[0, 1]` over the training windows.
+//!
+//! # Guided sampling ([`guided_sample`])
+//! Diffuser's Eq. 3 guides each reverse step with the value gradient,
+//! `p(x_{k-1} | x_k, O) ~ N(mu + Sigma g, Sigma)`, `g = grad_x J(x_k, k)`. As in Diffuser's code
+//! (`n_step_guided_p_sample`) this is done by `n_guide_steps` gradient steps on `x_k` before the
+//! posterior mean is computed: `x_k <- x_k + scale * Sigma_k * grad_x J(x_k, k)` (with
+//! `scale_grad_by_std`; `scale * grad` without), no guidance at steps `k < t_stopgrad`, and the
+//! current state inpainted at t = 0 of the plan after every update and every reverse step.
+//! The gradient is taken on burn's autodiff backend over the same flex device. With several
+//! candidates per request the plan with the highest predicted value `J(x_0, 0)` is kept
+//! (Diffuser's `sort_by_values`).
+//!
+//! # Serving
+//! [`ValueGuidedPlanner`] implements [`Planner`] with kind
+//! [`PlannerKind::ValueGuidedDiffuser`]. A request's `context` is ignored (Diffuser has none);
+//! its `guidance` is the value-gradient `scale`.
+//!
+//! # Bundle (`manifest.json` with `"kind": "value_guided_diffuser"`)
+//! `manifest.json` ([`DiffuserManifest`]), `denoiser.bpk` (EMA weights) and `value.bpk`, each
+//! hashed in the manifest, written to a temporary sibling directory and renamed into place.
+//!
+//! # Training run directory
+//! `config.json`, `provenance.json`, `metrics.jsonl`, `loss_<stage>.png`,
+//! `checkpoints/<stage>/` (the helpers of [`crate::train`]), `bundle/` and `summary.json`.
+//! Stages: `denoiser` and `value` on the pre-training data, then `denoiser-ft` and `value-ft`
+//! on target for [`DiffuserMode::Finetune`]. Fine-tuning starts from the pre-trained (EMA)
+//! weights with a fresh Adam state.
+
+use std::fs;
+use std::path::{Path, PathBuf};
+
+use burn::module::Module;
+use burn::optim::GradientsParams;
+use burn::store::ModuleRecord;
+use burn::tensor::{Bytes, Device, Tensor};
+use offdyn_data::{Dataset, Normalizer, ReturnScale, window_returns};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+use serde::{Deserialize, Serialize};
+
+use crate::ModelError;
+use crate::bundle::{
+    FORMAT_VERSION, MANIFEST_FILE, WeightFile, load_module, record_bytes, sha256_file, weight_file,
+    write_json_atomic,
+};
+use crate::diffusion::{DiffusionConfig, LossBatch, Schedule, diffusion_loss, inpaint};
+use crate::nn::{tensor2, tensor3, to_vec};
+use crate::params::{Ema, collect_params, write_params};
+use crate::planner::{ModelInfo, Plan, PlanRequest, Planner, PlannerKind};
+use crate::preset::Preset;
+use crate::train::{
+    Prepared, RunDir, RunOptions, StageState, adam, check_dataset, git_revision, hash_str,
+    load_into, plot_stage, read_dataset, read_state, record_to_bytes, save_checkpoint, window_row,
+};
+use crate::unet::{N_CONTEXTS, TemporalUnet, UnetConfig};
+use crate::value::{ValueBatch, ValueConfig, ValueNet, value_loss};
+
+/// Denoiser weights file of a Diffuser bundle.
+pub const DENOISER_FILE: &str = "denoiser.bpk";
+/// Value-model weights file of a Diffuser bundle.
+pub const VALUE_FILE: &str = "value.bpk";
+
+/// What a Diffuser is trained on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DiffuserMode {
+    /// Source data only.
+    Source,
+    /// Target data only.
+    Target,
+    /// Source pre-training, then target fine-tuning.
+    Finetune,
+}
+
+impl DiffuserMode {
+    /// `source`, `target` or `finetune`.
+    pub fn name(self) -> &'static str {
+        match self {
+            DiffuserMode::Source => "source",
+            DiffuserMode::Target => "target",
+            DiffuserMode::Finetune => "finetune",
+        }
+    }
+}
+
+/// Value-guidance settings (Diffuser's `config/locomotion.py` `plan` section).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GuideConfig {
+    /// Gradient scale (Diffuser: 0.1); a request's `guidance` overrides it.
+    pub scale: f32,
+    /// Gradient steps per reverse step (Diffuser: 2).
+    pub n_guide_steps: usize,
+    /// No guidance at diffusion steps `k < t_stopgrad` (Diffuser: 2).
+    pub t_stopgrad: usize,
+    /// Multiply the gradient by the posterior variance (Diffuser: true).
+    pub scale_grad_by_std: bool,
+    /// Default reverse steps (at most the trained K; fewer means respaced DDPM).
+    pub steps: usize,
+    /// Default candidate plans per request, ranked by predicted value (Diffuser: 64).
+    pub candidates: usize,
+    /// Largest candidates per request accepted.
+    pub max_candidates: usize,
+}
+
+impl GuideConfig {
+    /// Diffuser's defaults with `candidates` plans and `steps` reverse steps.
+    pub fn diffuser(steps: usize, candidates: usize) -> Self {
+        GuideConfig {
+            scale: 0.1,
+            n_guide_steps: 2,
+            t_stopgrad: 2,
+            scale_grad_by_std: true,
+            steps,
+            candidates,
+            max_candidates: 64,
+        }
+    }
+
+    fn validate(&self, n_steps: usize) -> Result<(), ModelError> {
+        let bad = |m: String| Err(ModelError::Config(m));
+        if !(self.scale.is_finite() && self.scale >= 0.0) {
+            return bad(format!(
+                "guide.scale must be finite and >= 0, got {}",
+                self.scale
+            ));
+        }
+        if self.steps == 0 || self.steps > n_steps {
+            return bad(format!(
+                "guide.steps {} must be in 1..={n_steps}",
+                self.steps
+            ));
+        }
+        if self.candidates == 0 || self.candidates > self.max_candidates {
+            return bad(format!(
+                "guide.candidates {} must be in 1..=max_candidates {}",
+                self.candidates, self.max_candidates
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Weight files of a Diffuser bundle.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DiffuserWeights {
+    /// The denoiser ([`DENOISER_FILE`]).
+    pub denoiser: WeightFile,
+    /// The value model ([`VALUE_FILE`]).
+    pub value: WeightFile,
+}
+
+/// `manifest.json` of a value-guided Diffuser bundle.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DiffuserManifest {
+    /// Bundle format version.
+    pub format_version: u32,
+    /// Always [`PlannerKind::ValueGuidedDiffuser`].
+    pub kind: PlannerKind,
+    /// Env variant the model was trained for.
+    pub env: String,
+    /// What it was trained on.
+    pub mode: DiffuserMode,
+    /// Observation dimension.
+    pub obs_dim: usize,
+    /// Action dimension.
+    pub act_dim: usize,
+    /// Planning horizon H.
+    pub horizon: usize,
+    /// Size preset.
+    pub preset: Preset,
+    /// Denoiser shape.
+    pub unet: UnetConfig,
+    /// Diffusion settings.
+    pub diffusion: DiffusionConfig,
+    /// Value model shape.
+    pub value: ValueConfig,
+    /// Raw discounted return-to-go range mapped to value `[0, 1]`.
+    pub value_scale: ReturnScale,
+    /// Observation normalizer (fitted on the training data).
+    pub obs_normalizer: Normalizer,
+    /// Action normalizer.
+    pub act_normalizer: Normalizer,
+    /// Guidance defaults.
+    pub guide: GuideConfig,
+    /// Weight files.
+    pub weights: DiffuserWeights,
+    /// Command, config, datasets, steps, seed, git revision.
+    pub provenance: serde_json::Value,
+}
+
+impl DiffuserManifest {
+    /// Check the manifest is self-consistent.
+    pub fn validate(&self) -> Result<(), ModelError> {
+        let bad = |m: String| Err(ModelError::Config(m));
+        if self.format_version != FORMAT_VERSION {
+            return bad(format!(
+                "format_version {} is not supported (this build reads {FORMAT_VERSION})",
+                self.format_version
+            ));
+        }
+        if self.kind != PlannerKind::ValueGuidedDiffuser {
+            return bad(format!(
+                "kind {:?} is not a value-guided Diffuser bundle",
+                self.kind
+            ));
+        }
+        if self.obs_dim == 0 || self.act_dim == 0 {
+            return bad(format!(
+                "obs_dim {} and act_dim {} must be positive",
+                self.obs_dim, self.act_dim
+            ));
+        }
+        if self.unet.transition_dim != self.obs_dim + self.act_dim
+            || self.value.unet.transition_dim != self.obs_dim + self.act_dim
+        {
+            return bad(format!(
+                "unet/value transition_dim must be obs_dim {} + act_dim {}",
+                self.obs_dim, self.act_dim
+            ));
+        }
+        if self.value.horizon != self.horizon {
+            return bad(format!(
+                "value.horizon {} != horizon {}",
+                self.value.horizon, self.horizon
+            ));
+        }
+        self.unet.validate(self.horizon)?;
+        self.value.validate()?;
+        self.diffusion.validate()?;
+        for (name, n, dim) in [
+            ("obs_normalizer", &self.obs_normalizer, self.obs_dim),
+            ("act_normalizer", &self.act_normalizer, self.act_dim),
+        ] {
+            n.validate()
+                .map_err(|e| ModelError::Config(format!("{name}: {e}")))?;
+            if n.dim != dim {
+                return bad(format!("{name}.dim {} != {dim}", n.dim));
+            }
+        }
+        self.guide.validate(self.diffusion.n_steps)
+    }
+
+    /// The service-facing description (`default_guidance` is the value-gradient scale; the
+    /// context set is `none`: contexts in requests are ignored).
+    pub fn info(&self, name: &str) -> ModelInfo {
+        ModelInfo {
+            name: name.to_string(),
+            kind: PlannerKind::ValueGuidedDiffuser,
+            env: self.env.clone(),
+            obs_dim: self.obs_dim,
+            act_dim: self.act_dim,
+            horizon: self.horizon,
+            default_steps: self.guide.steps,
+            max_steps: self.diffusion.n_steps,
+            default_guidance: self.guide.scale,
+            preset: self.preset.name().to_string(),
+            context_set: "none".into(),
+            provenance: serde_json::json!({
+                "mode": self.mode,
+                "guidance": "value gradient (Diffuser); request contexts are ignored, \
+                             guidance = gradient scale",
+                "guide": self.guide,
+                "training": self.provenance,
+            }),
+        }
+    }
+}
+
+fn bundle_err(path: &Path, message: impl Into<String>) -> ModelError {
+    ModelError::Bundle {
+        path: path.display().to_string(),
+        message: message.into(),
+    }
+}
+
+/// The `kind` field of the `manifest.json` in `dir`, without validating the rest (so a loader
+/// can dispatch on it).
+pub fn manifest_kind(dir: &Path) -> Result<PlannerKind, ModelError> {
+    let path = dir.join(MANIFEST_FILE);
+    let text = fs::read_to_string(&path)
+        .map_err(|e| bundle_err(&path, format!("cannot read manifest: {e}")))?;
+    let v: serde_json::Value =
+        serde_json::from_str(&text).map_err(|e| bundle_err(&path, format!("invalid JSON: {e}")))?;
+    let kind = v
+        .get("kind")
+        .ok_or_else(|| bundle_err(&path, "manifest has no `kind` field"))?;
+    serde_json::from_value(kind.clone())
+        .map_err(|e| bundle_err(&path, format!("unknown kind {kind}: {e}")))
+}
+
+/// Write a Diffuser bundle atomically (temporary sibling directory, then rename; an existing
+/// bundle at `dir` is replaced). Fills in the manifest's weight hashes.
+pub fn write_diffuser_bundle(
+    dir: &Path,
+    manifest: &DiffuserManifest,
+    unet: &TemporalUnet,
+    value: &ValueNet,
+) -> Result<(), ModelError> {
+    let parent = dir
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or_else(|| Path::new("."));
+    fs::create_dir_all(parent).map_err(|e| bundle_err(parent, format!("cannot create: {e}")))?;
+    let base = dir
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .ok_or_else(|| bundle_err(dir, "bundle path has no final component"))?;
+    let tmp = parent.join(format!(".{base}.tmp-{}", std::process::id()));
+    let _ = fs::remove_dir_all(&tmp);
+    fs::create_dir_all(&tmp).map_err(|e| bundle_err(&tmp, format!("cannot create: {e}")))?;
+    let write_all = || -> Result<(), ModelError> {
+        let mut m = manifest.clone();
+        let ub = record_bytes(unet.clone(), &tmp.join(DENOISER_FILE))?;
+        let vb = record_bytes(value.clone(), &tmp.join(VALUE_FILE))?;
+        m.weights = DiffuserWeights {
+            denoiser: weight_file(&tmp, DENOISER_FILE, &ub, unet.num_params())?,
+            value: weight_file(&tmp, VALUE_FILE, &vb, value.num_params())?,
+        };
+        m.validate()?;
+        let text = serde_json::to_string_pretty(&m)
+            .map_err(|e| bundle_err(&tmp, format!("cannot serialize manifest: {e}")))?;
+        let mp = tmp.join(MANIFEST_FILE);
+        fs::write(&mp, text).map_err(|e| bundle_err(&mp, format!("cannot write: {e}")))
+    };
+    if let Err(e) = write_all() {
+        let _ = fs::remove_dir_all(&tmp);
+        return Err(e);
+    }
+    let old = parent.join(format!(".{base}.old-{}", std::process::id()));
+    let had_old = dir.exists();
+    if had_old {
+        let _ = fs::remove_dir_all(&old);
+        fs::rename(dir, &old)
+            .map_err(|e| bundle_err(dir, format!("cannot move old bundle aside: {e}")))?;
+    }
+    fs::rename(&tmp, dir)
+        .map_err(|e| bundle_err(dir, format!("cannot rename bundle into place: {e}")))?;
+    if had_old {
+        let _ = fs::remove_dir_all(&old);
+    }
+    Ok(())
+}
+
+/// Read and validate the manifest of the Diffuser bundle at `dir`.
+pub fn read_diffuser_manifest(dir: &Path) -> Result<DiffuserManifest, ModelError> {
+    let path = dir.join(MANIFEST_FILE);
+    let text = fs::read_to_string(&path)
+        .map_err(|e| bundle_err(&path, format!("cannot read manifest: {e}")))?;
+    let m: DiffuserManifest = serde_json::from_str(&text)
+        .map_err(|e| bundle_err(&path, format!("invalid manifest: {e}")))?;
+    m.validate().map_err(|e| bundle_err(&path, e.to_string()))?;
+    Ok(m)
+}
+
+// ---------------------------------------------------------------------------------------------
+// Guided sampling.
+
+/// Guidance of one sampling call.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GuideSpec {
+    /// Gradient scale (0 = unguided Diffuser sampling).
+    pub scale: f32,
+    /// Gradient steps per reverse step.
+    pub n_guide_steps: usize,
+    /// No guidance below this diffusion step.
+    pub t_stopgrad: usize,
+    /// Scale the gradient by the posterior variance.
+    pub scale_grad_by_std: bool,
+    /// Reverse steps to take.
+    pub steps: usize,
+}
+
+/// Sampled plans with their predicted values.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GuidedPlans {
+    /// Normalized trajectories, `rows * horizon * (act + obs)`.
+    pub trajectories: Vec<f32>,
+    /// Predicted value `J(x_0, 0)` of each row's final plan.
+    pub values: Vec<f32>,
+}
+
+/// `grad_x sum_rows J(x, k)` on burn's autodiff backend: `x` (plain) is lifted to an autodiff
+/// leaf; the value model's parameters enter as constants.
+fn value_grad(value: &ValueNet, x: &Tensor<3>, k: usize) -> Result<Tensor<3>, ModelError> {
+    let rows = x.dims()[0];
+    let xa = x.clone().autodiff().require_grad();
+    let v = value.forward(xa.clone(), &vec![k; rows]).sum();
+    let grads = v.backward();
+    xa.grad(&grads)
+        .map(|g| g.without_autodiff())
+        .ok_or_else(|| ModelError::Request("value guidance: no gradient for the plan".into()))
+}
+
+/// Predicted values `J(x, k)` of every row of `x`.
+pub fn predict_values(value: &ValueNet, x: Tensor<3>, k: usize) -> Result<Vec<f32>, ModelError> {
+    let rows = x.dims()[0];
+    to_vec(value.forward(x, &vec![k; rows]))
+}
+
+/// Diffuser's guided reverse process (module docs): unconditional denoiser, `n_guide_steps`
+/// value-gradient steps on `x_k` per reverse step (Eq. 3 of Janner et al.), DDPM posterior,
+/// first state inpainted throughout. `rngs[i]` draws all noise of row `i`.
+#[allow(clippy::too_many_arguments)]
+pub fn guided_sample(
+    unet: &TemporalUnet,
+    value: &ValueNet,
+    cfg: &DiffusionConfig,
+    act_dim: usize,
+    obs_dim: usize,
+    horizon: usize,
+    state0: &[f32],
+    guide: &GuideSpec,
+    rngs: &mut [ChaCha8Rng],
+    device: &Device,
+) -> Result<GuidedPlans, ModelError> {
+    let rows = rngs.len();
+    let c = act_dim + obs_dim;
+    if state0.len() != rows * obs_dim {
+        return Err(ModelError::Request(format!(
+            "sampler got {rows} rows of noise and {} state values",
+            state0.len()
+        )));
+    }
+    let sched = Schedule::respaced(cfg.n_steps, guide.steps);
+    let per_row = horizon * c;
+    let draw = |rngs: &mut [ChaCha8Rng], scale: f32| -> Vec<f32> {
+        let mut v = Vec::with_capacity(rows * per_row);
+        for rng in rngs.iter_mut() {
+            for _ in 0..per_row {
+                let z: f32 = rng.sample(StandardNormal);
+                v.push(z * scale);
+            }
+        }
+        v
+    };
+    let s0 = tensor2(state0.to_vec(), [rows, obs_dim], device);
+    let mut x = inpaint(
+        tensor3(draw(rngs, 1.0), [rows, horizon, c], device),
+        s0.clone(),
+        act_dim,
+    );
+    // The unconditional denoiser: every context dropped.
+    let ctx = Tensor::<2>::zeros([rows, N_CONTEXTS], device);
+    let keep = Tensor::<2>::zeros([rows, N_CONTEXTS], device);
+    for i in (0..sched.steps.len()).rev() {
+        let k = sched.steps[i];
+        let (c0, ct, logvar) = sched.posterior(i);
+        // Eq. 3 (Janner et al.): move x_k up the value gradient before the posterior mean.
+        if guide.scale > 0.0 && k >= guide.t_stopgrad {
+            let var = if guide.scale_grad_by_std {
+                logvar.exp() as f32
+            } else {
+                1.0
+            };
+            for _ in 0..guide.n_guide_steps {
+                let g = value_grad(value, &x, k)?;
+                x = inpaint(x + g * (guide.scale * var), s0.clone(), act_dim);
+            }
+        }
+        let out = unet.forward(x.clone(), &vec![k; rows], ctx.clone(), keep.clone());
+        let ac = sched.alphas_cumprod[i];
+        let mut x0 = if cfg.predict_epsilon {
+            x.clone() * (1.0 / ac).sqrt() as f32 - out * (1.0 / ac - 1.0).sqrt() as f32
+        } else {
+            out
+        };
+        if let Some(clip) = cfg.clip_denoised {
+            x0 = x0.clamp(-clip, clip);
+        }
+        let mean = x0 * c0 as f32 + x.clone() * ct as f32;
+        x = if i > 0 {
+            let sd = (0.5 * logvar).exp() as f32 * cfg.noise_scale;
+            mean + tensor3(draw(rngs, sd), [rows, horizon, c], device)
+        } else {
+            mean
+        };
+        x = inpaint(x, s0.clone(), act_dim);
+    }
+    let values = predict_values(value, x.clone(), 0)?;
+    Ok(GuidedPlans {
+        trajectories: to_vec(x)?,
+        values,
+    })
+}
+
+// ---------------------------------------------------------------------------------------------
+// The planner.
+
+/// The value-guided Diffuser behind the [`Planner`] trait.
+#[derive(Debug)]
+pub struct ValueGuidedPlanner {
+    info: ModelInfo,
+    manifest: DiffuserManifest,
+    unet: TemporalUnet,
+    value: ValueNet,
+    device: Device,
+}
+
+impl ValueGuidedPlanner {
+    /// Load the bundle at `dir` on the flex backend under the service name `name`; refuses a
+    /// missing or corrupt manifest or weights, naming the file.
+    pub fn load(dir: &Path, name: &str) -> Result<Self, ModelError> {
+        let device = Device::flex();
+        let manifest = read_diffuser_manifest(dir)?;
+        let unet = load_module(dir, &manifest.weights.denoiser, manifest.unet.init(&device))?;
+        let value = load_module(dir, &manifest.weights.value, manifest.value.init(&device))?;
+        Ok(ValueGuidedPlanner {
+            info: manifest.info(name),
+            manifest,
+            unet,
+            value,
+            device,
+        })
+    }
+
+    /// The bundle manifest.
+    pub fn manifest(&self) -> &DiffuserManifest {
+        &self.manifest
+    }
+
+    /// Sample `seeds.len()` normalized plans from normalized first states with guidance
+    /// `scale`; returns the plans and their predicted values.
+    pub fn sample_normalized(
+        &self,
+        state0: &[f32],
+        seeds: &[u64],
+        steps: usize,
+        scale: f32,
+    ) -> Result<GuidedPlans, ModelError> {
+        let m = &self.manifest;
+        let mut rngs: Vec<ChaCha8Rng> = seeds
+            .iter()
+            .map(|&s| ChaCha8Rng::seed_from_u64(s))
+            .collect();
+        let spec = GuideSpec {
+            scale,
+            n_guide_steps: m.guide.n_guide_steps,
+            t_stopgrad: m.guide.t_stopgrad,
+            scale_grad_by_std: m.guide.scale_grad_by_std,
+            steps,
+        };
+        guided_sample(
+            &self.unet,
+            &self.value,
+            &m.diffusion,
+            m.act_dim,
+            m.obs_dim,
+            m.horizon,
+            state0,
+            &spec,
+            &mut rngs,
+            &self.device,
+        )
+    }
+}
+
+impl Planner for ValueGuidedPlanner {
+    fn info(&self) -> &ModelInfo {
+        &self.info
+    }
+
+    fn plan_batch(&mut self, requests: &[PlanRequest]) -> Result<Vec<Plan>, ModelError> {
+        let m = &self.manifest;
+        let (a, o, h) = (m.act_dim, m.obs_dim, m.horizon);
+        let c = a + o;
+        // Validate, then group requests by (steps, scale): usually all of them share both.
+        let mut checked = Vec::with_capacity(requests.len());
+        for (i, r) in requests.iter().enumerate() {
+            let bad = |msg: String| Err(ModelError::Request(format!("request {i}: {msg}")));
+            if r.state.len() != o {
+                return bad(format!(
+                    "state has {} values, model `{}` expects obs_dim {o}",
+                    r.state.len(),
+                    self.info.name
+                ));
+            }
+            if let Some(j) = r.state.iter().position(|v| !v.is_finite()) {
+                return bad(format!("state[{j}] is not finite"));
+            }
+            let steps = r.steps.unwrap_or(m.guide.steps);
+            if steps == 0 || steps > m.diffusion.n_steps {
+                return bad(format!(
+                    "steps {steps} out of range 1..={}",
+                    m.diffusion.n_steps
+                ));
+            }
+            let scale = r.guidance.unwrap_or(m.guide.scale);
+            if !(scale.is_finite() && (0.0..=100.0).contains(&scale)) {
+                return bad(format!(
+                    "guidance (value-gradient scale) {scale} must be within [0, 100]"
+                ));
+            }
+            let cands = r.candidates.unwrap_or(m.guide.candidates);
+            if cands == 0 || cands > m.guide.max_candidates {
+                return bad(format!(
+                    "candidates {cands} out of range 1..={}",
+                    m.guide.max_candidates
+                ));
+            }
+            checked.push((steps, scale, cands));
+        }
+        let mut groups: Vec<((usize, u32), Vec<usize>)> = Vec::new();
+        for (i, &(steps, scale, _)) in checked.iter().enumerate() {
+            let key = (steps, scale.to_bits());
+            match groups.iter_mut().find(|(k, _)| *k == key) {
+                Some((_, v)) => v.push(i),
+                None => groups.push((key, vec![i])),
+            }
+        }
+        let mut plans: Vec<Option<Plan>> = vec![None; requests.len()];
+        for ((steps, sbits), members) in groups {
+            let (mut state0, mut seeds, mut owner) = (Vec::new(), Vec::new(), Vec::new());
+            for &i in &members {
+                let mut s = requests[i].state.clone();
+                m.obs_normalizer.normalize(&mut s);
+                let base = requests[i].seed.unwrap_or_else(rand::random::<u64>);
+                for k in 0..checked[i].2 {
+                    state0.extend_from_slice(&s);
+                    // Candidate k of seed s uses seed s + k: candidate 0 equals a 1-candidate plan.
+                    seeds.push(base.wrapping_add(k as u64));
+                    owner.push(i);
+                }
+            }
+            let sampled = self.sample_normalized(&state0, &seeds, steps, f32::from_bits(sbits))?;
+            for &i in &members {
+                // Diffuser's sort_by_values: the plan with the highest predicted value.
+                let mut best: Option<usize> = None;
+                for (row, _) in owner.iter().enumerate().filter(|(_, o)| **o == i) {
+                    if best.is_none_or(|b| sampled.values[row] > sampled.values[b]) {
+                        best = Some(row);
+                    }
+                }
+                let row =
+                    best.ok_or_else(|| ModelError::Request(format!("request {i}: no candidate")))?;
+                let traj = &sampled.trajectories[row * h * c..(row + 1) * h * c];
+                let mut states = Vec::with_capacity(h * o);
+                let mut actions = Vec::with_capacity(h * a);
+                for t in 0..h {
+                    actions.extend_from_slice(&traj[t * c..t * c + a]);
+                    states.extend_from_slice(&traj[t * c + a..(t + 1) * c]);
+                }
+                m.obs_normalizer.unnormalize(&mut states);
+                m.act_normalizer.unnormalize(&mut actions);
+                states[..o].copy_from_slice(&requests[i].state);
+                plans[i] = Some(Plan {
+                    action: actions[..a].to_vec(),
+                    states,
+                    actions,
+                    kind: PlannerKind::ValueGuidedDiffuser,
+                });
+            }
+        }
+        plans
+            .into_iter()
+            .enumerate()
+            .map(|(i, p)| p.ok_or_else(|| ModelError::Request(format!("request {i}: not planned"))))
+            .collect()
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Training.
+
+/// Settings of one network's training (denoiser or value model).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NetStageConfig {
+    /// Optimizer updates of the (pre-)training stage (Diffuser: 1e6 denoiser, 2e5 value).
+    pub steps: usize,
+    /// Optimizer updates of target fine-tuning ([`DiffuserMode::Finetune`]; the paper: 10,000).
+    pub finetune_steps: usize,
+    /// Batch size (Diffuser: 32).
+    pub batch_size: usize,
+    /// Adam learning rate (Diffuser: 2e-4).
+    pub lr: f64,
+    /// Gradient clipping by global norm; `None` for none.
+    pub grad_clip_norm: Option<f32>,
+    /// EMA decay (Diffuser: 0.995 for the denoiser); `None` keeps the final weights.
+    pub ema_decay: Option<f32>,
+    /// First step of the EMA; before it the EMA copies the weights (Diffuser: 2000).
+    pub ema_start: usize,
+    /// EMA update period (Diffuser: 10).
+    pub ema_every: usize,
+}
+
+/// Everything one Diffuser training run needs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DiffuserTrainConfig {
+    /// Env variant name (checked against the datasets' metadata).
+    pub env: String,
+    /// What to train on.
+    pub mode: DiffuserMode,
+    /// Source dataset (needed by `source` and `finetune`).
+    pub source: Option<PathBuf>,
+    /// Target dataset (needed by `target` and `finetune`).
+    pub target: Option<PathBuf>,
+    /// Run directory.
+    pub run_dir: PathBuf,
+    /// Size preset.
+    pub preset: Preset,
+    /// Seed of initialisation, batches and noise.
+    pub seed: u64,
+    /// Discount of the value target (Diffuser's value config: 0.997; here 0.99 like the
+    /// method's return context).
+    pub discount: f32,
+    /// Denoiser training.
+    pub denoiser: NetStageConfig,
+    /// Value-model training.
+    pub value: NetStageConfig,
+    /// Hidden width of the value head.
+    pub value_head_hidden: usize,
+    /// Guidance defaults written into the bundle.
+    pub guide: GuideConfig,
+    /// Steps between log lines.
+    pub log_every: usize,
+    /// Steps between checkpoints.
+    pub checkpoint_every: usize,
+}
+
+impl DiffuserTrainConfig {
+    /// Defaults of `preset`: `paper` has Diffuser's hyperparameters (REFERENCE.md section 4:
+    /// batch 32, lr 2e-4, EMA 0.995 from step 2000 every 10, 1e6 denoiser updates; 2e5 value
+    /// updates, 64 candidates) and the paper's 10,000 fine-tuning updates; `cpu` is sized for
+    /// this machine; `tiny` for tests.
+    pub fn new(
+        env: &str,
+        mode: DiffuserMode,
+        source: Option<PathBuf>,
+        target: Option<PathBuf>,
+        run_dir: PathBuf,
+        preset: Preset,
+    ) -> Self {
+        let (den, val, ft_den, ft_val, batch, cands, log_every, ckpt) = match preset {
+            Preset::Tiny => (30, 30, 10, 10, 8, 2, 5, 10),
+            Preset::Cpu => (4_000, 2_000, 1_000, 500, 32, 4, 100, 500),
+            Preset::Paper => (1_000_000, 200_000, 10_000, 10_000, 32, 64, 1_000, 10_000),
+        };
+        let lr = if preset == Preset::Tiny { 1e-3 } else { 2e-4 };
+        let ema_start = if preset == Preset::Paper {
+            2_000
+        } else {
+            den / 10
+        };
+        DiffuserTrainConfig {
+            env: env.to_string(),
+            mode,
+            source,
+            target,
+            run_dir,
+            preset,
+            seed: 0,
+            discount: 0.99,
+            denoiser: NetStageConfig {
+                steps: den,
+                finetune_steps: ft_den,
+                batch_size: batch,
+                lr,
+                grad_clip_norm: Some(1.0),
+                ema_decay: Some(0.995),
+                ema_start,
+                ema_every: 10,
+            },
+            value: NetStageConfig {
+                steps: val,
+                finetune_steps: ft_val,
+                batch_size: batch,
+                lr,
+                grad_clip_norm: Some(1.0),
+                ema_decay: None,
+                ema_start: 0,
+                ema_every: 1,
+            },
+            value_head_hidden: if preset == Preset::Tiny { 16 } else { 64 },
+            guide: GuideConfig::diffuser(preset.diffusion().n_steps, cands),
+            log_every,
+            checkpoint_every: ckpt,
+        }
+    }
+
+    /// Read a config from JSON (unknown fields refused) and validate it.
+    pub fn from_json_file(path: &Path) -> Result<Self, ModelError> {
+        let text = fs::read_to_string(path)
+            .map_err(|e| ModelError::Config(format!("{}: cannot read: {e}", path.display())))?;
+        let cfg: DiffuserTrainConfig = serde_json::from_str(&text)
+            .map_err(|e| ModelError::Config(format!("{}: {e}", path.display())))?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Check every value before training.
+    pub fn validate(&self) -> Result<(), ModelError> {
+        let bad = |m: String| Err(ModelError::Config(m));
+        if self.env.trim().is_empty() {
+            return bad("env must not be empty".into());
+        }
+        let need_s = self.mode != DiffuserMode::Target;
+        let need_t = self.mode != DiffuserMode::Source;
+        if need_s && self.source.is_none() {
+            return bad(format!("mode {} needs a source dataset", self.mode.name()));
+        }
+        if need_t && self.target.is_none() {
+            return bad(format!("mode {} needs a target dataset", self.mode.name()));
+        }
+        if !(self.discount.is_finite() && (0.0..=1.0).contains(&self.discount)) {
+            return bad(format!("discount must be in [0, 1], got {}", self.discount));
+        }
+        for (name, s) in [("denoiser", &self.denoiser), ("value", &self.value)] {
+            if s.steps == 0 || s.batch_size == 0 {
+                return bad(format!("{name}: steps and batch_size must be positive"));
+            }
+            if self.mode == DiffuserMode::Finetune && s.finetune_steps == 0 {
+                return bad(format!(
+                    "{name}.finetune_steps must be positive for finetune"
+                ));
+            }
+            if !(s.lr.is_finite() && s.lr > 0.0) {
+                return bad(format!("{name}.lr must be positive, got {}", s.lr));
+            }
+            if let Some(d) = s.ema_decay
+                && !(0.0..=1.0).contains(&d)
+            {
+                return bad(format!("{name}.ema_decay must be in [0, 1], got {d}"));
+            }
+            if s.ema_every == 0 {
+                return bad(format!("{name}.ema_every must be positive"));
+            }
+            if let Some(c) = s.grad_clip_norm
+                && !(c.is_finite() && c > 0.0)
+            {
+                return bad(format!("{name}.grad_clip_norm must be positive, got {c}"));
+            }
+        }
+        if self.value_head_hidden == 0 {
+            return bad("value_head_hidden must be positive".into());
+        }
+        if self.log_every == 0 || self.checkpoint_every == 0 {
+            return bad("log_every and checkpoint_every must be positive".into());
+        }
+        self.guide.validate(self.preset.diffusion().n_steps)?;
+        self.preset
+            .unet(&self.env, 2)
+            .validate(self.preset.horizon(&self.env))
+    }
+}
+
+/// A trained network's stage: what to fit and how.
+struct Stage<'a> {
+    name: &'a str,
+    steps: usize,
+    net: &'a NetStageConfig,
+}
+
+/// Every float parameter of a module, in visiting order ([`collect_params`]).
+type Params = Vec<Vec<f32>>;
+
+/// The windows of one training dataset, with their value targets in `[0, 1]`.
+struct TrainData {
+    prepared: Prepared,
+    values: Vec<f32>,
+}
+
+/// Fit one module for `stage.steps` updates (resumable via [`crate::train`]'s checkpoints):
+/// `fresh` builds it on a device, `init` optionally overwrites its initial parameters, `loss`
+/// draws a batch and returns the loss. Returns the final (EMA when configured) parameters.
+#[allow(clippy::too_many_arguments)]
+fn fit_stage<M: Module>(
+    run: &RunDir,
+    cfg: &DiffuserTrainConfig,
+    stage: &Stage<'_>,
+    fresh: &dyn Fn(&Device) -> M,
+    init: Option<&[Vec<f32>]>,
+    loss: &mut dyn FnMut(&M, &mut ChaCha8Rng, &Device) -> Result<Tensor<1>, ModelError>,
+    plain: &Device,
+) -> Result<(Vec<Vec<f32>>, serde_json::Value), ModelError> {
+    let name = stage.name;
+    let net = stage.net;
+    let dir = run.stage_dir(name);
+    let state = read_state(run, name)?;
+    if let Some(StageState { done: true, .. }) = state {
+        let m = load_into(&dir.join("final.bpk"), fresh(plain))?;
+        return Ok((
+            collect_params(&m),
+            serde_json::json!({"resumed_finished": true}),
+        ));
+    }
+    let device = plain.clone().autodiff();
+    device.seed(cfg.seed ^ hash_str(name));
+    let mut model = fresh(&device);
+    if let Some(p) = init {
+        // Through a record, so the parameters stay trainable leaves on the autodiff device
+        // (writing tensors into an autodiff module directly would not track them).
+        let (m, ok) = write_params(fresh(plain), p);
+        if !ok {
+            return Err(ModelError::Config(format!(
+                "{name}: the pre-trained parameters do not fit the model"
+            )));
+        }
+        let record = ModuleRecord::from_bytes(Bytes::from_bytes_vec(record_to_bytes(m)?))
+            .map_err(|e| ModelError::Config(format!("{name}: pre-trained record: {e}")))?;
+        model = model
+            .try_load_record(record)
+            .map_err(|e| ModelError::Config(format!("{name}: pre-trained record: {e}")))?;
+    }
+    let mut optim = adam(net.grad_clip_norm);
+    let mut ema = net.ema_decay.map(|d| Ema::new(d, collect_params(&model)));
+    let mut start = 0;
+    if let Some(s) = state {
+        model = load_into(&dir.join("model.bpk"), model)?;
+        let bytes = fs::read(dir.join("optim.bpk"))?;
+        optim = optim
+            .from_bytes(Bytes::from_bytes_vec(bytes))
+            .map_err(|e| {
+                ModelError::Config(format!("{name}: cannot restore the optimizer: {e}"))
+            })?;
+        if let Some(e) = ema.as_mut() {
+            let m = load_into(&dir.join("ema.bpk"), fresh(plain))?;
+            e.reset(collect_params(&m));
+        }
+        start = s.step;
+        tracing::info!(stage = name, step = start, "resuming");
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(
+        cfg.seed ^ hash_str(name) ^ (start as u64).wrapping_mul(0x9e37_79b9),
+    );
+    let to_plain = |values: &[Vec<f32>]| -> Result<M, ModelError> {
+        let (m, ok) = write_params(fresh(plain), values);
+        if ok {
+            Ok(m)
+        } else {
+            Err(ModelError::Config(format!(
+                "internal: {name} parameter layout mismatch"
+            )))
+        }
+    };
+    let checkpoint = |model: &M,
+                      optim: &burn::optim::ModuleOptimizer,
+                      ema: &Option<Ema>,
+                      step: usize|
+     -> Result<(), ModelError> {
+        let mut files = vec![
+            ("model.bpk", record_to_bytes(model.clone())?),
+            (
+                "optim.bpk",
+                optim
+                    .into_bytes()
+                    .map(|b| b.to_vec())
+                    .map_err(|e| ModelError::Config(format!("{e}")))?,
+            ),
+        ];
+        if let Some(e) = ema {
+            files.push(("ema.bpk", record_to_bytes(to_plain(&e.values)?)?));
+        }
+        save_checkpoint(run, name, &files, &StageState { step, done: false })
+    };
+    let bar = run.progress(name, stage.steps, start);
+    let (mut first, mut recent) = (f32::NAN, Vec::new());
+    for step in start..stage.steps {
+        if !run.take_step() {
+            checkpoint(&model, &optim, &ema, step)?;
+            bar.finish_and_clear();
+            return Err(ModelError::Paused {
+                stage: name.to_string(),
+                step,
+            });
+        }
+        let l = loss(&model, &mut rng, &device)?;
+        let lv = to_vec(l.clone())?.first().copied().unwrap_or(f32::NAN);
+        if first.is_nan() {
+            first = lv;
+        }
+        recent.push(lv);
+        if recent.len() > cfg.log_every {
+            recent.remove(0);
+        }
+        let done = step + 1;
+        if done.is_multiple_of(cfg.log_every) || done == stage.steps {
+            let mean = recent.iter().sum::<f32>() / recent.len() as f32;
+            run.log(serde_json::json!({"stage": name, "step": done, "loss": mean}))?;
+            bar.set_message(format!("loss {mean:.4}"));
+        }
+        let grads = GradientsParams::from_grads(l.backward(), &model);
+        model = optim.step(net.lr, model, grads);
+        if let Some(e) = ema.as_mut()
+            && done.is_multiple_of(net.ema_every)
+        {
+            let p = collect_params(&model);
+            if done < net.ema_start {
+                e.reset(p);
+            } else {
+                e.update(&p);
+            }
+        }
+        bar.inc(1);
+        if done.is_multiple_of(cfg.checkpoint_every) && done < stage.steps {
+            checkpoint(&model, &optim, &ema, done)?;
+        }
+    }
+    bar.finish_and_clear();
+    let final_params = match &ema {
+        Some(e) if stage.steps >= net.ema_start => e.values.clone(),
+        _ => collect_params(&model),
+    };
+    save_checkpoint(
+        run,
+        name,
+        &[("final.bpk", record_to_bytes(to_plain(&final_params)?)?)],
+        &StageState {
+            step: stage.steps,
+            done: true,
+        },
+    )?;
+    plot_stage(run, name);
+    let final_loss = if recent.is_empty() {
+        f32::NAN
+    } else {
+        recent.iter().sum::<f32>() / recent.len() as f32
+    };
+    Ok((
+        final_params,
+        serde_json::json!({"first_loss": first, "final_loss": final_loss, "steps": stage.steps}),
+    ))
+}
+
+/// Draw a batch of `b` windows of `d`: clean trajectories `[b, h, c]` and value targets.
+fn draw_windows(
+    d: &TrainData,
+    b: usize,
+    h: usize,
+    obs_n: &Normalizer,
+    act_n: &Normalizer,
+    rng: &mut ChaCha8Rng,
+) -> (Vec<f32>, Vec<f32>) {
+    let mut x0 = Vec::with_capacity(b * h * (d.prepared.data.obs_dim + d.prepared.data.act_dim));
+    let mut v = Vec::with_capacity(b);
+    for _ in 0..b {
+        let w = rng.random_range(0..d.prepared.windows.len());
+        window_row(&d.prepared, w, h, obs_n, act_n, &mut x0);
+        v.push(d.values[w]);
+    }
+    (x0, v)
+}
+
+/// Fit the denoiser and the value model on `data` (stages `<prefix>denoiser`,
+/// `<prefix>value`), starting from `init` when fine-tuning.
+#[allow(clippy::too_many_arguments)]
+fn fit_both(
+    run: &RunDir,
+    cfg: &DiffuserTrainConfig,
+    m: &DiffuserManifest,
+    data: &TrainData,
+    finetune: bool,
+    init: Option<(&Params, &Params)>,
+    plain: &Device,
+) -> Result<(Params, Params, serde_json::Value), ModelError> {
+    let (a, h, c) = (m.act_dim, m.horizon, m.obs_dim + m.act_dim);
+    let k_steps = m.diffusion.n_steps;
+    let (dn, vn) = if finetune {
+        ("denoiser-ft", "value-ft")
+    } else {
+        ("denoiser", "value")
+    };
+    let pick = |s: &NetStageConfig| if finetune { s.finetune_steps } else { s.steps };
+    let (on, an) = (&m.obs_normalizer, &m.act_normalizer);
+    let b = cfg.denoiser.batch_size;
+    let mut den_loss = |model: &TemporalUnet, rng: &mut ChaCha8Rng, dev: &Device| {
+        let (x0, _) = draw_windows(data, b, h, on, an, rng);
+        let steps: Vec<usize> = (0..b).map(|_| rng.random_range(0..k_steps)).collect();
+        let noise: Vec<f32> = (0..b * h * c).map(|_| rng.sample(StandardNormal)).collect();
+        // Eq. 10 with every context dropped: Diffuser's unconditional denoising loss.
+        let lb = LossBatch {
+            x0: tensor3(x0, [b, h, c], dev),
+            context: Tensor::zeros([b, N_CONTEXTS], dev),
+            keep: Tensor::zeros([b, N_CONTEXTS], dev),
+            steps,
+            noise: tensor3(noise, [b, h, c], dev),
+        };
+        Ok(diffusion_loss(model, &m.diffusion, a, lb))
+    };
+    let (den, den_report) = fit_stage(
+        run,
+        cfg,
+        &Stage {
+            name: dn,
+            steps: pick(&cfg.denoiser),
+            net: &cfg.denoiser,
+        },
+        &|d| m.unet.init(d),
+        init.map(|i| i.0.as_slice()),
+        &mut den_loss,
+        plain,
+    )?;
+    let bv = cfg.value.batch_size;
+    let mut val_loss = |model: &ValueNet, rng: &mut ChaCha8Rng, dev: &Device| {
+        let (x0, v) = draw_windows(data, bv, h, on, an, rng);
+        let steps: Vec<usize> = (0..bv).map(|_| rng.random_range(0..k_steps)).collect();
+        let noise: Vec<f32> = (0..bv * h * c)
+            .map(|_| rng.sample(StandardNormal))
+            .collect();
+        let vb = ValueBatch {
+            x0: tensor3(x0, [bv, h, c], dev),
+            steps,
+            noise: tensor3(noise, [bv, h, c], dev),
+            targets: tensor2(v, [bv, 1], dev),
+        };
+        Ok(value_loss(model, k_steps, a, vb))
+    };
+    let (val, val_report) = fit_stage(
+        run,
+        cfg,
+        &Stage {
+            name: vn,
+            steps: pick(&cfg.value),
+            net: &cfg.value,
+        },
+        &|d| m.value.init(d),
+        init.map(|i| i.1.as_slice()),
+        &mut val_loss,
+        plain,
+    )?;
+    Ok((
+        den,
+        val,
+        serde_json::json!({dn: den_report, vn: val_report}),
+    ))
+}
+
+/// Train a value-guided Diffuser from in-memory datasets (`source`/`target` as the mode needs;
+/// see [`DiffuserTrainConfig::validate`]) and write `<run_dir>/bundle`; returns its path.
+/// `dataset_info` goes into the provenance. Resumable: rerunning the same config continues.
+pub fn run_diffuser_on(
+    cfg: &DiffuserTrainConfig,
+    source: Option<Dataset>,
+    target: Option<Dataset>,
+    dataset_info: serde_json::Value,
+    opts: RunOptions,
+) -> Result<PathBuf, ModelError> {
+    cfg.validate()?;
+    let need = |d: Option<Dataset>, what: &str| {
+        d.ok_or_else(|| {
+            ModelError::Config(format!("mode {} needs the {what} dataset", cfg.mode.name()))
+        })
+    };
+    let (pre, ft) = match cfg.mode {
+        DiffuserMode::Source => (need(source, "source")?, None),
+        DiffuserMode::Target => (need(target, "target")?, None),
+        DiffuserMode::Finetune => (need(source, "source")?, Some(need(target, "target")?)),
+    };
+    let (o, a) = (pre.obs_dim, pre.act_dim);
+    let pre_path = match cfg.mode {
+        DiffuserMode::Target => cfg.target.clone(),
+        _ => cfg.source.clone(),
+    }
+    .unwrap_or_default();
+    check_dataset(&pre_path, &pre, &cfg.env, o, a)?;
+    if let Some(t) = &ft {
+        check_dataset(&cfg.target.clone().unwrap_or_default(), t, &cfg.env, o, a)?;
+    }
+    let mut run = RunDir::create(&cfg.run_dir)?;
+    if opts.quiet {
+        run = run.quiet();
+    }
+    if let Some(b) = opts.step_budget {
+        run = run.step_budget(b);
+    }
+    let cpath = run.path.join("config.json");
+    if cpath.exists() {
+        let old = DiffuserTrainConfig::from_json_file(&cpath)?;
+        if &old != cfg {
+            return Err(ModelError::Config(format!(
+                "{} holds a different config; use a new run directory or the same config to resume",
+                cpath.display()
+            )));
+        }
+    } else {
+        write_json_atomic(&cpath, cfg)?;
+    }
+    let revision = git_revision();
+    let provenance = serde_json::json!({
+        "command": std::env::args().collect::<Vec<_>>().join(" "),
+        "config": cfg,
+        "datasets": dataset_info,
+        "seed": cfg.seed,
+        "git_revision": revision,
+        "method": "value-guided Diffuser (Janner et al. 2022)",
+    });
+    write_json_atomic(&run.path.join("provenance.json"), &provenance)?;
+
+    // Normalizers and the value scale are fitted on everything the model trains on.
+    let mut obs = pre.observations.clone();
+    let mut act = pre.actions.clone();
+    if let Some(t) = &ft {
+        obs.extend_from_slice(&t.observations);
+        act.extend_from_slice(&t.actions);
+    }
+    let obs_n = Normalizer::fit(&obs, o)
+        .map_err(|e| ModelError::Config(format!("observation normalizer: {e}")))?;
+    let act_n = Normalizer::fit(&act, a)
+        .map_err(|e| ModelError::Config(format!("action normalizer: {e}")))?;
+    let preset = cfg.preset;
+    let horizon = preset.horizon(&cfg.env);
+    let pre = Prepared::new(pre, horizon, &obs_n, &act_n);
+    let ft = ft.map(|t| Prepared::new(t, horizon, &obs_n, &act_n));
+    let raw_returns = |p: &Prepared| -> Vec<f32> {
+        let (scaled, s) = window_returns(&p.data, &p.windows, cfg.discount);
+        scaled.iter().map(|&r| s.unscale(r)).collect()
+    };
+    let raw_pre = raw_returns(&pre);
+    let raw_ft = ft.as_ref().map(raw_returns).unwrap_or_default();
+    let (lo, hi) = raw_pre
+        .iter()
+        .chain(&raw_ft)
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |(l, h), &v| {
+            (l.min(v), h.max(v))
+        });
+    let value_scale = ReturnScale {
+        gamma: cfg.discount,
+        min: lo,
+        max: hi,
+    };
+    let to_values = |raw: &[f32]| -> Vec<f32> {
+        raw.iter()
+            .map(|&r| value_scale.scale(r).clamp(0.0, 1.0))
+            .collect()
+    };
+    let pre = TrainData {
+        values: to_values(&raw_pre),
+        prepared: pre,
+    };
+    let ft = ft.map(|p| TrainData {
+        values: to_values(&raw_ft),
+        prepared: p,
+    });
+
+    let diffusion = preset.diffusion();
+    let unet = preset.unet(&cfg.env, o + a);
+    let empty = WeightFile {
+        file: String::new(),
+        sha256: String::new(),
+        params: 0,
+    };
+    let manifest = DiffuserManifest {
+        format_version: FORMAT_VERSION,
+        kind: PlannerKind::ValueGuidedDiffuser,
+        env: cfg.env.clone(),
+        mode: cfg.mode,
+        obs_dim: o,
+        act_dim: a,
+        horizon,
+        preset,
+        value: ValueConfig {
+            unet: unet.clone(),
+            horizon,
+            head_hidden: cfg.value_head_hidden,
+        },
+        unet,
+        diffusion,
+        value_scale,
+        obs_normalizer: obs_n,
+        act_normalizer: act_n,
+        guide: cfg.guide.clone(),
+        weights: DiffuserWeights {
+            denoiser: empty.clone(),
+            value: empty,
+        },
+        provenance: provenance.clone(),
+    };
+    manifest.validate()?;
+
+    let plain = Device::flex();
+    let (mut den, mut val, report) = fit_both(&run, cfg, &manifest, &pre, false, None, &plain)?;
+    let mut reports = vec![report];
+    if let Some(t) = &ft {
+        let (d2, v2, r2) = fit_both(&run, cfg, &manifest, t, true, Some((&den, &val)), &plain)?;
+        den = d2;
+        val = v2;
+        reports.push(r2);
+    }
+    let (unet_m, ok1) = write_params(manifest.unet.init(&plain), &den);
+    let (value_m, ok2) = write_params(manifest.value.init(&plain), &val);
+    if !(ok1 && ok2) {
+        return Err(ModelError::Config(
+            "internal: parameter layout mismatch".into(),
+        ));
+    }
+    let bundle = run.path.join("bundle");
+    write_diffuser_bundle(&bundle, &manifest, &unet_m, &value_m)?;
+    let summary = serde_json::json!({
+        "kind": PlannerKind::ValueGuidedDiffuser,
+        "mode": cfg.mode,
+        "stages": reports,
+        "value_scale": value_scale,
+        "bundle": bundle.display().to_string(),
+        "git_revision": revision,
+    });
+    write_json_atomic(&run.path.join("summary.json"), &summary)?;
+    Ok(bundle)
+}
+
+/// [`run_diffuser_on`] reading (and hashing) the datasets named in `cfg`.
+pub fn run_diffuser(cfg: &DiffuserTrainConfig, opts: RunOptions) -> Result<PathBuf, ModelError> {
+    cfg.validate()?;
+    let read = |p: &Option<PathBuf>,
+                used: bool|
+     -> Result<(Option<Dataset>, serde_json::Value), ModelError> {
+        match p {
+            Some(p) if used => {
+                let d = read_dataset(p)?;
+                let info = serde_json::json!({"path": p.display().to_string(), "sha256": sha256_file(p)?, "transitions": d.len()});
+                Ok((Some(d), info))
+            }
+            _ => Ok((None, serde_json::Value::Null)),
+        }
+    };
+    let (s, si) = read(&cfg.source, cfg.mode != DiffuserMode::Target)?;
+    let (t, ti) = read(&cfg.target, cfg.mode != DiffuserMode::Source)?;
+    run_diffuser_on(
+        cfg,
+        s,
+        t,
+        serde_json::json!({"source": si, "target": ti}),
+        opts,
+    )
+}
