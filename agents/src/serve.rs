@@ -1,5 +1,5 @@
 //! Offline policies behind the planning service's [`Planner`] trait, and the loader that
-//! serves either kind of model directory.
+//! serves every kind of model directory (diffusion planner, value-guided Diffuser, policy).
 //!
 //! A policy is a one-step planner: its "plan" is the single action it takes now (horizon 1,
 //! the planned states are the current state), and [`ModelInfo::kind`] is
@@ -150,20 +150,34 @@ impl Planner for PolicyPlanner {
     }
 }
 
-/// Loads any servable model directory under the service name `name`: a diffusion planner
-/// bundle (`manifest.json`, see `offdyn_models::load_planner`) or an exported offline policy
-/// (`policy.json`, see [`PolicyPlanner`]). A directory with neither is refused, naming both.
+/// Loads any servable model directory under the service name `name`, dispatching on what it
+/// holds: a `manifest.json` is read for its `kind` — `conditional_diffusion` (the paper's
+/// planner, `offdyn_models::load_planner`) or `value_guided_diffuser` (the Diffuser baseline,
+/// [`offdyn_models::diffuser::ValueGuidedPlanner`], which ignores request contexts) — and a
+/// `policy.json` is an exported offline policy ([`PolicyPlanner`]). A directory with neither
+/// is refused, naming both.
 pub fn load_servable(dir: &Path, name: &str) -> Result<Box<dyn Planner>, ModelError> {
     if dir.join(BUNDLE_MANIFEST).is_file() {
-        offdyn_models::load_planner(dir, name)
+        match offdyn_models::diffuser::manifest_kind(dir)? {
+            PlannerKind::ValueGuidedDiffuser => Ok(Box::new(
+                offdyn_models::diffuser::ValueGuidedPlanner::load(dir, name)?,
+            )),
+            PlannerKind::ConditionalDiffusion => offdyn_models::load_planner(dir, name),
+            PlannerKind::Policy => Err(ModelError::Bundle {
+                path: dir.join(BUNDLE_MANIFEST).display().to_string(),
+                message: format!(
+                    "kind `policy` is not a bundle kind; a policy directory holds {POLICY_MANIFEST}"
+                ),
+            }),
+        }
     } else if dir.join(POLICY_MANIFEST).is_file() {
         Ok(Box::new(PolicyPlanner::load(dir, name)?))
     } else {
         Err(ModelError::Bundle {
             path: dir.display().to_string(),
             message: format!(
-                "neither {BUNDLE_MANIFEST} (diffusion planner bundle) nor {POLICY_MANIFEST} \
-                 (offline policy) found"
+                "neither {BUNDLE_MANIFEST} (diffusion planner or value-guided Diffuser bundle) \
+                 nor {POLICY_MANIFEST} (offline policy) found"
             ),
         })
     }

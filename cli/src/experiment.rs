@@ -15,15 +15,16 @@
 //! `ours` (alias `r+ds+id`: Algorithm 1 with the context set r+ds+id), the ablations `r`,
 //! `r+oh`, `r+ds`, `r+ds+ia` (the same trainer, another context set), and the baselines
 //! `cql-ft`, `bcq-ft` (source pre-training, target fine-tuning) and `cql-dara`, `bcq-dara`
-//! (joint training with DARA's reward correction). `diffuser-source`, `diffuser-target` and
-//! `diffuser-ft` (value-guided Diffuser) are part of the schema but not implemented: their
-//! runs are reported as unavailable, never faked.
+//! (joint training with DARA's reward correction), and the value-guided Diffuser baseline
+//! `diffuser-source`, `diffuser-target`, `diffuser-ft` (trained on source, on target, or on
+//! source then fine-tuned on target; `offdyn_models::diffuser`).
 //!
 //! # Run directory (`<runs-dir>/<setting>__<method>__seed<k>/`)
 //! - `run.json`: the resolved [`RunSpec`] (a resumed run must present the same one) and who
 //!   started it (command, revision);
 //! - `train/`: the trainer's own run directory (checkpoints, logs, plots; `train/bundle/` for
-//!   a diffusion planner, `train/policy/` for a CQL/BCQ policy: what the server loads);
+//!   a diffusion planner or a Diffuser, `train/policy/` for a CQL/BCQ policy: what the server
+//!   loads);
 //! - `eval/`: the client's `episodes.jsonl` and `summary.json`;
 //! - `compute.json`: wall-clock and CPU seconds of every finished stage call;
 //! - `summary.json`: the [`RunSummary`], written last: its presence means the run is done;
@@ -42,7 +43,8 @@ use clap::{Args, Subcommand};
 use offdyn_agents::offline::{Algo, Mode, OfflineConfig, train_offline};
 use offdyn_client::stats::Summary;
 use offdyn_client::{ConnectOptions, EvalConfig, EvalSummary, Pool, prepare, run_eval};
-use offdyn_models::train::{TrainConfig, run_algorithm1};
+use offdyn_models::diffuser::{DiffuserMode, DiffuserTrainConfig, run_diffuser};
+use offdyn_models::train::{RunOptions, TrainConfig, run_algorithm1};
 use offdyn_models::{ContextSet, Preset};
 use offdyn_server::{ModelSource, RunningServer, ServerConfig};
 use serde::{Deserialize, Serialize};
@@ -82,13 +84,13 @@ pub enum Method {
     /// BCQ on source ∪ target with DARA's reward correction.
     #[serde(rename = "bcq-dara")]
     BcqDara,
-    /// Value-guided Diffuser on source only (not implemented).
+    /// Value-guided Diffuser on source only.
     #[serde(rename = "diffuser-source")]
     DiffuserSource,
-    /// Value-guided Diffuser on target only (not implemented).
+    /// Value-guided Diffuser on target only.
     #[serde(rename = "diffuser-target")]
     DiffuserTarget,
-    /// Value-guided Diffuser, source pre-training then target fine-tuning (not implemented).
+    /// Value-guided Diffuser, source pre-training then target fine-tuning.
     #[serde(rename = "diffuser-ft")]
     DiffuserFt,
 }
@@ -100,8 +102,8 @@ pub enum Trainer {
     Diffusion(ContextSet),
     /// An offline baseline.
     Offline(Algo, Mode),
-    /// Not implemented in this repository.
-    Unavailable,
+    /// The value-guided Diffuser baseline.
+    Diffuser(DiffuserMode),
 }
 
 impl Method {
@@ -135,9 +137,9 @@ impl Method {
             Method::BcqFt => Trainer::Offline(Algo::Bcq, Mode::Finetune),
             Method::CqlDara => Trainer::Offline(Algo::Cql, Mode::Joint),
             Method::BcqDara => Trainer::Offline(Algo::Bcq, Mode::Joint),
-            Method::DiffuserSource | Method::DiffuserTarget | Method::DiffuserFt => {
-                Trainer::Unavailable
-            }
+            Method::DiffuserSource => Trainer::Diffuser(DiffuserMode::Source),
+            Method::DiffuserTarget => Trainer::Diffuser(DiffuserMode::Target),
+            Method::DiffuserFt => Trainer::Diffuser(DiffuserMode::Finetune),
         }
     }
 }
@@ -247,6 +249,44 @@ impl BudgetName {
         cfg
     }
 
+    /// The value-guided Diffuser's config for `setting` under this budget: the preset's
+    /// defaults (`paper`: Diffuser's hyperparameters, 10,000 fine-tuning updates, 64
+    /// candidates), with the `cpu` budget's step counts ([`CPU_DIFFUSER_STEPS`]).
+    pub fn diffuser_config(
+        self,
+        setting: &str,
+        mode: DiffuserMode,
+        seed: u64,
+        source: &Path,
+        target: &Path,
+        run_dir: &Path,
+    ) -> DiffuserTrainConfig {
+        let preset = match self {
+            BudgetName::Tiny => Preset::Tiny,
+            BudgetName::Cpu => Preset::Cpu,
+            BudgetName::Paper => Preset::Paper,
+        };
+        let mut cfg = DiffuserTrainConfig::new(
+            setting,
+            mode,
+            Some(source.to_path_buf()),
+            Some(target.to_path_buf()),
+            run_dir.to_path_buf(),
+            preset,
+        );
+        cfg.seed = seed;
+        if self == BudgetName::Cpu {
+            let (den, val, ft_den, ft_val) = CPU_DIFFUSER_STEPS;
+            cfg.denoiser.steps = den;
+            cfg.denoiser.ema_start = den / 10;
+            cfg.value.steps = val;
+            cfg.denoiser.finetune_steps = ft_den;
+            cfg.value.finetune_steps = ft_val;
+            cfg.guide.candidates = CPU_DIFFUSER_CANDIDATES;
+        }
+        cfg
+    }
+
     /// The offline baseline's config for `setting` under this budget.
     pub fn offline_config(self, algo: Algo, mode: Mode, setting: &str, seed: u64) -> OfflineConfig {
         match self {
@@ -294,6 +334,11 @@ pub const CPU_CQL_UPDATES: (u64, u64) = (400, 100);
 pub const CPU_BCQ_UPDATES: (u64, u64) = (2_000, 500);
 /// `cpu` budget: DARA classifier steps.
 pub const CPU_DARA_STEPS: u64 = 2_000;
+/// `cpu` budget of the value-guided Diffuser: denoiser and value-model (pre-)training
+/// updates, then their target fine-tuning updates (`diffuser-ft` only).
+pub const CPU_DIFFUSER_STEPS: (usize, usize, usize, usize) = (4_000, 2_000, 1_000, 500);
+/// `cpu` budget of the value-guided Diffuser: candidate plans per decision (Diffuser: 64).
+pub const CPU_DIFFUSER_CANDIDATES: usize = 4;
 
 // ---------------------------------------------------------------------------------------------
 // The grid.
@@ -443,6 +488,8 @@ pub enum TrainSpec {
     Diffusion(Box<TrainConfig>),
     /// An offline baseline.
     Offline(Box<OfflineConfig>),
+    /// The value-guided Diffuser.
+    Diffuser(Box<DiffuserTrainConfig>),
 }
 
 /// The resolved definition of one run (`run.json`'s `spec`).
@@ -530,7 +577,8 @@ pub struct RunSummary {
     pub key: RunKey,
     /// Budget.
     pub budget: BudgetName,
-    /// Kind of the served model as `GetModel` reported it (`diffusion_planner`, `policy`).
+    /// Kind of the served model as `GetModel` reported it (`diffusion_planner`,
+    /// `value_guided_diffuser`, `policy`).
     pub served_kind: String,
     /// The directory the server loaded, relative to the run directory.
     pub bundle: PathBuf,
@@ -626,8 +674,6 @@ pub enum Status {
     Failed(String),
     /// Not started.
     Pending,
-    /// The method is not implemented.
-    Unavailable,
     /// A dataset is missing.
     NoData(String),
 }
@@ -643,7 +689,6 @@ impl Status {
             Status::Interrupted => "interrupted (rerun resumes it)".into(),
             Status::Failed(e) => format!("failed: {e}"),
             Status::Pending => "pending".into(),
-            Status::Unavailable => "unavailable: value-guided Diffuser is not implemented".into(),
             Status::NoData(m) => format!("no data: {m}"),
         }
     }
@@ -670,9 +715,6 @@ pub fn status(grid: &Grid, key: &RunKey, runs_dir: &Path) -> anyhow::Result<Stat
     if dir.join(SUMMARY_FILE).is_file() {
         return Ok(Status::Done(Box::new(read_json(&dir.join(SUMMARY_FILE))?)));
     }
-    if key.method.trainer() == Trainer::Unavailable {
-        return Ok(Status::Unavailable);
-    }
     if let Some(m) = missing_data(grid, key)? {
         return Ok(Status::NoData(m));
     }
@@ -692,8 +734,6 @@ pub fn status(grid: &Grid, key: &RunKey, runs_dir: &Path) -> anyhow::Result<Stat
 /// Why a run did not produce a result.
 #[derive(Debug)]
 pub enum RunError {
-    /// The method is not implemented.
-    Unavailable(Method),
     /// A dataset is missing.
     NoData(String),
     /// Training or evaluation failed.
@@ -703,11 +743,6 @@ pub enum RunError {
 impl std::fmt::Display for RunError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            RunError::Unavailable(m) => write!(
-                f,
-                "method {m} is not available: the value-guided Diffuser baseline is not \
-                 implemented in this repository"
-            ),
             RunError::NoData(m) => write!(f, "no data: {m}"),
             RunError::Failed(e) => write!(f, "{e:#}"),
         }
@@ -720,7 +755,14 @@ fn resolve(grid: &Grid, key: &RunKey, dir: &Path) -> Result<RunSpec, RunError> {
     let (source, target) = grid.datasets(&key.setting).map_err(RunError::Failed)?;
     let train =
         match key.method.trainer() {
-            Trainer::Unavailable => return Err(RunError::Unavailable(key.method)),
+            Trainer::Diffuser(mode) => TrainSpec::Diffuser(Box::new(grid.budget.diffuser_config(
+                &key.setting,
+                mode,
+                key.seed,
+                &source,
+                &target,
+                &dir.join("train"),
+            ))),
             Trainer::Diffusion(cs) => TrainSpec::Diffusion(Box::new(grid.budget.diffusion_config(
                 &key.setting,
                 cs,
@@ -820,7 +862,9 @@ fn execute(spec: &RunSpec, index: usize, dir: &Path) -> anyhow::Result<RunSummar
     };
     let train_dir = dir.join("train");
     let (bundle, done) = match &spec.train {
-        TrainSpec::Diffusion(_) => (train_dir.join("bundle"), train_dir.join("summary.json")),
+        TrainSpec::Diffusion(_) | TrainSpec::Diffuser(_) => {
+            (train_dir.join("bundle"), train_dir.join("summary.json"))
+        }
         TrainSpec::Offline(_) => (train_dir.join("policy"), train_dir.join("summary.json")),
     };
 
@@ -831,6 +875,9 @@ fn execute(spec: &RunSpec, index: usize, dir: &Path) -> anyhow::Result<RunSummar
         match &spec.train {
             TrainSpec::Diffusion(cfg) => {
                 run_algorithm1(cfg).context("Algorithm 1")?;
+            }
+            TrainSpec::Diffuser(cfg) => {
+                run_diffuser(cfg, RunOptions::default()).context("value-guided Diffuser")?;
             }
             TrainSpec::Offline(cfg) => {
                 let source = offdyn_data::read_hdf5(&spec.source)
@@ -1185,11 +1232,12 @@ mod tests {
         assert_eq!(ours.served_kind, "diffusion_planner");
         assert_eq!(ours.bundle, PathBuf::from("train/bundle"));
 
-        match run_index(&grid, 3, &runs_dir) {
-            Err(RunError::Unavailable(Method::DiffuserFt)) => {}
-            other => panic!("diffuser-ft: expected unavailable, got {other:?}"),
-        }
-        assert!(!runs_dir.join(&names[3]).exists(), "nothing faked");
+        let diffuser = run_index(&grid, 3, &runs_dir).expect("diffuser-ft runs");
+        assert_eq!(diffuser.served_kind, "value_guided_diffuser");
+        assert_eq!(diffuser.bundle, PathBuf::from("train/bundle"));
+        let trained: serde_json::Value =
+            read_json(&runs_dir.join(&names[3]).join("train/summary.json")).unwrap();
+        assert_eq!(trained["mode"], "finetune");
         match run_index(&grid, 4, &runs_dir) {
             Err(RunError::NoData(m)) => assert!(m.contains("walker2d"), "{m}"),
             other => panic!("walker2d: expected no data, got {other:?}"),
@@ -1206,10 +1254,10 @@ mod tests {
             status(&grid, &keys[0], &runs_dir).unwrap(),
             Status::Done(_)
         ));
-        assert_eq!(
+        assert!(matches!(
             status(&grid, &keys[3], &runs_dir).unwrap(),
-            Status::Unavailable
-        );
+            Status::Done(_)
+        ));
 
         // The report renders what exists and marks the rest.
         let out = tmp.path().join("docs/results.md");
@@ -1220,8 +1268,8 @@ mod tests {
             .lines()
             .find(|l| l.starts_with("| hopper-leg-size |"))
             .unwrap();
-        assert!(row.contains("not run") && row.contains("n/a"), "{row}");
-        assert!(page.contains("3 run(s) finished"), "{page}");
+        assert!(row.contains("not run") && !row.contains("n/a"), "{row}");
+        assert!(page.contains("4 run(s) finished"), "{page}");
         assert!(
             page.contains("| 4 | walker2d-foot-gear__ours__seed0 | no data"),
             "{page}"
@@ -1275,6 +1323,78 @@ mod tests {
                 .act(&[0.1; 11], None, 0)
                 .unwrap();
             assert_eq!(plan.action, local);
+            server.shutdown().await.unwrap();
+        });
+    }
+
+    /// The real server, serving a tiny trained value-guided Diffuser bundle, answers a
+    /// loopback Plan with kind VALUE_GUIDED_DIFFUSER, ignoring the request's context.
+    #[test]
+    fn served_diffuser_answers_plan_with_its_kind() {
+        use offdyn_proto::planner::v1 as pb;
+        let tmp = tempfile::tempdir().unwrap();
+        let grid = tiny_grid(tmp.path());
+        let (source, target) = grid.datasets("hopper-leg-size").unwrap();
+        let cfg = BudgetName::Tiny.diffuser_config(
+            "hopper-leg-size",
+            DiffuserMode::Target,
+            1,
+            &source,
+            &target,
+            &tmp.path().join("diffuser"),
+        );
+        let bundle = run_diffuser(
+            &cfg,
+            RunOptions {
+                quiet: true,
+                step_budget: None,
+            },
+        )
+        .expect("tiny diffuser trains");
+        let rt = tokio::runtime::Runtime::new().unwrap();
+        rt.block_on(async {
+            let mut c = ServerConfig::new(vec![ModelSource {
+                name: "diffuser".into(),
+                dir: bundle.clone(),
+            }]);
+            c.metrics_listen = None;
+            let server = RunningServer::start(c).await.expect("server starts");
+            let mut client = pb::planner_client::PlannerClient::connect(format!(
+                "http://{}",
+                server.grpc_addr()
+            ))
+            .await
+            .expect("client connects");
+            let request = |ctx: (f32, f32, f32)| pb::PlanRequest {
+                model: "diffuser".into(),
+                state: vec![0.1; 11],
+                context: Some(pb::Context {
+                    r#return: ctx.0,
+                    dynamics_score: ctx.1,
+                    inverse_context: ctx.2,
+                }),
+                overrides: Some(pb::Overrides {
+                    seed: Some(3),
+                    ..Default::default()
+                }),
+                request_id: "d".into(),
+            };
+            let a = client
+                .plan(request((1.0, 1.0, 0.0)))
+                .await
+                .expect("plan")
+                .into_inner();
+            assert_eq!(a.kind(), pb::ModelKind::ValueGuidedDiffuser);
+            assert_eq!((a.obs_dim, a.act_dim), (11, 3));
+            assert_eq!(a.action.len(), 3);
+            assert!(a.horizon > 1);
+            assert!(a.action.iter().all(|v| v.is_finite()));
+            let b = client
+                .plan(request((0.0, -1.0, 0.7)))
+                .await
+                .expect("plan")
+                .into_inner();
+            assert_eq!(a.planned_actions, b.planned_actions, "context ignored");
             server.shutdown().await.unwrap();
         });
     }

@@ -13,7 +13,7 @@ use plotters::prelude::*;
 
 use crate::experiment::{
     ERROR_FILE, Grid, Method, RUN_FILE, RunErrorFile, RunFile, RunSummary, SUMMARY_FILE, Status,
-    Trainer, read_json, status,
+    read_json, status,
 };
 use crate::util::{command_line, git_revision};
 
@@ -292,6 +292,27 @@ pub fn build(
                 c.denoiser.batch_size,
                 c.guidance
             ),
+            crate::experiment::TrainSpec::Diffuser(c) => format!(
+                "`{}` {}: value-guided Diffuser ({}), preset `{}`, denoiser {} + value model {} updates{} (batch {}), guidance scale {} x {} gradient steps, {} candidates",
+                r.run.spec.budget.name(),
+                r.run.spec.key.method,
+                c.mode.name(),
+                c.preset,
+                c.denoiser.steps,
+                c.value.steps,
+                if c.mode == offdyn_models::diffuser::DiffuserMode::Finetune {
+                    format!(
+                        " on source, then {} + {} on target",
+                        c.denoiser.finetune_steps, c.value.finetune_steps
+                    )
+                } else {
+                    String::new()
+                },
+                c.denoiser.batch_size,
+                c.guide.scale,
+                c.guide.n_guide_steps,
+                c.guide.candidates
+            ),
             crate::experiment::TrainSpec::Offline(c) => format!(
                 "`{}` {}: {} updates{}{}",
                 r.run.spec.budget.name(),
@@ -329,8 +350,7 @@ pub fn build(
         w,
         "Mean ± std of the D4RL normalized score. With several training seeds the std is over \
          seeds; a cell marked † has one training seed and its std is over the evaluation seeds' \
-         means. `not run`: no finished run; `no data`: the setting's datasets are missing; \
-         `n/a`: the method is not implemented (value-guided Diffuser).\n"
+         means. `not run`: no finished run; `no data`: the setting's datasets are missing.\n"
     )?;
     write!(w, "| setting |")?;
     for m in TABLE1_METHODS {
@@ -350,7 +370,6 @@ pub fn build(
                     }
                     t
                 }
-                None if m.trainer() == Trainer::Unavailable => "n/a".into(),
                 None if !has_data(datasets_dir, s) => "no data".into(),
                 None => "not run".into(),
             };
@@ -368,7 +387,6 @@ pub fn build(
                 v.len(),
                 settings.len()
             )?,
-            _ if m.trainer() == Trainer::Unavailable => write!(w, " n/a |")?,
             _ => write!(w, " not run |")?,
         }
     }
@@ -861,7 +879,7 @@ mod tests {
         // Two seeds: mean 45, std over seeds 5; one seed: std over eval seeds (1) and a dagger.
         assert!(row.contains("45.0 ± 5.0 (2 seeds)"), "{row}");
         assert!(row.contains("61.5 ± 1.0†"), "{row}");
-        assert!(row.contains("| n/a |"), "{row}");
+        assert!(!row.contains("n/a"), "every method is implemented: {row}");
         // No datasets in the tempdir: cells without runs say `no data` there.
         assert!(row.contains("no data"), "{row}");
         let avg = page
