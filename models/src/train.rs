@@ -891,6 +891,34 @@ pub fn compute_contexts(
     })
 }
 
+/// Quantiles (min, 10%, 50%, 90%, max) of each context entry over the source and the target
+/// training windows: where the target context `[1, 1, 0]` lies relative to what the denoiser
+/// saw (a context outside the training range asks the model to extrapolate).
+pub fn context_ranges(contexts: &WindowContexts) -> serde_json::Value {
+    let names = ["return", "dynamics_score", "inverse_context"];
+    let mut out = serde_json::Map::new();
+    for (set, rows) in [("source", &contexts.source), ("target", &contexts.target)] {
+        let mut per = serde_json::Map::new();
+        for (k, name) in names.iter().enumerate() {
+            let mut v: Vec<f32> = rows.iter().map(|r| r[k]).collect();
+            v.sort_by(f32::total_cmp);
+            let q = |f: f64| -> f32 {
+                if v.is_empty() {
+                    f32::NAN
+                } else {
+                    v[((v.len() - 1) as f64 * f).round() as usize]
+                }
+            };
+            per.insert(
+                (*name).to_string(),
+                serde_json::json!([q(0.0), q(0.1), q(0.5), q(0.9), q(1.0)]),
+            );
+        }
+        out.insert(set.to_string(), serde_json::Value::Object(per));
+    }
+    serde_json::Value::Object(out)
+}
+
 /// Fill one trajectory row `[H, act | obs]` (normalized) for window `w` of `d`.
 pub fn window_row(
     d: &Prepared,
@@ -1351,6 +1379,7 @@ pub fn run_algorithm1_on(
         "context_models": report,
         "generation": generation,
         "context_stats": contexts.stats,
+        "context_ranges": context_ranges(&contexts),
         "denoiser_first_loss": res.first_loss,
         "denoiser_final_loss": res.final_loss,
         "bundle": bundle.display().to_string(),
@@ -1474,4 +1503,40 @@ pub fn generation_check(
     }
     out.insert("plans".into(), n.into());
     Ok(serde_json::Value::Object(out))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn context_ranges_are_the_quantiles_of_each_entry_per_dataset() {
+        // Source: returns 0, 0.1, ..., 1.0 (11 windows); target: one window.
+        let source: Vec<[f32; N_CONTEXTS]> = (0..=10)
+            .map(|i| [i as f32 / 10.0, -1.0 + i as f32 / 100.0, 0.5])
+            .collect();
+        let contexts = WindowContexts {
+            source,
+            target: vec![[0.7, 0.9, 0.02]],
+            stats: ContextStats::identity(1),
+        };
+        let r = context_ranges(&contexts);
+        let q = |set: &str, name: &str| -> Vec<f64> {
+            r[set][name]
+                .as_array()
+                .map(|a| a.iter().filter_map(serde_json::Value::as_f64).collect())
+                .unwrap_or_default()
+        };
+        let close = |a: &[f64], b: &[f64]| {
+            a.len() == b.len() && a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-6)
+        };
+        assert!(close(&q("source", "return"), &[0.0, 0.1, 0.5, 0.9, 1.0]));
+        assert!(close(
+            &q("source", "dynamics_score"),
+            &[-1.0, -0.99, -0.95, -0.91, -0.9]
+        ));
+        assert!(close(&q("source", "inverse_context"), &[0.5; 5]));
+        assert!(close(&q("target", "return"), &[0.7; 5]));
+        assert!(close(&q("target", "dynamics_score"), &[0.9; 5]));
+    }
 }
