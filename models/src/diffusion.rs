@@ -131,6 +131,22 @@ impl Sampler {
     }
 }
 
+/// The serving default for a model trained with `n_steps` diffusion steps: `(sampler, steps)`
+/// for a bundle manifest's `guidance.sampler` and `guidance.steps`.
+///
+/// From `n_steps >= 20` on, DDIM with `eta = 0` over `ceil(3 n_steps / 20)` steps (3 of 20):
+/// measured closed loop (docs/performance.md, "Fewer steps at equal score"), 20-step cpu-preset
+/// models kept 96% (halfcheetah-total-mass) and 139% (hopper-foot-friction) of the 20-step DDPM
+/// normalized score at 6.5x and 8.1x its env steps per second. Fewer trained steps were not
+/// measured, so they keep DDPM over all `n_steps` (the behaviour of every earlier bundle).
+pub fn serving_default(n_steps: usize) -> (Sampler, usize) {
+    if n_steps >= 20 {
+        (Sampler::ddim(0.0), (3 * n_steps).div_ceil(20))
+    } else {
+        (Sampler::ddpm(), n_steps)
+    }
+}
+
 /// Cosine beta schedule (Nichol & Dhariwal) with `s = 0.008`, betas clipped to `[0, 0.999]`:
 /// `abar(t) = cos^2(((t/K) + s) / (1 + s) * pi/2) / abar(0)`, `beta_k = 1 - abar(k)/abar(k-1)`.
 pub fn cosine_betas(n_steps: usize) -> Vec<f64> {

@@ -167,3 +167,14 @@ fn warm_starts_are_seeded_batch_with_cold_requests_and_refuse_bad_input() {
         assert!(e.to_string().contains(want), "`{e}` lacks `{want}`");
     }
 }
+
+#[test]
+fn respaced_to_ends_at_its_top_and_the_serving_default_follows_the_measurement() {
+    use offdyn_models::diffusion::{Schedule, serving_default};
+    assert_eq!(Schedule::respaced_to(20, 3, 9).steps, vec![2, 5, 9]);
+    assert_eq!(Schedule::respaced_to(20, 20, 4).steps, vec![0, 1, 2, 3, 4]);
+    assert_eq!(Schedule::respaced_to(20, 5, 19), Schedule::respaced(20, 5));
+    assert_eq!(serving_default(20), (Sampler::ddim(0.0), 3));
+    assert_eq!(serving_default(40), (Sampler::ddim(0.0), 6));
+    assert_eq!(serving_default(10), (Sampler::ddpm(), 10));
+}
