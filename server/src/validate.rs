@@ -1,7 +1,7 @@
 //! Validation of a domain [`PlanRequest`] against the model it is addressed to and the
 //! server's limits. Runs before a request is queued, so a bad request never reaches a batch.
 
-use offdyn_models::{ModelInfo, PlanOptions, PlanRequest};
+use offdyn_models::{ModelInfo, PlanOptions, PlanRequest, PlannerKind};
 
 use crate::config::Limits;
 use crate::error::PlanError;
@@ -40,6 +40,13 @@ pub fn validate_sampling(
         return bad(format!(
             "overrides.ddim_eta is {}; it must be finite and within [0, 1]",
             s.eta
+        ));
+    }
+    if info.kind == PlannerKind::Policy && (options.sampler.is_some() || warm.is_some()) {
+        return bad(format!(
+            "model `{}` is a one-step policy: overrides.sampler, ddim_eta and warm_start_* \
+             apply to diffusion planners only",
+            info.name
         ));
     }
     if let Some(w) = warm {
@@ -118,7 +125,7 @@ pub fn validate(request: &PlanRequest, info: &ModelInfo, limits: &Limits) -> Res
 #[cfg(test)]
 mod tests {
     use super::*;
-    use offdyn_models::{PlannerKind, TARGET_CONTEXT};
+    use offdyn_models::TARGET_CONTEXT;
     use std::time::Duration;
 
     fn info() -> ModelInfo {
@@ -220,6 +227,16 @@ mod tests {
         );
         assert_eq!(
             validate_sampling(&ddim(1.0), Some(&warm(5, 0)), &info()),
+            Ok(())
+        );
+        let mut policy = info();
+        policy.kind = PlannerKind::Policy;
+        assert!(matches!(
+            validate_sampling(&ddim(0.0), None, &policy),
+            Err(PlanError::Invalid(m)) if m.contains("one-step policy")
+        ));
+        assert_eq!(
+            validate_sampling(&PlanOptions::default(), None, &policy),
             Ok(())
         );
     }
