@@ -238,10 +238,21 @@ impl BudgetName {
         cfg.context_set = context_set;
         cfg.seed = seed;
         if self == BudgetName::Cpu {
-            // The cpu preset's networks with a quarter of its denoiser updates (a CPU run of
-            // the whole grid must fit in hours): about 30 ms per update on one core.
-            cfg.denoiser.steps = CPU_DENOISER_STEPS;
-            cfg.denoiser.ema_start = CPU_DENOISER_STEPS / 10;
+            // The cpu preset's networks with fewer denoiser updates (a CPU run of the whole
+            // grid must fit in hours), a larger learning rate and no EMA: Diffuser's EMA
+            // (0.995 every 10 updates) is sized for 1M updates and at 5k still shipped weights
+            // thousands of updates old (docs/method-diagnostics.md measures each change).
+            let steps = if setting.starts_with("hopper") {
+                CPU_DENOISER_STEPS_HOPPER
+            } else {
+                CPU_DENOISER_STEPS
+            };
+            cfg.denoiser.steps = steps;
+            cfg.denoiser.lr = CPU_DENOISER_LR;
+            // Decay 0: every EMA update (each 10 updates, the last at the final one) copies
+            // the weights, so the bundle holds the final weights.
+            cfg.denoiser.ema_decay = 0.0;
+            cfg.denoiser.ema_start = 0;
             cfg.classifier.steps = CPU_CONTEXT_STEPS;
             cfg.inverse.steps = CPU_CONTEXT_STEPS;
             cfg.checkpoint_every = 500;
@@ -324,8 +335,12 @@ impl BudgetName {
 // 19 updates/s on one dataset and 10-13 in joint batches; DARA's classifiers 2,000 steps in
 // 7.6 s. So one run trains for about 2-4 minutes, plus its evaluation.
 
-/// `cpu` budget: denoiser updates.
-pub const CPU_DENOISER_STEPS: usize = 5_000;
+/// `cpu` budget: denoiser updates (halfcheetah, walker2d; horizon 4, about 30 ms each).
+pub const CPU_DENOISER_STEPS: usize = 15_000;
+/// `cpu` budget: denoiser updates on hopper (horizon 16, about 2.3x slower per update).
+pub const CPU_DENOISER_STEPS_HOPPER: usize = 8_000;
+/// `cpu` budget: denoiser learning rate (Diffuser's 2e-4 is tuned for 1M updates).
+pub const CPU_DENOISER_LR: f64 = 1e-3;
 /// `cpu` budget: classifier and inverse-model updates each.
 pub const CPU_CONTEXT_STEPS: usize = 3_000;
 /// `cpu` budget: CQL updates (pre-training or joint, fine-tuning).

@@ -282,14 +282,24 @@ pub fn build(
     for r in &runs {
         let line = match &r.run.spec.train {
             crate::experiment::TrainSpec::Diffusion(c) => format!(
-                "`{}` {}: Algorithm 1, preset `{}`, classifier {} + inverse model {} + denoiser {} updates (batch {}), guidance w = {}",
+                "`{}` {} ({}): Algorithm 1, preset `{}`, classifier {} + inverse model {} + denoiser {} updates (batch {}, lr {}, {}), guidance w = {}",
                 r.run.spec.budget.name(),
                 r.run.spec.key.method,
+                r.run.spec.key.setting.split('-').next().unwrap_or_default(),
                 c.preset,
                 c.classifier.steps,
                 c.inverse.steps,
                 c.denoiser.steps,
                 c.denoiser.batch_size,
+                c.denoiser.lr,
+                if c.denoiser.ema_decay == 0.0 {
+                    "no EMA".to_string()
+                } else {
+                    format!(
+                        "EMA {} every {} from update {}",
+                        c.denoiser.ema_decay, c.denoiser.ema_every, c.denoiser.ema_start
+                    )
+                },
                 c.guidance
             ),
             crate::experiment::TrainSpec::Diffuser(c) => format!(

@@ -197,7 +197,9 @@ fn two_indices_of_the_indexed_job_run_locally_and_report() {
         assert_eq!(s["served_kind"], kind, "{}: {s}", dir.display());
         assert!(
             s["episodes_completed"].as_u64().is_some_and(|n| n > 0)
-                && s["normalized_score"]["mean"].as_f64().is_some_and(f64::is_finite),
+                && s["normalized_score"]["mean"]
+                    .as_f64()
+                    .is_some_and(f64::is_finite),
             "{}: completed episodes and a normalized score: {s}",
             dir.display()
         );

@@ -13,7 +13,8 @@
 //! Diffuser's Eq. 3 guides each reverse step with the value gradient,
 //! `p(x_{k-1} | x_k, O) ~ N(mu + Sigma g, Sigma)`, `g = grad_x J(x_k, k)`. As in Diffuser's code
 //! (`n_step_guided_p_sample`) this is done by `n_guide_steps` gradient steps on `x_k` before the
-//! posterior mean is computed: `x_k <- x_k + scale * Sigma_k * grad_x J(x_k, k)` (with
+//! posterior mean is computed: `x_k <- x_k + scale * Sigma_k * grad_x J(x_k, k)`, `J` in raw
+//! return units (our value model predicts scaled returns; `GuideSpec::value_range`) (with
 //! `scale_grad_by_std`; `scale * grad` without), no guidance at steps `k < t_stopgrad`, and the
 //! current state inpainted at t = 0 of the plan after every update and every reverse step.
 //! The gradient is taken on burn's autodiff backend over the same flex device. With several
@@ -382,6 +383,11 @@ pub struct GuideSpec {
     pub scale_grad_by_std: bool,
     /// Reverse steps to take.
     pub steps: usize,
+    /// Factor from the value model's output to raw discounted return: `max - min` of the
+    /// training windows' returns. Our value model predicts returns scaled into [0, 1];
+    /// Diffuser's predicts raw returns, so its gradient (and the meaning of `scale`) is this
+    /// many times ours. 1 keeps the scaled units.
+    pub value_range: f32,
 }
 
 /// Sampled plans with their predicted values.
@@ -468,7 +474,12 @@ pub fn guided_sample(
             };
             for _ in 0..guide.n_guide_steps {
                 let g = value_grad(value, &x, k)?;
-                x = inpaint(x + g * (guide.scale * var), s0.clone(), act_dim);
+                // In raw-return units, as Diffuser's value model (see `GuideSpec::value_range`).
+                x = inpaint(
+                    x + g * (guide.scale * guide.value_range * var),
+                    s0.clone(),
+                    act_dim,
+                );
             }
         }
         let out = unet.forward(x.clone(), &vec![k; rows], ctx.clone(), keep.clone());
@@ -552,6 +563,7 @@ impl ValueGuidedPlanner {
             t_stopgrad: m.guide.t_stopgrad,
             scale_grad_by_std: m.guide.scale_grad_by_std,
             steps,
+            value_range: (m.value_scale.max - m.value_scale.min).max(1e-8),
         };
         guided_sample(
             &self.unet,

@@ -1351,6 +1351,10 @@ pub fn run_algorithm1_on(
         manifest.diffusion.n_steps = k;
         manifest.guidance.steps = k;
     }
+    // The served sampler: DDIM over 3 of 20 steps from 20 trained steps on, DDPM below (the
+    // closed-loop evidence is in docs/performance.md).
+    (manifest.guidance.sampler, manifest.guidance.steps) =
+        crate::diffusion::serving_default(manifest.diffusion.n_steps);
     manifest.diffusion.predict_epsilon = cfg.predict_epsilon;
     manifest.guidance.weight = cfg.guidance;
     manifest.obs_normalizer = obs_n;
