@@ -8,38 +8,12 @@
 //! behaviour policies in real MuJoCo, and each run served and evaluated through the real
 //! planning service on a loopback port.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
 
+use std::process::Output;
+
+use common::{collect_tiny_hopper, offdyn, repo_root, text};
 use serde_json::Value;
-
-const OFFDYN: &str = env!("CARGO_BIN_EXE_offdyn");
-
-fn repo_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .expect("cli/ has a parent")
-        .to_path_buf()
-}
-
-fn text(o: &Output) -> String {
-    format!(
-        "status {:?}\n--- stdout\n{}\n--- stderr\n{}",
-        o.status.code(),
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
-}
-
-fn offdyn(args: &[&str], cwd: &Path) -> Output {
-    Command::new(OFFDYN)
-        .args(args)
-        .current_dir(cwd)
-        .env("OFFDYN_LOG", "warn")
-        .env("RAYON_NUM_THREADS", "1")
-        .output()
-        .expect("the offdyn binary runs")
-}
 
 /// The run container of the Job manifest: `(command, args, workingDir, the env var the index
 /// comes from)`.
@@ -93,31 +67,10 @@ fn two_indices_of_the_indexed_job_run_locally_and_report() {
     let data = root.join("datasets");
     let runs = root.join("runs");
     std::fs::create_dir_all(&runs).unwrap();
-    let policies = repo_root().join("policies");
-    let policies = policies.to_str().unwrap();
     let data_s = data.to_str().unwrap();
 
     // Tiny datasets from the committed hopper policies (real MuJoCo).
-    for (what, name, size) in [
-        ("--source", "hopper", "1500"),
-        ("--target", "hopper-leg-size", "300"),
-    ] {
-        let o = offdyn(
-            &[
-                "collect",
-                what,
-                name,
-                "--size",
-                size,
-                "--policies-dir",
-                policies,
-                "--data-dir",
-                data_s,
-            ],
-            root,
-        );
-        assert!(o.status.success(), "collect {name}: {}", text(&o));
-    }
+    collect_tiny_hopper(&data, root);
 
     // A two-run grid at the tiny budget, in the place the ConfigMap would mount it.
     let grid_path = root.join("grid.json");

@@ -563,9 +563,7 @@ fn fit_mlp(
         start = s.step;
         tracing::info!(stage, step = start, "resuming");
     }
-    let mut rng = ChaCha8Rng::seed_from_u64(
-        cfg.seed ^ hash_str(stage) ^ (start as u64).wrapping_mul(0x9e37_79b9),
-    );
+    let base = cfg.seed ^ hash_str(stage);
     let bar = run.progress(stage, scfg.steps, start);
     let (o, a) = match &task {
         MlpTask::Classifier { target, .. } | MlpTask::Inverse { target } => {
@@ -592,6 +590,9 @@ fn fit_mlp(
                 step,
             });
         }
+        // The draws of a step depend on (seed, stage, step) only, so a resumed run repeats
+        // the uninterrupted one exactly.
+        let mut rng = step_rng(base, step);
         let loss = match &task {
             MlpTask::Classifier { source, target } => {
                 // Balanced: half source (label 0), half target (label 1).
@@ -996,10 +997,15 @@ pub fn train_denoiser(
         start = s.step;
         tracing::info!(stage, step = start, "resuming");
     }
-    let seed = cfg.seed ^ hash_str(stage) ^ (start as u64).wrapping_mul(0x9e37_79b9);
+    let seed = cfg.seed ^ hash_str(stage);
     let mut sampler = StratifiedSampler::new(source.windows.len(), target.windows.len(), seed)
         .map_err(|e| ModelError::Config(format!("denoiser: {e}")))?;
-    let mut rng = ChaCha8Rng::seed_from_u64(seed.wrapping_add(1));
+    // Resuming replays the sampler's epoch permutations over the finished steps (index draws
+    // only, no compute), and every other draw of a step depends on (seed, step) alone: a run
+    // killed at any checkpoint and resumed repeats the uninterrupted run exactly.
+    for _ in 0..start {
+        sampler.next_batch(d.batch_size / 2);
+    }
     let active = manifest.context_set.active();
     let bar = run.progress(stage, d.steps, start);
     let b = d.batch_size;
@@ -1038,6 +1044,7 @@ pub fn train_denoiser(
         }
         // Algorithm 1, line 9: stratified batch.
         let batch = sampler.next_batch(b / 2);
+        let mut rng = step_rng(seed.wrapping_add(1), step);
         let mut x0 = Vec::with_capacity(b * h * c);
         let mut ctx = Vec::with_capacity(b * N_CONTEXTS);
         let mut keep = Vec::with_capacity(b * N_CONTEXTS);
@@ -1507,6 +1514,12 @@ pub fn generation_check(
     }
     out.insert("plans".into(), n.into());
     Ok(serde_json::Value::Object(out))
+}
+
+/// The random draws of training step `step` of a stage seeded `base`: a function of both
+/// alone, so that resuming from any checkpoint repeats the uninterrupted run's draws.
+fn step_rng(base: u64, step: usize) -> ChaCha8Rng {
+    ChaCha8Rng::seed_from_u64(base ^ (step as u64 + 1).wrapping_mul(0x9e37_79b9_7f4a_7c15))
 }
 
 #[cfg(test)]
