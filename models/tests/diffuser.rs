@@ -18,6 +18,14 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 
+/// burn's flex backend seeds one process-wide RNG, so tests that initialise networks in
+/// parallel threads would interleave their draws; each test holds this lock to stay seeded.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 const OBS: usize = 3;
 const ACT: usize = 2;
 const ENV: &str = "hopper-foot-friction";
@@ -83,6 +91,7 @@ fn train(dir: &Path, mode: DiffuserMode) -> PathBuf {
 
 #[test]
 fn value_loss_falls_on_tiny_data() {
+    let _serial = serial();
     let device = Device::flex().autodiff();
     device.seed(5);
     let preset = Preset::Tiny;
@@ -135,6 +144,7 @@ fn value_loss_falls_on_tiny_data() {
 
 #[test]
 fn guidance_raises_the_predicted_value_and_the_bundle_plans() {
+    let _serial = serial();
     let tmp = tempfile::tempdir().expect("tempdir");
     let bundle = train(&tmp.path().join("run"), DiffuserMode::Target);
     assert_eq!(
@@ -162,8 +172,11 @@ fn guidance_raises_the_predicted_value_and_the_bundle_plans() {
         .sample_normalized(&state0, &seeds, steps, 0.0)
         .unwrap();
     assert_eq!(plain, again, "seeded sampling is deterministic");
+    // The guidance scale is in raw-return units (`GuideSpec::value_range`): 50 in the value
+    // model's scaled units, a strong pull on these tiny, barely trained networks.
+    let range = (m.value_scale.max - m.value_scale.min).max(1e-8);
     let guided = planner
-        .sample_normalized(&state0, &seeds, steps, 50.0)
+        .sample_normalized(&state0, &seeds, steps, 50.0 / range)
         .unwrap();
     let mean = |v: &[f32]| v.iter().sum::<f32>() / v.len() as f32;
     assert!(
@@ -214,6 +227,7 @@ fn guidance_raises_the_predicted_value_and_the_bundle_plans() {
 
 #[test]
 fn finetune_run_pauses_and_resumes() {
+    let _serial = serial();
     let tmp = tempfile::tempdir().expect("tempdir");
     let dir = tmp.path().join("ft");
     let cfg = config(&dir, DiffuserMode::Finetune);
@@ -276,6 +290,7 @@ fn finetune_run_pauses_and_resumes() {
 
 #[test]
 fn bad_configs_are_refused() {
+    let _serial = serial();
     let tmp = tempfile::tempdir().expect("tempdir");
     let mut cfg = config(tmp.path(), DiffuserMode::Finetune);
     cfg.target = None;
