@@ -18,6 +18,7 @@ use burn::module::Module;
 use burn::store::ModuleRecord;
 use burn::tensor::{Bytes, Device};
 use offdyn_data::Normalizer;
+use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
@@ -70,8 +71,8 @@ pub struct ContextModelsManifest {
     pub stats: ContextStats,
 }
 
-/// One weight file of a bundle.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+/// One weight file of a bundle (the default, all empty, stands until the bundle is written).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct WeightFile {
     /// File name inside the bundle.
@@ -136,24 +137,14 @@ impl Manifest {
     /// Check the manifest is self-consistent (dims, shapes, defaults).
     pub fn validate(&self) -> Result<(), ModelError> {
         let bad = |m: String| Err(ModelError::Config(m));
-        if self.format_version != FORMAT_VERSION {
-            return bad(format!(
-                "format_version {} is not supported (this build reads {FORMAT_VERSION})",
-                self.format_version
-            ));
-        }
-        if self.kind != PlannerKind::ConditionalDiffusion {
-            return bad(format!(
-                "kind {:?} is not a diffusion planner bundle",
-                self.kind
-            ));
-        }
-        if self.obs_dim == 0 || self.act_dim == 0 {
-            return bad(format!(
-                "obs_dim {} and act_dim {} must be positive",
-                self.obs_dim, self.act_dim
-            ));
-        }
+        check_header(
+            self.format_version,
+            self.kind,
+            PlannerKind::ConditionalDiffusion,
+            "a diffusion planner",
+            self.obs_dim,
+            self.act_dim,
+        )?;
         if self.unet.transition_dim != self.obs_dim + self.act_dim {
             return bad(format!(
                 "unet.transition_dim {} != obs_dim {} + act_dim {}",
@@ -162,16 +153,8 @@ impl Manifest {
         }
         self.unet.validate(self.horizon)?;
         self.diffusion.validate()?;
-        for (name, n, dim) in [
-            ("obs_normalizer", &self.obs_normalizer, self.obs_dim),
-            ("act_normalizer", &self.act_normalizer, self.act_dim),
-        ] {
-            n.validate()
-                .map_err(|e| ModelError::Config(format!("{name}: {e}")))?;
-            if n.dim != dim {
-                return bad(format!("{name}.dim {} != {dim}", n.dim));
-            }
-        }
+        let (o, a) = (self.obs_dim, self.act_dim);
+        check_normalizers(&self.obs_normalizer, &self.act_normalizer, o, a)?;
         let (c, i) = context_mlp_configs(self.obs_dim, self.act_dim, &[]);
         let cm = &self.context_models;
         if cm.classifier.input != c.input || cm.classifier.output != 1 {
@@ -239,11 +222,58 @@ pub struct PlannerParts {
     pub context: ContextModels,
 }
 
-fn bundle_err(path: &Path, message: impl Into<String>) -> ModelError {
+pub(crate) fn bundle_err(path: &Path, message: impl Into<String>) -> ModelError {
     ModelError::Bundle {
         path: path.display().to_string(),
         message: message.into(),
     }
+}
+
+/// The checks every bundle manifest starts with: the format version, the `kind` (`want`,
+/// described as `what` in the error), and positive dimensions.
+pub(crate) fn check_header(
+    format_version: u32,
+    kind: PlannerKind,
+    want: PlannerKind,
+    what: &str,
+    obs_dim: usize,
+    act_dim: usize,
+) -> Result<(), ModelError> {
+    let bad = |m: String| Err(ModelError::Config(m));
+    if format_version != FORMAT_VERSION {
+        return bad(format!(
+            "format_version {format_version} is not supported (this build reads {FORMAT_VERSION})"
+        ));
+    }
+    if kind != want {
+        return bad(format!("kind {kind:?} is not {what} bundle"));
+    }
+    if obs_dim == 0 || act_dim == 0 {
+        return bad(format!(
+            "obs_dim {obs_dim} and act_dim {act_dim} must be positive"
+        ));
+    }
+    Ok(())
+}
+
+/// Both normalizers of a manifest are valid and as wide as the observations and actions.
+pub(crate) fn check_normalizers(
+    obs_normalizer: &Normalizer,
+    act_normalizer: &Normalizer,
+    obs_dim: usize,
+    act_dim: usize,
+) -> Result<(), ModelError> {
+    for (name, n, dim) in [
+        ("obs_normalizer", obs_normalizer, obs_dim),
+        ("act_normalizer", act_normalizer, act_dim),
+    ] {
+        n.validate()
+            .map_err(|e| ModelError::Config(format!("{name}: {e}")))?;
+        if n.dim != dim {
+            return Err(ModelError::Config(format!("{name}.dim {} != {dim}", n.dim)));
+        }
+    }
+    Ok(())
 }
 
 pub(crate) fn sha256_hex(bytes: &[u8]) -> String {
@@ -301,10 +331,13 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ModelError> {
     fs::rename(&tmp, path).map_err(|e| bundle_err(path, format!("cannot rename into place: {e}")))
 }
 
-/// Write a bundle directory atomically: everything goes into a temporary sibling directory,
-/// which is then renamed to `dir` (an existing bundle at `dir` is replaced).
-pub fn write_bundle(dir: &Path, parts: &PlannerParts) -> Result<(), ModelError> {
-    let mut manifest = parts.manifest.clone();
+/// Write a bundle directory atomically: `write` fills a temporary sibling directory, which is
+/// then renamed to `dir` (an existing bundle at `dir` is replaced). A failed `write` leaves
+/// nothing behind.
+pub(crate) fn write_dir_atomic(
+    dir: &Path,
+    write: impl FnOnce(&Path) -> Result<(), ModelError>,
+) -> Result<(), ModelError> {
     let parent = dir
         .parent()
         .filter(|p| !p.as_os_str().is_empty())
@@ -324,33 +357,7 @@ pub fn write_bundle(dir: &Path, parts: &PlannerParts) -> Result<(), ModelError> 
     );
     let tmp = parent.join(format!(".{base}.tmp-{stamp}"));
     fs::create_dir_all(&tmp).map_err(|e| bundle_err(&tmp, format!("cannot create: {e}")))?;
-
-    let mut write_all = || -> Result<(), ModelError> {
-        let unet_bytes = record_bytes(parts.unet.clone(), &tmp.join(DENOISER_FILE))?;
-        let cls_bytes = record_bytes(parts.context.classifier.clone(), &tmp.join(CLASSIFIER_FILE))?;
-        let inv_bytes = record_bytes(parts.context.inverse.clone(), &tmp.join(INVERSE_FILE))?;
-        manifest.weights = BundleWeights {
-            denoiser: weight_file(&tmp, DENOISER_FILE, &unet_bytes, parts.unet.num_params())?,
-            classifier: weight_file(
-                &tmp,
-                CLASSIFIER_FILE,
-                &cls_bytes,
-                parts.context.classifier.num_params(),
-            )?,
-            inverse: weight_file(
-                &tmp,
-                INVERSE_FILE,
-                &inv_bytes,
-                parts.context.inverse.num_params(),
-            )?,
-        };
-        manifest.validate()?;
-        let text = serde_json::to_string_pretty(&manifest)
-            .map_err(|e| bundle_err(&tmp, format!("cannot serialize manifest: {e}")))?;
-        let mpath = tmp.join(MANIFEST_FILE);
-        fs::write(&mpath, text).map_err(|e| bundle_err(&mpath, format!("cannot write: {e}")))
-    };
-    if let Err(e) = write_all() {
+    if let Err(e) = write(&tmp) {
         let _ = fs::remove_dir_all(&tmp);
         return Err(e);
     }
@@ -368,17 +375,60 @@ pub fn write_bundle(dir: &Path, parts: &PlannerParts) -> Result<(), ModelError> 
     Ok(())
 }
 
-/// Read and validate `manifest.json` of the bundle at `dir`.
-pub fn read_manifest(dir: &Path) -> Result<Manifest, ModelError> {
+/// Write `manifest` as pretty JSON to [`MANIFEST_FILE`] in the bundle directory `dir`.
+pub(crate) fn write_manifest<T: Serialize>(dir: &Path, manifest: &T) -> Result<(), ModelError> {
+    let text = serde_json::to_string_pretty(manifest)
+        .map_err(|e| bundle_err(dir, format!("cannot serialize manifest: {e}")))?;
+    let mpath = dir.join(MANIFEST_FILE);
+    fs::write(&mpath, text).map_err(|e| bundle_err(&mpath, format!("cannot write: {e}")))
+}
+
+/// Read [`MANIFEST_FILE`] of the bundle at `dir` as a `T` (unknown fields refused by `T`) and
+/// check it with `validate`, naming the file in every error.
+pub(crate) fn read_manifest_with<T: DeserializeOwned>(
+    dir: &Path,
+    validate: impl FnOnce(&T) -> Result<(), ModelError>,
+) -> Result<T, ModelError> {
     let path = dir.join(MANIFEST_FILE);
     let text = fs::read_to_string(&path)
         .map_err(|e| bundle_err(&path, format!("cannot read manifest: {e}")))?;
-    let manifest: Manifest = serde_json::from_str(&text)
+    let manifest: T = serde_json::from_str(&text)
         .map_err(|e| bundle_err(&path, format!("invalid manifest: {e}")))?;
-    manifest
-        .validate()
-        .map_err(|e| bundle_err(&path, e.to_string()))?;
+    validate(&manifest).map_err(|e| bundle_err(&path, e.to_string()))?;
     Ok(manifest)
+}
+
+/// Write a bundle directory atomically: everything goes into a temporary sibling directory,
+/// which is then renamed to `dir` (an existing bundle at `dir` is replaced).
+pub fn write_bundle(dir: &Path, parts: &PlannerParts) -> Result<(), ModelError> {
+    write_dir_atomic(dir, |tmp| {
+        let mut manifest = parts.manifest.clone();
+        let unet_bytes = record_bytes(parts.unet.clone(), &tmp.join(DENOISER_FILE))?;
+        let cls_bytes = record_bytes(parts.context.classifier.clone(), &tmp.join(CLASSIFIER_FILE))?;
+        let inv_bytes = record_bytes(parts.context.inverse.clone(), &tmp.join(INVERSE_FILE))?;
+        manifest.weights = BundleWeights {
+            denoiser: weight_file(tmp, DENOISER_FILE, &unet_bytes, parts.unet.num_params())?,
+            classifier: weight_file(
+                tmp,
+                CLASSIFIER_FILE,
+                &cls_bytes,
+                parts.context.classifier.num_params(),
+            )?,
+            inverse: weight_file(
+                tmp,
+                INVERSE_FILE,
+                &inv_bytes,
+                parts.context.inverse.num_params(),
+            )?,
+        };
+        manifest.validate()?;
+        write_manifest(tmp, &manifest)
+    })
+}
+
+/// Read and validate `manifest.json` of the bundle at `dir`.
+pub fn read_manifest(dir: &Path) -> Result<Manifest, ModelError> {
+    read_manifest_with(dir, Manifest::validate)
 }
 
 pub(crate) fn load_module<M: Module>(
@@ -471,11 +521,6 @@ pub fn default_manifest(
         shift: vec![0.0; dim],
         scale: vec![1.0; dim],
     };
-    let empty = WeightFile {
-        file: String::new(),
-        sha256: String::new(),
-        params: 0,
-    };
     Manifest {
         format_version: FORMAT_VERSION,
         kind: PlannerKind::ConditionalDiffusion,
@@ -502,9 +547,9 @@ pub fn default_manifest(
             stats: ContextStats::identity(act_dim),
         },
         weights: BundleWeights {
-            denoiser: empty.clone(),
-            classifier: empty.clone(),
-            inverse: empty,
+            denoiser: WeightFile::default(),
+            classifier: WeightFile::default(),
+            inverse: WeightFile::default(),
         },
         provenance: serde_json::Value::Null,
     }

@@ -52,8 +52,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::ModelError;
 use crate::bundle::{
-    FORMAT_VERSION, MANIFEST_FILE, WeightFile, load_module, record_bytes, sha256_file, weight_file,
-    write_json_atomic,
+    FORMAT_VERSION, MANIFEST_FILE, WeightFile, bundle_err, check_header, check_normalizers,
+    load_module, read_manifest_with, record_bytes, weight_file, write_dir_atomic,
+    write_json_atomic, write_manifest,
 };
 use crate::diffusion::{DiffusionConfig, LossBatch, Schedule, diffusion_loss, inpaint};
 use crate::nn::{tensor2, tensor3, to_vec};
@@ -61,8 +62,9 @@ use crate::params::{Ema, collect_params, write_params};
 use crate::planner::{ModelInfo, Plan, PlanRequest, Planner, PlannerKind};
 use crate::preset::Preset;
 use crate::train::{
-    Prepared, RunDir, RunOptions, StageState, adam, check_dataset, git_revision, hash_str,
-    load_into, plot_stage, read_dataset, read_state, record_to_bytes, save_checkpoint, window_row,
+    LossWindow, Prepared, RunDir, RunOptions, StageState, adam, check_dataset, dataset_entry,
+    fit_normalizers_over, hash_str, load_into, open_run, plot_stage, read_dataset, read_state,
+    record_to_bytes, resume_progress, save_checkpoint, save_progress, window_row, with_params,
 };
 use crate::unet::{N_CONTEXTS, TemporalUnet, UnetConfig};
 use crate::value::{ValueBatch, ValueConfig, ValueNet, value_loss};
@@ -207,24 +209,14 @@ impl DiffuserManifest {
     /// Check the manifest is self-consistent.
     pub fn validate(&self) -> Result<(), ModelError> {
         let bad = |m: String| Err(ModelError::Config(m));
-        if self.format_version != FORMAT_VERSION {
-            return bad(format!(
-                "format_version {} is not supported (this build reads {FORMAT_VERSION})",
-                self.format_version
-            ));
-        }
-        if self.kind != PlannerKind::ValueGuidedDiffuser {
-            return bad(format!(
-                "kind {:?} is not a value-guided Diffuser bundle",
-                self.kind
-            ));
-        }
-        if self.obs_dim == 0 || self.act_dim == 0 {
-            return bad(format!(
-                "obs_dim {} and act_dim {} must be positive",
-                self.obs_dim, self.act_dim
-            ));
-        }
+        check_header(
+            self.format_version,
+            self.kind,
+            PlannerKind::ValueGuidedDiffuser,
+            "a value-guided Diffuser",
+            self.obs_dim,
+            self.act_dim,
+        )?;
         if self.unet.transition_dim != self.obs_dim + self.act_dim
             || self.value.unet.transition_dim != self.obs_dim + self.act_dim
         {
@@ -242,16 +234,8 @@ impl DiffuserManifest {
         self.unet.validate(self.horizon)?;
         self.value.validate()?;
         self.diffusion.validate()?;
-        for (name, n, dim) in [
-            ("obs_normalizer", &self.obs_normalizer, self.obs_dim),
-            ("act_normalizer", &self.act_normalizer, self.act_dim),
-        ] {
-            n.validate()
-                .map_err(|e| ModelError::Config(format!("{name}: {e}")))?;
-            if n.dim != dim {
-                return bad(format!("{name}.dim {} != {dim}", n.dim));
-            }
-        }
+        let (o, a) = (self.obs_dim, self.act_dim);
+        check_normalizers(&self.obs_normalizer, &self.act_normalizer, o, a)?;
         self.guide.validate(self.diffusion.n_steps)
     }
 
@@ -281,13 +265,6 @@ impl DiffuserManifest {
     }
 }
 
-fn bundle_err(path: &Path, message: impl Into<String>) -> ModelError {
-    ModelError::Bundle {
-        path: path.display().to_string(),
-        message: message.into(),
-    }
-}
-
 /// The `kind` field of the `manifest.json` in `dir`, without validating the rest (so a loader
 /// can dispatch on it).
 pub fn manifest_kind(dir: &Path) -> Result<PlannerKind, ModelError> {
@@ -311,60 +288,22 @@ pub fn write_diffuser_bundle(
     unet: &TemporalUnet,
     value: &ValueNet,
 ) -> Result<(), ModelError> {
-    let parent = dir
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or_else(|| Path::new("."));
-    fs::create_dir_all(parent).map_err(|e| bundle_err(parent, format!("cannot create: {e}")))?;
-    let base = dir
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .ok_or_else(|| bundle_err(dir, "bundle path has no final component"))?;
-    let tmp = parent.join(format!(".{base}.tmp-{}", std::process::id()));
-    let _ = fs::remove_dir_all(&tmp);
-    fs::create_dir_all(&tmp).map_err(|e| bundle_err(&tmp, format!("cannot create: {e}")))?;
-    let write_all = || -> Result<(), ModelError> {
+    write_dir_atomic(dir, |tmp| {
         let mut m = manifest.clone();
         let ub = record_bytes(unet.clone(), &tmp.join(DENOISER_FILE))?;
         let vb = record_bytes(value.clone(), &tmp.join(VALUE_FILE))?;
         m.weights = DiffuserWeights {
-            denoiser: weight_file(&tmp, DENOISER_FILE, &ub, unet.num_params())?,
-            value: weight_file(&tmp, VALUE_FILE, &vb, value.num_params())?,
+            denoiser: weight_file(tmp, DENOISER_FILE, &ub, unet.num_params())?,
+            value: weight_file(tmp, VALUE_FILE, &vb, value.num_params())?,
         };
         m.validate()?;
-        let text = serde_json::to_string_pretty(&m)
-            .map_err(|e| bundle_err(&tmp, format!("cannot serialize manifest: {e}")))?;
-        let mp = tmp.join(MANIFEST_FILE);
-        fs::write(&mp, text).map_err(|e| bundle_err(&mp, format!("cannot write: {e}")))
-    };
-    if let Err(e) = write_all() {
-        let _ = fs::remove_dir_all(&tmp);
-        return Err(e);
-    }
-    let old = parent.join(format!(".{base}.old-{}", std::process::id()));
-    let had_old = dir.exists();
-    if had_old {
-        let _ = fs::remove_dir_all(&old);
-        fs::rename(dir, &old)
-            .map_err(|e| bundle_err(dir, format!("cannot move old bundle aside: {e}")))?;
-    }
-    fs::rename(&tmp, dir)
-        .map_err(|e| bundle_err(dir, format!("cannot rename bundle into place: {e}")))?;
-    if had_old {
-        let _ = fs::remove_dir_all(&old);
-    }
-    Ok(())
+        write_manifest(tmp, &m)
+    })
 }
 
 /// Read and validate the manifest of the Diffuser bundle at `dir`.
 pub fn read_diffuser_manifest(dir: &Path) -> Result<DiffuserManifest, ModelError> {
-    let path = dir.join(MANIFEST_FILE);
-    let text = fs::read_to_string(&path)
-        .map_err(|e| bundle_err(&path, format!("cannot read manifest: {e}")))?;
-    let m: DiffuserManifest = serde_json::from_str(&text)
-        .map_err(|e| bundle_err(&path, format!("invalid manifest: {e}")))?;
-    m.validate().map_err(|e| bundle_err(&path, e.to_string()))?;
-    Ok(m)
+    read_manifest_with(dir, DiffuserManifest::validate)
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -932,55 +871,30 @@ fn fit_stage<M: Module>(
     let mut ema = net.ema_decay.map(|d| Ema::new(d, collect_params(&model)));
     let mut start = 0;
     if let Some(s) = state {
-        model = load_into(&dir.join("model.bpk"), model)?;
-        let bytes = fs::read(dir.join("optim.bpk"))?;
-        optim = optim
-            .from_bytes(Bytes::from_bytes_vec(bytes))
-            .map_err(|e| {
-                ModelError::Config(format!("{name}: cannot restore the optimizer: {e}"))
-            })?;
+        (model, optim) = resume_progress(run, name, s.step, model, optim)?;
         if let Some(e) = ema.as_mut() {
             let m = load_into(&dir.join("ema.bpk"), fresh(plain))?;
             e.reset(collect_params(&m));
         }
         start = s.step;
-        tracing::info!(stage = name, step = start, "resuming");
     }
     let mut rng = ChaCha8Rng::seed_from_u64(
         cfg.seed ^ hash_str(name) ^ (start as u64).wrapping_mul(0x9e37_79b9),
     );
-    let to_plain = |values: &[Vec<f32>]| -> Result<M, ModelError> {
-        let (m, ok) = write_params(fresh(plain), values);
-        if ok {
-            Ok(m)
-        } else {
-            Err(ModelError::Config(format!(
-                "internal: {name} parameter layout mismatch"
-            )))
-        }
-    };
+    let to_plain = |values: &[Vec<f32>]| with_params(fresh(plain), values, name);
     let checkpoint = |model: &M,
                       optim: &burn::optim::ModuleOptimizer,
                       ema: &Option<Ema>,
                       step: usize|
      -> Result<(), ModelError> {
-        let mut files = vec![
-            ("model.bpk", record_to_bytes(model.clone())?),
-            (
-                "optim.bpk",
-                optim
-                    .into_bytes()
-                    .map(|b| b.to_vec())
-                    .map_err(|e| ModelError::Config(format!("{e}")))?,
-            ),
-        ];
+        let mut extra = Vec::new();
         if let Some(e) = ema {
-            files.push(("ema.bpk", record_to_bytes(to_plain(&e.values)?)?));
+            extra.push(("ema.bpk", record_to_bytes(to_plain(&e.values)?)?));
         }
-        save_checkpoint(run, name, &files, &StageState { step, done: false })
+        save_progress(run, name, step, model, optim, extra)
     };
     let bar = run.progress(name, stage.steps, start);
-    let (mut first, mut recent) = (f32::NAN, Vec::new());
+    let mut losses = LossWindow::new(cfg.log_every);
     for step in start..stage.steps {
         if !run.take_step() {
             checkpoint(&model, &optim, &ema, step)?;
@@ -991,31 +905,15 @@ fn fit_stage<M: Module>(
             });
         }
         let l = loss(&model, &mut rng, &device)?;
-        let lv = to_vec(l.clone())?.first().copied().unwrap_or(f32::NAN);
-        if first.is_nan() {
-            first = lv;
-        }
-        recent.push(lv);
-        if recent.len() > cfg.log_every {
-            recent.remove(0);
-        }
+        losses.push(to_vec(l.clone())?.first().copied().unwrap_or(f32::NAN));
         let done = step + 1;
         if done.is_multiple_of(cfg.log_every) || done == stage.steps {
-            let mean = recent.iter().sum::<f32>() / recent.len() as f32;
-            run.log(serde_json::json!({"stage": name, "step": done, "loss": mean}))?;
-            bar.set_message(format!("loss {mean:.4}"));
+            run.log_loss(&bar, name, done, losses.mean())?;
         }
         let grads = GradientsParams::from_grads(l.backward(), &model);
         model = optim.step(net.lr, model, grads);
-        if let Some(e) = ema.as_mut()
-            && done.is_multiple_of(net.ema_every)
-        {
-            let p = collect_params(&model);
-            if done < net.ema_start {
-                e.reset(p);
-            } else {
-                e.update(&p);
-            }
+        if let Some(e) = ema.as_mut() {
+            e.track(&model, done, net.ema_start, net.ema_every);
         }
         bar.inc(1);
         if done.is_multiple_of(cfg.checkpoint_every) && done < stage.steps {
@@ -1037,14 +935,9 @@ fn fit_stage<M: Module>(
         },
     )?;
     plot_stage(run, name);
-    let final_loss = if recent.is_empty() {
-        f32::NAN
-    } else {
-        recent.iter().sum::<f32>() / recent.len() as f32
-    };
     Ok((
         final_params,
-        serde_json::json!({"first_loss": first, "final_loss": final_loss, "steps": stage.steps}),
+        serde_json::json!({"first_loss": losses.first, "final_loss": losses.mean(), "steps": stage.steps}),
     ))
 }
 
@@ -1182,47 +1075,19 @@ pub fn run_diffuser_on(
     if let Some(t) = &ft {
         check_dataset(&cfg.target.clone().unwrap_or_default(), t, &cfg.env, o, a)?;
     }
-    let mut run = RunDir::create(&cfg.run_dir)?;
-    if opts.quiet {
-        run = run.quiet();
-    }
-    if let Some(b) = opts.step_budget {
-        run = run.step_budget(b);
-    }
-    let cpath = run.path.join("config.json");
-    if cpath.exists() {
-        let old = DiffuserTrainConfig::from_json_file(&cpath)?;
-        if &old != cfg {
-            return Err(ModelError::Config(format!(
-                "{} holds a different config; use a new run directory or the same config to resume",
-                cpath.display()
-            )));
-        }
-    } else {
-        write_json_atomic(&cpath, cfg)?;
-    }
-    let revision = git_revision();
-    let provenance = serde_json::json!({
-        "command": std::env::args().collect::<Vec<_>>().join(" "),
-        "config": cfg,
-        "datasets": dataset_info,
-        "seed": cfg.seed,
-        "git_revision": revision,
-        "method": "value-guided Diffuser (Janner et al. 2022)",
-    });
-    write_json_atomic(&run.path.join("provenance.json"), &provenance)?;
+    let (run, provenance, revision) = open_run(
+        &cfg.run_dir,
+        cfg,
+        DiffuserTrainConfig::from_json_file,
+        opts,
+        cfg.seed,
+        dataset_info,
+        serde_json::json!({"method": "value-guided Diffuser (Janner et al. 2022)"}),
+    )?;
 
     // Normalizers and the value scale are fitted on everything the model trains on.
-    let mut obs = pre.observations.clone();
-    let mut act = pre.actions.clone();
-    if let Some(t) = &ft {
-        obs.extend_from_slice(&t.observations);
-        act.extend_from_slice(&t.actions);
-    }
-    let obs_n = Normalizer::fit(&obs, o)
-        .map_err(|e| ModelError::Config(format!("observation normalizer: {e}")))?;
-    let act_n = Normalizer::fit(&act, a)
-        .map_err(|e| ModelError::Config(format!("action normalizer: {e}")))?;
+    let sets: Vec<&Dataset> = std::iter::once(&pre).chain(&ft).collect();
+    let (obs_n, act_n) = fit_normalizers_over(&sets)?;
     let preset = cfg.preset;
     let horizon = preset.horizon(&cfg.env);
     let pre = Prepared::new(pre, horizon, &obs_n, &act_n);
@@ -1260,11 +1125,6 @@ pub fn run_diffuser_on(
 
     let diffusion = preset.diffusion();
     let unet = preset.unet(&cfg.env, o + a);
-    let empty = WeightFile {
-        file: String::new(),
-        sha256: String::new(),
-        params: 0,
-    };
     let manifest = DiffuserManifest {
         format_version: FORMAT_VERSION,
         kind: PlannerKind::ValueGuidedDiffuser,
@@ -1286,8 +1146,8 @@ pub fn run_diffuser_on(
         act_normalizer: act_n,
         guide: cfg.guide.clone(),
         weights: DiffuserWeights {
-            denoiser: empty.clone(),
-            value: empty,
+            denoiser: WeightFile::default(),
+            value: WeightFile::default(),
         },
         provenance: provenance.clone(),
     };
@@ -1332,7 +1192,7 @@ pub fn run_diffuser(cfg: &DiffuserTrainConfig, opts: RunOptions) -> Result<PathB
         match p {
             Some(p) if used => {
                 let d = read_dataset(p)?;
-                let info = serde_json::json!({"path": p.display().to_string(), "sha256": sha256_file(p)?, "transitions": d.len()});
+                let info = dataset_entry(p, &d)?;
                 Ok((Some(d), info))
             }
             _ => Ok((None, serde_json::Value::Null)),

@@ -99,6 +99,20 @@ impl Ema {
         self.values = params;
     }
 
+    /// The EMA schedule after optimizer update `done` of `model`: every `every` updates, copy
+    /// the weights before update `start` ([`Ema::reset`]) and average them from it on
+    /// ([`Ema::update`]).
+    pub fn track<M: Module>(&mut self, model: &M, done: usize, start: usize, every: usize) {
+        if done.is_multiple_of(every) {
+            let params = collect_params(model);
+            if done < start {
+                self.reset(params);
+            } else {
+                self.update(&params);
+            }
+        }
+    }
+
     /// `ema = decay * ema + (1 - decay) * params`.
     pub fn update(&mut self, params: &[Vec<f32>]) {
         let d = self.decay;

@@ -407,6 +407,19 @@ impl RunDir {
         bar
     }
 
+    /// Log `loss` of `stage` at `step` to `metrics.jsonl` and on `bar`.
+    pub fn log_loss(
+        &self,
+        bar: &ProgressBar,
+        stage: &str,
+        step: usize,
+        loss: f32,
+    ) -> Result<(), ModelError> {
+        self.log(serde_json::json!({"stage": stage, "step": step, "loss": loss}))?;
+        bar.set_message(format!("loss {loss:.4}"));
+        Ok(())
+    }
+
     /// `checkpoints/<stage>/` of this run.
     pub fn stage_dir(&self, stage: &str) -> PathBuf {
         self.path.join("checkpoints").join(stage)
@@ -475,6 +488,107 @@ pub fn save_checkpoint(
     Ok(())
 }
 
+/// The optimizer state as burnpack bytes (`optim.bpk`).
+pub(crate) fn optim_bytes(optim: &ModuleOptimizer) -> Result<Vec<u8>, ModelError> {
+    optim
+        .into_bytes()
+        .map(|b| b.to_vec())
+        .map_err(|e| ModelError::Config(format!("{e}")))
+}
+
+/// Checkpoint the unfinished `stage` at `step`: `model.bpk`, `optim.bpk` and the `extra` files.
+pub(crate) fn save_progress<M: Module>(
+    run: &RunDir,
+    stage: &str,
+    step: usize,
+    model: &M,
+    optim: &ModuleOptimizer,
+    extra: Vec<(&str, Vec<u8>)>,
+) -> Result<(), ModelError> {
+    let mut files = vec![
+        ("model.bpk", record_to_bytes(model.clone())?),
+        ("optim.bpk", optim_bytes(optim)?),
+    ];
+    files.extend(extra);
+    save_checkpoint(run, stage, &files, &StageState { step, done: false })
+}
+
+/// Continue the unfinished `stage` from its checkpoint at `step`: its `model.bpk` into `model`
+/// and its `optim.bpk` into `optim`.
+pub(crate) fn resume_progress<M: Module>(
+    run: &RunDir,
+    stage: &str,
+    step: usize,
+    model: M,
+    optim: ModuleOptimizer,
+) -> Result<(M, ModuleOptimizer), ModelError> {
+    let dir = run.stage_dir(stage);
+    let model = load_into(&dir.join("model.bpk"), model)?;
+    let bytes = fs::read(dir.join("optim.bpk"))?;
+    let optim = optim
+        .from_bytes(Bytes::from_bytes_vec(bytes))
+        .map_err(|e| ModelError::Config(format!("{stage}: cannot restore the optimizer: {e}")))?;
+    tracing::info!(stage, step, "resuming");
+    Ok((model, optim))
+}
+
+/// `values` (from [`collect_params`]) written into `module`; `what` names the module in the
+/// error when they do not fit.
+pub(crate) fn with_params<M: Module>(
+    module: M,
+    values: &[Vec<f32>],
+    what: &str,
+) -> Result<M, ModelError> {
+    let (m, ok) = write_params(module, values);
+    if ok {
+        Ok(m)
+    } else {
+        Err(ModelError::Config(format!(
+            "internal: {what} parameter layout mismatch"
+        )))
+    }
+}
+
+/// The losses of a stage's last `len` steps, and its first: what its log lines and its
+/// summary report.
+pub(crate) struct LossWindow {
+    /// The first loss of this process (NaN before any step).
+    pub first: f32,
+    recent: Vec<f32>,
+    len: usize,
+}
+
+impl LossWindow {
+    /// An empty window over `len` steps.
+    pub fn new(len: usize) -> Self {
+        LossWindow {
+            first: f32::NAN,
+            recent: Vec::new(),
+            len,
+        }
+    }
+
+    /// Record the loss of one step.
+    pub fn push(&mut self, loss: f32) {
+        if self.first.is_nan() {
+            self.first = loss;
+        }
+        self.recent.push(loss);
+        if self.recent.len() > self.len {
+            self.recent.remove(0);
+        }
+    }
+
+    /// Mean loss over the window (NaN when empty).
+    pub fn mean(&self) -> f32 {
+        if self.recent.is_empty() {
+            f32::NAN
+        } else {
+            self.recent.iter().sum::<f32>() / self.recent.len() as f32
+        }
+    }
+}
+
 /// The checkpoint state of `stage`, `None` when it has none yet.
 pub fn read_state(run: &RunDir, stage: &str) -> Result<Option<StageState>, ModelError> {
     let p = run.stage_dir(stage).join("state.json");
@@ -499,14 +613,7 @@ pub fn adam(lr_clip: Option<f32>) -> ModuleOptimizer {
 
 /// Copy a trained (autodiff) MLP into a fresh MLP on `device`.
 fn plain_mlp(trained: &Mlp, cfg: &MlpConfig, device: &Device) -> Result<Mlp, ModelError> {
-    let (m, ok) = write_params(cfg.init(device), &collect_params(trained));
-    if ok {
-        Ok(m)
-    } else {
-        Err(ModelError::Config(
-            "internal: MLP parameter layout mismatch".into(),
-        ))
-    }
+    with_params(cfg.init(device), &collect_params(trained), "MLP")
 }
 
 /// Numerically stable binary cross-entropy on logits: `softplus(z) - y z`.
@@ -553,15 +660,8 @@ fn fit_mlp(
     let mut optim = adam(Some(1.0));
     let mut start = 0;
     if let Some(s) = state {
-        model = load_into(&dir.join("model.bpk"), model)?;
-        let bytes = fs::read(dir.join("optim.bpk"))?;
-        optim = optim
-            .from_bytes(Bytes::from_bytes_vec(bytes))
-            .map_err(|e| {
-                ModelError::Config(format!("{stage}: cannot restore the optimizer: {e}"))
-            })?;
+        (model, optim) = resume_progress(run, stage, s.step, model, optim)?;
         start = s.step;
-        tracing::info!(stage, step = start, "resuming");
     }
     let base = cfg.seed ^ hash_str(stage);
     let bar = run.progress(stage, scfg.steps, start);
@@ -573,17 +673,7 @@ fn fit_mlp(
     let b = scfg.batch_size;
     for step in start..scfg.steps {
         if !run.take_step() {
-            let files = [
-                ("model.bpk", record_to_bytes(model.clone())?),
-                (
-                    "optim.bpk",
-                    optim
-                        .into_bytes()
-                        .map(|b| b.to_vec())
-                        .map_err(|e| ModelError::Config(format!("{e}")))?,
-                ),
-            ];
-            save_checkpoint(run, stage, &files, &StageState { step, done: false })?;
+            save_progress(run, stage, step, &model, &optim, Vec::new())?;
             bar.finish_and_clear();
             return Err(ModelError::Paused {
                 stage: stage.to_string(),
@@ -636,32 +726,13 @@ fn fit_mlp(
         let done = step + 1;
         if done.is_multiple_of(cfg.log_every) || done == scfg.steps {
             let l = to_vec(loss.clone())?.first().copied().unwrap_or(f32::NAN);
-            run.log(serde_json::json!({"stage": stage, "step": done, "loss": l}))?;
-            bar.set_message(format!("loss {l:.4}"));
+            run.log_loss(&bar, stage, done, l)?;
         }
         let grads = GradientsParams::from_grads(loss.backward(), &model);
         model = optim.step(scfg.lr, model, grads);
         bar.inc(1);
         if done.is_multiple_of(cfg.checkpoint_every) && done < scfg.steps {
-            let files = [
-                ("model.bpk", record_to_bytes(model.clone())?),
-                (
-                    "optim.bpk",
-                    optim
-                        .into_bytes()
-                        .map(|b| b.to_vec())
-                        .map_err(|e| ModelError::Config(format!("{e}")))?,
-                ),
-            ];
-            save_checkpoint(
-                run,
-                stage,
-                &files,
-                &StageState {
-                    step: done,
-                    done: false,
-                },
-            )?;
+            save_progress(run, stage, done, &model, &optim, Vec::new())?;
         }
     }
     bar.finish_and_clear();
@@ -985,17 +1056,10 @@ pub fn train_denoiser(
     let mut start = 0;
     let mut ema = Ema::new(d.ema_decay, collect_params(&model));
     if let Some(s) = state {
-        model = load_into(&dir.join("model.bpk"), model)?;
-        let bytes = fs::read(dir.join("optim.bpk"))?;
-        optim = optim
-            .from_bytes(Bytes::from_bytes_vec(bytes))
-            .map_err(|e| {
-                ModelError::Config(format!("denoiser: cannot restore the optimizer: {e}"))
-            })?;
+        (model, optim) = resume_progress(run, stage, s.step, model, optim)?;
         let e = load_into(&dir.join("ema.bpk"), manifest.unet.init(plain))?;
         ema = Ema::new(d.ema_decay, collect_params(&e));
         start = s.step;
-        tracing::info!(stage, step = start, "resuming");
     }
     let seed = cfg.seed ^ hash_str(stage);
     let mut sampler = StratifiedSampler::new(source.windows.len(), target.windows.len(), seed)
@@ -1010,32 +1074,12 @@ pub fn train_denoiser(
     let bar = run.progress(stage, d.steps, start);
     let b = d.batch_size;
     let k_steps = manifest.diffusion.n_steps;
-    let mut first_loss = f32::NAN;
-    let mut recent = Vec::new();
-    let ema_module = |ema: &Ema| -> Result<TemporalUnet, ModelError> {
-        let (m, ok) = write_params(manifest.unet.init(plain), &ema.values);
-        if ok {
-            Ok(m)
-        } else {
-            Err(ModelError::Config(
-                "internal: U-Net parameter layout mismatch".into(),
-            ))
-        }
-    };
+    let mut losses = LossWindow::new(cfg.log_every);
+    let ema_module = |ema: &Ema| with_params(manifest.unet.init(plain), &ema.values, "U-Net");
     for step in start..d.steps {
         if !run.take_step() {
-            let files = [
-                ("model.bpk", record_to_bytes(model.clone())?),
-                ("ema.bpk", record_to_bytes(ema_module(&ema)?)?),
-                (
-                    "optim.bpk",
-                    optim
-                        .into_bytes()
-                        .map(|b| b.to_vec())
-                        .map_err(|e| ModelError::Config(format!("{e}")))?,
-                ),
-            ];
-            save_checkpoint(run, stage, &files, &StageState { step, done: false })?;
+            let ema_file = ("ema.bpk", record_to_bytes(ema_module(&ema)?)?);
+            save_progress(run, stage, step, &model, &optim, vec![ema_file])?;
             bar.finish_and_clear();
             return Err(ModelError::Paused {
                 stage: stage.to_string(),
@@ -1080,51 +1124,17 @@ pub fn train_denoiser(
         };
         let loss = diffusion_loss(&model, &manifest.diffusion, a, lb);
         let done = step + 1;
-        let l = to_vec(loss.clone())?.first().copied().unwrap_or(f32::NAN);
-        if first_loss.is_nan() {
-            first_loss = l;
-        }
-        recent.push(l);
-        if recent.len() > cfg.log_every {
-            recent.remove(0);
-        }
+        losses.push(to_vec(loss.clone())?.first().copied().unwrap_or(f32::NAN));
         if done.is_multiple_of(cfg.log_every) || done == d.steps {
-            let mean = recent.iter().sum::<f32>() / recent.len() as f32;
-            run.log(serde_json::json!({"stage": stage, "step": done, "loss": mean}))?;
-            bar.set_message(format!("loss {mean:.4}"));
+            run.log_loss(&bar, stage, done, losses.mean())?;
         }
         let grads = GradientsParams::from_grads(loss.backward(), &model);
         model = optim.step(d.lr, model, grads);
-        if done.is_multiple_of(d.ema_every) {
-            let params = collect_params(&model);
-            if done < d.ema_start {
-                ema.reset(params);
-            } else {
-                ema.update(&params);
-            }
-        }
+        ema.track(&model, done, d.ema_start, d.ema_every);
         bar.inc(1);
         if done.is_multiple_of(cfg.checkpoint_every) && done < d.steps {
-            let files = [
-                ("model.bpk", record_to_bytes(model.clone())?),
-                ("ema.bpk", record_to_bytes(ema_module(&ema)?)?),
-                (
-                    "optim.bpk",
-                    optim
-                        .into_bytes()
-                        .map(|b| b.to_vec())
-                        .map_err(|e| ModelError::Config(format!("{e}")))?,
-                ),
-            ];
-            save_checkpoint(
-                run,
-                stage,
-                &files,
-                &StageState {
-                    step: done,
-                    done: false,
-                },
-            )?;
+            let ema_file = ("ema.bpk", record_to_bytes(ema_module(&ema)?)?);
+            save_progress(run, stage, done, &model, &optim, vec![ema_file])?;
         }
     }
     bar.finish_and_clear();
@@ -1143,15 +1153,10 @@ pub fn train_denoiser(
         },
     )?;
     plot_stage(run, stage);
-    let final_loss = if recent.is_empty() {
-        f32::NAN
-    } else {
-        recent.iter().sum::<f32>() / recent.len() as f32
-    };
     Ok(DenoiserResult {
         ema: ema_m,
-        final_loss,
-        first_loss,
+        final_loss: losses.mean(),
+        first_loss: losses.first,
     })
 }
 
@@ -1226,15 +1231,37 @@ pub fn fit_normalizers(
     source: &Dataset,
     target: &Dataset,
 ) -> Result<(Normalizer, Normalizer), ModelError> {
-    let mut obs = source.observations.clone();
-    obs.extend_from_slice(&target.observations);
-    let mut act = source.actions.clone();
-    act.extend_from_slice(&target.actions);
-    let on = Normalizer::fit(&obs, source.obs_dim)
+    fit_normalizers_over(&[source, target])
+}
+
+/// Fit the observation and action normalizers on the transitions of all `sets` together
+/// (dimensions from the first).
+pub(crate) fn fit_normalizers_over(
+    sets: &[&Dataset],
+) -> Result<(Normalizer, Normalizer), ModelError> {
+    let (o, a) = sets.first().map_or((0, 0), |d| (d.obs_dim, d.act_dim));
+    let obs: Vec<f32> = sets
+        .iter()
+        .flat_map(|d| d.observations.iter().copied())
+        .collect();
+    let act: Vec<f32> = sets
+        .iter()
+        .flat_map(|d| d.actions.iter().copied())
+        .collect();
+    let on = Normalizer::fit(&obs, o)
         .map_err(|e| ModelError::Config(format!("observation normalizer: {e}")))?;
-    let an = Normalizer::fit(&act, source.act_dim)
+    let an = Normalizer::fit(&act, a)
         .map_err(|e| ModelError::Config(format!("action normalizer: {e}")))?;
     Ok((on, an))
+}
+
+/// The provenance entry of the dataset `data` read from `path`: its path, SHA-256 and size.
+pub(crate) fn dataset_entry(path: &Path, data: &Dataset) -> Result<serde_json::Value, ModelError> {
+    Ok(serde_json::json!({
+        "path": path.display().to_string(),
+        "sha256": sha256_file(path)?,
+        "transitions": data.len(),
+    }))
 }
 
 /// Classifier accuracy on source and target transitions and inverse-model error on both:
@@ -1297,6 +1324,55 @@ pub fn auc(pos: &[f32], neg: &[f32]) -> f64 {
     (rank_sum - np * (np + 1.0) / 2.0) / (np * nn)
 }
 
+/// Open the run directory `run_dir` of a training run with config `cfg` under `opts`: a
+/// directory that already holds a `config.json` (read back with `read`) must hold this very
+/// config (the run resumes), a new one gets it written. Then write `provenance.json`: the
+/// command line, the config, `dataset_info`, `seed`, the git revision and the fields of
+/// `extra`. Returns the run directory, the provenance and the revision.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn open_run<C: Serialize + PartialEq>(
+    run_dir: &Path,
+    cfg: &C,
+    read: impl FnOnce(&Path) -> Result<C, ModelError>,
+    opts: RunOptions,
+    seed: u64,
+    dataset_info: serde_json::Value,
+    extra: serde_json::Value,
+) -> Result<(RunDir, serde_json::Value, String), ModelError> {
+    let mut run = RunDir::create(run_dir)?;
+    if opts.quiet {
+        run = run.quiet();
+    }
+    if let Some(b) = opts.step_budget {
+        run = run.step_budget(b);
+    }
+    let cpath = run.path.join("config.json");
+    if cpath.exists() {
+        let old = read(&cpath)?;
+        if &old != cfg {
+            return Err(ModelError::Config(format!(
+                "{} holds a different config; use a new run directory or the same config to resume",
+                cpath.display()
+            )));
+        }
+    } else {
+        write_json_atomic(&cpath, cfg)?;
+    }
+    let revision = git_revision();
+    let mut provenance = serde_json::json!({
+        "command": std::env::args().collect::<Vec<_>>().join(" "),
+        "config": cfg,
+        "datasets": dataset_info,
+        "seed": seed,
+        "git_revision": revision,
+    });
+    if let (Some(p), serde_json::Value::Object(e)) = (provenance.as_object_mut(), extra) {
+        p.extend(e);
+    }
+    write_json_atomic(&run.path.join("provenance.json"), &provenance)?;
+    Ok((run, provenance, revision))
+}
+
 /// Run Algorithm 1 end to end for `cfg` from in-memory datasets; returns the bundle path
 /// (`<run_dir>/bundle`). `dataset_info` goes into the provenance.
 pub fn run_algorithm1_on(
@@ -1310,36 +1386,18 @@ pub fn run_algorithm1_on(
     let (o, a) = (target.obs_dim, target.act_dim);
     check_dataset(&cfg.source, &source, &cfg.env, o, a)?;
     check_dataset(&cfg.target, &target, &cfg.env, o, a)?;
-    let mut run = RunDir::create(&cfg.run_dir)?;
-    if opts.quiet {
-        run = run.quiet();
-    }
-    if let Some(b) = opts.step_budget {
-        run = run.step_budget(b);
-    }
-    let cpath = run.path.join("config.json");
-    if cpath.exists() {
-        let old: TrainConfig = TrainConfig::from_json_file(&cpath)?;
-        if &old != cfg {
-            return Err(ModelError::Config(format!(
-                "{} holds a different config; use a new run directory or the same config to resume",
-                cpath.display()
-            )));
-        }
-    } else {
-        write_json_atomic(&cpath, cfg)?;
-    }
-    let revision = git_revision();
-    let provenance = serde_json::json!({
-        "command": std::env::args().collect::<Vec<_>>().join(" "),
-        "config": cfg,
-        "datasets": dataset_info,
-        "seed": cfg.seed,
-        "git_revision": revision,
-        "steps": {"classifier": cfg.classifier.steps, "inverse": cfg.inverse.steps, "denoiser": cfg.denoiser.steps},
-        "measured_score": serde_json::Value::Null,
-    });
-    write_json_atomic(&run.path.join("provenance.json"), &provenance)?;
+    let (run, provenance, revision) = open_run(
+        &cfg.run_dir,
+        cfg,
+        TrainConfig::from_json_file,
+        opts,
+        cfg.seed,
+        dataset_info,
+        serde_json::json!({
+            "steps": {"classifier": cfg.classifier.steps, "inverse": cfg.inverse.steps, "denoiser": cfg.denoiser.steps},
+            "measured_score": serde_json::Value::Null,
+        }),
+    )?;
 
     let plain = Device::flex();
     let (obs_n, act_n) = fit_normalizers(&source, &target)?;
@@ -1407,8 +1465,8 @@ pub fn run_algorithm1(cfg: &TrainConfig) -> Result<PathBuf, ModelError> {
     let source = read_dataset(&cfg.source)?;
     let target = read_dataset(&cfg.target)?;
     let info = serde_json::json!({
-        "source": {"path": cfg.source.display().to_string(), "sha256": sha256_file(&cfg.source)?, "transitions": source.len()},
-        "target": {"path": cfg.target.display().to_string(), "sha256": sha256_file(&cfg.target)?, "transitions": target.len()},
+        "source": dataset_entry(&cfg.source, &source)?,
+        "target": dataset_entry(&cfg.target, &target)?,
     });
     run_algorithm1_on(cfg, source, target, info, RunOptions::default())
 }
