@@ -1486,162 +1486,204 @@ fn assert_caught(files: &Files, expect: &str) {
 
 const DEPLOYMENT: &str = "deploy/k8s/base/deployment.yaml";
 
+/// Asserts that each edit `(file, from, to, expect)` of `files` on its own makes `check_all`
+/// report a problem containing `expect`.
+fn assert_each_caught(files: &Files, edits: &[(&str, &str, &str, &str)]) {
+    for &(file, from, to, expect) in edits {
+        assert_caught(&files.with_edit(file, from, to), expect);
+    }
+}
+
 #[test]
 fn catches_mismatched_ports() {
     let files = Files::load();
     // The container port moves, the probes, flags and EXPOSE do not.
     let moved = files.with_edit(DEPLOYMENT, "containerPort: 50051", "containerPort: 50052");
-    assert_caught(&moved, "startupProbe port");
-    assert_caught(&moved, "--listen");
-    assert_caught(&moved, "EXPOSE");
-    // A probe on another port.
-    let probe = files.with_edit(
-        DEPLOYMENT,
-        "          livenessProbe:\n            grpc:\n              port: 50051",
-        "          livenessProbe:\n            grpc:\n              port: 50052",
+    for expect in ["startupProbe port", "--listen", "EXPOSE"] {
+        assert_caught(&moved, expect);
+    }
+    let probe = "          livenessProbe:\n            grpc:\n              port: ";
+    assert_each_caught(
+        &files,
+        &[
+            // A probe on another port.
+            (
+                DEPLOYMENT,
+                &format!("{probe}50051"),
+                &format!("{probe}50052"),
+                "livenessProbe port",
+            ),
+            // A Service whose targetPort names no container port.
+            (
+                "deploy/k8s/base/service-metrics.yaml",
+                "targetPort: metrics",
+                "targetPort: prometheus",
+                "targetPort",
+            ),
+            // The metrics server on a port the Services do not reach.
+            (
+                DEPLOYMENT,
+                "--metrics-listen=0.0.0.0:9090",
+                "--metrics-listen=0.0.0.0:9091",
+                "--metrics-listen port",
+            ),
+            // The drain outlasts the grace period.
+            (
+                DEPLOYMENT,
+                "--shutdown-grace-s=20",
+                "--shutdown-grace-s=30",
+                "in-flight plans would be killed",
+            ),
+            // Loopback only: unreachable from other pods.
+            (
+                DEPLOYMENT,
+                "--listen=0.0.0.0:50051",
+                "--listen=127.0.0.1:50051",
+                "must bind all interfaces",
+            ),
+        ],
     );
-    assert_caught(&probe, "livenessProbe port");
-    // A Service whose targetPort names no container port.
-    let svc = files.with_edit(
-        "deploy/k8s/base/service-metrics.yaml",
-        "targetPort: metrics",
-        "targetPort: prometheus",
-    );
-    assert_caught(&svc, "targetPort");
-    // The metrics server on a port the Services do not reach.
-    let metrics = files.with_edit(
-        DEPLOYMENT,
-        "--metrics-listen=0.0.0.0:9090",
-        "--metrics-listen=0.0.0.0:9091",
-    );
-    assert_caught(&metrics, "--metrics-listen port");
-    // The drain outlasts the grace period.
-    let drain = files.with_edit(DEPLOYMENT, "--shutdown-grace-s=20", "--shutdown-grace-s=30");
-    assert_caught(&drain, "in-flight plans would be killed");
-    // Loopback only: unreachable from other pods.
-    let loopback = files.with_edit(
-        DEPLOYMENT,
-        "--listen=0.0.0.0:50051",
-        "--listen=127.0.0.1:50051",
-    );
-    assert_caught(&loopback, "must bind all interfaces");
 }
 
 #[test]
 fn catches_mismatched_names_and_labels() {
-    let files = Files::load();
-    let svc = files.with_edit(
-        "deploy/k8s/base/service-grpc.yaml",
-        "    app.kubernetes.io/component: planner\n  ports:",
-        "    app.kubernetes.io/component: planer\n  ports:",
+    assert_each_caught(
+        &Files::load(),
+        &[
+            (
+                "deploy/k8s/base/service-grpc.yaml",
+                "    app.kubernetes.io/component: planner\n  ports:",
+                "    app.kubernetes.io/component: planer\n  ports:",
+                "selects no pod",
+            ),
+            (
+                "deploy/k8s/base/hpa.yaml",
+                "    name: offdyn-planner\n  minReplicas",
+                "    name: offdyn-planer\n  minReplicas",
+                "which is no Deployment here",
+            ),
+            (
+                "deploy/k8s/base/pdb.yaml",
+                "      app.kubernetes.io/component: planner",
+                "      app.kubernetes.io/component: server",
+                "is no Deployment's selector",
+            ),
+            (
+                DEPLOYMENT,
+                "name: offdyn-models",
+                "name: offdyn-model",
+                "ConfigMap offdyn-model is not defined",
+            ),
+            (
+                "deploy/k8s/overlays/dev/deployment.yaml",
+                "- name: planner",
+                "- name: server",
+                "patches container \"server\"",
+            ),
+            (
+                DEPLOYMENT,
+                "spec:\n  revisionHistoryLimit",
+                "spec:\n  replicas: 3\n  revisionHistoryLimit",
+                "sets replicas although an HPA scales it",
+            ),
+        ],
     );
-    assert_caught(&svc, "selects no pod");
-    let hpa = files.with_edit(
-        "deploy/k8s/base/hpa.yaml",
-        "    name: offdyn-planner\n  minReplicas",
-        "    name: offdyn-planer\n  minReplicas",
-    );
-    assert_caught(&hpa, "which is no Deployment here");
-    let pdb = files.with_edit(
-        "deploy/k8s/base/pdb.yaml",
-        "      app.kubernetes.io/component: planner",
-        "      app.kubernetes.io/component: server",
-    );
-    assert_caught(&pdb, "is no Deployment's selector");
-    let cm = files.with_edit(DEPLOYMENT, "name: offdyn-models", "name: offdyn-model");
-    assert_caught(&cm, "ConfigMap offdyn-model is not defined");
-    let patch = files.with_edit(
-        "deploy/k8s/overlays/dev/deployment.yaml",
-        "- name: planner",
-        "- name: server",
-    );
-    assert_caught(&patch, "patches container \"server\"");
-    let replicas = files.with_edit(
-        DEPLOYMENT,
-        "spec:\n  revisionHistoryLimit",
-        "spec:\n  replicas: 3\n  revisionHistoryLimit",
-    );
-    assert_caught(&replicas, "sets replicas although an HPA scales it");
 }
 
 #[test]
 fn catches_bad_model_config() {
-    let files = Files::load();
     let path = "deploy/k8s/base/models.json";
-    let list = files.with_edit(path, "\"models\": {", "\"model_list\": {");
-    assert_caught(&list, "unknown field");
-    let shape = files.with_edit(
-        path,
-        "\"hopper-leg-size\": \"/opt/offdyn/models/hopper-leg-size\"",
-        "\"hopper-leg-size\": {\"bundle\": \"/opt/offdyn/models/hopper-leg-size\"}",
+    let hls = "\"hopper-leg-size\"";
+    let bundle = "\"/opt/offdyn/models/hopper-leg-size\"";
+    assert_each_caught(
+        &Files::load(),
+        &[
+            (path, "\"models\": {", "\"model_list\": {", "unknown field"),
+            (
+                path,
+                &format!("{hls}: {bundle}"),
+                &format!("{hls}: {{\"bundle\": {bundle}}}"),
+                "not the server's shape",
+            ),
+            (path, bundle, hls, "is not below /opt/offdyn/models/"),
+            (
+                path,
+                &format!("{hls}:"),
+                "\"hopper-foot-friction\":",
+                "invalid or repeated",
+            ),
+            (
+                path,
+                &format!("{hls}:"),
+                "\"hopper leg size\":",
+                "invalid or repeated",
+            ),
+            (
+                path,
+                "\"models\": {",
+                "\"models\": {{",
+                "not the server's shape",
+            ),
+        ],
     );
-    assert_caught(&shape, "not the server's shape");
-    let outside = files.with_edit(
-        path,
-        "\"/opt/offdyn/models/hopper-leg-size\"",
-        "\"hopper-leg-size\"",
-    );
-    assert_caught(&outside, "is not below /opt/offdyn/models/");
-    let twice = files.with_edit(path, "\"hopper-leg-size\":", "\"hopper-foot-friction\":");
-    assert_caught(&twice, "invalid or repeated");
-    let bad_name = files.with_edit(path, "\"hopper-leg-size\":", "\"hopper leg size\":");
-    assert_caught(&bad_name, "invalid or repeated");
-    let broken = files.with_edit(path, "\"models\": {", "\"models\": {{");
-    assert_caught(&broken, "not the server's shape");
 }
 
 #[test]
 fn catches_broken_experiment_job() {
-    let files = Files::load();
     let job = "deploy/k8s/experiment/experiment-job.yaml";
-    assert_caught(
-        &files.with_edit(job, "completionMode: Indexed", "completionMode: NonIndexed"),
-        "completionMode must be Indexed",
-    );
-    assert_caught(
-        &files.with_edit(
-            job,
-            "            - name: runs\n              mountPath: /runs\n",
-            "",
-        ),
-        "--runs-dir /runs is not on a PersistentVolumeClaim",
-    );
-    assert_caught(
-        &files.with_edit(job, "- $(GRID_INDEX)", "- \"0\""),
-        "is not the pod's completion index",
-    );
-    assert_caught(
-        &files.with_edit(job, "parallelism: 8", "parallelism: 500"),
-        "parallelism (500) <= completions",
-    );
-    assert_caught(
-        &files.with_edit(
-            "deploy/k8s/experiment/runs-pvc.yaml",
-            "- ReadWriteMany",
-            "- ReadWriteOnce",
-        ),
-        "must be ReadWriteMany",
-    );
     let report = "deploy/k8s/experiment-report/report-job.yaml";
-    assert_caught(
-        &files.with_edit(report, "claimName: offdyn-runs", "claimName: offdyn-run"),
-        "claim offdyn-run is not defined",
-    );
-    assert_caught(
-        &files.with_edit(
-            report,
-            "offdyn report --runs-dir /runs 2>&1",
-            "offdyn report 2>&1",
-        ),
-        "no --runs-dir",
-    );
-    assert_caught(
-        &files.with_edit(
-            report,
-            "readOnlyRootFilesystem: true",
-            "readOnlyRootFilesystem: false",
-        ),
-        "readOnlyRootFilesystem must be true",
+    assert_each_caught(
+        &Files::load(),
+        &[
+            (
+                job,
+                "completionMode: Indexed",
+                "completionMode: NonIndexed",
+                "completionMode must be Indexed",
+            ),
+            (
+                job,
+                "            - name: runs\n              mountPath: /runs\n",
+                "",
+                "--runs-dir /runs is not on a PersistentVolumeClaim",
+            ),
+            (
+                job,
+                "- $(GRID_INDEX)",
+                "- \"0\"",
+                "is not the pod's completion index",
+            ),
+            (
+                job,
+                "parallelism: 8",
+                "parallelism: 500",
+                "parallelism (500) <= completions",
+            ),
+            (
+                "deploy/k8s/experiment/runs-pvc.yaml",
+                "- ReadWriteMany",
+                "- ReadWriteOnce",
+                "must be ReadWriteMany",
+            ),
+            (
+                report,
+                "claimName: offdyn-runs",
+                "claimName: offdyn-run",
+                "claim offdyn-run is not defined",
+            ),
+            (
+                report,
+                "offdyn report --runs-dir /runs 2>&1",
+                "offdyn report 2>&1",
+                "no --runs-dir",
+            ),
+            (
+                report,
+                "readOnlyRootFilesystem: true",
+                "readOnlyRootFilesystem: false",
+                "readOnlyRootFilesystem must be true",
+            ),
+        ],
     );
 }
 
@@ -1649,94 +1691,95 @@ fn catches_broken_experiment_job() {
 fn catches_broken_kustomizations() {
     let files = Files::load();
     let k = "deploy/k8s/base/kustomization.yaml";
-    assert_caught(
-        &files.with_edit(
-            k,
-            "  - pdb.yaml\n",
-            "  - pdb.yaml\n  - networkpolicy.yaml\n",
-        ),
-        "resource networkpolicy.yaml",
-    );
-    assert_caught(
-        &files.with_edit(k, "  - pdb.yaml\n", ""),
-        "deploy/k8s/base/pdb.yaml belongs to no kustomization",
+    assert_each_caught(
+        &files,
+        &[
+            (
+                k,
+                "  - pdb.yaml\n",
+                "  - pdb.yaml\n  - networkpolicy.yaml\n",
+                "resource networkpolicy.yaml",
+            ),
+            (
+                k,
+                "  - pdb.yaml\n",
+                "",
+                "deploy/k8s/base/pdb.yaml belongs to no kustomization",
+            ),
+            (
+                "deploy/k8s/overlays/prod/hpa.yaml",
+                "name: offdyn-planner",
+                "name: offdyn",
+                "patches no resource",
+            ),
+            (
+                "deploy/k8s/base/pdb.yaml",
+                "maxUnavailable: 1",
+                "maxUnavailable: [1",
+                "YAML does not parse",
+            ),
+        ],
     );
     assert_caught(
         &files.without("deploy/k8s/overlays/prod/hpa.yaml"),
         "patch hpa.yaml does not exist",
     );
-    assert_caught(
-        &files.with_edit(
-            "deploy/k8s/overlays/prod/hpa.yaml",
-            "name: offdyn-planner",
-            "name: offdyn",
-        ),
-        "patches no resource",
-    );
-    assert_caught(
-        &files.with_edit(
-            "deploy/k8s/base/pdb.yaml",
-            "maxUnavailable: 1",
-            "maxUnavailable: [1",
-        ),
-        "YAML does not parse",
-    );
 }
 
 #[test]
 fn catches_broken_container_build() {
-    let files = Files::load();
     let df = "deploy/Dockerfile";
-    assert_caught(&files.with_edit(df, "USER 10001:10001", ""), "has no USER");
-    assert_caught(
-        &files.with_edit(df, "USER 10001:10001", "USER offdyn"),
-        "must be a numeric non-zero uid",
-    );
-    assert_caught(
-        &files.with_edit(df, "USER 10001:10001", "USER 10002"),
-        "differs from the image's USER 10002",
-    );
-    assert_caught(
-        &files.with_edit(df, "EXPOSE 50051 9090", "EXPOSE 50051"),
-        "EXPOSE",
-    );
-    assert_caught(&files.with_edit(df, " && install -m 0644 third_party/mujoco/lib/libmujoco.so.3.17.0 /out/opt/offdyn/lib/ \\\n", ""), "libmujoco.so.3.17.0 is not put into /opt/offdyn/lib");
-    assert_caught(
-        &files.with_edit(df, "COPY --from=build /out/opt/offdyn/ /opt/offdyn/", ""),
-        "does not COPY --from=build",
-    );
-    assert_caught(
-        &files.with_edit(
-            df,
-            "FROM debian:bookworm-slim AS runtime",
-            "FROM debian:bookworm AS runtime",
-        ),
-        "must be debian:bookworm-slim",
-    );
-    assert_caught(
-        &files.with_edit(df, "-p offdyn-client ", ""),
-        "must build -p offdyn-client",
-    );
-    assert_caught(
-        &files.with_edit(df, "RUN scripts/setup.sh", "RUN true"),
-        "must run scripts/setup.sh",
-    );
-    assert_caught(
-        &files.with_edit(df, "libhdf5-103-1 \\", "libhdf5-dev \\"),
-        "must install libhdf5-103-1",
-    );
+    let user = "USER 10001:10001";
     let ignore = "deploy/Dockerfile.dockerignore";
-    assert_caught(
-        &files.with_edit(ignore, "runs/\n", "runs/\nscripts/\n"),
-        "excludes scripts",
-    );
-    assert_caught(
-        &files.with_edit(ignore, "runs/\n", "runs/\n*.lock\n"),
-        "excludes Cargo.lock",
-    );
-    assert_caught(
-        &files.with_edit(ignore, "target/\n", ""),
-        "should exclude target",
+    let mujoco = " && install -m 0644 third_party/mujoco/lib/libmujoco.so.3.17.0 \
+                  /out/opt/offdyn/lib/ \\\n";
+    assert_each_caught(
+        &Files::load(),
+        &[
+            (df, user, "", "has no USER"),
+            (df, user, "USER offdyn", "must be a numeric non-zero uid"),
+            (
+                df,
+                user,
+                "USER 10002",
+                "differs from the image's USER 10002",
+            ),
+            (df, "EXPOSE 50051 9090", "EXPOSE 50051", "EXPOSE"),
+            (
+                df,
+                mujoco,
+                "",
+                "libmujoco.so.3.17.0 is not put into /opt/offdyn/lib",
+            ),
+            (
+                df,
+                "COPY --from=build /out/opt/offdyn/ /opt/offdyn/",
+                "",
+                "does not COPY --from=build",
+            ),
+            (
+                df,
+                "FROM debian:bookworm-slim AS runtime",
+                "FROM debian:bookworm AS runtime",
+                "must be debian:bookworm-slim",
+            ),
+            (df, "-p offdyn-client ", "", "must build -p offdyn-client"),
+            (
+                df,
+                "RUN scripts/setup.sh",
+                "RUN true",
+                "must run scripts/setup.sh",
+            ),
+            (
+                df,
+                "libhdf5-103-1 \\",
+                "libhdf5-dev \\",
+                "must install libhdf5-103-1",
+            ),
+            (ignore, "runs/\n", "runs/\nscripts/\n", "excludes scripts"),
+            (ignore, "runs/\n", "runs/\n*.lock\n", "excludes Cargo.lock"),
+            (ignore, "target/\n", "", "should exclude target"),
+        ],
     );
 }
 

@@ -7,18 +7,18 @@
 use std::path::Path;
 
 use burn::module::Module;
-use burn::optim::{GradientsParams, ModuleOptimizer};
+use burn::optim::ModuleOptimizer;
 use burn::prelude::*;
 use rand_chacha::ChaCha8Rng;
-use rand_chacha::rand_core::SeedableRng;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{AgentError, Result};
 use crate::io::{read_json, write_json};
-use crate::nets::{Mlp, TwinCritic, tensor2};
-use crate::offline::{
-    adam, load_module, load_optim, normal_tensor, repeat_rows, save_module, scalar,
+use crate::learner::{
+    adam, adam_step, fresh, load_module, load_optim, normal_tensor, repeat_rows, save_module,
+    save_optim, scalar, td_target,
 };
+use crate::nets::{Mlp, TwinCritic, layer_sizes, tensor2};
 use crate::replay::Batch;
 
 /// Clamp of the VAE encoder's log standard deviation (BCQ's code).
@@ -277,13 +277,6 @@ impl std::fmt::Debug for Bcq {
     }
 }
 
-fn sizes(input: usize, hidden: &[usize], output: usize) -> Vec<usize> {
-    let mut s = vec![input];
-    s.extend_from_slice(hidden);
-    s.push(output);
-    s
-}
-
 /// Latent draws `N(0, 1)` clipped to `[-clip, clip]`, `[rows, latent]`.
 fn clipped_latent(
     rng: &mut ChaCha8Rng,
@@ -299,35 +292,27 @@ impl Bcq {
     /// A fresh learner; `seed` fixes every initial weight.
     pub fn new(config: BcqConfig, obs_dim: usize, act_dim: usize, seed: u64) -> Result<Self> {
         config.validate()?;
-        if obs_dim == 0 || act_dim == 0 {
-            return Err(AgentError::Config {
-                field: "obs_dim/act_dim",
-                value: format!("{obs_dim}/{act_dim}"),
-                why: "both at least 1",
-            });
-        }
-        let plain = Device::flex();
-        let device = plain.clone().autodiff();
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut init = fresh(obs_dim, act_dim, seed)?;
+        let (rng, device) = (&mut init.rng, &init.device);
         let l = config.latent(act_dim);
         let actor = Perturbation {
             net: Mlp::new(
-                &sizes(obs_dim + act_dim, &config.actor_hidden, act_dim),
-                &mut rng,
-                &device,
+                &layer_sizes(obs_dim + act_dim, &config.actor_hidden, act_dim),
+                rng,
+                device,
             ),
         };
-        let critic = TwinCritic::new(obs_dim, act_dim, &config.critic_hidden, &mut rng, &device);
+        let critic = TwinCritic::new(obs_dim, act_dim, &config.critic_hidden, rng, device);
         let vae = Vae {
             encoder: Mlp::new(
-                &sizes(obs_dim + act_dim, &config.vae_hidden, 2 * l),
-                &mut rng,
-                &device,
+                &layer_sizes(obs_dim + act_dim, &config.vae_hidden, 2 * l),
+                rng,
+                device,
             ),
             decoder: Mlp::new(
-                &sizes(obs_dim + l, &config.vae_hidden, act_dim),
-                &mut rng,
-                &device,
+                &layer_sizes(obs_dim + l, &config.vae_hidden, act_dim),
+                rng,
+                device,
             ),
         };
         Ok(Self {
@@ -336,8 +321,8 @@ impl Bcq {
             config,
             obs_dim,
             act_dim,
-            device,
-            plain,
+            device: init.device,
+            plain: init.plain,
             actor,
             critic,
             vae,
@@ -382,8 +367,7 @@ impl Bcq {
             .mul_scalar(-0.5);
         let vae_loss = recon_loss + kl.mul_scalar(0.5);
         let vae_loss_v = scalar(vae_loss.clone().inner());
-        let grads = GradientsParams::from_grads(vae_loss.backward(), &self.vae);
-        self.vae = self.vae_opt.step(c.lr, self.vae.clone(), grads);
+        self.vae = adam_step(&mut self.vae_opt, c.lr, &self.vae, vae_loss);
 
         // Critic target over `target_candidates` perturbed VAE samples per next state:
         // y = r + gamma (1 - d) max_j [lambda min(Q1', Q2') + (1 - lambda) max(Q1', Q2')].
@@ -403,17 +387,12 @@ impl Bcq {
         let soft = tq1.clone().min_pair(tq2.clone()).mul_scalar(c.lambda)
             + tq1.max_pair(tq2).mul_scalar(1.0 - c.lambda);
         let best = soft.reshape([n, k]).max_dim(1);
-        let rew = tensor2(batch.rew.clone(), n, 1, plain);
-        let not_done = tensor2(batch.done.iter().map(|d| 1.0 - d).collect(), n, 1, plain);
-        let y = (rew + not_done * best.mul_scalar(c.gamma))
-            .detach()
-            .autodiff();
+        let y = td_target(batch, best, c.gamma, plain);
         let (q1, q2) = self.critic.forward(obs.clone(), act);
         let q_data = scalar(q1.clone().inner().mean());
         let critic_loss = (q1 - y.clone()).square().mean() + (q2 - y).square().mean();
         let critic_loss_v = scalar(critic_loss.clone().inner());
-        let grads = GradientsParams::from_grads(critic_loss.backward(), &self.critic);
-        self.critic = self.critic_opt.step(c.lr, self.critic.clone(), grads);
+        self.critic = adam_step(&mut self.critic_opt, c.lr, &self.critic, critic_loss);
 
         // Actor: maximise Q1(s, xi(s, a)) for a drawn from the (updated) VAE.
         let sampled = self
@@ -429,8 +408,7 @@ impl Bcq {
         let (aq1, _) = self.critic.forward(obs, pert);
         let actor_loss = aq1.mean().neg();
         let actor_loss_v = scalar(actor_loss.clone().inner());
-        let grads = GradientsParams::from_grads(actor_loss.backward(), &self.actor);
-        self.actor = self.actor_opt.step(c.lr, self.actor.clone(), grads);
+        self.actor = adam_step(&mut self.actor_opt, c.lr, &self.actor, actor_loss);
 
         self.critic_target = self.critic_target.clone().soft_update(&self.critic, c.tau);
         self.actor_target = Perturbation {
@@ -485,8 +463,7 @@ impl Bcq {
             (&self.critic_opt, "critic_optim.bpk"),
             (&self.vae_opt, "vae_optim.bpk"),
         ] {
-            opt.save(dir.join(name))
-                .map_err(|e| AgentError::checkpoint(&dir.join(name), e.to_string()))?;
+            save_optim(opt, &dir.join(name))?;
         }
         write_json(&dir.join("bcq.json"), &self.state())
     }

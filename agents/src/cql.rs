@@ -6,24 +6,17 @@
 //! Observations fed to a [`Cql`] are whatever the caller gives (the offline loop normalizes
 //! them); actions are in `[-1, 1]`.
 
-use std::path::Path;
-
 use burn::module::Module;
-use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
-use rand_chacha::rand_core::SeedableRng;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{AgentError, Result};
-use crate::io::{read_json, write_json};
-use crate::nets::{Actor, TwinCritic, tensor2};
-use crate::offline::{
-    adam, load_module, load_optim, normal_tensor, repeat_rows, save_module, scalar,
-};
+use crate::learner::{adam_step, normal_tensor, repeat_rows, scalar, td_target};
+use crate::nets::tensor2;
 use crate::replay::Batch;
-use crate::sac::ScalarAdam;
+use crate::soft::{SoftConfig, SoftLearner, SoftState};
 
 /// CQL hyperparameters (REFERENCE.md section 7; CORL's defaults where the paper is silent).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -173,108 +166,33 @@ pub fn conservative_penalty(q_ood: Tensor<2>, q_data: Tensor<2>, temperature: f6
 }
 
 /// The scalar state of a CQL learner that is not in burn records (`cql.json`).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct CqlState {
-    /// Hyperparameters.
-    pub config: CqlConfig,
-    /// Observation dimension.
-    pub obs_dim: usize,
-    /// Action dimension.
-    pub act_dim: usize,
-    /// `ln alpha` (entropy temperature).
-    pub log_alpha: f64,
-    /// Adam state of `ln alpha`.
-    pub alpha_adam: ScalarAdam,
-    /// Gradient updates done.
-    pub updates: u64,
-}
+pub type CqlState = SoftState<CqlConfig>;
 
-/// A CQL learner: actor and critics on the autodiff device, target critics on the plain device.
-pub struct Cql {
-    /// Hyperparameters.
-    pub config: CqlConfig,
-    obs_dim: usize,
-    act_dim: usize,
-    device: Device,
-    plain: Device,
-    /// The policy (autodiff device).
-    pub actor: Actor,
-    /// The online twin critics (autodiff device).
-    pub critic: TwinCritic,
-    /// The target twin critics (plain device).
-    pub target: TwinCritic,
-    actor_opt: ModuleOptimizer,
-    critic_opt: ModuleOptimizer,
-    log_alpha: f64,
-    alpha_adam: ScalarAdam,
-    updates: u64,
-}
+/// A CQL learner: actor and critics on the autodiff device, target critics on the plain device
+/// ([`SoftLearner`]); checkpoints hold `cql.json`.
+pub type Cql = SoftLearner<CqlConfig>;
 
-impl std::fmt::Debug for Cql {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Cql")
-            .field("obs_dim", &self.obs_dim)
-            .field("act_dim", &self.act_dim)
-            .field("updates", &self.updates)
-            .finish_non_exhaustive()
+impl SoftConfig for CqlConfig {
+    const NAME: &'static str = "Cql";
+    const STATE_FILE: &'static str = "cql.json";
+    fn check(&self) -> Result<()> {
+        self.validate()
+    }
+    fn actor_hidden(&self) -> &[usize] {
+        &self.actor_hidden
+    }
+    fn critic_hidden(&self) -> &[usize] {
+        &self.critic_hidden
+    }
+    fn init_alpha(&self) -> f64 {
+        self.init_alpha
+    }
+    fn target_entropy(&self) -> Option<f64> {
+        self.target_entropy
     }
 }
 
 impl Cql {
-    /// A fresh learner; `seed` fixes every initial weight.
-    pub fn new(config: CqlConfig, obs_dim: usize, act_dim: usize, seed: u64) -> Result<Self> {
-        config.validate()?;
-        if obs_dim == 0 || act_dim == 0 {
-            return Err(AgentError::Config {
-                field: "obs_dim/act_dim",
-                value: format!("{obs_dim}/{act_dim}"),
-                why: "both at least 1",
-            });
-        }
-        let plain = Device::flex();
-        let device = plain.clone().autodiff();
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let actor = Actor::new(obs_dim, act_dim, &config.actor_hidden, &mut rng, &device);
-        let critic = TwinCritic::new(obs_dim, act_dim, &config.critic_hidden, &mut rng, &device);
-        let target = critic.plain_copy();
-        Ok(Self {
-            log_alpha: config.init_alpha.ln(),
-            config,
-            obs_dim,
-            act_dim,
-            device,
-            plain,
-            actor,
-            critic,
-            target,
-            actor_opt: adam(),
-            critic_opt: adam(),
-            alpha_adam: ScalarAdam::new(),
-            updates: 0,
-        })
-    }
-
-    /// Observation dimension.
-    pub fn obs_dim(&self) -> usize {
-        self.obs_dim
-    }
-    /// Action dimension.
-    pub fn act_dim(&self) -> usize {
-        self.act_dim
-    }
-    /// Current entropy temperature.
-    pub fn alpha(&self) -> f64 {
-        self.log_alpha.exp()
-    }
-    /// Gradient updates done so far.
-    pub fn updates(&self) -> u64 {
-        self.updates
-    }
-    fn target_entropy(&self) -> f64 {
-        self.config.target_entropy.unwrap_or(-(self.act_dim as f64))
-    }
-
     /// `Q1(s, a)` of the online critic for `n` rows (plain device, no gradients).
     pub fn q1_values(&self, obs: &[f32], act: &[f32]) -> Vec<f32> {
         let n = obs.len() / self.obs_dim;
@@ -291,26 +209,12 @@ impl Cql {
     pub fn update(&mut self, batch: &Batch, rng: &mut ChaCha8Rng) -> CqlMetrics {
         let (n, o, a) = (batch.len, self.obs_dim, self.act_dim);
         let k = self.config.n_actions;
-        let alpha = self.alpha();
         let obs = tensor2(batch.obs.clone(), n, o, &self.device);
 
-        // Actor: minimise E[alpha log pi(a|s) - min_j Q_j(s, a)], a reparameterised.
-        let pi = self
-            .actor
-            .sample(obs.clone(), normal_tensor(rng, n, a, &self.device));
-        let (pq1, pq2) = self.critic.forward(obs.clone(), pi.action);
-        let actor_loss = (pi.log_prob.clone().mul_scalar(alpha) - pq1.min_pair(pq2)).mean();
-        let actor_loss_v = scalar(actor_loss.clone().inner());
-        let grads = GradientsParams::from_grads(actor_loss.backward(), &self.actor);
-        self.actor = self
-            .actor_opt
-            .step(self.config.actor_lr, self.actor.clone(), grads);
-        // Temperature: dJ / d ln alpha = -(E[log pi] + target_entropy).
-        let mean_log_pi = scalar(pi.log_prob.inner().mean());
-        let g = -(mean_log_pi + self.target_entropy());
-        self.log_alpha = self
-            .alpha_adam
-            .step(self.log_alpha, g, self.config.actor_lr);
+        // Actor and temperature, both at the actor's learning rate.
+        let noise = normal_tensor(rng, n, a, &self.device);
+        let (actor_loss_v, mean_log_pi) =
+            self.actor_and_temperature_step(obs.clone(), noise, self.config.actor_lr);
 
         // TD target without entropy backup (CORL's default): y = r + gamma (1 - d) min Q'(s', a').
         let plain = &self.plain;
@@ -318,11 +222,7 @@ impl Cql {
         let next_obs_p = tensor2(batch.next_obs.clone(), n, o, plain);
         let next = actor_p.sample(next_obs_p.clone(), normal_tensor(rng, n, a, plain));
         let (tq1, tq2) = self.target.forward(next_obs_p, next.action);
-        let rew = tensor2(batch.rew.clone(), n, 1, plain);
-        let not_done = tensor2(batch.done.iter().map(|d| 1.0 - d).collect(), n, 1, plain);
-        let y = (rew + not_done * tq1.min_pair(tq2).mul_scalar(self.config.gamma))
-            .detach()
-            .autodiff();
+        let y = td_target(batch, tq1.min_pair(tq2), self.config.gamma, plain);
 
         // Proposals for the penalty, rows grouped per state: k uniform actions, k policy actions
         // at s, k policy actions at s' (all evaluated at s), each with its log density.
@@ -378,16 +278,10 @@ impl Cql {
         let pen_v = scalar(pen.clone().inner());
         let critic_loss = td + pen.mul_scalar(self.config.cql_alpha);
         let critic_loss_v = scalar(critic_loss.clone().inner());
-        let grads = GradientsParams::from_grads(critic_loss.backward(), &self.critic);
-        self.critic = self
-            .critic_opt
-            .step(self.config.critic_lr, self.critic.clone(), grads);
+        let lr = self.config.critic_lr;
+        self.critic = adam_step(&mut self.critic_opt, lr, &self.critic, critic_loss);
 
-        self.target = self
-            .target
-            .clone()
-            .soft_update(&self.critic, self.config.tau);
-        self.updates += 1;
+        self.finish_update(self.config.tau);
         CqlMetrics {
             td_loss: td_v,
             cql_penalty: pen_v / 2.0,
@@ -397,59 +291,5 @@ impl Cql {
             entropy: -mean_log_pi,
             q_data,
         }
-    }
-
-    /// A plain-device copy of the actor, for acting (`tanh(mean)`).
-    pub fn acting_actor(&self) -> Actor {
-        self.actor.plain_copy()
-    }
-
-    /// The scalar state written to `cql.json`.
-    pub fn state(&self) -> CqlState {
-        CqlState {
-            config: self.config.clone(),
-            obs_dim: self.obs_dim,
-            act_dim: self.act_dim,
-            log_alpha: self.log_alpha,
-            alpha_adam: self.alpha_adam,
-            updates: self.updates,
-        }
-    }
-
-    /// Writes the learner into `dir`: `actor.bpk`, `critic.bpk`, `target.bpk`,
-    /// `actor_optim.bpk`, `critic_optim.bpk` and `cql.json`. Atomicity is the caller's (write a
-    /// fresh directory, then rename it).
-    pub fn save(&self, dir: &Path) -> Result<()> {
-        std::fs::create_dir_all(dir).map_err(|e| AgentError::io(dir, e))?;
-        save_module(&self.actor, &dir.join("actor.bpk"))?;
-        save_module(&self.critic, &dir.join("critic.bpk"))?;
-        save_module(&self.target, &dir.join("target.bpk"))?;
-        let opt = |r: std::result::Result<(), burn::store::RecordError>, name: &str| {
-            r.map_err(|e| AgentError::checkpoint(&dir.join(name), e.to_string()))
-        };
-        opt(
-            self.actor_opt.save(dir.join("actor_optim.bpk")),
-            "actor_optim.bpk",
-        )?;
-        opt(
-            self.critic_opt.save(dir.join("critic_optim.bpk")),
-            "critic_optim.bpk",
-        )?;
-        write_json(&dir.join("cql.json"), &self.state())
-    }
-
-    /// Reads a learner written by [`Cql::save`].
-    pub fn load(dir: &Path) -> Result<Self> {
-        let state: CqlState = read_json(&dir.join("cql.json"))?;
-        let mut cql = Self::new(state.config.clone(), state.obs_dim, state.act_dim, 0)?;
-        cql.actor = load_module(cql.actor, &dir.join("actor.bpk"))?;
-        cql.critic = load_module(cql.critic, &dir.join("critic.bpk"))?;
-        cql.target = load_module(cql.target, &dir.join("target.bpk"))?;
-        cql.actor_opt = load_optim(&dir.join("actor_optim.bpk"))?;
-        cql.critic_opt = load_optim(&dir.join("critic_optim.bpk"))?;
-        cql.log_alpha = state.log_alpha;
-        cql.alpha_adam = state.alpha_adam;
-        cql.updates = state.updates;
-        Ok(cql)
     }
 }

@@ -12,7 +12,6 @@
 
 use std::path::Path;
 
-use burn::optim::GradientsParams;
 use burn::prelude::*;
 use burn::tensor::activation::softplus;
 use offdyn_data::{Dataset, Normalizer};
@@ -24,8 +23,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{AgentError, Result};
 use crate::io::{read_json, write_json};
-use crate::nets::{Mlp, tensor2};
-use crate::offline::{adam, load_module, save_module, scalar};
+use crate::learner::{adam, adam_step, load_module, save_module, scalar};
+use crate::nets::{Mlp, layer_sizes, tensor2};
 
 /// DARA settings.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -185,10 +184,7 @@ impl DomainClassifiers {
     ) -> Self {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mk = |input: usize, rng: &mut ChaCha8Rng| {
-            let mut s = vec![input];
-            s.extend_from_slice(hidden);
-            s.push(1);
-            Mlp::new(&s, rng, device)
+            Mlp::new(&layer_sizes(input, hidden, 1), rng, device)
         };
         let sas = mk(2 * obs_dim + act_dim, &mut rng);
         let sa = mk(obs_dim + act_dim, &mut rng);
@@ -441,10 +437,8 @@ pub fn train_classifiers(
             scalar(loss_sas.clone().inner()),
             scalar(loss_sa.clone().inner()),
         );
-        let g = GradientsParams::from_grads(loss_sas.backward(), &c.sas);
-        c.sas = opt_sas.step(config.lr, c.sas.clone(), g);
-        let g = GradientsParams::from_grads(loss_sa.backward(), &c.sa);
-        c.sa = opt_sa.step(config.lr, c.sa.clone(), g);
+        c.sas = adam_step(&mut opt_sas, config.lr, &c.sas, loss_sas);
+        c.sa = adam_step(&mut opt_sa, config.lr, &c.sa, loss_sa);
     }
     Ok((
         DomainClassifiers {

@@ -14,6 +14,7 @@ pub mod dara;
 pub mod error;
 pub mod eval;
 pub mod io;
+mod learner;
 pub mod nets;
 pub mod offline;
 pub mod plot;
@@ -21,6 +22,7 @@ pub mod policy;
 pub mod replay;
 pub mod sac;
 pub mod serve;
+pub mod soft;
 pub mod train;
 
 pub use error::{AgentError, Result};

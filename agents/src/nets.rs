@@ -128,6 +128,14 @@ impl Mlp {
     }
 }
 
+/// The layer widths `[input, hidden.., output]` of an MLP.
+pub(crate) fn layer_sizes(input: usize, hidden: &[usize], output: usize) -> Vec<usize> {
+    let mut s = vec![input];
+    s.extend_from_slice(hidden);
+    s.push(output);
+    s
+}
+
 /// The twin Q networks of SAC, one module so one optimizer updates both.
 #[derive(Module, Debug)]
 pub struct TwinCritic {
@@ -146,9 +154,7 @@ impl TwinCritic {
         rng: &mut ChaCha8Rng,
         device: &Device,
     ) -> Self {
-        let mut sizes = vec![obs_dim + act_dim];
-        sizes.extend_from_slice(hidden);
-        sizes.push(1);
+        let sizes = layer_sizes(obs_dim + act_dim, hidden, 1);
         let q1 = Mlp::new(&sizes, rng, device);
         let q2 = Mlp::new(&sizes, rng, device);
         Self { q1, q2 }
@@ -202,11 +208,8 @@ impl Actor {
         rng: &mut ChaCha8Rng,
         device: &Device,
     ) -> Self {
-        let mut sizes = vec![obs_dim];
-        sizes.extend_from_slice(hidden);
-        sizes.push(2 * act_dim);
         Self {
-            net: Mlp::new(&sizes, rng, device),
+            net: Mlp::new(&layer_sizes(obs_dim, hidden, 2 * act_dim), rng, device),
         }
     }
 

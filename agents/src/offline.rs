@@ -26,13 +26,10 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use burn::module::Module;
-use burn::optim::{AdamConfig, ModuleOptimizer};
 use burn::prelude::*;
 use offdyn_data::{Dataset, Normalizer};
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::SeedableRng;
-use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
 use crate::bcq::{Bcq, BcqActingNets, BcqConfig};
@@ -40,73 +37,9 @@ use crate::cql::{Cql, CqlConfig};
 use crate::dara::{CorrectionStats, DaraConfig, DomainClassifiers, train_classifiers};
 use crate::error::{AgentError, Result};
 use crate::io::{read_json, write_json};
+use crate::learner::{load_module, save_module};
 use crate::nets::{Actor, tensor2};
 use crate::replay::{Batch, ReplayBuffer};
-
-// ---------------------------------------------------------------------------------------------
-// Shared helpers of cql.rs, bcq.rs and dara.rs.
-
-/// Adam with PyTorch's defaults (beta 0.9/0.999, eps 1e-8).
-pub(crate) fn adam() -> ModuleOptimizer {
-    AdamConfig::new().with_epsilon(1e-8).init()
-}
-
-/// Restores an optimizer written by `ModuleOptimizer::save`.
-pub(crate) fn load_optim(path: &Path) -> Result<ModuleOptimizer> {
-    adam()
-        .load(path)
-        .map_err(|e| AgentError::checkpoint(path, e.to_string()))
-}
-
-/// Writes a module's record (burnpack) to `path`.
-pub(crate) fn save_module<M: Module + Clone>(m: &M, path: &Path) -> Result<()> {
-    m.clone()
-        .save_file(path)
-        .map_err(|e| AgentError::checkpoint(path, e.to_string()))
-}
-
-/// Loads a record written by [`save_module`] into `m`, checking that it fits.
-pub(crate) fn load_module<M: Module>(m: M, path: &Path) -> Result<M> {
-    if !path.is_file() {
-        return Err(AgentError::checkpoint(path, "no such file"));
-    }
-    let rec = burn::store::ModuleRecord::load(path)
-        .map_err(|e| AgentError::checkpoint(path, e.to_string()))?;
-    m.try_load_record(rec)
-        .map_err(|e| AgentError::checkpoint(path, format!("does not fit the network: {e}")))
-}
-
-/// Standard normal draws as a `[rows, cols]` tensor.
-pub(crate) fn normal_tensor(
-    rng: &mut ChaCha8Rng,
-    rows: usize,
-    cols: usize,
-    device: &Device,
-) -> Tensor<2> {
-    let v: Vec<f32> = (0..rows * cols)
-        .map(|_| StandardNormal.sample(rng))
-        .collect();
-    tensor2(v, rows, cols, device)
-}
-
-/// Each row of `data` (width `dim`) repeated `k` times in place: row `i * k + j` is row `i`.
-pub(crate) fn repeat_rows(data: &[f32], dim: usize, k: usize) -> Vec<f32> {
-    let mut out = Vec::with_capacity(data.len() * k);
-    for row in data.chunks_exact(dim.max(1)) {
-        for _ in 0..k {
-            out.extend_from_slice(row);
-        }
-    }
-    out
-}
-
-/// The single value of a one-element tensor.
-pub(crate) fn scalar(t: Tensor<1>) -> f64 {
-    t.into_data()
-        .iter::<f32>()
-        .next()
-        .map_or(f64::NAN, f64::from)
-}
 
 // ---------------------------------------------------------------------------------------------
 // Configuration.
