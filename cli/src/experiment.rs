@@ -25,9 +25,15 @@
 //! - `train/`: the trainer's own run directory (checkpoints, logs, plots; `train/bundle/` for
 //!   a diffusion planner or a Diffuser, `train/policy/` for a CQL/BCQ policy: what the server
 //!   loads);
-//! - `eval/`: the client's `episodes.jsonl` and `summary.json`;
+//! - `eval/`: the client's `episodes.jsonl` and `summary.json` at the bundle's configured
+//!   guidance; `eval-w<w>/` the same at each of [`EvalSpec::extra_guidance`] (the conditional
+//!   planner only: `eval-w0/` is plain unconditional sampling, w = 0);
 //! - `compute.json`: wall-clock and CPU seconds of every finished stage call;
-//! - `summary.json`: the [`RunSummary`], written last: its presence means the run is done;
+//! - `summary.json`: the [`RunSummary`], written last: its presence means the run is done,
+//!   under the evaluation protocol it records (`eval`). When the grid's protocol has changed
+//!   since ([`BudgetName::eval_for`]), the run *needs eval*: `run`/`run-index` evaluate its
+//!   trained model again under the new protocol (no training), keep the training compute and
+//!   replace the summary; a run done under the current protocol is left byte-identical;
 //! - `error.json`: the last failure, if any (removed when the run later succeeds).
 //!
 //! Datasets: `<datasets_dir>/<base>-medium-expert.hdf5` (source) and
@@ -174,7 +180,7 @@ impl BudgetName {
 }
 
 /// The evaluation protocol of a run.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct EvalSpec {
     /// Evaluation seeds (each runs `episodes_per_seed` episodes).
@@ -185,7 +191,17 @@ pub struct EvalSpec {
     pub concurrency: usize,
     /// Episode step cap (1000 = the env's own limit).
     pub max_steps: usize,
+    /// Guidance weights the conditional planner is evaluated at as well, besides its bundle's
+    /// configured one (same seeds and episodes; results in [`RunSummary::at_extra_guidance`]).
+    /// Empty for every other method (and absent from files written before it existed).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub extra_guidance: Vec<f32>,
 }
+
+/// Guidance weights the conditional planner (the method and its ablations) is evaluated at
+/// next to its configured w: w = 0, plain unconditional sampling, which scored clearly better
+/// than w = 0.9 at the cpu budget (docs/method-diagnostics.md, sections 3 and 5).
+pub const EXTRA_GUIDANCE: [f32; 1] = [0.0];
 
 impl BudgetName {
     /// The evaluation protocol of this budget.
@@ -196,21 +212,46 @@ impl BudgetName {
                 episodes_per_seed: 1,
                 concurrency: 1,
                 max_steps: 5,
+                extra_guidance: Vec::new(),
             },
-            // Measured: see docs/results.md's compute table for what one run costs.
+            // 3 seeds x 4 = 12 episodes, chosen from the eval cost measured in the real run
+            // directories (runs/experiments/cpu-main, 35 runs at 3 x 2 = 6 episodes, CPU-s
+            // from each summary's `compute`): BCQ, the dearest model-free baseline, spends
+            // 2.8-3.1 eval CPU-s per 1000-step halfcheetah episode (100 candidates per step)
+            // against 97-125 CPU-s of training, so 12 episodes keep its eval at about 25% of
+            // the run (15 would be 27-32%); the method spends 1.3-1.6 CPU-s per halfcheetah
+            // episode against 166-171 CPU-s of training, so 12 episodes at both w's are about
+            // 17%; CQL 0.1-0.16 CPU-s per episode (about 1%); hopper episodes end early at
+            // this budget (0.4 CPU-s per episode for the method on leg-size). The
+            // value-guided Diffuser is the exception: 11-15 CPU-s per episode against 54-79
+            // CPU-s of training (runs/h2, revision 7c8ffff), more than its training at any
+            // episode count. The report's Protocol section prints these shares from the runs.
             BudgetName::Cpu => EvalSpec {
                 seeds: vec![0, 1, 2],
-                episodes_per_seed: 2,
+                episodes_per_seed: 4,
+                // As when the costs above were measured.
                 concurrency: 6,
                 max_steps: offdyn_envs::MAX_EPISODE_STEPS,
+                extra_guidance: Vec::new(),
             },
             BudgetName::Paper => EvalSpec {
                 seeds: vec![0, 1, 2],
                 episodes_per_seed: 300,
                 concurrency: 32,
                 max_steps: offdyn_envs::MAX_EPISODE_STEPS,
+                extra_guidance: Vec::new(),
             },
         }
+    }
+
+    /// The evaluation protocol of `method` under this budget: [`BudgetName::eval`], and for
+    /// the conditional planner (the method and its ablations) also [`EXTRA_GUIDANCE`].
+    pub fn eval_for(self, method: Method) -> EvalSpec {
+        let mut e = self.eval();
+        if matches!(method.trainer(), Trainer::Diffusion(_)) {
+            e.extra_guidance = EXTRA_GUIDANCE.to_vec();
+        }
+        e
     }
 
     /// Algorithm 1's config for `setting` with `context_set` under this budget.
@@ -561,13 +602,33 @@ pub struct StageCost {
     pub calls: u32,
 }
 
+impl StageCost {
+    /// True when nothing was recorded.
+    pub fn is_zero(&self) -> bool {
+        *self == StageCost::default()
+    }
+
+    /// The sum of two records.
+    pub fn plus(self, o: StageCost) -> StageCost {
+        StageCost {
+            wall_s: self.wall_s + o.wall_s,
+            cpu_s: self.cpu_s + o.cpu_s,
+            calls: self.calls + o.calls,
+        }
+    }
+}
+
 /// `compute.json`: what each stage cost. Time of a call that was killed is not counted.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct Compute {
     /// Training.
     pub train: StageCost,
-    /// Serving + evaluation.
+    /// Serving + evaluation under the protocol of the run's summary.
     pub eval: StageCost,
+    /// Evaluations under earlier protocols, replaced by a re-evaluation (not part of
+    /// [`Compute::cpu_s`]: the run's cost under its current protocol is train + eval).
+    #[serde(default, skip_serializing_if = "StageCost::is_zero")]
+    pub superseded_eval: StageCost,
 }
 
 impl Compute {
@@ -610,6 +671,15 @@ pub struct RunSummary {
     pub episodes_completed: usize,
     /// Episodes that failed.
     pub episodes_failed: usize,
+    /// The guidance weight the results above were sampled at: the bundle's configured w, as
+    /// `GetModel` reported it. Only for the conditional planner, and absent from summaries
+    /// written before it existed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub guidance: Option<f32>,
+    /// The same bundle, seeds and episodes at each of `eval.extra_guidance` (w = 0: plain
+    /// unconditional sampling). Empty for other methods and in older summaries.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub at_extra_guidance: Vec<GuidanceEval>,
     /// What the run cost.
     pub compute: Compute,
     /// The command that finished it.
@@ -620,6 +690,38 @@ pub struct RunSummary {
     pub started_revision: String,
     /// Seconds since the Unix epoch at the end.
     pub finished_unix: u64,
+}
+
+/// The conditional planner's evaluation at one guidance weight other than its configured one.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GuidanceEval {
+    /// The guidance weight w sent as the Plan override.
+    pub guidance: f32,
+    /// The client's output directory, relative to the run directory.
+    pub eval_dir: PathBuf,
+    /// D4RL normalized score over completed episodes.
+    pub normalized_score: Summary,
+    /// Spread of the per-evaluation-seed mean normalized scores.
+    pub normalized_score_over_eval_seeds: Summary,
+    /// Returns over completed episodes.
+    #[serde(rename = "return")]
+    pub episode_return: Summary,
+    /// Episodes completed.
+    pub episodes_completed: usize,
+    /// Episodes that failed.
+    pub episodes_failed: usize,
+}
+
+impl RunSummary {
+    /// The result at guidance `w` among [`RunSummary::at_extra_guidance`].
+    pub fn at_guidance(&self, w: f32) -> Option<&GuidanceEval> {
+        self.at_extra_guidance.iter().find(|g| g.guidance == w)
+    }
+}
+
+/// The client's output directory for guidance `w` (`eval-w0`, `eval-w0.5`).
+pub fn guidance_eval_dir(w: f32) -> String {
+    format!("eval-w{w}")
 }
 
 /// `error.json`: the last failure of a run.
@@ -681,8 +783,15 @@ pub fn process_cpu_seconds() -> Option<f64> {
 /// Where a run stands.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Status {
-    /// `summary.json` exists.
+    /// `summary.json` exists, evaluated under the grid's current protocol.
     Done(Box<RunSummary>),
+    /// `summary.json` exists but was evaluated under another protocol than the grid's current
+    /// one: rerunning evaluates the trained model again (no training).
+    NeedsEval(Box<RunSummary>),
+    /// `summary.json` exists under another protocol, and `run.json`'s training config is not
+    /// the grid's current one either: it cannot be re-evaluated as a run of this grid and is
+    /// left as it is (move the directory away to rerun it).
+    Outdated(Box<RunSummary>),
     /// Started (`run.json`) but not finished: rerunning resumes it.
     Interrupted,
     /// The last attempt failed with this error; rerunning retries it.
@@ -699,6 +808,16 @@ impl Status {
         match self {
             Status::Done(s) => format!(
                 "done: score {:.1} +- {:.1} ({} episodes)",
+                s.normalized_score.mean, s.normalized_score.std, s.normalized_score.n
+            ),
+            Status::NeedsEval(s) => format!(
+                "needs eval: score {:.1} +- {:.1} over {} episodes under an earlier protocol; \
+                 rerun evaluates it again without training",
+                s.normalized_score.mean, s.normalized_score.std, s.normalized_score.n
+            ),
+            Status::Outdated(s) => format!(
+                "outdated: score {:.1} +- {:.1} over {} episodes, trained and evaluated under an \
+                 earlier config; move it away to rerun it",
                 s.normalized_score.mean, s.normalized_score.std, s.normalized_score.n
             ),
             Status::Interrupted => "interrupted (rerun resumes it)".into(),
@@ -728,7 +847,14 @@ fn missing_data(grid: &Grid, key: &RunKey) -> anyhow::Result<Option<String>> {
 pub fn status(grid: &Grid, key: &RunKey, runs_dir: &Path) -> anyhow::Result<Status> {
     let dir = runs_dir.join(key.dir_name());
     if dir.join(SUMMARY_FILE).is_file() {
-        return Ok(Status::Done(Box::new(read_json(&dir.join(SUMMARY_FILE))?)));
+        let s: RunSummary = read_json(&dir.join(SUMMARY_FILE))?;
+        return Ok(if s.eval == grid.budget.eval_for(key.method) {
+            Status::Done(Box::new(s))
+        } else if same_training(grid, key, &dir)? {
+            Status::NeedsEval(Box::new(s))
+        } else {
+            Status::Outdated(Box::new(s))
+        });
     }
     if let Some(m) = missing_data(grid, key)? {
         return Ok(Status::NoData(m));
@@ -741,6 +867,20 @@ pub fn status(grid: &Grid, key: &RunKey, runs_dir: &Path) -> anyhow::Result<Stat
         return Ok(Status::Interrupted);
     }
     Ok(Status::Pending)
+}
+
+/// Whether `dir/run.json` holds the run the grid resolves for `key`, evaluation aside.
+fn same_training(grid: &Grid, key: &RunKey, dir: &Path) -> anyhow::Result<bool> {
+    let path = dir.join(RUN_FILE);
+    if !path.is_file() {
+        return Ok(false);
+    }
+    let old: RunFile = read_json(&path)?;
+    let spec = resolve(grid, key, dir).map_err(|e| anyhow!("{e}"))?;
+    Ok(RunSpec {
+        eval: spec.eval.clone(),
+        ..old.spec
+    } == spec)
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -798,11 +938,14 @@ fn resolve(grid: &Grid, key: &RunKey, dir: &Path) -> Result<RunSpec, RunError> {
         source,
         target,
         train,
-        eval: grid.budget.eval(),
+        eval: grid.budget.eval_for(key.method),
     })
 }
 
-/// Runs (or resumes, or skips when finished) run `index` of `grid` in `runs_dir`.
+/// Runs (or resumes, or skips when finished) run `index` of `grid` in `runs_dir`. A run
+/// finished under another evaluation protocol than the grid's current one is evaluated again
+/// from its trained model (no training); one finished under the current protocol is returned
+/// as it is, its files untouched.
 pub fn run_index(grid: &Grid, index: usize, runs_dir: &Path) -> Result<RunSummary, RunError> {
     let runs = grid.runs().map_err(RunError::Failed)?;
     let key = runs.get(index).ok_or_else(|| {
@@ -814,14 +957,28 @@ pub fn run_index(grid: &Grid, index: usize, runs_dir: &Path) -> Result<RunSummar
         ))
     })?;
     let dir = runs_dir.join(key.dir_name());
-    if dir.join(SUMMARY_FILE).is_file() {
-        return read_json(&dir.join(SUMMARY_FILE)).map_err(RunError::Failed);
-    }
     let spec = resolve(grid, key, &dir)?;
+    let stale = if dir.join(SUMMARY_FILE).is_file() {
+        let s: RunSummary = read_json(&dir.join(SUMMARY_FILE)).map_err(RunError::Failed)?;
+        if s.eval == spec.eval {
+            return Ok(s);
+        }
+        if !same_training(grid, key, &dir).map_err(RunError::Failed)? {
+            return Err(RunError::Failed(anyhow!(
+                "{} was trained and evaluated under an earlier config than the grid's; it is \
+                 left as it is (move it away to rerun it)",
+                dir.display()
+            )));
+        }
+        tracing::info!(run = %key.dir_name(), "evaluated under an earlier protocol; evaluating again");
+        Some(s)
+    } else {
+        None
+    };
     if let Some(m) = missing_data(grid, key).map_err(RunError::Failed)? {
         return Err(RunError::NoData(m));
     }
-    match execute(&spec, index, &dir) {
+    match execute(&spec, index, &dir, stale.as_ref()) {
         Ok(s) => {
             let _ = std::fs::remove_file(dir.join(ERROR_FILE));
             Ok(s)
@@ -842,17 +999,34 @@ pub fn run_index(grid: &Grid, index: usize, runs_dir: &Path) -> Result<RunSummar
     }
 }
 
-fn execute(spec: &RunSpec, index: usize, dir: &Path) -> anyhow::Result<RunSummary> {
+/// Trains (unless `train/summary.json` says it is done) and evaluates one run. `stale`: the
+/// run's summary under an earlier evaluation protocol, when this call re-evaluates it.
+fn execute(
+    spec: &RunSpec,
+    index: usize,
+    dir: &Path,
+    stale: Option<&RunSummary>,
+) -> anyhow::Result<RunSummary> {
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let run_path = dir.join(RUN_FILE);
     let run_file = if run_path.is_file() {
-        let old: RunFile = read_json(&run_path)?;
-        if old.spec != spec.clone() {
-            bail!(
-                "{} holds a different run (the grid or budget changed); move it away or use \
-                 another --runs-dir",
-                run_path.display()
-            );
+        let mut old: RunFile = read_json(&run_path)?;
+        if old.spec != *spec {
+            let same_training = RunSpec {
+                eval: spec.eval.clone(),
+                ..old.spec.clone()
+            } == *spec;
+            if !same_training {
+                bail!(
+                    "{} holds a different run (the grid or budget changed); move it away or \
+                     use another --runs-dir",
+                    run_path.display()
+                );
+            }
+            // Only the evaluation protocol changed: the trained model stays valid.
+            tracing::info!(run = %spec.key.dir_name(), "new evaluation protocol");
+            old.spec.eval = spec.eval.clone();
+            write_json_atomic(&run_path, &old)?;
         }
         tracing::info!(run = %spec.key.dir_name(), "resuming");
         old
@@ -875,6 +1049,11 @@ fn execute(spec: &RunSpec, index: usize, dir: &Path) -> anyhow::Result<RunSummar
     } else {
         Compute::default()
     };
+    if let Some(old) = stale {
+        // The earlier protocol's evaluation is replaced; its cost is kept apart.
+        compute.superseded_eval = old.compute.superseded_eval.plus(old.compute.eval);
+        compute.eval = StageCost::default();
+    }
     let train_dir = dir.join("train");
     let (bundle, done) = match &spec.train {
         TrainSpec::Diffusion(_) | TrainSpec::Diffuser(_) => {
@@ -915,7 +1094,27 @@ fn execute(spec: &RunSpec, index: usize, dir: &Path) -> anyhow::Result<RunSummar
     // Evaluation through the planning service.
     let (t, c) = (Instant::now(), process_cpu_seconds());
     tracing::info!(run = %spec.key.dir_name(), bundle = %bundle.display(), "evaluating");
-    let eval = evaluate(&bundle, spec, &dir.join("eval"))?;
+    let mut outs = vec![(None, dir.join("eval"))];
+    for &w in &spec.eval.extra_guidance {
+        outs.push((Some(w), dir.join(guidance_eval_dir(w))));
+    }
+    let mut evals = evaluate(&bundle, spec, &outs)?;
+    let extra: Vec<GuidanceEval> = evals
+        .drain(1..)
+        .zip(&spec.eval.extra_guidance)
+        .map(|(e, &w)| GuidanceEval {
+            guidance: w,
+            eval_dir: PathBuf::from(guidance_eval_dir(w)),
+            normalized_score: e.normalized_score,
+            normalized_score_over_eval_seeds: e.normalized_score_over_seeds,
+            episode_return: e.episode_return,
+            episodes_completed: e.episodes.completed,
+            episodes_failed: e.episodes.failed,
+        })
+        .collect();
+    let eval = evals
+        .pop()
+        .ok_or_else(|| anyhow!("evaluation returned no result"))?;
     compute.eval.wall_s += t.elapsed().as_secs_f64();
     compute.eval.cpu_s += cpu_since(c);
     compute.eval.calls += 1;
@@ -936,6 +1135,9 @@ fn execute(spec: &RunSpec, index: usize, dir: &Path) -> anyhow::Result<RunSummar
         episode_return: eval.episode_return,
         episodes_completed: eval.episodes.completed,
         episodes_failed: eval.episodes.failed,
+        guidance: matches!(spec.train, TrainSpec::Diffusion(_))
+            .then_some(eval.model.default_guidance),
+        at_extra_guidance: extra,
         compute,
         command: command_line(),
         git_revision: git_revision(),
@@ -954,8 +1156,15 @@ fn cpu_since(start: Option<f64>) -> f64 {
 }
 
 /// Serves `bundle` from an in-process server on an ephemeral loopback port and evaluates it
-/// with the client's evaluation library into `out` (the same path for every method).
-pub fn evaluate(bundle: &Path, spec: &RunSpec, out: &Path) -> anyhow::Result<EvalSummary> {
+/// with the client's evaluation library (the same path for every method), once per
+/// `(guidance, out)`, one after another through the one server: `None` samples at the
+/// bundle's configured guidance, `Some(w)` sends w as the Plan override. Every evaluation uses
+/// the spec's seeds and episodes.
+pub fn evaluate(
+    bundle: &Path,
+    spec: &RunSpec,
+    outs: &[(Option<f32>, PathBuf)],
+) -> anyhow::Result<Vec<EvalSummary>> {
     let name = spec.key.method.name().replace('+', "-");
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
@@ -974,27 +1183,37 @@ pub fn evaluate(bundle: &Path, spec: &RunSpec, out: &Path) -> anyhow::Result<Eva
         let addr = server.grpc_addr();
         let result = async {
             let pool = Pool::connect(&ConnectOptions::new(vec![format!("http://{addr}")])).await?;
-            let mut ec = EvalConfig::new(&name, &spec.key.setting);
-            ec.seeds = spec.eval.seeds.clone();
-            ec.episodes_per_seed = spec.eval.episodes_per_seed;
-            ec.concurrency = spec.eval.concurrency;
-            ec.max_steps = spec.eval.max_steps;
-            ec.validate()?;
-            let prepared = prepare(&pool, &ec).await?;
-            let s = run_eval(&pool, &prepared, &ec, out, true, false).await?;
-            anyhow::Ok(s)
+            let mut all = Vec::new();
+            for (guidance, out) in outs {
+                let mut ec = EvalConfig::new(&name, &spec.key.setting);
+                ec.seeds = spec.eval.seeds.clone();
+                ec.episodes_per_seed = spec.eval.episodes_per_seed;
+                ec.concurrency = spec.eval.concurrency;
+                ec.max_steps = spec.eval.max_steps;
+                ec.overrides.guidance = *guidance;
+                ec.validate()?;
+                let prepared = prepare(&pool, &ec).await?;
+                let s = run_eval(&pool, &prepared, &ec, out, true, false)
+                    .await
+                    .with_context(|| match guidance {
+                        Some(w) => format!("at guidance w = {w}"),
+                        None => "at the configured guidance".to_string(),
+                    })?;
+                if s.episodes.completed == 0 {
+                    bail!(
+                        "no episode completed ({} failed); see {}",
+                        s.episodes.failed,
+                        out.join("episodes.jsonl").display()
+                    );
+                }
+                all.push(s);
+            }
+            anyhow::Ok(all)
         }
         .await;
         let stopped = server.shutdown().await;
         let s = result.context("evaluation")?;
         stopped.context("server shutdown")?;
-        if s.episodes.completed == 0 {
-            bail!(
-                "no episode completed ({} failed); see {}",
-                s.episodes.failed,
-                out.join("episodes.jsonl").display()
-            );
-        }
         Ok(s)
     })
 }
@@ -1009,7 +1228,12 @@ pub fn evaluate(bundle: &Path, spec: &RunSpec, out: &Path) -> anyhow::Result<Eva
 named budget. Every run trains its method, serves the result from an in-process planning server \
 on a loopback port and evaluates it with the client's evaluation library, so every method goes \
 through the same service and the same client. Finished runs are skipped; interrupted ones \
-resume from their checkpoints. Build the report with `offdyn report`."
+resume from their checkpoints; runs finished under an earlier evaluation protocol (episodes, \
+seeds, step cap, the extra guidance weights) are evaluated again from their trained model, \
+without training (`list` shows them as `needs eval`). The conditional planner (ours and its \
+ablations) is evaluated at its bundle's configured guidance and again at w = 0. The `cpu` \
+budget evaluates 3 seeds x 4 episodes, chosen from the measured eval cost (see the report's \
+Protocol section). Build the report with `offdyn report`."
 )]
 pub struct ExperimentArgs {
     #[command(subcommand)]
@@ -1024,7 +1248,8 @@ enum ExperimentCommand {
     /// Run one index of a grid (the Kubernetes Indexed Job's entry point); exits non-zero
     /// when the run cannot run or fails.
     RunIndex(RunIndexArgs),
-    /// Print every index of a grid with its run and status.
+    /// Print every index of a grid with its run and status (done, needs eval, interrupted,
+    /// failed, pending, no data, outdated).
     List(GridArgs),
     /// Figure 3: sweep the finished halfcheetah-total-mass runs of `ours` and `cql-ft` over
     /// total masses 3..14 kg through the planning service (optional; `offdyn report` picks
@@ -1151,6 +1376,29 @@ mod tests {
         offdyn_data::write_hdf5(&d, path).expect("write dataset");
     }
 
+    /// Every file under `dir` (relative path, bytes, modification time), sorted.
+    fn snapshot(dir: &Path) -> Vec<(PathBuf, Vec<u8>, std::time::SystemTime)> {
+        let mut out = Vec::new();
+        let mut stack = vec![dir.to_path_buf()];
+        while let Some(d) = stack.pop() {
+            for e in std::fs::read_dir(&d).unwrap() {
+                let p = e.unwrap().path();
+                if p.is_dir() {
+                    stack.push(p);
+                } else {
+                    let m = std::fs::metadata(&p).unwrap().modified().unwrap();
+                    out.push((
+                        p.strip_prefix(dir).unwrap().to_path_buf(),
+                        std::fs::read(&p).unwrap(),
+                        m,
+                    ));
+                }
+            }
+        }
+        out.sort();
+        out
+    }
+
     fn tiny_grid(root: &Path) -> Grid {
         let data = root.join("datasets");
         std::fs::create_dir_all(&data).unwrap();
@@ -1246,6 +1494,21 @@ mod tests {
         let ours = run_index(&grid, 2, &runs_dir).expect("ours runs");
         assert_eq!(ours.served_kind, "diffusion_planner");
         assert_eq!(ours.bundle, PathBuf::from("train/bundle"));
+        // The conditional planner is evaluated at its configured w and again at w = 0.
+        assert_eq!(ours.eval.extra_guidance, vec![0.0]);
+        assert!(
+            ours.guidance.is_some_and(|w| w > 0.0),
+            "{:?}",
+            ours.guidance
+        );
+        let w0 = ours.at_guidance(0.0).expect("a w = 0 result");
+        assert_eq!((w0.normalized_score.n, w0.episodes_completed), (1, 1));
+        assert_eq!(w0.eval_dir, PathBuf::from("eval-w0"));
+        let w0_eval: serde_json::Value =
+            read_json(&runs_dir.join(&names[2]).join("eval-w0/summary.json")).unwrap();
+        assert_eq!(w0_eval["config"]["overrides"]["guidance"], 0.0);
+        assert!(bcq.at_extra_guidance.is_empty() && bcq.guidance.is_none());
+        assert!(bcq.eval.extra_guidance.is_empty());
 
         let diffuser = run_index(&grid, 3, &runs_dir).expect("diffuser-ft runs");
         assert_eq!(diffuser.served_kind, "value_guided_diffuser");
@@ -1273,6 +1536,80 @@ mod tests {
             status(&grid, &keys[3], &runs_dir).unwrap(),
             Status::Done(_)
         ));
+
+        // A run evaluated under an earlier protocol (its files as written before w = 0
+        // existed) is evaluated again from its bundle: no training, training cost kept.
+        let dir2 = runs_dir.join(&names[2]);
+        let mut old: serde_json::Value = read_json(&dir2.join(SUMMARY_FILE)).unwrap();
+        old["eval"]
+            .as_object_mut()
+            .unwrap()
+            .remove("extra_guidance");
+        old.as_object_mut().unwrap().remove("at_extra_guidance");
+        old.as_object_mut().unwrap().remove("guidance");
+        write_json_atomic(&dir2.join(SUMMARY_FILE), &old).unwrap();
+        let mut rf: serde_json::Value = read_json(&dir2.join(RUN_FILE)).unwrap();
+        rf["spec"]["eval"]
+            .as_object_mut()
+            .unwrap()
+            .remove("extra_guidance");
+        write_json_atomic(&dir2.join(RUN_FILE), &rf).unwrap();
+        std::fs::remove_dir_all(dir2.join("eval-w0")).unwrap();
+        let stale: RunSummary = read_json(&dir2.join(SUMMARY_FILE)).unwrap();
+        assert!(stale.at_extra_guidance.is_empty() && stale.eval.extra_guidance.is_empty());
+        assert!(matches!(
+            status(&grid, &keys[2], &runs_dir).unwrap(),
+            Status::NeedsEval(_)
+        ));
+        let train_before = snapshot(&dir2.join("train"));
+        let re = run_index(&grid, 2, &runs_dir).expect("re-evaluated");
+        assert_eq!(
+            snapshot(&dir2.join("train")),
+            train_before,
+            "train/ untouched"
+        );
+        assert_eq!(re.compute.train, stale.compute.train);
+        assert_eq!(re.compute.superseded_eval, stale.compute.eval);
+        assert_eq!(re.compute.eval.calls, 1);
+        assert!(re.compute.eval.wall_s > 0.0);
+        assert_eq!(re.eval, BudgetName::Tiny.eval_for(Method::Ours));
+        assert!(re.at_guidance(0.0).is_some() && re.guidance.is_some());
+        assert!(dir2.join("eval-w0/summary.json").is_file());
+        assert_eq!(re.started_revision, stale.started_revision);
+        let rf: RunFile = read_json(&dir2.join(RUN_FILE)).unwrap();
+        assert_eq!(rf.spec.eval, re.eval);
+        assert!(matches!(
+            status(&grid, &keys[2], &runs_dir).unwrap(),
+            Status::Done(_)
+        ));
+        // Done under the current protocol: a rerun leaves every file as it is.
+        let summary_bytes = std::fs::read(dir2.join(SUMMARY_FILE)).unwrap();
+        let all_before = snapshot(&dir2);
+        assert_eq!(run_index(&grid, 2, &runs_dir).unwrap(), re);
+        assert_eq!(
+            std::fs::read(dir2.join(SUMMARY_FILE)).unwrap(),
+            summary_bytes
+        );
+        assert_eq!(snapshot(&dir2), all_before);
+
+        // Another protocol *and* another training config: left as it is, with an error.
+        let dir1 = runs_dir.join(&names[1]);
+        let mut old: serde_json::Value = read_json(&dir1.join(SUMMARY_FILE)).unwrap();
+        old["eval"]["episodes_per_seed"] = 2.into();
+        write_json_atomic(&dir1.join(SUMMARY_FILE), &old).unwrap();
+        let mut rf: serde_json::Value = read_json(&dir1.join(RUN_FILE)).unwrap();
+        rf["spec"]["train"]["config"]["updates"] = 999.into();
+        write_json_atomic(&dir1.join(RUN_FILE), &rf).unwrap();
+        assert!(matches!(
+            status(&grid, &keys[1], &runs_dir).unwrap(),
+            Status::Outdated(_)
+        ));
+        let before = snapshot(&dir1);
+        match run_index(&grid, 1, &runs_dir) {
+            Err(RunError::Failed(e)) => assert!(format!("{e}").contains("earlier config")),
+            other => panic!("expected an error, got {other:?}"),
+        }
+        assert_eq!(snapshot(&dir1), before);
 
         // The report renders what exists and marks the rest.
         let out = tmp.path().join("docs/results.md");

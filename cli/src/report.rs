@@ -38,6 +38,34 @@ pub const ABLATION_METHODS: [Method; 5] = [
     Method::RDsIa,
 ];
 
+/// The guidance weight of the extra Table 1 column and Figure 2 series: w = 0.
+const W0: f32 = 0.0;
+
+/// The configured guidance a finished conditional-planner run sampled at: the summary's
+/// (from `GetModel`), else its training config's (summaries written before `guidance`).
+fn configured_guidance(r: &FoundRun) -> Option<f32> {
+    let s = r.summary.as_ref()?;
+    s.guidance.or(match &r.run.spec.train {
+        crate::experiment::TrainSpec::Diffusion(c) => Some(c.guidance),
+        _ => None,
+    })
+}
+
+/// `0.9` or `0.5, 0.9` (every distinct value, sorted).
+fn list_w(ws: &[f32]) -> String {
+    let mut v: Vec<f32> = ws.to_vec();
+    v.sort_by(f32::total_cmp);
+    v.dedup();
+    if v.is_empty() {
+        "the bundle's default".into()
+    } else {
+        v.iter()
+            .map(|w| w.to_string())
+            .collect::<Vec<_>>()
+            .join(", ")
+    }
+}
+
 fn ablation_label(m: Method) -> &'static str {
     match m {
         Method::Ours => "r+ds+id",
@@ -195,7 +223,10 @@ pub fn build(
         )
     };
 
+    // Cells at the configured guidance, and at w = 0 for runs that have it.
     let mut cells: BTreeMap<(String, Method), Cell> = BTreeMap::new();
+    let mut cells_w0: BTreeMap<(String, Method), Cell> = BTreeMap::new();
+    let mut configured_w: BTreeMap<Method, Vec<f32>> = BTreeMap::new();
     for r in &runs {
         if let Some(s) = &r.summary {
             cells
@@ -206,8 +237,27 @@ pub fn build(
                     s.normalized_score.mean,
                     s.normalized_score_over_eval_seeds.std,
                 ));
+            if let Some(g) = s.at_guidance(W0) {
+                cells_w0
+                    .entry((s.key.setting.clone(), s.key.method))
+                    .or_default()
+                    .runs
+                    .push((
+                        g.normalized_score.mean,
+                        g.normalized_score_over_eval_seeds.std,
+                    ));
+            }
+            if let Some(w) = configured_guidance(r) {
+                configured_w.entry(s.key.method).or_default().push(w);
+            }
         }
     }
+    let ours_w0 = cells_w0.keys().any(|(_, m)| *m == Method::Ours);
+    let ours_w = list_w(
+        configured_w
+            .get(&Method::Ours)
+            .map_or(&[][..], Vec::as_slice),
+    );
     let done = runs.iter().filter(|r| r.summary.is_some()).count();
     let failed = runs.iter().filter(|r| r.error.is_some()).count();
     let unfinished = runs.len() - done - failed;
@@ -247,25 +297,107 @@ pub fn build(
 
     // Protocol, from the runs themselves.
     writeln!(w, "## Protocol\n")?;
-    let mut protocols: BTreeMap<String, Vec<String>> = BTreeMap::new();
-    for r in &runs {
-        let e = &r.run.spec.eval;
+    writeln!(
+        w,
+        "Evaluation protocols of the finished runs (from each `summary.json`):\n"
+    )?;
+    let mut protocols: BTreeMap<String, Vec<usize>> = BTreeMap::new();
+    for s in runs.iter().filter_map(|r| r.summary.as_ref()) {
+        let e = &s.eval;
         protocols
             .entry(format!(
-                "budget `{}`: {} evaluation seeds {:?} x {} episodes each (max {} steps), {} at once",
-                r.run.spec.budget.name(),
+                "budget `{}`: {} evaluation seeds {:?} x {} episodes each = {} episodes per \
+                 evaluation (max {} steps), {} at once{}",
+                s.budget.name(),
                 e.seeds.len(),
                 e.seeds,
                 e.episodes_per_seed,
+                e.seeds.len() * e.episodes_per_seed,
                 e.max_steps,
-                e.concurrency
+                e.concurrency,
+                if e.extra_guidance.is_empty() {
+                    String::new()
+                } else {
+                    format!(
+                        "; the conditional planner evaluated at its configured guidance and \
+                         again at w = {}",
+                        list_w(&e.extra_guidance)
+                    )
+                }
             ))
             .or_default()
-            .push(r.run.spec.key.dir_name());
+            .push(s.normalized_score.n);
     }
     for (k, v) in &protocols {
-        writeln!(w, "- {k} ({} runs)", v.len())?;
+        let (lo, hi) = (
+            v.iter().min().copied().unwrap_or(0),
+            v.iter().max().copied().unwrap_or(0),
+        );
+        let done = if lo == hi {
+            format!("{lo}")
+        } else {
+            format!("{lo}-{hi}")
+        };
+        writeln!(
+            w,
+            "- {k}: {} run(s), {done} completed episodes each",
+            v.len()
+        )?;
     }
+    if protocols.is_empty() {
+        writeln!(w, "- (no finished runs)")?;
+    }
+    writeln!(
+        w,
+        "\nEvaluation cost (from each summary's `compute`; an episode is one evaluation episode \
+         at one guidance weight):\n"
+    )?;
+    writeln!(
+        w,
+        "| budget | method | episodes per run | runs | eval CPU-s per episode | mean train CPU-s | eval share of the run's CPU |"
+    )?;
+    writeln!(w, "|---|---|---|---|---|---|---|")?;
+    // (budget, method, episodes per run) -> per run (train CPU-s, eval CPU-s, episodes).
+    type CostKey<'a> = (&'a str, String, usize);
+    let mut costs: BTreeMap<CostKey, Vec<(f64, f64, usize)>> = BTreeMap::new();
+    for s in runs.iter().filter_map(|r| r.summary.as_ref()) {
+        let episodes = s.episodes_completed
+            + s.episodes_failed
+            + s.at_extra_guidance
+                .iter()
+                .map(|g| g.episodes_completed + g.episodes_failed)
+                .sum::<usize>();
+        costs
+            .entry((s.budget.name(), s.key.method.to_string(), episodes))
+            .or_default()
+            .push((s.compute.train.cpu_s, s.compute.eval.cpu_s, episodes));
+    }
+    for ((b, m, n), v) in &costs {
+        let train: f64 = v.iter().map(|x| x.0).sum();
+        let eval: f64 = v.iter().map(|x| x.1).sum();
+        let eps: usize = v.iter().map(|x| x.2).sum();
+        let share = v
+            .iter()
+            .map(|x| x.1 / (x.0 + x.1).max(f64::MIN_POSITIVE))
+            .collect::<Vec<_>>();
+        writeln!(
+            w,
+            "| {b} | {m} | {n} | {} | {:.2} | {:.0} | {:.0}% |",
+            v.len(),
+            eval / eps.max(1) as f64,
+            train / v.len() as f64,
+            100.0 * mean(&share).unwrap_or(0.0)
+        )?;
+    }
+    writeln!(
+        w,
+        "\nThe `cpu` budget's episode count (`BudgetName::eval` in cli/src/experiment.rs, where \
+         the measurement is written down) was chosen from this table measured at the earlier \
+         3 x 2 episodes: the largest count that keeps evaluation at about a quarter of a run's \
+         CPU or less for the method and the model-free baselines (BCQ, which ranks 100 \
+         candidate actions per step, is the dearest). The value-guided Diffuser's evaluation \
+         costs more than its training at any count."
+    )?;
     writeln!(
         w,
         "\nEvery method is trained by `offdyn experiment`, served by an in-process \
@@ -362,21 +494,39 @@ pub fn build(
          seeds; a cell marked † has one training seed and its std is over the evaluation seeds' \
          means. `not run`: no finished run; `no data`: the setting's datasets are missing.\n"
     )?;
+    if ours_w0 {
+        writeln!(
+            w,
+            "Column `ours` samples at its bundles' configured guidance (w = {ours_w}, from the \
+             summaries); column `ours (w=0)` evaluates the same bundles with the same seeds and \
+             episodes at w = 0, plain unconditional sampling (the diagnostics in \
+             docs/method-diagnostics.md found w = 0 better at the cpu budget). Runs evaluated \
+             before w = 0 was added have no `ours (w=0)` value.\n"
+        )?;
+    }
+    // Columns: (label, method, at w = 0).
+    let mut columns: Vec<(String, Method, bool)> = TABLE1_METHODS
+        .iter()
+        .map(|&m| (m.to_string(), m, false))
+        .collect();
+    if ours_w0 {
+        columns.push(("ours (w=0)".into(), Method::Ours, true));
+    }
     write!(w, "| setting |")?;
-    for m in TABLE1_METHODS {
-        write!(w, " {m} |")?;
+    for (label, _, _) in &columns {
+        write!(w, " {label} |")?;
     }
     writeln!(w)?;
-    writeln!(w, "|---|{}", "---|".repeat(TABLE1_METHODS.len()))?;
-    let mut col_means: BTreeMap<Method, Vec<f64>> = BTreeMap::new();
+    writeln!(w, "|---|{}", "---|".repeat(columns.len()))?;
+    let mut col_means: BTreeMap<(Method, bool), Vec<f64>> = BTreeMap::new();
     for s in &settings {
         write!(w, "| {s} |")?;
-        for m in TABLE1_METHODS {
-            let cell = cells.get(&(s.to_string(), m));
+        for &(_, m, w0) in &columns {
+            let cell = if w0 { &cells_w0 } else { &cells }.get(&(s.to_string(), m));
             let text = match cell.and_then(Cell::render) {
                 Some(t) => {
                     if let Some(v) = cell.and_then(Cell::mean) {
-                        col_means.entry(m).or_default().push(v);
+                        col_means.entry((m, w0)).or_default().push(v);
                     }
                     t
                 }
@@ -388,8 +538,8 @@ pub fn build(
         writeln!(w)?;
     }
     write!(w, "| **average** |")?;
-    for m in TABLE1_METHODS {
-        match col_means.get(&m) {
+    for &(_, m, w0) in &columns {
+        match col_means.get(&(m, w0)) {
             Some(v) if !v.is_empty() => write!(
                 w,
                 " {:.1} ({}/{} settings) |",
@@ -417,8 +567,12 @@ pub fn build(
         Method::BcqDara,
     ];
     let (mut wins, mut compared) = (0, 0);
+    let (mut wins_w0, mut compared_w0) = (0, 0);
     for s in &settings {
         let ours = cells
+            .get(&(s.to_string(), Method::Ours))
+            .and_then(Cell::mean);
+        let ours0 = cells_w0
             .get(&(s.to_string(), Method::Ours))
             .and_then(Cell::mean);
         let best = baselines
@@ -435,9 +589,26 @@ pub fn build(
             if o > bv {
                 wins += 1;
             }
+            let at_w0 = match ours0 {
+                Some(o0) => {
+                    compared_w0 += 1;
+                    if o0 > bv {
+                        wins_w0 += 1;
+                    }
+                    format!(
+                        "; at w = 0: ours {o0:.1} ({})",
+                        if o0 > bv {
+                            "ours higher"
+                        } else {
+                            "baseline higher or equal"
+                        }
+                    )
+                }
+                None => String::new(),
+            };
             writeln!(
                 w,
-                "- {s}: ours {o:.1}, best baseline {bm} {bv:.1} ({})",
+                "- {s}: ours {o:.1}, best baseline {bm} {bv:.1} ({}){at_w0}",
                 if o > bv {
                     "ours higher"
                 } else {
@@ -456,6 +627,14 @@ pub fn build(
              few evaluation episodes; differences of a few points are within the run-to-run \
              noise of such short training."
         )?;
+        if compared_w0 > 0 {
+            writeln!(
+                w,
+                "\nAt w = 0 (the same bundles sampled without guidance), ours is above the best \
+                 baseline in {wins_w0} of {compared_w0} compared settings; the lines above give \
+                 ours at its configured guidance (w = {ours_w}) first."
+            )?;
+        }
     }
 
     // Figure 2.
@@ -477,40 +656,59 @@ pub fn build(
         )?;
     } else {
         let png = fig_dir.join("ablation.png");
+        let bars = |map: &BTreeMap<(String, Method), Cell>, s: &str| -> Vec<Option<(f64, f64)>> {
+            ABLATION_METHODS
+                .iter()
+                .map(|&m| {
+                    map.get(&(s.to_string(), m))
+                        .and_then(|c| c.mean().map(|v| (v, c.std())))
+                })
+                .collect()
+        };
         let groups: Vec<BarGroup> = abl_settings
             .iter()
-            .map(|s| {
-                (
-                    s.to_string(),
-                    ABLATION_METHODS
-                        .iter()
-                        .map(|&m| {
-                            cells
-                                .get(&(s.to_string(), m))
-                                .and_then(|c| c.mean().map(|v| (v, c.std())))
-                        })
-                        .collect(),
-                )
-            })
+            .map(|s| (s.to_string(), bars(&cells, s), bars(&cells_w0, s)))
             .collect();
+        let any_w0 = groups.iter().any(|g| g.2.iter().any(Option::is_some));
         plot_ablation(&png, &groups)?;
         writeln!(w, "![ablation]({})\n", rel_fig("ablation.png"))?;
-        write!(w, "| setting |")?;
+        let abl_w: Vec<f32> = ABLATION_METHODS
+            .iter()
+            .filter_map(|m| configured_w.get(m))
+            .flatten()
+            .copied()
+            .collect();
+        let abl_w = list_w(&abl_w);
+        if any_w0 {
+            writeln!(
+                w,
+                "Solid bars and rows `configured`: each bundle's configured guidance (w = \
+                 {abl_w}); light bars and rows `w = 0`: the same bundles, seeds and episodes \
+                 sampled at w = 0.\n"
+            )?;
+        }
+        write!(w, "| setting | guidance |")?;
         for m in ABLATION_METHODS {
             write!(w, " {} |", ablation_label(m))?;
         }
         writeln!(w)?;
-        writeln!(w, "|---|{}", "---|".repeat(ABLATION_METHODS.len()))?;
+        writeln!(w, "|---|---|{}", "---|".repeat(ABLATION_METHODS.len()))?;
         for s in &abl_settings {
-            write!(w, "| {s} |")?;
-            for m in ABLATION_METHODS {
-                let t = cells
-                    .get(&(s.to_string(), m))
-                    .and_then(Cell::render)
-                    .unwrap_or_else(|| "not run".into());
-                write!(w, " {t} |")?;
+            let mut rows = vec![(format!("configured (w = {abl_w})"), &cells)];
+            if any_w0 {
+                rows.push(("w = 0".to_string(), &cells_w0));
             }
-            writeln!(w)?;
+            for (label, map) in rows {
+                write!(w, "| {s} | {label} |")?;
+                for m in ABLATION_METHODS {
+                    let t = map
+                        .get(&(s.to_string(), m))
+                        .and_then(Cell::render)
+                        .unwrap_or_else(|| "not run".into());
+                    write!(w, " {t} |")?;
+                }
+                writeln!(w)?;
+            }
         }
     }
 
@@ -610,11 +808,15 @@ pub fn build(
         match &r.summary {
             Some(s) => writeln!(
                 w,
-                "| {name} | {} | done | {:.1} ± {:.1} (n={}) | {} | {:.0} / {:.0} | {:.0} / {:.0} | {} |",
+                "| {name} | {} | done | {:.1} ± {:.1} (n={}){} | {} | {:.0} / {:.0} | {:.0} / {:.0} | {} |",
                 s.budget.name(),
                 s.normalized_score.mean,
                 s.normalized_score.std,
                 s.normalized_score.n,
+                s.at_guidance(W0).map_or_else(String::new, |g| format!(
+                    "; w=0: {:.1} ± {:.1} (n={})",
+                    g.normalized_score.mean, g.normalized_score.std, g.normalized_score.n
+                )),
                 s.served_kind,
                 s.compute.train.wall_s,
                 s.compute.train.cpu_s,
@@ -696,10 +898,12 @@ fn find_sweep(root: &Path) -> anyhow::Result<Option<(PathBuf, PathBuf)>> {
     Ok(None)
 }
 
-/// One group of bars: a setting and, per ablation method, `(mean, std)` when it has runs.
-type BarGroup = (String, Vec<Option<(f64, f64)>>);
+/// One group of bars: a setting and, per ablation method, `(mean, std)` when it has runs, at
+/// the configured guidance and at w = 0.
+type BarGroup = (String, Vec<Option<(f64, f64)>>, Vec<Option<(f64, f64)>>);
 
-/// Grouped bars: one group per setting, one bar per ablation method (mean, whisker ± std).
+/// Grouped bars: one group per setting, per ablation method a solid bar at the configured
+/// guidance and, where a run has it, a light bar at w = 0 beside it (mean, whisker ± std).
 fn plot_ablation(path: &Path, groups: &[BarGroup]) -> anyhow::Result<()> {
     let colors = [
         RGBColor(255, 140, 0),   // r: orange
@@ -714,7 +918,9 @@ fn plot_ablation(path: &Path, groups: &[BarGroup]) -> anyhow::Result<()> {
         let width = (240 * groups.len() as u32 + 200).max(700);
         let root = BitMapBackend::new(&tmp, (width, 480)).into_drawing_area();
         root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
-        let vals = groups.iter().flat_map(|g| g.1.iter().flatten());
+        let vals = groups
+            .iter()
+            .flat_map(|g| g.1.iter().chain(g.2.iter()).flatten());
         let y_max = vals.clone().map(|(m, s)| m + s).fold(10.0f64, f64::max) * 1.1;
         let y_min = vals.map(|(m, s)| m - s).fold(0.0f64, f64::min);
         let n = groups.len();
@@ -744,32 +950,51 @@ fn plot_ablation(path: &Path, groups: &[BarGroup]) -> anyhow::Result<()> {
             .y_desc("normalized score")
             .draw()
             .map_err(|e| err(e.to_string()))?;
-        let k = ABLATION_METHODS.len() as f64;
+        let any_w0 = groups.iter().any(|g| g.2.iter().any(Option::is_some));
+        // Bars per method: configured guidance, and w = 0 beside it when any run has it.
+        let per = if any_w0 { 2.0 } else { 1.0 };
+        let k = ABLATION_METHODS.len() as f64 * per;
         for (mi, m) in ABLATION_METHODS.iter().enumerate() {
             let color = colors[mi];
-            let bar = |gi: usize| {
-                let x0 = gi as f64 + 0.1 + 0.8 * mi as f64 / k;
-                (x0, x0 + 0.8 / k * 0.9)
-            };
-            chart
-                .draw_series(groups.iter().enumerate().filter_map(|(gi, g)| {
-                    let (v, _) = g.1[mi]?;
-                    let (x0, x1) = bar(gi);
-                    Some(Rectangle::new([(x0, 0.0), (x1, v)], color.filled()))
-                }))
-                .map_err(|e| err(e.to_string()))?
-                .label(ablation_label(*m))
-                .legend(move |(x, y)| {
-                    Rectangle::new([(x, y - 5), (x + 15, y + 5)], color.filled())
-                });
-            chart
-                .draw_series(groups.iter().enumerate().filter_map(|(gi, g)| {
-                    let (v, s) = g.1[mi]?;
-                    let (x0, x1) = bar(gi);
-                    let xc = (x0 + x1) / 2.0;
-                    Some(PathElement::new(vec![(xc, v - s), (xc, v + s)], BLACK))
-                }))
-                .map_err(|e| err(e.to_string()))?;
+            for (si, light) in [false, true].into_iter().enumerate() {
+                if light && !any_w0 {
+                    continue;
+                }
+                let bar = |gi: usize| {
+                    let x0 = gi as f64 + 0.1 + 0.8 * (mi as f64 * per + si as f64) / k;
+                    (x0, x0 + 0.8 / k * 0.9)
+                };
+                let value = |g: &BarGroup| if light { g.2[mi] } else { g.1[mi] };
+                let style = if light {
+                    color.mix(0.35).filled()
+                } else {
+                    color.filled()
+                };
+                let drawn = chart
+                    .draw_series(groups.iter().enumerate().filter_map(|(gi, g)| {
+                        let (v, _) = value(g)?;
+                        let (x0, x1) = bar(gi);
+                        Some(Rectangle::new([(x0, 0.0), (x1, v)], style))
+                    }))
+                    .map_err(|e| err(e.to_string()))?;
+                if !light {
+                    drawn.label(ablation_label(*m)).legend(move |(x, y)| {
+                        Rectangle::new([(x, y - 5), (x + 15, y + 5)], color.filled())
+                    });
+                } else if mi == 0 {
+                    drawn.label("light bars: w = 0").legend(move |(x, y)| {
+                        Rectangle::new([(x, y - 5), (x + 15, y + 5)], color.mix(0.35).filled())
+                    });
+                }
+                chart
+                    .draw_series(groups.iter().enumerate().filter_map(|(gi, g)| {
+                        let (v, s) = value(g)?;
+                        let (x0, x1) = bar(gi);
+                        let xc = (x0 + x1) / 2.0;
+                        Some(PathElement::new(vec![(xc, v - s), (xc, v + s)], BLACK))
+                    }))
+                    .map_err(|e| err(e.to_string()))?;
+            }
         }
         chart
             .configure_series_labels()
@@ -815,6 +1040,18 @@ mod tests {
     }
 
     fn write_run(root: &Path, setting: &str, method: Method, seed: u64, score: Option<f64>) {
+        write_run_w0(root, setting, method, seed, score, None);
+    }
+
+    /// As [`write_run`], with a w = 0 result (configured w 0.9) when `w0` is given.
+    fn write_run_w0(
+        root: &Path,
+        setting: &str,
+        method: Method,
+        seed: u64,
+        score: Option<f64>,
+        w0: Option<f64>,
+    ) {
         let s = spec(setting, method, seed);
         let dir = root.join(s.key.dir_name());
         std::fs::create_dir_all(&dir).unwrap();
@@ -845,12 +1082,26 @@ mod tests {
                     episodes_per_seed: 1,
                     concurrency: 1,
                     max_steps: 5,
+                    extra_guidance: Vec::new(),
                 },
                 normalized_score: Summary::of(&[v - 1.0, v + 1.0]),
                 normalized_score_over_eval_seeds: Summary::of(&[v - 1.0, v + 1.0]),
                 episode_return: Summary::of(&[1.0]),
                 episodes_completed: 2,
                 episodes_failed: 0,
+                guidance: w0.map(|_| 0.9),
+                at_extra_guidance: w0
+                    .map(|x| crate::experiment::GuidanceEval {
+                        guidance: 0.0,
+                        eval_dir: "eval-w0".into(),
+                        normalized_score: Summary::of(&[x - 2.0, x + 2.0]),
+                        normalized_score_over_eval_seeds: Summary::of(&[x - 2.0, x + 2.0]),
+                        episode_return: Summary::of(&[1.0]),
+                        episodes_completed: 2,
+                        episodes_failed: 0,
+                    })
+                    .into_iter()
+                    .collect(),
                 compute: Compute {
                     train: StageCost {
                         wall_s: 60.0,
@@ -858,6 +1109,7 @@ mod tests {
                         calls: 1,
                     },
                     eval: StageCost::default(),
+                    superseded_eval: StageCost::default(),
                 },
                 command: "offdyn experiment run --grid g.json".into(),
                 git_revision: "fedcba9876543210".into(),
@@ -914,6 +1166,98 @@ mod tests {
         assert!(std::fs::metadata(&png).unwrap().len() > 1000);
         assert!(page.contains("![ablation](results/ablation.png)"));
         assert!(page.contains("Figure 3: mass interpolation\n\nNot run"));
+        // Old summaries (no w = 0 result): no w = 0 column, series or text.
+        assert!(
+            !page.contains("ours (w=0)") && !page.contains("w = 0"),
+            "{page}"
+        );
+        // The protocol and its cost come from the summaries.
+        assert!(
+            page.contains("1 evaluation seeds [0] x 1 episodes each = 1 episodes per evaluation"),
+            "{page}"
+        );
+        assert!(
+            page.contains("| tiny | bcq-ft | 2 | 2 | 0.00 | 3600 | 0% |"),
+            "{page}"
+        );
+    }
+
+    #[test]
+    fn w0_results_get_their_own_column_series_and_comparison() {
+        let tmp = tempfile::tempdir().unwrap();
+        let runs = tmp.path().join("runs");
+        std::fs::create_dir_all(&runs).unwrap();
+        write_run(&runs, "hopper-leg-size", Method::BcqFt, 0, Some(40.0));
+        write_run_w0(
+            &runs,
+            "hopper-leg-size",
+            Method::Ours,
+            0,
+            Some(30.0),
+            Some(52.0),
+        );
+        write_run_w0(
+            &runs,
+            "hopper-leg-size",
+            Method::R,
+            0,
+            Some(20.0),
+            Some(25.0),
+        );
+        // A run evaluated before w = 0 existed renders without it.
+        write_run(&runs, "hopper-foot-friction", Method::Ours, 0, Some(12.0));
+        let out = tmp.path().join("results.md");
+        let page = build(&runs, &out, &[], tmp.path()).unwrap();
+        let header = page
+            .lines()
+            .find(|l| l.starts_with("| setting | diffuser"))
+            .unwrap();
+        assert!(header.ends_with("| ours | ours (w=0) |"), "{header}");
+        let row = page
+            .lines()
+            .find(|l| l.starts_with("| hopper-leg-size |"))
+            .unwrap();
+        assert!(row.ends_with("| 30.0 ± 1.0† | 52.0 ± 2.0† |"), "{row}");
+        let old = page
+            .lines()
+            .find(|l| l.starts_with("| hopper-foot-friction |"))
+            .unwrap();
+        assert!(old.ends_with("| 12.0 ± 1.0† | no data |"), "{old}");
+        let avg = page
+            .lines()
+            .find(|l| l.starts_with("| **average**"))
+            .unwrap();
+        assert!(
+            avg.ends_with("| 21.0 (2/9 settings) | 52.0 (1/9 settings) |"),
+            "{avg}"
+        );
+        assert!(page.contains("configured guidance (w = 0.9"), "{page}");
+        assert!(
+            page.contains(
+                "hopper-leg-size: ours 30.0, best baseline bcq-ft 40.0 (baseline higher or \
+                 equal); at w = 0: ours 52.0 (ours higher)"
+            ),
+            "{page}"
+        );
+        assert!(
+            page.contains("Ours is above the best baseline in 0 of 1"),
+            "{page}"
+        );
+        assert!(
+            page.contains("ours is above the best baseline in 1 of 1"),
+            "{page}"
+        );
+        assert!(
+            page.contains("| hopper-leg-size | w = 0 | 25.0 ± 2.0† | not run | not run | 52.0 ± 2.0† | not run |"),
+            "{page}"
+        );
+        assert!(
+            page.contains("| hopper-leg-size | configured (w = 0.9) | 20.0 ± 1.0† |"),
+            "{page}"
+        );
+        assert!(page.contains("; w=0: 52.0 ± 2.0 (n=2)"), "{page}");
+        let png = tmp.path().join("results").join("ablation.png");
+        assert!(std::fs::metadata(&png).unwrap().len() > 1000);
     }
 
     #[test]
