@@ -11,6 +11,7 @@
 //! Models are untrained bundles of the `tiny` preset written by
 //! `offdyn_models::write_untrained_bundle`: the right shapes, random weights, real inference.
 
+use std::ffi::OsStr;
 use std::io::{Read, Write};
 use std::net::{TcpListener, TcpStream};
 use std::path::{Path, PathBuf};
@@ -176,12 +177,60 @@ impl Drop for Server {
     }
 }
 
-fn client(args: &[&str]) -> Output {
-    Command::new(&bins().client)
-        .args(args)
-        .env_remove("OFFDYN_SERVER")
-        .output()
-        .expect("run offdyn-client")
+/// `offdyn-client` with `args`, not reading `OFFDYN_SERVER` from the environment.
+fn client_command<S: AsRef<OsStr>>(args: &[S]) -> Command {
+    let mut c = Command::new(&bins().client);
+    c.args(args).env_remove("OFFDYN_SERVER");
+    c
+}
+
+/// Runs `offdyn-client` with `args` to the end.
+fn client<S: AsRef<OsStr>>(args: &[S]) -> Output {
+    client_command(args).output().expect("run offdyn-client")
+}
+
+/// Starts `offdyn-client` with `args`, its output piped.
+fn spawn_client<S: AsRef<OsStr>>(args: &[S]) -> Child {
+    client_command(args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start offdyn-client")
+}
+
+/// `eval --server <server> --model <model> --env <env>`, then `extra`, then (with `out`)
+/// `--out <out> --no-progress`.
+fn eval_args(
+    server: &str,
+    model: &str,
+    env: &str,
+    out: Option<&Path>,
+    extra: &[&str],
+) -> Vec<String> {
+    let mut args: Vec<String> = ["eval", "--server", server, "--model", model, "--env", env]
+        .iter()
+        .chain(extra)
+        .map(|a| a.to_string())
+        .collect();
+    if let Some(out) = out {
+        let out = out.to_str().expect("utf-8 path").to_string();
+        args.extend(["--out".to_string(), out, "--no-progress".to_string()]);
+    }
+    args
+}
+
+/// Waits (up to 60 s) until `server` has answered `n` plans.
+fn wait_for_requests(server: &Server, n: f64, name: &str) {
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while server.requests_served() < n {
+        assert!(Instant::now() < deadline, "{name} never got {n} requests");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// A finished client's standard error.
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
 }
 
 fn text(o: &Output) -> String {
@@ -210,26 +259,22 @@ fn eval_runs_two_episodes_and_writes_the_summary() {
     let server = Server::start();
     let out = tempfile::tempdir().expect("tempdir");
     let run = out.path().join("run");
-    let o = client(&[
-        "eval",
-        "--server",
+    let o = client(&eval_args(
         &server.url(),
-        "--model",
         "hop",
-        "--env",
         "hopper-foot-friction",
-        "--episodes",
-        "2",
-        "--seeds",
-        "0",
-        "--concurrency",
-        "2",
-        "--max-steps",
-        "20",
-        "--out",
-        run.to_str().expect("utf-8 path"),
-        "--no-progress",
-    ]);
+        Some(&run),
+        &[
+            "--episodes",
+            "2",
+            "--seeds",
+            "0",
+            "--concurrency",
+            "2",
+            "--max-steps",
+            "20",
+        ],
+    ));
     assert!(o.status.success(), "{}", text(&o));
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(stdout.contains("normalized score"), "{stdout}");
@@ -296,20 +341,16 @@ fn unknown_env_is_refused_before_any_connection() {
     let out = tempfile::tempdir().expect("tempdir");
     let run = out.path().join("run");
     // Nothing listens on this port: the env must be refused before the client tries it.
-    let o = client(&[
-        "eval",
-        "--server",
-        &format!("127.0.0.1:{}", free_port()),
-        "--model",
+    let nowhere = format!("127.0.0.1:{}", free_port());
+    let o = client(&eval_args(
+        &nowhere,
         "hop",
-        "--env",
         "hopper-moon-gravity",
-        "--out",
-        run.to_str().expect("utf-8"),
-        "--no-progress",
-    ]);
+        Some(&run),
+        &[],
+    ));
     assert_eq!(o.status.code(), Some(1), "{}", text(&o));
-    let err = String::from_utf8_lossy(&o.stderr);
+    let err = stderr(&o);
     assert!(
         err.contains("hopper-moon-gravity") && err.contains("unknown environment"),
         "{err}"
@@ -326,20 +367,15 @@ fn mismatched_model_and_env_are_refused_before_any_episode() {
     let server = Server::start();
     let out = tempfile::tempdir().expect("tempdir");
     let run = out.path().join("run");
-    let o = client(&[
-        "eval",
-        "--server",
+    let o = client(&eval_args(
         &server.url(),
-        "--model",
         "cheetah",
-        "--env",
         "hopper-foot-friction",
-        "--out",
-        run.to_str().expect("utf-8"),
-        "--no-progress",
-    ]);
+        Some(&run),
+        &[],
+    ));
     assert_eq!(o.status.code(), Some(1), "{}", text(&o));
-    let err = String::from_utf8_lossy(&o.stderr);
+    let err = stderr(&o);
     assert!(
         err.contains("11-dim states") && err.contains("17-dim states"),
         "{err}"
@@ -351,20 +387,9 @@ fn mismatched_model_and_env_are_refused_before_any_episode() {
         "no Plan call may reach the server"
     );
 
-    let o = client(&[
-        "eval",
-        "--server",
-        &server.url(),
-        "--model",
-        "nope",
-        "--env",
-        "hopper",
-        "--no-progress",
-        "--out",
-        run.to_str().expect("utf-8"),
-    ]);
+    let o = client(&eval_args(&server.url(), "nope", "hopper", Some(&run), &[]));
     assert_eq!(o.status.code(), Some(1), "{}", text(&o));
-    let err = String::from_utf8_lossy(&o.stderr);
+    let err = stderr(&o);
     assert!(err.contains("NOT_FOUND") && err.contains("hop"), "{err}");
 }
 
@@ -373,19 +398,15 @@ fn unreachable_server_is_a_clear_error_within_the_connect_timeout() {
     // Refused connection: immediate.
     let addr = format!("127.0.0.1:{}", free_port());
     let t = Instant::now();
-    let o = client(&[
-        "eval",
-        "--server",
+    let o = client(&eval_args(
         &addr,
-        "--model",
         "hop",
-        "--env",
         "hopper",
-        "--connect-timeout",
-        "2s",
-    ]);
+        None,
+        &["--connect-timeout", "2s"],
+    ));
     assert_eq!(o.status.code(), Some(1), "{}", text(&o));
-    let err = String::from_utf8_lossy(&o.stderr);
+    let err = stderr(&o);
     assert!(
         err.contains("cannot reach any planning server") && err.contains(&addr),
         "{err}"
@@ -413,7 +434,7 @@ fn unreachable_server_is_a_clear_error_within_the_connect_timeout() {
     ]);
     let took = t.elapsed();
     assert_eq!(o.status.code(), Some(1), "{}", text(&o));
-    let err = String::from_utf8_lossy(&o.stderr);
+    let err = stderr(&o);
     assert!(
         err.contains("connect timeout") && err.contains(&addr),
         "{err}"
@@ -430,35 +451,22 @@ fn stopping_one_of_two_servers_loses_no_episode() {
     let b = Server::start();
     let out = tempfile::tempdir().expect("tempdir");
     let run = out.path().join("run");
-    let child = Command::new(&bins().client)
-        .args([
-            "eval",
-            "--server",
-            &format!("{},{}", a.url(), b.url()),
-            "--model",
-            "cheetah",
-            "--env",
-            "halfcheetah",
+    let child = spawn_client(&eval_args(
+        &format!("{},{}", a.url(), b.url()),
+        "cheetah",
+        "halfcheetah",
+        Some(&run),
+        &[
             "--episodes",
             "4",
             "--concurrency",
             "4",
             "--max-steps",
             "400",
-            "--out",
-            run.to_str().expect("utf-8"),
-            "--no-progress",
-        ])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("start offdyn-client");
+        ],
+    ));
     // Kill server a once it has answered some plans, while episodes are running on it.
-    let deadline = Instant::now() + Duration::from_secs(60);
-    while a.requests_served() < 20.0 {
-        assert!(Instant::now() < deadline, "server a never got 20 requests");
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    wait_for_requests(&a, 20.0, "server a");
     let mut a = a;
     a.child.kill().expect("kill server a");
     let _ = a.child.wait();
@@ -482,15 +490,12 @@ fn server_dying_mid_run_fails_the_episodes_without_hanging() {
     let mut server = Server::start();
     let out = tempfile::tempdir().expect("tempdir");
     let run = out.path().join("run");
-    let child = Command::new(&bins().client)
-        .args([
-            "eval",
-            "--server",
-            &server.url(),
-            "--model",
-            "cheetah",
-            "--env",
-            "halfcheetah",
+    let child = spawn_client(&eval_args(
+        &server.url(),
+        "cheetah",
+        "halfcheetah",
+        Some(&run),
+        &[
             "--episodes",
             "2",
             "--concurrency",
@@ -499,19 +504,9 @@ fn server_dying_mid_run_fails_the_episodes_without_hanging() {
             "1000",
             "--retries",
             "3",
-            "--out",
-            run.to_str().expect("utf-8"),
-            "--no-progress",
-        ])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("start offdyn-client");
-    let deadline = Instant::now() + Duration::from_secs(60);
-    while server.requests_served() < 10.0 {
-        assert!(Instant::now() < deadline, "server never got 10 requests");
-        std::thread::sleep(Duration::from_millis(20));
-    }
+        ],
+    ));
+    wait_for_requests(&server, 10.0, "server");
     server.child.kill().expect("kill server");
     let t = Instant::now();
     let o = child.wait_with_output().expect("client finishes");

@@ -104,91 +104,94 @@ fn edit_err(kind: EnvKind, edit: ParamEdit) -> String {
 
 #[test]
 fn invalid_edits_are_clear_errors() {
-    let msg = edit_err(
-        EnvKind::Hopper,
-        ParamEdit::BodyMass {
-            body: "wing".into(),
-            mass: 1.0,
-        },
-    );
-    assert!(
-        msg.contains("no body named \"wing\"") && msg.contains("torso") && msg.contains("foot"),
-        "{msg}"
-    );
-    let msg = edit_err(
-        EnvKind::Hopper,
-        ParamEdit::BodyMass {
-            body: "torso".into(),
-            mass: -1.0,
-        },
-    );
-    assert!(
-        msg.contains("body_mass[torso]") && msg.contains("-1"),
-        "{msg}"
-    );
-    let msg = edit_err(
-        EnvKind::Hopper,
-        ParamEdit::BodyMass {
-            body: "torso".into(),
-            mass: f64::NAN,
-        },
-    );
-    assert!(msg.contains("NaN"), "{msg}");
-    let msg = edit_err(
-        EnvKind::Walker2d,
-        ParamEdit::GeomFriction {
-            geom: "foot".into(),
-            sliding: 1.0,
-        },
-    );
-    assert!(
-        msg.contains("no geom named \"foot\"") && msg.contains("foot_geom"),
-        "{msg}"
-    );
-    let msg = edit_err(
-        EnvKind::Walker2d,
-        ParamEdit::GeomSize {
-            geom: "foot_geom".into(),
-            index: 3,
-            value: 0.1,
-        },
-    );
-    assert!(msg.contains("index 3"), "{msg}");
-    let msg = edit_err(
-        EnvKind::Walker2d,
-        ParamEdit::GeomSize {
-            geom: "foot_geom".into(),
-            index: 0,
-            value: 0.0,
-        },
-    );
-    assert!(msg.contains("geom_size[foot_geom][0]"), "{msg}");
-    let msg = edit_err(
-        EnvKind::HalfCheetah,
-        ParamEdit::ActuatorCtrlRange {
-            actuator: "bthigh".into(),
-            low: 1.0,
-            high: -1.0,
-        },
-    );
-    assert!(msg.contains("low < high"), "{msg}");
-    let msg = edit_err(
-        EnvKind::HalfCheetah,
-        ParamEdit::JointStiffness {
-            joint: "tail".into(),
-            stiffness: 1.0,
-        },
-    );
-    assert!(msg.contains("joint") && msg.contains("bthigh"), "{msg}");
-    let msg = edit_err(
-        EnvKind::HalfCheetah,
-        ParamEdit::DisableActuator {
-            actuator: "nul\0name".into(),
-        },
-    );
-    assert!(msg.contains("actuator"), "{msg}");
-    let msg = edit_err(EnvKind::HalfCheetah, ParamEdit::TotalMass { mass: 0.0 });
-    assert!(msg.contains("total mass"), "{msg}");
+    // Each edit, and the parts its error message must name.
+    let cases: Vec<(EnvKind, ParamEdit, &[&str])> = vec![
+        (
+            EnvKind::Hopper,
+            ParamEdit::BodyMass {
+                body: "wing".into(),
+                mass: 1.0,
+            },
+            &["no body named \"wing\"", "torso", "foot"],
+        ),
+        (
+            EnvKind::Hopper,
+            ParamEdit::BodyMass {
+                body: "torso".into(),
+                mass: -1.0,
+            },
+            &["body_mass[torso]", "-1"],
+        ),
+        (
+            EnvKind::Hopper,
+            ParamEdit::BodyMass {
+                body: "torso".into(),
+                mass: f64::NAN,
+            },
+            &["NaN"],
+        ),
+        (
+            EnvKind::Walker2d,
+            ParamEdit::GeomFriction {
+                geom: "foot".into(),
+                sliding: 1.0,
+            },
+            &["no geom named \"foot\"", "foot_geom"],
+        ),
+        (
+            EnvKind::Walker2d,
+            ParamEdit::GeomSize {
+                geom: "foot_geom".into(),
+                index: 3,
+                value: 0.1,
+            },
+            &["index 3"],
+        ),
+        (
+            EnvKind::Walker2d,
+            ParamEdit::GeomSize {
+                geom: "foot_geom".into(),
+                index: 0,
+                value: 0.0,
+            },
+            &["geom_size[foot_geom][0]"],
+        ),
+        (
+            EnvKind::HalfCheetah,
+            ParamEdit::ActuatorCtrlRange {
+                actuator: "bthigh".into(),
+                low: 1.0,
+                high: -1.0,
+            },
+            &["low < high"],
+        ),
+        (
+            EnvKind::HalfCheetah,
+            ParamEdit::JointStiffness {
+                joint: "tail".into(),
+                stiffness: 1.0,
+            },
+            &["joint", "bthigh"],
+        ),
+        (
+            EnvKind::HalfCheetah,
+            ParamEdit::DisableActuator {
+                actuator: "nul\0name".into(),
+            },
+            &["actuator"],
+        ),
+        (
+            EnvKind::HalfCheetah,
+            ParamEdit::TotalMass { mass: 0.0 },
+            &["total mass"],
+        ),
+    ];
+    for (kind, edit, wants) in cases {
+        let msg = edit_err(kind, edit);
+        for want in wants {
+            assert!(msg.contains(want), "{want:?} not in: {msg}");
+        }
+    }
     assert!(halfcheetah_mass(-3.0).is_err());
     assert!(halfcheetah_mass(f64::NAN).is_err());
     assert!(

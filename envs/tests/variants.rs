@@ -6,48 +6,26 @@ use std::sync::Arc;
 
 use offdyn_envs::{Env, EnvKind, EnvModel, Obj, Variant, table1_names, variant};
 
+/// The rows of a MuJoCo array field, flattened.
+fn flat<R: AsRef<[f64]>>(rows: &[R]) -> Vec<f64> {
+    rows.iter().flat_map(|r| r.as_ref()).copied().collect()
+}
+
 /// Flattened copies of the model fields an edit could touch.
 fn snapshot(m: &EnvModel) -> BTreeMap<&'static str, Vec<f64>> {
     let mj = m.mj_model();
     let mut s = BTreeMap::new();
     s.insert("body_mass", mj.body_mass().to_vec());
-    s.insert(
-        "body_inertia",
-        mj.body_inertia().iter().flatten().copied().collect(),
-    );
-    s.insert(
-        "body_pos",
-        mj.body_pos().iter().flatten().copied().collect(),
-    );
-    s.insert(
-        "body_ipos",
-        mj.body_ipos().iter().flatten().copied().collect(),
-    );
-    s.insert(
-        "geom_size",
-        mj.geom_size().iter().flatten().copied().collect(),
-    );
-    s.insert(
-        "geom_pos",
-        mj.geom_pos().iter().flatten().copied().collect(),
-    );
-    s.insert(
-        "geom_friction",
-        mj.geom_friction().iter().flatten().copied().collect(),
-    );
-    s.insert(
-        "actuator_gear",
-        mj.actuator_gear().iter().flatten().copied().collect(),
-    );
-    s.insert(
-        "actuator_ctrlrange",
-        mj.actuator_ctrlrange().iter().flatten().copied().collect(),
-    );
+    s.insert("body_inertia", flat(mj.body_inertia()));
+    s.insert("body_pos", flat(mj.body_pos()));
+    s.insert("body_ipos", flat(mj.body_ipos()));
+    s.insert("geom_size", flat(mj.geom_size()));
+    s.insert("geom_pos", flat(mj.geom_pos()));
+    s.insert("geom_friction", flat(mj.geom_friction()));
+    s.insert("actuator_gear", flat(mj.actuator_gear()));
+    s.insert("actuator_ctrlrange", flat(mj.actuator_ctrlrange()));
     s.insert("jnt_stiffness", mj.jnt_stiffness().to_vec());
-    s.insert(
-        "jnt_range",
-        mj.jnt_range().iter().flatten().copied().collect(),
-    );
+    s.insert("jnt_range", flat(mj.jnt_range()));
     s.insert("dof_damping", mj.dof_damping().to_vec());
     s.insert("dof_armature", mj.dof_armature().to_vec());
     s.insert("qpos0", mj.qpos0().to_vec());
