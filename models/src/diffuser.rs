@@ -56,10 +56,16 @@ use crate::bundle::{
     load_module, read_manifest_with, record_bytes, weight_file, write_dir_atomic,
     write_json_atomic, write_manifest,
 };
-use crate::diffusion::{DiffusionConfig, LossBatch, Schedule, diffusion_loss, inpaint};
+use crate::diffusion::{
+    DiffusionConfig, LossBatch, Schedule, diffusion_loss, draw_noise, inpaint, reverse_step,
+    seeded_rngs, split_trajectory,
+};
 use crate::nn::{tensor2, tensor3, to_vec};
 use crate::params::{Ema, collect_params, write_params};
-use crate::planner::{ModelInfo, Plan, PlanRequest, Planner, PlannerKind};
+use crate::planner::{
+    CandidateRows, ModelInfo, Plan, PlanRequest, Planner, PlannerKind, check_count, check_state,
+    collect_plans, finish_plan, group_by, request_err,
+};
 use crate::preset::Preset;
 use crate::train::{
     LossWindow, Prepared, RunDir, RunOptions, StageState, adam, check_dataset, dataset_entry,
@@ -381,20 +387,13 @@ pub fn guided_sample(
         )));
     }
     let sched = Schedule::respaced(cfg.n_steps, guide.steps);
-    let per_row = horizon * c;
-    let draw = |rngs: &mut [ChaCha8Rng], scale: f32| -> Vec<f32> {
-        let mut v = Vec::with_capacity(rows * per_row);
-        for rng in rngs.iter_mut() {
-            for _ in 0..per_row {
-                let z: f32 = rng.sample(StandardNormal);
-                v.push(z * scale);
-            }
-        }
-        v
-    };
     let s0 = tensor2(state0.to_vec(), [rows, obs_dim], device);
     let mut x = inpaint(
-        tensor3(draw(rngs, 1.0), [rows, horizon, c], device),
+        tensor3(
+            draw_noise(rngs, horizon * c, 1.0),
+            [rows, horizon, c],
+            device,
+        ),
         s0.clone(),
         act_dim,
     );
@@ -422,23 +421,8 @@ pub fn guided_sample(
             }
         }
         let out = unet.forward(x.clone(), &vec![k; rows], ctx.clone(), keep.clone());
-        let ac = sched.alphas_cumprod[i];
-        let mut x0 = if cfg.predict_epsilon {
-            x.clone() * (1.0 / ac).sqrt() as f32 - out * (1.0 / ac - 1.0).sqrt() as f32
-        } else {
-            out
-        };
-        if let Some(clip) = cfg.clip_denoised {
-            x0 = x0.clamp(-clip, clip);
-        }
-        let mean = x0 * c0 as f32 + x.clone() * ct as f32;
-        x = if i > 0 {
-            let sd = (0.5 * logvar).exp() as f32 * cfg.noise_scale;
-            mean + tensor3(draw(rngs, sd), [rows, horizon, c], device)
-        } else {
-            mean
-        };
-        x = inpaint(x, s0.clone(), act_dim);
+        let coef = (c0, ct, (0.5 * logvar).exp());
+        x = reverse_step(cfg, sched.alphas_cumprod[i], x, out, coef, i > 0, rngs, &s0);
     }
     let values = predict_values(value, x.clone(), 0)?;
     Ok(GuidedPlans {
@@ -492,10 +476,7 @@ impl ValueGuidedPlanner {
         scale: f32,
     ) -> Result<GuidedPlans, ModelError> {
         let m = &self.manifest;
-        let mut rngs: Vec<ChaCha8Rng> = seeds
-            .iter()
-            .map(|&s| ChaCha8Rng::seed_from_u64(s))
-            .collect();
+        let mut rngs = seeded_rngs(seeds);
         let spec = GuideSpec {
             scale,
             n_guide_steps: m.guide.n_guide_steps,
@@ -531,95 +512,56 @@ impl Planner for ValueGuidedPlanner {
         // Validate, then group requests by (steps, scale): usually all of them share both.
         let mut checked = Vec::with_capacity(requests.len());
         for (i, r) in requests.iter().enumerate() {
-            let bad = |msg: String| Err(ModelError::Request(format!("request {i}: {msg}")));
-            if r.state.len() != o {
-                return bad(format!(
-                    "state has {} values, model `{}` expects obs_dim {o}",
-                    r.state.len(),
-                    self.info.name
-                ));
-            }
-            if let Some(j) = r.state.iter().position(|v| !v.is_finite()) {
-                return bad(format!("state[{j}] is not finite"));
-            }
-            let steps = r.steps.unwrap_or(m.guide.steps);
-            if steps == 0 || steps > m.diffusion.n_steps {
-                return bad(format!(
-                    "steps {steps} out of range 1..={}",
-                    m.diffusion.n_steps
-                ));
-            }
+            check_state(i, &r.state, o, &self.info.name)?;
+            let steps = check_count(
+                i,
+                "steps",
+                r.steps.unwrap_or(m.guide.steps),
+                m.diffusion.n_steps,
+            )?;
             let scale = r.guidance.unwrap_or(m.guide.scale);
             if !(scale.is_finite() && (0.0..=100.0).contains(&scale)) {
-                return bad(format!(
-                    "guidance (value-gradient scale) {scale} must be within [0, 100]"
+                return Err(request_err(
+                    i,
+                    format!("guidance (value-gradient scale) {scale} must be within [0, 100]"),
                 ));
             }
             let cands = r.candidates.unwrap_or(m.guide.candidates);
-            if cands == 0 || cands > m.guide.max_candidates {
-                return bad(format!(
-                    "candidates {cands} out of range 1..={}",
-                    m.guide.max_candidates
-                ));
-            }
+            let cands = check_count(i, "candidates", cands, m.guide.max_candidates)?;
             checked.push((steps, scale, cands));
         }
-        let mut groups: Vec<((usize, u32), Vec<usize>)> = Vec::new();
-        for (i, &(steps, scale, _)) in checked.iter().enumerate() {
-            let key = (steps, scale.to_bits());
-            match groups.iter_mut().find(|(k, _)| *k == key) {
-                Some((_, v)) => v.push(i),
-                None => groups.push((key, vec![i])),
-            }
-        }
+        let groups = group_by(
+            checked
+                .iter()
+                .map(|&(steps, scale, _)| (steps, scale.to_bits())),
+        );
         let mut plans: Vec<Option<Plan>> = vec![None; requests.len()];
         for ((steps, sbits), members) in groups {
-            let (mut state0, mut seeds, mut owner) = (Vec::new(), Vec::new(), Vec::new());
+            let mut rows = CandidateRows::default();
             for &i in &members {
-                let mut s = requests[i].state.clone();
-                m.obs_normalizer.normalize(&mut s);
-                let base = requests[i].seed.unwrap_or_else(rand::random::<u64>);
-                for k in 0..checked[i].2 {
-                    state0.extend_from_slice(&s);
-                    // Candidate k of seed s uses seed s + k: candidate 0 equals a 1-candidate plan.
-                    seeds.push(base.wrapping_add(k as u64));
-                    owner.push(i);
-                }
+                rows.push(i, &requests[i], &m.obs_normalizer, checked[i].2);
             }
-            let sampled = self.sample_normalized(&state0, &seeds, steps, f32::from_bits(sbits))?;
+            let sampled =
+                self.sample_normalized(&rows.state0, &rows.seeds, steps, f32::from_bits(sbits))?;
             for &i in &members {
                 // Diffuser's sort_by_values: the plan with the highest predicted value.
-                let mut best: Option<usize> = None;
-                for (row, _) in owner.iter().enumerate().filter(|(_, o)| **o == i) {
-                    if best.is_none_or(|b| sampled.values[row] > sampled.values[b]) {
-                        best = Some(row);
-                    }
-                }
-                let row =
-                    best.ok_or_else(|| ModelError::Request(format!("request {i}: no candidate")))?;
+                let row = rows
+                    .best(i, &sampled.values)
+                    .ok_or_else(|| request_err(i, "no candidate".into()))?;
                 let traj = &sampled.trajectories[row * h * c..(row + 1) * h * c];
-                let mut states = Vec::with_capacity(h * o);
-                let mut actions = Vec::with_capacity(h * a);
-                for t in 0..h {
-                    actions.extend_from_slice(&traj[t * c..t * c + a]);
-                    states.extend_from_slice(&traj[t * c + a..(t + 1) * c]);
-                }
-                m.obs_normalizer.unnormalize(&mut states);
-                m.act_normalizer.unnormalize(&mut actions);
-                states[..o].copy_from_slice(&requests[i].state);
-                plans[i] = Some(Plan {
-                    action: actions[..a].to_vec(),
+                let (states, actions) = split_trajectory(traj, h, a, o);
+                plans[i] = Some(finish_plan(
                     states,
                     actions,
-                    kind: PlannerKind::ValueGuidedDiffuser,
-                });
+                    &m.obs_normalizer,
+                    &m.act_normalizer,
+                    &requests[i].state,
+                    a,
+                    PlannerKind::ValueGuidedDiffuser,
+                ));
             }
         }
-        plans
-            .into_iter()
-            .enumerate()
-            .map(|(i, p)| p.ok_or_else(|| ModelError::Request(format!("request {i}: not planned"))))
-            .collect()
+        collect_plans(plans)
     }
 }
 

@@ -5,7 +5,7 @@
 //! `[action | state]`, in normalized units.
 
 use burn::tensor::{Device, Tensor};
-use rand::Rng;
+use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
@@ -391,10 +391,8 @@ pub fn sample(
     rngs: &mut [ChaCha8Rng],
     device: &Device,
 ) -> Result<Vec<f32>, ModelError> {
-    let rows = rngs.len();
+    check_spec(spec, rngs.len(), obs_dim)?;
     let c = act_dim + obs_dim;
-    check_rows(spec, rows, obs_dim)?;
-    spec.sampler.validate()?;
     let sched = Schedule::respaced(cfg.n_steps, spec.steps);
     let x = draw_noise(rngs, horizon * c, 1.0);
     reverse(
@@ -402,8 +400,16 @@ pub fn sample(
     )
 }
 
+/// One generator per row, row `i` seeded `seeds[i]` (so a row's plan depends only on its seed).
+pub fn seeded_rngs(seeds: &[u64]) -> Vec<ChaCha8Rng> {
+    seeds
+        .iter()
+        .map(|&s| ChaCha8Rng::seed_from_u64(s))
+        .collect()
+}
+
 /// `rows * per_row` standard normal values times `scale`, row `i` drawn from `rngs[i]`.
-fn draw_noise(rngs: &mut [ChaCha8Rng], per_row: usize, scale: f32) -> Vec<f32> {
+pub(crate) fn draw_noise(rngs: &mut [ChaCha8Rng], per_row: usize, scale: f32) -> Vec<f32> {
     let mut v = Vec::with_capacity(rngs.len() * per_row);
     for rng in rngs.iter_mut() {
         for _ in 0..per_row {
@@ -412,6 +418,39 @@ fn draw_noise(rngs: &mut [ChaCha8Rng], per_row: usize, scale: f32) -> Vec<f32> {
         }
     }
     v
+}
+
+/// Split trajectory rows `[horizon, act | obs]` into `(states, actions)`, `horizon` rows each.
+pub fn split_trajectory(
+    traj: &[f32],
+    horizon: usize,
+    act_dim: usize,
+    obs_dim: usize,
+) -> (Vec<f32>, Vec<f32>) {
+    let c = act_dim + obs_dim;
+    let mut states = Vec::with_capacity(horizon * obs_dim);
+    let mut actions = Vec::with_capacity(horizon * act_dim);
+    for t in 0..horizon {
+        actions.extend_from_slice(&traj[t * c..t * c + act_dim]);
+        states.extend_from_slice(&traj[t * c + act_dim..(t + 1) * c]);
+    }
+    (states, actions)
+}
+
+/// Append the trajectory rows `[horizon, act | obs]` of `states` and `actions` (`horizon` rows
+/// each) to `out`: the inverse of [`split_trajectory`].
+pub fn join_trajectory(
+    states: &[f32],
+    actions: &[f32],
+    horizon: usize,
+    act_dim: usize,
+    obs_dim: usize,
+    out: &mut Vec<f32>,
+) {
+    for t in 0..horizon {
+        out.extend_from_slice(&actions[t * act_dim..(t + 1) * act_dim]);
+        out.extend_from_slice(&states[t * obs_dim..(t + 1) * obs_dim]);
+    }
 }
 
 /// Shift a normalized plan `[horizon, transition]` forward by `shift` rows (the actions
@@ -450,10 +489,8 @@ pub fn sample_warm(
     rngs: &mut [ChaCha8Rng],
     device: &Device,
 ) -> Result<Vec<f32>, ModelError> {
-    let rows = rngs.len();
+    let rows = check_spec(spec, rngs.len(), obs_dim)?;
     let c = act_dim + obs_dim;
-    check_rows(spec, rows, obs_dim)?;
-    spec.sampler.validate()?;
     if init.len() != rows * horizon * c {
         return Err(ModelError::Request(format!(
             "warm start got {} trajectory values for {rows} rows of {horizon} x {c}",
@@ -486,7 +523,8 @@ pub fn sample_warm(
     )
 }
 
-fn check_rows(spec: &SampleSpec<'_>, rows: usize, obs_dim: usize) -> Result<(), ModelError> {
+/// `spec` fits `rows` rows of noise and its sampler is usable; returns `rows`.
+fn check_spec(spec: &SampleSpec<'_>, rows: usize, obs_dim: usize) -> Result<usize, ModelError> {
     if spec.state0.len() != rows * obs_dim || spec.context.len() != rows {
         return Err(ModelError::Request(format!(
             "sampler got {} rows of noise, {} state values and {} contexts",
@@ -495,7 +533,50 @@ fn check_rows(spec: &SampleSpec<'_>, rows: usize, obs_dim: usize) -> Result<(), 
             spec.context.len()
         )));
     }
-    Ok(())
+    spec.sampler.validate()?;
+    Ok(rows)
+}
+
+/// One reverse step from `x` given the denoiser's output `out` at a schedule entry whose
+/// `abar` is `abar`: the predicted clean trajectory (from the predicted noise, or `out` itself
+/// for x0 prediction; clamped when `cfg.clip_denoised`), then
+/// `x_prev = a x0 + b x (+ sd noise_scale z)` with `(a, b, sd) = coef`, `z` drawn from `rngs`
+/// row by row only when `noisy`, and the first state inpainted with `state0`.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn reverse_step(
+    cfg: &DiffusionConfig,
+    abar: f64,
+    x: Tensor<3>,
+    out: Tensor<3>,
+    coef: (f64, f64, f64),
+    noisy: bool,
+    rngs: &mut [ChaCha8Rng],
+    state0: &Tensor<2>,
+) -> Tensor<3> {
+    let mut x0 = if cfg.predict_epsilon {
+        x.clone() * (1.0 / abar).sqrt() as f32 - out * (1.0 / abar - 1.0).sqrt() as f32
+    } else {
+        out
+    };
+    if let Some(clip) = cfg.clip_denoised {
+        x0 = x0.clamp(-clip, clip);
+    }
+    let (a, b, sd) = coef;
+    let [rows, horizon, c] = x.dims();
+    let act_dim = c - state0.dims()[1];
+    let device = x.device();
+    let mean = x0 * a as f32 + x * b as f32;
+    let x = if noisy {
+        let sd = sd as f32 * cfg.noise_scale;
+        mean + tensor3(
+            draw_noise(rngs, horizon * c, sd),
+            [rows, horizon, c],
+            &device,
+        )
+    } else {
+        mean
+    };
+    inpaint(x, state0.clone(), act_dim)
 }
 
 /// The guided reverse process over `sched` from `x` (`rows * horizon * transition`, at the
@@ -550,36 +631,17 @@ fn reverse(
         } else {
             out
         };
-        let ac = sched.alphas_cumprod[i];
-        let mut x0 = if cfg.predict_epsilon {
-            x.clone() * (1.0 / ac).sqrt() as f32 - out * (1.0 / ac - 1.0).sqrt() as f32
-        } else {
-            out
-        };
-        if let Some(clip) = cfg.clip_denoised {
-            x0 = x0.clamp(-clip, clip);
-        }
-        let (c0, ct, sd) = match spec.sampler.kind {
+        let coef = match spec.sampler.kind {
             SamplerKind::Ddpm => {
                 let (c0, ct, logvar) = sched.posterior(i);
                 (c0, ct, (0.5 * logvar).exp())
             }
             SamplerKind::Ddim => sched.ddim(i, f64::from(spec.sampler.eta)),
         };
-        let mean = x0 * c0 as f32 + x.clone() * ct as f32;
         // DDIM with eta = 0 adds no noise and draws none.
-        let noisy = i > 0 && (spec.sampler.kind == SamplerKind::Ddpm || sd > 0.0);
-        x = if noisy {
-            let sd = sd as f32 * cfg.noise_scale;
-            mean + tensor3(
-                draw_noise(rngs, horizon * c, sd),
-                [rows, horizon, c],
-                device,
-            )
-        } else {
-            mean
-        };
-        x = inpaint(x, state0.clone(), act_dim);
+        let noisy = i > 0 && (spec.sampler.kind == SamplerKind::Ddpm || coef.2 > 0.0);
+        let abar = sched.alphas_cumprod[i];
+        x = reverse_step(cfg, abar, x, out, coef, noisy, rngs, &state0);
     }
     to_vec(x)
 }

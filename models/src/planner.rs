@@ -2,6 +2,7 @@
 //!
 //! Domain types only; the server converts its prost types to and from these at its edge.
 
+use offdyn_data::Normalizer;
 use serde::{Deserialize, Serialize};
 
 /// The target context of the paper: `y = [return 1, dynamics score 1, inverse context 0]`.
@@ -147,4 +148,131 @@ pub trait Planner: Send {
         }
         self.plan_batch_with(requests, options)
     }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Batch plumbing shared by the planners of this crate.
+
+/// Error `request {i}: {msg}`.
+pub(crate) fn request_err(i: usize, msg: String) -> crate::ModelError {
+    crate::ModelError::Request(format!("request {i}: {msg}"))
+}
+
+/// Request `i`'s state has `obs_dim` finite values (`model` names the model in the error).
+pub(crate) fn check_state(
+    i: usize,
+    state: &[f32],
+    obs_dim: usize,
+    model: &str,
+) -> Result<(), crate::ModelError> {
+    if state.len() != obs_dim {
+        return Err(request_err(
+            i,
+            format!(
+                "state has {} values, model `{model}` expects obs_dim {obs_dim}",
+                state.len()
+            ),
+        ));
+    }
+    if let Some(j) = state.iter().position(|v| !v.is_finite()) {
+        return Err(request_err(i, format!("state[{j}] is not finite")));
+    }
+    Ok(())
+}
+
+/// Request `i`'s `what` (steps, candidates) `value` is in `1..=max`.
+pub(crate) fn check_count(
+    i: usize,
+    what: &str,
+    value: usize,
+    max: usize,
+) -> Result<usize, crate::ModelError> {
+    if value == 0 || value > max {
+        return Err(request_err(
+            i,
+            format!("{what} {value} out of range 1..={max}"),
+        ));
+    }
+    Ok(value)
+}
+
+/// Indices grouped by equal keys, the groups in order of first appearance.
+pub(crate) fn group_by<K: PartialEq>(keys: impl IntoIterator<Item = K>) -> Vec<(K, Vec<usize>)> {
+    let mut groups: Vec<(K, Vec<usize>)> = Vec::new();
+    for (i, key) in keys.into_iter().enumerate() {
+        match groups.iter_mut().find(|(k, _)| *k == key) {
+            Some((_, v)) => v.push(i),
+            None => groups.push((key, vec![i])),
+        }
+    }
+    groups
+}
+
+/// The sampling rows of one group of requests: one row per candidate.
+#[derive(Debug, Default)]
+pub(crate) struct CandidateRows {
+    /// Normalized first states, one per row.
+    pub state0: Vec<f32>,
+    /// The seed of each row.
+    pub seeds: Vec<u64>,
+    /// The request each row belongs to.
+    pub owner: Vec<usize>,
+}
+
+impl CandidateRows {
+    /// Add `candidates` rows for request `i` with state `r.state` normalized by `obs_n`.
+    pub fn push(&mut self, i: usize, r: &PlanRequest, obs_n: &Normalizer, candidates: usize) {
+        let mut s = r.state.clone();
+        obs_n.normalize(&mut s);
+        let base = r.seed.unwrap_or_else(rand::random::<u64>);
+        for k in 0..candidates {
+            self.state0.extend_from_slice(&s);
+            // Candidate k of seed s uses seed s + k: candidate 0 equals a 1-candidate plan.
+            self.seeds.push(base.wrapping_add(k as u64));
+            self.owner.push(i);
+        }
+    }
+
+    /// The row of request `i` with the highest `scores[row]` (the first of equals).
+    pub fn best(&self, i: usize, scores: &[f32]) -> Option<usize> {
+        let mut best: Option<usize> = None;
+        for (row, _) in self.owner.iter().enumerate().filter(|(_, o)| **o == i) {
+            if best.is_none_or(|b| scores[row] > scores[b]) {
+                best = Some(row);
+            }
+        }
+        best
+    }
+}
+
+/// A plan in raw units from normalized `states` and `actions` (`act_dim` wide): unnormalized,
+/// with the first state exactly the request's `state` (inpainting holds it in normalized
+/// units; this undoes the round-off of normalize/unnormalize).
+pub(crate) fn finish_plan(
+    mut states: Vec<f32>,
+    mut actions: Vec<f32>,
+    obs_n: &Normalizer,
+    act_n: &Normalizer,
+    state: &[f32],
+    act_dim: usize,
+    kind: PlannerKind,
+) -> Plan {
+    obs_n.unnormalize(&mut states);
+    act_n.unnormalize(&mut actions);
+    states[..state.len()].copy_from_slice(state);
+    Plan {
+        action: actions[..act_dim].to_vec(),
+        states,
+        actions,
+        kind,
+    }
+}
+
+/// Every request's plan, or an error naming the first request left unplanned.
+pub(crate) fn collect_plans(plans: Vec<Option<Plan>>) -> Result<Vec<Plan>, crate::ModelError> {
+    plans
+        .into_iter()
+        .enumerate()
+        .map(|(i, p)| p.ok_or_else(|| request_err(i, "not planned".into())))
+        .collect()
 }

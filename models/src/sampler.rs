@@ -7,14 +7,18 @@
 //! `r+ds+ia`, replace the first action by the inverse model's `I_target(s_0, s_1)`.
 
 use burn::tensor::Device;
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
 
 use crate::ModelError;
 use crate::bundle::{Manifest, PlannerParts};
 use crate::context::{ContextModels, dynamics_score};
-use crate::diffusion::{SampleSpec, Sampler, sample, sample_warm, shift_plan};
-use crate::planner::{ModelInfo, Plan, PlanOptions, PlanRequest, Planner, PlannerKind, WarmStart};
+use crate::diffusion::{
+    SampleSpec, Sampler, join_trajectory, sample, sample_warm, seeded_rngs, shift_plan,
+    split_trajectory,
+};
+use crate::planner::{
+    CandidateRows, ModelInfo, Plan, PlanOptions, PlanRequest, Planner, PlannerKind, WarmStart,
+    check_count, check_state, collect_plans, finish_plan, group_by, request_err,
+};
 use crate::unet::{N_CONTEXTS, TemporalUnet};
 
 /// The conditional diffusion planner of the paper.
@@ -66,28 +70,17 @@ impl DiffusionPlanner {
         i: usize,
     ) -> Result<(usize, f32, usize, Sampler), ModelError> {
         let m = &self.manifest;
-        let bad = |msg: String| Err(ModelError::Request(format!("request {i}: {msg}")));
-        if r.state.len() != m.obs_dim {
-            return bad(format!(
-                "state has {} values, model `{}` expects obs_dim {}",
-                r.state.len(),
-                self.info.name,
-                m.obs_dim
-            ));
-        }
-        if let Some(j) = r.state.iter().position(|v| !v.is_finite()) {
-            return bad(format!("state[{j}] is not finite"));
-        }
+        let bad = |msg: String| Err(request_err(i, msg));
+        check_state(i, &r.state, m.obs_dim, &self.info.name)?;
         if let Some(j) = r.context.iter().position(|v| !v.is_finite()) {
             return bad(format!("context[{j}] is not finite"));
         }
-        let steps = r.steps.unwrap_or(m.guidance.steps);
-        if steps == 0 || steps > m.diffusion.n_steps {
-            return bad(format!(
-                "steps {steps} out of range 1..={}",
-                m.diffusion.n_steps
-            ));
-        }
+        let steps = check_count(
+            i,
+            "steps",
+            r.steps.unwrap_or(m.guidance.steps),
+            m.diffusion.n_steps,
+        )?;
         let w = r.guidance.unwrap_or(m.guidance.weight);
         if !w.is_finite() || w.abs() > 100.0 {
             return bad(format!(
@@ -95,12 +88,7 @@ impl DiffusionPlanner {
             ));
         }
         let cands = r.candidates.unwrap_or(m.guidance.candidates);
-        if cands == 0 || cands > m.guidance.max_candidates {
-            return bad(format!(
-                "candidates {cands} out of range 1..={}",
-                m.guidance.max_candidates
-            ));
-        }
+        let cands = check_count(i, "candidates", cands, m.guidance.max_candidates)?;
         let sampler = o.sampler.unwrap_or(m.guidance.sampler);
         if let Err(e) = sampler.validate() {
             return bad(e.to_string());
@@ -153,10 +141,7 @@ impl DiffusionPlanner {
         m.obs_normalizer.normalize(&mut states);
         m.act_normalizer.normalize(&mut actions);
         let mut traj = Vec::with_capacity(h * (a + o));
-        for t in 0..h {
-            traj.extend_from_slice(&actions[t * a..(t + 1) * a]);
-            traj.extend_from_slice(&states[t * o..(t + 1) * o]);
-        }
+        join_trajectory(&states, &actions, h, a, o, &mut traj);
         shift_plan(&traj, h, a + o, warm.shift)
     }
 
@@ -186,10 +171,7 @@ impl DiffusionPlanner {
         sampler: Sampler,
     ) -> Result<SampledPlans, ModelError> {
         let m = &self.manifest;
-        let mut rngs: Vec<ChaCha8Rng> = seeds
-            .iter()
-            .map(|&s| ChaCha8Rng::seed_from_u64(s))
-            .collect();
+        let mut rngs = seeded_rngs(seeds);
         let spec = SampleSpec {
             state0,
             context: contexts,
@@ -309,63 +291,50 @@ impl Planner for DiffusionPlanner {
 
         // Requests sharing (steps, guidance, sampler, warm-start noise steps) are sampled
         // together; usually that is all of them.
-        type Key = (usize, u32, Sampler, Option<usize>);
-        let mut groups: Vec<(Key, Vec<usize>)> = Vec::new();
-        for (i, &(steps, w, _, sampler)) in checked.iter().enumerate() {
-            let key = (
-                steps,
-                w.to_bits(),
-                sampler,
-                warm_of(i).map(|w| w.noise_steps),
-            );
-            match groups.iter_mut().find(|(k, _)| *k == key) {
-                Some((_, v)) => v.push(i),
-                None => groups.push((key, vec![i])),
-            }
-        }
+        let groups = group_by(
+            checked
+                .iter()
+                .enumerate()
+                .map(|(i, &(steps, w, _, sampler))| {
+                    (
+                        steps,
+                        w.to_bits(),
+                        sampler,
+                        warm_of(i).map(|w| w.noise_steps),
+                    )
+                }),
+        );
 
         let mut plans: Vec<Option<Plan>> = vec![None; requests.len()];
         for ((steps, wbits, sampler, noise_steps), members) in groups {
             let w = f32::from_bits(wbits);
-            let mut state0 = Vec::new();
+            let mut rows = CandidateRows::default();
             let mut contexts = Vec::new();
-            let mut seeds = Vec::new();
-            let mut owner = Vec::new();
             let mut init = Vec::new();
             for &i in &members {
                 let r = &requests[i];
-                let mut s = r.state.clone();
-                m.obs_normalizer.normalize(&mut s);
-                let base = r.seed.unwrap_or_else(rand::random::<u64>);
+                rows.push(i, r, &m.obs_normalizer, checked[i].2);
                 let prev = warm_of(i).map(|ws| self.warm_trajectory(ws));
-                for k in 0..checked[i].2 {
+                for _ in 0..checked[i].2 {
                     if let Some(p) = &prev {
                         init.extend_from_slice(p);
                     }
-                    state0.extend_from_slice(&s);
                     contexts.push(r.context);
-                    // Candidate k of seed s uses seed s + k: candidate 0 equals a 1-candidate plan.
-                    seeds.push(base.wrapping_add(k as u64));
-                    owner.push(i);
                 }
             }
+            let (state0, seeds) = (&rows.state0, &rows.seeds);
             let sampled = match noise_steps {
-                None => {
-                    self.sample_normalized_with(&state0, &contexts, &seeds, steps, w, sampler)?
-                }
+                None => self.sample_normalized_with(state0, &contexts, seeds, steps, w, sampler)?,
                 Some(n) => {
                     let spec = SampleSpec {
-                        state0: &state0,
+                        state0,
                         context: &contexts,
                         keep: m.context_set.active(),
                         guidance: w,
                         steps,
                         sampler,
                     };
-                    let mut rngs: Vec<ChaCha8Rng> = seeds
-                        .iter()
-                        .map(|&s| ChaCha8Rng::seed_from_u64(s))
-                        .collect();
+                    let mut rngs = seeded_rngs(seeds);
                     let trajectories = sample_warm(
                         &self.unet,
                         &m.diffusion,
@@ -384,29 +353,18 @@ impl Planner for DiffusionPlanner {
                     }
                 }
             };
-            let scores = if owner.len() > members.len() {
+            let scores = if rows.owner.len() > members.len() {
                 self.trajectory_dynamics_scores(&sampled.trajectories, sampled.rows)?
             } else {
-                vec![0.0; owner.len()]
+                vec![0.0; rows.owner.len()]
             };
             for &i in &members {
                 // Best candidate by dynamics score; ties keep the first.
-                let mut best: Option<usize> = None;
-                for (row, _) in owner.iter().enumerate().filter(|(_, o)| **o == i) {
-                    if best.is_none_or(|b| scores[row] > scores[b]) {
-                        best = Some(row);
-                    }
-                }
-                let row = best.ok_or_else(|| {
-                    ModelError::Request(format!("request {i}: no candidate sampled"))
-                })?;
+                let row = rows
+                    .best(i, &scores)
+                    .ok_or_else(|| request_err(i, "no candidate sampled".into()))?;
                 let traj = &sampled.trajectories[row * h * c..(row + 1) * h * c];
-                let mut states = Vec::with_capacity(h * o);
-                let mut actions = Vec::with_capacity(h * a);
-                for t in 0..h {
-                    actions.extend_from_slice(&traj[t * c..t * c + a]);
-                    states.extend_from_slice(&traj[t * c + a..(t + 1) * c]);
-                }
+                let (states, mut actions) = split_trajectory(traj, h, a, o);
                 if m.context_set.inverse_action() && h >= 2 {
                     let inv = self.context.inverse_actions(
                         &states[..o],
@@ -415,23 +373,17 @@ impl Planner for DiffusionPlanner {
                     )?;
                     actions[..a].copy_from_slice(&inv);
                 }
-                m.obs_normalizer.unnormalize(&mut states);
-                m.act_normalizer.unnormalize(&mut actions);
-                // The first state is the request's, exactly (inpainting holds it in normalized
-                // units; undo the round-off of normalize/unnormalize).
-                states[..o].copy_from_slice(&requests[i].state);
-                plans[i] = Some(Plan {
-                    action: actions[..a].to_vec(),
+                plans[i] = Some(finish_plan(
                     states,
                     actions,
-                    kind: PlannerKind::ConditionalDiffusion,
-                });
+                    &m.obs_normalizer,
+                    &m.act_normalizer,
+                    &requests[i].state,
+                    a,
+                    PlannerKind::ConditionalDiffusion,
+                ));
             }
         }
-        plans
-            .into_iter()
-            .enumerate()
-            .map(|(i, p)| p.ok_or_else(|| ModelError::Request(format!("request {i}: not planned"))))
-            .collect()
+        collect_plans(plans)
     }
 }

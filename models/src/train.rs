@@ -48,7 +48,7 @@ use crate::context::{
     ContextModels, ContextSet, ContextStats, DEFAULT_EPS, classifier_input, context_mlp_configs,
     dynamics_log_ratio, dynamics_score, inverse_context, inverse_input,
 };
-use crate::diffusion::{LossBatch, diffusion_loss};
+use crate::diffusion::{LossBatch, diffusion_loss, join_trajectory};
 use crate::nn::{Mlp, MlpConfig, tensor2, tensor3, to_vec};
 use crate::params::{Ema, collect_params, write_params};
 use crate::preset::Preset;
@@ -1006,10 +1006,7 @@ pub fn window_row(
     d.windows.gather(&d.data, w, &mut obs, &mut act);
     obs_n.normalize(&mut obs);
     act_n.normalize(&mut act);
-    for t in 0..h {
-        out.extend_from_slice(&act[t * a..(t + 1) * a]);
-        out.extend_from_slice(&obs[t * o..(t + 1) * o]);
-    }
+    join_trajectory(&obs, &act, h, a, o, out);
 }
 
 /// Result of the denoiser stage.
