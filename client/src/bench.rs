@@ -79,22 +79,16 @@ pub async fn run_bench(
         };
         cfg.validate()?;
         let o = run_episodes(pool, prepared, &cfg, |_| {}).await;
-        let wall = o.wall.as_secs_f64().max(1e-9);
-        let steps: u64 = o.episodes.iter().map(|e| e.length as u64).sum();
-        let plans: u64 = o.episodes.iter().map(|e| e.plans).sum();
+        let t = o.throughput();
         let level = BenchLevel {
             concurrency: c,
             episodes: o.episodes.len(),
             failed: o.episodes.iter().filter(|e| e.error.is_some()).count(),
-            env_steps: steps,
-            wall_s: wall,
-            env_steps_per_s: steps as f64 / wall,
-            plans_per_s: plans as f64 / wall,
-            mean_batch_size: if plans > 0 {
-                o.batch_size_sum as f64 / plans as f64
-            } else {
-                0.0
-            },
+            env_steps: t.env_steps,
+            wall_s: o.wall.as_secs_f64().max(1e-9),
+            env_steps_per_s: t.env_steps_per_s,
+            plans_per_s: t.plans_per_s,
+            mean_batch_size: t.mean_batch_size,
             latency: Latency::of_micros(&o.latencies_us),
         };
         tracing::info!(

@@ -277,6 +277,33 @@ pub struct EvalOutcome {
     pub wall: Duration,
 }
 
+impl EvalOutcome {
+    /// Plans and env steps of all episodes, their rates over the run's wall-clock time, and
+    /// the mean server batch size.
+    pub fn throughput(&self) -> Throughput {
+        let plans: u64 = self.episodes.iter().map(|e| e.plans).sum();
+        let env_steps: u64 = self.episodes.iter().map(|e| e.length as u64).sum();
+        let wall = self.wall.as_secs_f64().max(1e-9);
+        Throughput {
+            plans,
+            env_steps,
+            plans_per_s: plans as f64 / wall,
+            env_steps_per_s: env_steps as f64 / wall,
+            mean_batch_size: mean_batch_size(self.batch_size_sum, plans),
+        }
+    }
+}
+
+/// Mean server batch size of `plans` plans whose batch sizes sum to `batch_size_sum` (0 when
+/// there were none).
+fn mean_batch_size(batch_size_sum: u64, plans: u64) -> f64 {
+    if plans > 0 {
+        batch_size_sum as f64 / plans as f64
+    } else {
+        0.0
+    }
+}
+
 /// Run every episode of `config`, at most `config.concurrency` at once, calling `on_episode`
 /// as each finishes (in finishing order).
 pub async fn run_episodes(
@@ -493,11 +520,7 @@ async fn run_episode(
         retries: stats.retries,
         failovers: stats.failovers,
         servers: session.servers_used(),
-        mean_batch_size: if stats.plans > 0 {
-            stats.batch_size_sum as f64 / stats.plans as f64
-        } else {
-            0.0
-        },
+        mean_batch_size: mean_batch_size(stats.batch_size_sum, stats.plans),
         plan_latency_p50_ms: Latency::of_micros(&stats.latencies_us).p50_ms,
         wall_s: started.elapsed().as_secs_f64(),
     };
@@ -664,9 +687,6 @@ pub fn summarize(
         .filter(|s| s.completed > 0)
         .map(|s| s.normalized_score.mean)
         .collect();
-    let plans: u64 = outcome.episodes.iter().map(|e| e.plans).sum();
-    let env_steps: u64 = outcome.episodes.iter().map(|e| e.length as u64).sum();
-    let wall = outcome.wall.as_secs_f64().max(1e-9);
     let failures = outcome
         .episodes
         .iter()
@@ -705,17 +725,7 @@ pub fn summarize(
         normalized_score_over_seeds: Summary::of(&seed_means),
         length: Summary::of(&lengths),
         per_seed,
-        throughput: Throughput {
-            plans,
-            env_steps,
-            plans_per_s: plans as f64 / wall,
-            env_steps_per_s: env_steps as f64 / wall,
-            mean_batch_size: if plans > 0 {
-                outcome.batch_size_sum as f64 / plans as f64
-            } else {
-                0.0
-            },
-        },
+        throughput: outcome.throughput(),
         plan_latency: Latency::of_micros(&outcome.latencies_us),
         retries: outcome.episodes.iter().map(|e| e.retries).sum(),
         failovers: outcome.episodes.iter().map(|e| e.failovers).sum(),

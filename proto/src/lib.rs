@@ -5,6 +5,8 @@
 //! `offdyn-server` and `offdyn-client`; both convert to domain types at their edges.
 #![deny(missing_docs)]
 
+use tonic::Code;
+
 /// Version 1 of the planner API (`offdyn.planner.v1`).
 pub mod planner {
     /// Generated code for package `offdyn.planner.v1`.
@@ -21,6 +23,30 @@ pub const FILE_DESCRIPTOR_SET: &[u8] =
 
 /// Fully qualified name of the planner service, as used by gRPC health and reflection.
 pub const PLANNER_SERVICE_NAME: &str = "offdyn.planner.v1.Planner";
+
+/// The canonical upper-case name of a gRPC status code (`NOT_FOUND`), as in error messages
+/// and metric labels of the server and the client.
+pub fn code_name(code: Code) -> &'static str {
+    match code {
+        Code::Ok => "OK",
+        Code::Cancelled => "CANCELLED",
+        Code::Unknown => "UNKNOWN",
+        Code::InvalidArgument => "INVALID_ARGUMENT",
+        Code::DeadlineExceeded => "DEADLINE_EXCEEDED",
+        Code::NotFound => "NOT_FOUND",
+        Code::AlreadyExists => "ALREADY_EXISTS",
+        Code::PermissionDenied => "PERMISSION_DENIED",
+        Code::ResourceExhausted => "RESOURCE_EXHAUSTED",
+        Code::FailedPrecondition => "FAILED_PRECONDITION",
+        Code::Aborted => "ABORTED",
+        Code::OutOfRange => "OUT_OF_RANGE",
+        Code::Unimplemented => "UNIMPLEMENTED",
+        Code::Internal => "INTERNAL",
+        Code::Unavailable => "UNAVAILABLE",
+        Code::DataLoss => "DATA_LOSS",
+        Code::Unauthenticated => "UNAUTHENTICATED",
+    }
+}
 
 #[cfg(test)]
 mod tests {

@@ -10,6 +10,7 @@ use offdyn_models::{
     ModelInfo, Plan, PlanOptions, PlanRequest, PlannerKind, Sampler, SamplerKind, TARGET_CONTEXT,
     WarmStart,
 };
+use offdyn_proto::code_name;
 use offdyn_proto::planner::v1 as pb;
 use tokio_stream::{Stream, StreamExt, wrappers::ReceiverStream};
 use tonic::{Code, Request, Response, Status, Streaming};
@@ -263,28 +264,6 @@ pub fn to_status(e: PlanError) -> Status {
         PlanError::DeadlineExceeded(m) => Status::deadline_exceeded(m),
         PlanError::Unavailable(m) => Status::unavailable(m),
         PlanError::Internal(m) => Status::internal(m),
-    }
-}
-
-fn code_name(code: Code) -> &'static str {
-    match code {
-        Code::Ok => "OK",
-        Code::Cancelled => "CANCELLED",
-        Code::Unknown => "UNKNOWN",
-        Code::InvalidArgument => "INVALID_ARGUMENT",
-        Code::DeadlineExceeded => "DEADLINE_EXCEEDED",
-        Code::NotFound => "NOT_FOUND",
-        Code::AlreadyExists => "ALREADY_EXISTS",
-        Code::PermissionDenied => "PERMISSION_DENIED",
-        Code::ResourceExhausted => "RESOURCE_EXHAUSTED",
-        Code::FailedPrecondition => "FAILED_PRECONDITION",
-        Code::Aborted => "ABORTED",
-        Code::OutOfRange => "OUT_OF_RANGE",
-        Code::Unimplemented => "UNIMPLEMENTED",
-        Code::Internal => "INTERNAL",
-        Code::Unavailable => "UNAVAILABLE",
-        Code::DataLoss => "DATA_LOSS",
-        Code::Unauthenticated => "UNAUTHENTICATED",
     }
 }
 
