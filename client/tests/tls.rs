@@ -93,30 +93,25 @@ async fn client_connects_and_plans_over_tls_with_its_ca_file() {
     // Clear errors before connecting: http:// with a CA, a missing CA file, a non-PEM CA.
     let mut mixed = opts.clone();
     mixed.servers = vec![format!("http://localhost:{port}")];
-    let err = Pool::connect(&mixed)
-        .await
-        .err()
-        .expect("refused")
-        .to_string();
-    assert!(err.contains("https://"), "{err}");
+    assert_refused(&mixed, "https://").await;
     let mut missing = opts.clone();
     missing.tls_ca = Some(tmp.path().join("nope.pem"));
-    let err = Pool::connect(&missing)
-        .await
-        .err()
-        .expect("refused")
-        .to_string();
-    assert!(err.contains("nope.pem"), "{err}");
+    assert_refused(&missing, "nope.pem").await;
     let garbage = tmp.path().join("garbage.pem");
     std::fs::write(&garbage, "hello").expect("write");
     let mut bad = opts.clone();
     bad.tls_ca = Some(garbage);
-    let err = Pool::connect(&bad)
+    assert_refused(&bad, "no PEM certificate").await;
+
+    server.shutdown().await.expect("clean shutdown");
+}
+
+/// Asserts that connecting with `opts` fails with an error naming `expect`.
+async fn assert_refused(opts: &ConnectOptions, expect: &str) {
+    let err = Pool::connect(opts)
         .await
         .err()
         .expect("refused")
         .to_string();
-    assert!(err.contains("no PEM certificate"), "{err}");
-
-    server.shutdown().await.expect("clean shutdown");
+    assert!(err.contains(expect), "{err}");
 }
