@@ -10,24 +10,19 @@ use std::hint::black_box;
 use std::time::Duration;
 
 use burn::optim::{AdamConfig, GradientsParams};
-use burn::tensor::{Device, Tensor, TensorData};
+use burn::tensor::Device;
 use criterion::{Criterion, criterion_group, criterion_main};
 use offdyn_models::bundle::{default_manifest, load_parts, write_untrained_bundle};
-use offdyn_models::diffusion::{LossBatch, diffusion_loss_with};
+use offdyn_models::diffusion::diffusion_loss_with;
 use offdyn_models::kernels::Kernels;
 use offdyn_models::{ContextSet, PlanRequest, Preset, TARGET_CONTEXT, load_planner};
+
+mod common;
+use common::{GuidedPass, train_batch};
 
 const OBS: usize = 11;
 const ACT: usize = 3;
 const ENV: &str = "hopper";
-
-fn t2(v: Vec<f32>, s: [usize; 2], d: &Device) -> Tensor<2> {
-    Tensor::from_data(TensorData::new(v, s), d)
-}
-
-fn t3(v: Vec<f32>, s: [usize; 3], d: &Device) -> Tensor<3> {
-    Tensor::from_data(TensorData::new(v, s), d)
-}
 
 fn bench(c: &mut Criterion) {
     let tmp = tempfile::tempdir().expect("tempdir");
@@ -47,22 +42,9 @@ fn bench(c: &mut Criterion) {
             .flat_map(|b| [Kernels::Burn, Kernels::Unfold, Kernels::Fused].map(|k| (b, k)))
         {
             // One guided pass = one U-Net call on 2b rows (conditional + unconditional).
-            let rows = 2 * b;
-            let x = vec![0.1f32; rows * h * ch];
-            let ctx = vec![1.0f32; rows * 3];
-            let mut keep = vec![1.0f32; b * 3];
-            keep.extend(vec![0.0f32; b * 3]);
+            let pass = GuidedPass::new(b, h, ch);
             g.bench_function(format!("{}_batch{b}", kernels.name()), |bn| {
-                bn.iter(|| {
-                    let out = parts.unet.forward_with(
-                        kernels,
-                        t3(x.clone(), [rows, h, ch], &device),
-                        &vec![5; rows],
-                        t2(ctx.clone(), [rows, 3], &device),
-                        t2(keep.clone(), [rows, 3], &device),
-                    );
-                    black_box(out.into_data())
-                })
+                bn.iter(|| black_box(pass.run(&parts.unet, kernels, &device)))
             });
         }
         g.finish();
@@ -105,13 +87,7 @@ fn bench(c: &mut Criterion) {
             let b = 32;
             g.bench_function(format!("{}_step_batch32", kernels.name()), |bn| {
                 bn.iter(|| {
-                    let lb = LossBatch {
-                        x0: t3(vec![0.2; b * h * ch], [b, h, ch], &ad),
-                        context: t2(vec![0.5; b * 3], [b, 3], &ad),
-                        keep: t2(vec![1.0; b * 3], [b, 3], &ad),
-                        steps: (0..b).map(|i| i % m.diffusion.n_steps).collect(),
-                        noise: t3(vec![0.3; b * h * ch], [b, h, ch], &ad),
-                    };
+                    let lb = train_batch(b, h, ch, m.diffusion.n_steps, &ad);
                     let loss = diffusion_loss_with(&model, &m.diffusion, ACT, lb, kernels);
                     let grads = GradientsParams::from_grads(loss.backward(), &model);
                     model = optim.step(2e-4, model.clone(), grads);

@@ -18,15 +18,19 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams};
-use burn::tensor::{Device, Distribution, Tensor, TensorData};
+use burn::tensor::{Device, Distribution, Tensor};
 use clap::Parser;
 use offdyn_models::bundle::{default_manifest, load_parts, write_untrained_bundle};
-use offdyn_models::diffusion::{LossBatch, diffusion_loss_with};
+use offdyn_models::diffusion::diffusion_loss_with;
 use offdyn_models::{
     ContextSet, DiffusionPlanner, Kernels, PlanOptions, PlanRequest, Planner, Preset, Sampler,
     TARGET_CONTEXT,
 };
 use serde_json::{Value, json};
+
+#[path = "../benches/common/mod.rs"]
+mod common;
+use common::{GuidedPass, train_batch};
 
 const OBS: usize = 11;
 const ACT: usize = 3;
@@ -94,14 +98,6 @@ fn timed(iters: usize, warmup: usize, mut f: impl FnMut()) -> Stats {
 
 fn stats_json(s: Stats) -> Value {
     json!({ "p50_ms": s.p50, "p99_ms": s.p99, "n": s.n })
-}
-
-fn t2(v: Vec<f32>, s: [usize; 2], d: &Device) -> Tensor<2> {
-    Tensor::from_data(TensorData::new(v, s), d)
-}
-
-fn t3(v: Vec<f32>, s: [usize; 3], d: &Device) -> Tensor<3> {
-    Tensor::from_data(TensorData::new(v, s), d)
 }
 
 fn request(steps: Option<usize>) -> PlanRequest {
@@ -216,11 +212,7 @@ fn main() -> Result<()> {
         });
 
         for b in [1usize, 2, 64] {
-            let rows = 2 * b;
-            let x = vec![0.1f32; rows * h * ch];
-            let ctx = vec![1.0f32; rows * 3];
-            let mut keep = vec![1.0f32; b * 3];
-            keep.extend(vec![0.0f32; b * 3]);
+            let pass = GuidedPass::new(b, h, ch);
             let n = if b == 64 {
                 iters.div_ceil(3)
             } else {
@@ -228,14 +220,7 @@ fn main() -> Result<()> {
             };
             for kernels in [Kernels::Burn, Kernels::Unfold, Kernels::Fused] {
                 let s = timed(n, 3, || {
-                    let out = parts.unet.forward_with(
-                        kernels,
-                        t3(x.clone(), [rows, h, ch], &device),
-                        &vec![5; rows],
-                        t2(ctx.clone(), [rows, 3], &device),
-                        t2(keep.clone(), [rows, 3], &device),
-                    );
-                    std::hint::black_box(out.into_data());
+                    std::hint::black_box(pass.run(&parts.unet, kernels, &device));
                 });
                 r[format!("pass_b{b}_{}", kernels.name())] = stats_json(s);
             }
@@ -274,13 +259,7 @@ fn main() -> Result<()> {
             let mut model = tm.unet.init(&ad);
             let mut optim = AdamConfig::new().init();
             let s = timed((iters / 3).max(3), 2, || {
-                let lb = LossBatch {
-                    x0: t3(vec![0.2; b * h * ch], [b, h, ch], &ad),
-                    context: t2(vec![0.5; b * 3], [b, 3], &ad),
-                    keep: t2(vec![1.0; b * 3], [b, 3], &ad),
-                    steps: (0..b).map(|i| i % k).collect(),
-                    noise: t3(vec![0.3; b * h * ch], [b, h, ch], &ad),
-                };
+                let lb = train_batch(b, h, ch, k, &ad);
                 let loss = diffusion_loss_with(&model, &tm.diffusion, ACT, lb, kernels);
                 let grads = GradientsParams::from_grads(loss.backward(), &model);
                 model = optim.step(2e-4, model.clone(), grads);

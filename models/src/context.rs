@@ -16,8 +16,8 @@ use std::fmt;
 use std::str::FromStr;
 
 use burn::module::Module;
-use burn::tensor::Device;
 use burn::tensor::activation::sigmoid;
+use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
 use crate::ModelError;
@@ -292,13 +292,9 @@ impl ContextModels {
         s2: &[f32],
         device: &Device,
     ) -> Result<Vec<f32>, ModelError> {
-        let n = s.len() / self.obs_dim.max(1);
-        if n == 0 {
-            return Ok(Vec::new());
-        }
-        let x = classifier_input(s, a, s2, self.obs_dim, self.act_dim);
-        let x = tensor2(x, [n, 2 * self.obs_dim + self.act_dim], device);
-        to_vec(sigmoid(self.classifier.forward(x)))
+        let (o, act) = (self.obs_dim, self.act_dim);
+        let input = || classifier_input(s, a, s2, o, act);
+        self.over_rows(&self.classifier, s, 2 * o + act, input, sigmoid, device)
     }
 
     /// Raw inverse-model actions for `n` state pairs (normalized, row-major).
@@ -308,13 +304,34 @@ impl ContextModels {
         s2: &[f32],
         device: &Device,
     ) -> Result<Vec<f32>, ModelError> {
+        let o = self.obs_dim;
+        self.over_rows(
+            &self.inverse,
+            s,
+            2 * o,
+            || inverse_input(s, s2, o),
+            |z| z,
+            device,
+        )
+    }
+
+    /// `out(mlp(x))` over the `n = s.len() / obs_dim` rows of `x = input()`, `width` values
+    /// each; no rows give no values (and build no input).
+    fn over_rows(
+        &self,
+        mlp: &Mlp,
+        s: &[f32],
+        width: usize,
+        input: impl FnOnce() -> Vec<f32>,
+        out: impl FnOnce(Tensor<2>) -> Tensor<2>,
+        device: &Device,
+    ) -> Result<Vec<f32>, ModelError> {
         let n = s.len() / self.obs_dim.max(1);
         if n == 0 {
             return Ok(Vec::new());
         }
-        let x = inverse_input(s, s2, self.obs_dim);
-        let x = tensor2(x, [n, 2 * self.obs_dim], device);
-        to_vec(self.inverse.forward(x))
+        let x = tensor2(input(), [n, width], device);
+        to_vec(out(mlp.forward(x)))
     }
 
     /// Number of parameters of both models.

@@ -305,6 +305,35 @@ pub struct LossBatch {
     pub noise: Tensor<3>,
 }
 
+/// The forward process `q(x_k | x0)` of Eq. 10's training on a batch: row `i` at model step
+/// `steps[i]` of the `n_steps` schedule, `x_k = sqrt(abar_k) x0 + sqrt(1 - abar_k) noise`, with
+/// the first state inpainted with the true one. Returns `x_k` and that first state
+/// `[batch, obs]`.
+pub fn forward_process(
+    x0: Tensor<3>,
+    noise: Tensor<3>,
+    steps: &[usize],
+    n_steps: usize,
+    act_dim: usize,
+) -> (Tensor<3>, Tensor<2>) {
+    let device = x0.device();
+    let [b, _, c] = x0.dims();
+    let full = Schedule::full_alphas_cumprod(n_steps);
+    let sa: Vec<f32> = steps.iter().map(|&k| full[k].sqrt() as f32).collect();
+    let s1: Vec<f32> = steps
+        .iter()
+        .map(|&k| (1.0 - full[k]).sqrt() as f32)
+        .collect();
+    let sa = tensor3(sa, [b, 1, 1], &device);
+    let s1 = tensor3(s1, [b, 1, 1], &device);
+    let state0 = x0
+        .clone()
+        .slice([0..b, 0..1, act_dim..c])
+        .reshape([b, c - act_dim]);
+    let xk = x0 * sa + noise * s1;
+    (inpaint(xk, state0.clone(), act_dim), state0)
+}
+
 /// Eq. 10: the conditional diffusion loss, `E || target - model(x_k, k, y) ||^2` weighted by
 /// [`loss_weights`], where `target` is the noise (epsilon prediction) or x0 (Diffuser's x0
 /// prediction), `x_k = sqrt(abar_k) x0 + sqrt(1 - abar_k) eps`, and the first state of `x_k`
@@ -327,23 +356,14 @@ pub fn diffusion_loss_with(
     kernels: Kernels,
 ) -> Tensor<1> {
     let device = batch.x0.device();
-    let [b, h, c] = batch.x0.dims();
-    let full = Schedule::full_alphas_cumprod(cfg.n_steps);
-    let sa: Vec<f32> = batch.steps.iter().map(|&k| full[k].sqrt() as f32).collect();
-    let s1: Vec<f32> = batch
-        .steps
-        .iter()
-        .map(|&k| (1.0 - full[k]).sqrt() as f32)
-        .collect();
-    let sa = tensor3(sa, [b, 1, 1], &device);
-    let s1 = tensor3(s1, [b, 1, 1], &device);
-    let state0 = batch
-        .x0
-        .clone()
-        .slice([0..b, 0..1, act_dim..c])
-        .reshape([b, c - act_dim]);
-    let xk = batch.x0.clone() * sa + batch.noise.clone() * s1;
-    let xk = inpaint(xk, state0.clone(), act_dim);
+    let [_, h, c] = batch.x0.dims();
+    let (xk, state0) = forward_process(
+        batch.x0.clone(),
+        batch.noise.clone(),
+        &batch.steps,
+        cfg.n_steps,
+        act_dim,
+    );
     let mut out = model.forward_with(kernels, xk, &batch.steps, batch.context, batch.keep);
     let target = if cfg.predict_epsilon {
         batch.noise

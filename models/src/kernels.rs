@@ -501,6 +501,12 @@ mod tests {
         d.try_to_vec::<f32>().expect("f32")[0]
     }
 
+    /// `got_cm` (channel-major) equals `want` (batch-major) to 1e-5; `what` names the case.
+    fn assert_cm_close(want: Tensor<3>, got_cm: Tensor<3>, what: impl std::fmt::Display) {
+        let d = max_abs_diff(want, to_channel_major(got_cm));
+        assert!(d < 1e-5, "{what}: {d}");
+    }
+
     fn rand3(shape: [usize; 3], device: &Device) -> Tensor<3> {
         Tensor::random(shape, Distribution::Normal(0.0, 1.0), device)
     }
@@ -524,12 +530,10 @@ mod tests {
                 .with_padding(PaddingConfig1d::Explicit(p, p))
                 .init(&device);
             let x = rand3([b, cin, l], &device);
-            let want = conv.forward(x.clone());
-            let got = to_channel_major(conv1d_cm(&conv, to_channel_major(x)));
-            let d = max_abs_diff(want, got);
-            assert!(
-                d < 1e-5,
-                "conv1d {cin}->{cout} k{k} s{s} p{p} b{b} l{l}: {d}"
+            assert_cm_close(
+                conv.forward(x.clone()),
+                conv1d_cm(&conv, to_channel_major(x)),
+                format_args!("conv1d {cin}->{cout} k{k} s{s} p{p} b{b} l{l}"),
             );
         }
     }
@@ -551,15 +555,11 @@ mod tests {
                 .init(&device);
             let x = rand3([b, cin, l], &device);
             let want = conv.forward(x.clone());
-            let got = to_channel_major(conv_transpose1d_cm(&conv, to_channel_major(x.clone())));
-            let d = max_abs_diff(want.clone(), got);
-            assert!(d < 1e-5, "conv_t {cin}->{cout} k{k} p{p} b{b} l{l}: {d}");
+            let what = format!("conv_t {cin}->{cout} k{k} p{p} b{b} l{l}");
+            let got = conv_transpose1d_cm(&conv, to_channel_major(x.clone()));
+            assert_cm_close(want.clone(), got, &what);
             let host = conv_transpose1d_fused_cm(&conv, to_channel_major(x)).expect("host");
-            let d = max_abs_diff(want, to_channel_major(host));
-            assert!(
-                d < 1e-5,
-                "host conv_t {cin}->{cout} k{k} p{p} b{b} l{l}: {d}"
-            );
+            assert_cm_close(want, host, format_args!("host {what}"));
         }
     }
 
@@ -585,8 +585,11 @@ mod tests {
                 + to_channel_major(res.clone());
             let got = conv_block_fused_cm(&conv, &norm, to_channel_major(x), Some(add), Some(res))
                 .expect("fused");
-            let d = max_abs_diff(want, to_channel_major(got));
-            assert!(d < 1e-5, "fused block {cin}->{cout} b{b} l{l}: {d}");
+            assert_cm_close(
+                want,
+                got,
+                format_args!("fused block {cin}->{cout} b{b} l{l}"),
+            );
         }
     }
 
@@ -608,10 +611,11 @@ mod tests {
                 &device,
             )));
             let x = rand3([b, c, l], &device) * 3.0 + 1.0;
-            let want = norm.forward(x.clone());
-            let got = to_channel_major(group_norm_cm(&norm, to_channel_major(x)));
-            let d = max_abs_diff(want, got);
-            assert!(d < 1e-5, "group norm c{c} g{g} b{b} l{l}: {d}");
+            assert_cm_close(
+                norm.forward(x.clone()),
+                group_norm_cm(&norm, to_channel_major(x)),
+                format_args!("group norm c{c} g{g} b{b} l{l}"),
+            );
         }
     }
 }

@@ -140,15 +140,9 @@ impl UnetConfig {
         let downs = in_out
             .iter()
             .enumerate()
-            .map(|(i, &(din, dout))| DownLevel {
-                res0: ResidualBlock::new(din, dout, emb, k, g, device),
-                res1: ResidualBlock::new(dout, dout, emb, k, g, device),
-                down: (i + 1 < n).then(|| {
-                    Conv1dConfig::new(dout, dout, 3)
-                        .with_stride(2)
-                        .with_padding(PaddingConfig1d::Explicit(1, 1))
-                        .init(device)
-                }),
+            .map(|(i, &(din, dout))| {
+                let (res0, res1, down) = down_level(din, dout, emb, k, g, i + 1 < n, device);
+                DownLevel { res0, res1, down }
             })
             .collect();
         let mid = *dims.last().unwrap_or(&dim);
@@ -282,6 +276,31 @@ impl ResidualBlock {
         };
         conv_block_fused_cm(&self.block1.conv, &self.block1.norm, h, None, Some(skip))
     }
+}
+
+/// The layers of one down level from `din` to `dout` channels (`emb`-wide embedding, kernel
+/// `k`, `g` groups), in initialisation order: two residual blocks, then the stride-2
+/// convolution when `downsample` (every level but the last). The U-Net and the value model
+/// ([`crate::value`]) build their down halves with it.
+pub(crate) fn down_level(
+    din: usize,
+    dout: usize,
+    emb: usize,
+    k: usize,
+    g: usize,
+    downsample: bool,
+    device: &Device,
+) -> (ResidualBlock, ResidualBlock, Option<Conv1d>) {
+    (
+        ResidualBlock::new(din, dout, emb, k, g, device),
+        ResidualBlock::new(dout, dout, emb, k, g, device),
+        downsample.then(|| {
+            Conv1dConfig::new(dout, dout, 3)
+                .with_stride(2)
+                .with_padding(PaddingConfig1d::Explicit(1, 1))
+                .init(device)
+        }),
+    )
 }
 
 /// One down level: two residual blocks, then a stride-2 convolution except at the last level.

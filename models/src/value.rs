@@ -9,15 +9,15 @@
 //! embedding (Diffuser's `final_block` has the same shape).
 
 use burn::module::Module;
-use burn::nn::conv::{Conv1d, Conv1dConfig};
-use burn::nn::{Linear, LinearConfig, PaddingConfig1d};
+use burn::nn::conv::Conv1d;
+use burn::nn::{Linear, LinearConfig};
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
 use crate::ModelError;
-use crate::diffusion::{Schedule, inpaint};
-use crate::nn::{mish, sinusoidal_embedding, tensor2};
-use crate::unet::{ResidualBlock, UnetConfig};
+use crate::diffusion::forward_process;
+use crate::nn::{mish, sinusoidal_embedding};
+use crate::unet::{ResidualBlock, UnetConfig, down_level};
 
 /// Shape of the value model: the down half of a U-Net of shape `unet`, and the head's width.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -59,16 +59,8 @@ impl ValueConfig {
         let downs = (0..n)
             .map(|i| {
                 let (din, dout) = (dims[i], dims[i + 1]);
-                ValueLevel {
-                    res0: ResidualBlock::new(din, dout, dim, k, g, device),
-                    res1: ResidualBlock::new(dout, dout, dim, k, g, device),
-                    down: (i + 1 < n).then(|| {
-                        Conv1dConfig::new(dout, dout, 3)
-                            .with_stride(2)
-                            .with_padding(PaddingConfig1d::Explicit(1, 1))
-                            .init(device)
-                    }),
-                }
+                let (res0, res1, down) = down_level(din, dout, dim, k, g, i + 1 < n, device);
+                ValueLevel { res0, res1, down }
             })
             .collect();
         let mid = dims[n];
@@ -145,24 +137,7 @@ pub struct ValueBatch {
 /// `x_k = sqrt(abar_k) x0 + sqrt(1 - abar_k) eps` (the forward process of Eq. 10), the first
 /// state of `x_k` inpainted with the true one, and `v` the window's discounted return-to-go.
 pub fn value_loss(net: &ValueNet, n_steps: usize, act_dim: usize, batch: ValueBatch) -> Tensor<1> {
-    let device = batch.x0.device();
-    let [b, _, c] = batch.x0.dims();
-    let full = Schedule::full_alphas_cumprod(n_steps);
-    let sa: Vec<f32> = batch.steps.iter().map(|&k| full[k].sqrt() as f32).collect();
-    let s1: Vec<f32> = batch
-        .steps
-        .iter()
-        .map(|&k| (1.0 - full[k]).sqrt() as f32)
-        .collect();
-    let sa = tensor2(sa, [b, 1], &device).unsqueeze_dim::<3>(2);
-    let s1 = tensor2(s1, [b, 1], &device).unsqueeze_dim::<3>(2);
-    let state0 = batch
-        .x0
-        .clone()
-        .slice([0..b, 0..1, act_dim..c])
-        .reshape([b, c - act_dim]);
-    let xk = batch.x0 * sa + batch.noise * s1;
-    let xk = inpaint(xk, state0, act_dim);
+    let (xk, _) = forward_process(batch.x0, batch.noise, &batch.steps, n_steps, act_dim);
     let pred = net.forward(xk, &batch.steps);
     (pred - batch.targets).powi_scalar(2).mean()
 }

@@ -5,18 +5,20 @@
 use std::path::{Path, PathBuf};
 
 use burn::tensor::Device;
-use offdyn_data::Dataset;
 use offdyn_models::diffuser::{
     DiffuserMode, DiffuserTrainConfig, ValueGuidedPlanner, manifest_kind, read_diffuser_manifest,
     run_diffuser_on,
 };
 use offdyn_models::nn::tensor3;
-use offdyn_models::train::{RunOptions, StageState};
+use offdyn_models::train::StageState;
 use offdyn_models::value::{ValueBatch, ValueConfig, value_loss};
 use offdyn_models::{ModelError, PlanRequest, Planner, PlannerKind, Preset};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
+
+mod common;
+use common::{ACT, OBS, dataset, opts};
 
 /// burn's flex backend seeds one process-wide RNG, so tests that initialise networks in
 /// parallel threads would interleave their draws; each test holds this lock to stay seeded.
@@ -26,46 +28,7 @@ fn serial() -> std::sync::MutexGuard<'static, ()> {
     SERIAL.lock().unwrap_or_else(|e| e.into_inner())
 }
 
-const OBS: usize = 3;
-const ACT: usize = 2;
 const ENV: &str = "hopper-foot-friction";
-
-/// Linear toy dynamics `s' = s + gain * B a`, reward `s'_0`: source and target differ in `gain`.
-fn dataset(n_episodes: usize, len: usize, gain: f32, seed: u64) -> Dataset {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut d = Dataset {
-        obs_dim: OBS,
-        act_dim: ACT,
-        metadata: serde_json::json!({ "env": "hopper" }),
-        ..Dataset::default()
-    };
-    for _ in 0..n_episodes {
-        let mut s: Vec<f32> = (0..OBS).map(|_| rng.random_range(-1.0..1.0)).collect();
-        for t in 0..len {
-            let a: Vec<f32> = (0..ACT).map(|_| rng.random_range(-1.0..1.0)).collect();
-            let s2 = vec![
-                s[0] + gain * a[0],
-                s[1] + gain * a[1],
-                s[2] + gain * (a[0] - a[1]),
-            ];
-            d.observations.extend_from_slice(&s);
-            d.actions.extend_from_slice(&a);
-            d.next_observations.extend_from_slice(&s2);
-            d.rewards.push(s2[0]);
-            d.terminals.push(false);
-            d.timeouts.push(t + 1 == len);
-            s = s2;
-        }
-    }
-    d
-}
-
-fn opts(step_budget: Option<usize>) -> RunOptions {
-    RunOptions {
-        quiet: true,
-        step_budget,
-    }
-}
 
 fn config(dir: &Path, mode: DiffuserMode) -> DiffuserTrainConfig {
     DiffuserTrainConfig::new(
@@ -81,8 +44,8 @@ fn config(dir: &Path, mode: DiffuserMode) -> DiffuserTrainConfig {
 fn train(dir: &Path, mode: DiffuserMode) -> PathBuf {
     run_diffuser_on(
         &config(dir, mode),
-        Some(dataset(6, 20, 0.3, 1)),
-        Some(dataset(4, 20, 0.1, 2)),
+        Some(dataset(6, 20, 0.3, 1, "hopper")),
+        Some(dataset(4, 20, 0.1, 2, "hopper")),
         serde_json::Value::Null,
         opts(None),
     )
@@ -231,8 +194,8 @@ fn finetune_run_pauses_and_resumes() {
     let tmp = tempfile::tempdir().expect("tempdir");
     let dir = tmp.path().join("ft");
     let cfg = config(&dir, DiffuserMode::Finetune);
-    let src = || Some(dataset(6, 20, 0.3, 1));
-    let tgt = || Some(dataset(4, 20, 0.1, 2));
+    let src = || Some(dataset(6, 20, 0.3, 1, "hopper"));
+    let tgt = || Some(dataset(4, 20, 0.1, 2, "hopper"));
     // Pre-training is 30 + 30 updates; stop 4 updates into the denoiser's fine-tuning.
     let budget = cfg.denoiser.steps + cfg.value.steps + 4;
     match run_diffuser_on(

@@ -3,51 +3,11 @@
 
 use std::path::PathBuf;
 
-use offdyn_data::Dataset;
-use offdyn_models::train::{RunOptions, TrainConfig, run_algorithm1_on};
+use offdyn_models::train::{TrainConfig, run_algorithm1_on};
 use offdyn_models::{ModelError, PlanRequest, Preset, TARGET_CONTEXT, load_planner};
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
 
-const OBS: usize = 3;
-const ACT: usize = 2;
-
-/// Linear toy dynamics `s' = s + gain * B a`: source and target differ in `gain`.
-fn dataset(n_episodes: usize, len: usize, gain: f32, seed: u64, env: &str) -> Dataset {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut d = Dataset {
-        obs_dim: OBS,
-        act_dim: ACT,
-        metadata: serde_json::json!({ "env": env }),
-        ..Dataset::default()
-    };
-    for _ in 0..n_episodes {
-        let mut s: Vec<f32> = (0..OBS).map(|_| rng.random_range(-1.0..1.0)).collect();
-        for t in 0..len {
-            let a: Vec<f32> = (0..ACT).map(|_| rng.random_range(-1.0..1.0)).collect();
-            let s2: Vec<f32> = vec![
-                s[0] + gain * a[0],
-                s[1] + gain * a[1],
-                s[2] + gain * (a[0] - a[1]),
-            ];
-            d.observations.extend_from_slice(&s);
-            d.actions.extend_from_slice(&a);
-            d.next_observations.extend_from_slice(&s2);
-            d.rewards.push(s2[0]);
-            d.terminals.push(false);
-            d.timeouts.push(t + 1 == len);
-            s = s2;
-        }
-    }
-    d
-}
-
-fn quiet() -> RunOptions {
-    RunOptions {
-        quiet: true,
-        step_budget: None,
-    }
-}
+mod common;
+use common::{ACT, dataset, opts};
 
 fn config(dir: &std::path::Path) -> TrainConfig {
     TrainConfig::new(
@@ -62,7 +22,7 @@ fn config(dir: &std::path::Path) -> TrainConfig {
 fn config_error(cfg: &TrainConfig) -> String {
     let src = dataset(2, 10, 0.3, 1, "hopper");
     let tgt = dataset(2, 10, 0.1, 2, "hopper");
-    match run_algorithm1_on(cfg, src, tgt, serde_json::Value::Null, quiet()) {
+    match run_algorithm1_on(cfg, src, tgt, serde_json::Value::Null, opts(None)) {
         Err(ModelError::Config(m)) => m,
         other => panic!("expected a config error, got {other:?}"),
     }
@@ -96,8 +56,8 @@ fn bad_configs_are_refused_before_training() {
     let c = config(&tmp.path().join("run-env"));
     let src = dataset(2, 10, 0.3, 1, "halfcheetah");
     let tgt = dataset(2, 10, 0.1, 2, "hopper");
-    let e =
-        run_algorithm1_on(&c, src, tgt, serde_json::Value::Null, quiet()).expect_err("wrong env");
+    let e = run_algorithm1_on(&c, src, tgt, serde_json::Value::Null, opts(None))
+        .expect_err("wrong env");
     assert!(e.to_string().contains("halfcheetah"), "{e}");
     assert!(
         !tmp.path().join("run-env").exists(),
@@ -120,7 +80,7 @@ fn tiny_run_reduces_loss_writes_a_bundle_and_resumes() {
         src.clone(),
         tgt.clone(),
         serde_json::Value::Null,
-        quiet(),
+        opts(None),
     )
     .expect("train");
 
@@ -154,7 +114,7 @@ fn tiny_run_reduces_loss_writes_a_bundle_and_resumes() {
         src.clone(),
         tgt.clone(),
         serde_json::Value::Null,
-        quiet(),
+        opts(None),
     )
     .expect("resume");
     assert_eq!(again, bundle);
@@ -162,7 +122,7 @@ fn tiny_run_reduces_loss_writes_a_bundle_and_resumes() {
     // A different config in the same run directory is refused.
     let mut c2 = c.clone();
     c2.seed = 99;
-    let e = run_algorithm1_on(&c2, src, tgt, serde_json::Value::Null, quiet())
+    let e = run_algorithm1_on(&c2, src, tgt, serde_json::Value::Null, opts(None))
         .expect_err("different config");
     assert!(e.to_string().contains("different config"), "{e}");
 }
@@ -178,11 +138,14 @@ fn paused_run_resumes_from_its_checkpoints() {
     let src = dataset(4, 12, 0.3, 1, "hopper");
     let tgt = dataset(2, 12, 0.1, 2, "hopper");
     // 10 classifier + 10 inverse + 5 denoiser steps, then pause.
-    let opts = RunOptions {
-        quiet: true,
-        step_budget: Some(25),
-    };
-    match run_algorithm1_on(&c, src.clone(), tgt.clone(), serde_json::Value::Null, opts) {
+    let budget = opts(Some(25));
+    match run_algorithm1_on(
+        &c,
+        src.clone(),
+        tgt.clone(),
+        serde_json::Value::Null,
+        budget,
+    ) {
         Err(ModelError::Paused { stage, step }) => {
             assert_eq!((stage.as_str(), step), ("denoiser", 5))
         }
@@ -191,12 +154,9 @@ fn paused_run_resumes_from_its_checkpoints() {
     let ck = run.join("checkpoints").join("denoiser");
     assert!(ck.join("optim.bpk").exists() && ck.join("ema.bpk").exists());
     // Resume: 15 more denoiser steps, the context models are loaded, not retrained.
-    let opts = RunOptions {
-        quiet: true,
-        step_budget: Some(15),
-    };
-    let bundle =
-        run_algorithm1_on(&c, src, tgt, serde_json::Value::Null, opts).expect("resume to the end");
+    let budget = opts(Some(15));
+    let bundle = run_algorithm1_on(&c, src, tgt, serde_json::Value::Null, budget)
+        .expect("resume to the end");
     assert!(bundle.join("manifest.json").exists());
     let metrics = std::fs::read_to_string(run.join("metrics.jsonl")).expect("metrics");
     let last_step = metrics
