@@ -354,11 +354,11 @@ pub fn build(
     )?;
     writeln!(
         w,
-        "| budget | method | episodes per run | runs | eval CPU-s per episode | mean train CPU-s | eval share of the run's CPU |"
+        "| budget | method | env | episodes per run | runs | eval CPU-s per episode | mean train CPU-s | eval share of the run's CPU (mean, max) |"
     )?;
-    writeln!(w, "|---|---|---|---|---|---|---|")?;
-    // (budget, method, episodes per run) -> per run (train CPU-s, eval CPU-s, episodes).
-    type CostKey<'a> = (&'a str, String, usize);
+    writeln!(w, "|---|---|---|---|---|---|---|---|")?;
+    // (budget, method, env, episodes per run) -> per run (train CPU-s, eval CPU-s, episodes).
+    type CostKey<'a> = (&'a str, String, String, usize);
     let mut costs: BTreeMap<CostKey, Vec<(f64, f64, usize)>> = BTreeMap::new();
     for s in runs.iter().filter_map(|r| r.summary.as_ref()) {
         let episodes = s.episodes_completed
@@ -368,11 +368,21 @@ pub fn build(
                 .map(|g| g.episodes_completed + g.episodes_failed)
                 .sum::<usize>();
         costs
-            .entry((s.budget.name(), s.key.method.to_string(), episodes))
+            .entry((
+                s.budget.name(),
+                s.key.method.to_string(),
+                s.key
+                    .setting
+                    .split('-')
+                    .next()
+                    .unwrap_or_default()
+                    .to_string(),
+                episodes,
+            ))
             .or_default()
             .push((s.compute.train.cpu_s, s.compute.eval.cpu_s, episodes));
     }
-    for ((b, m, n), v) in &costs {
+    for ((b, m, env, n), v) in &costs {
         let train: f64 = v.iter().map(|x| x.0).sum();
         let eval: f64 = v.iter().map(|x| x.1).sum();
         let eps: usize = v.iter().map(|x| x.2).sum();
@@ -382,21 +392,24 @@ pub fn build(
             .collect::<Vec<_>>();
         writeln!(
             w,
-            "| {b} | {m} | {n} | {} | {:.2} | {:.0} | {:.0}% |",
+            "| {b} | {m} | {env} | {n} | {} | {:.2} | {:.0} | {:.0}%, {:.0}% |",
             v.len(),
             eval / eps.max(1) as f64,
             train / v.len() as f64,
-            100.0 * mean(&share).unwrap_or(0.0)
+            100.0 * mean(&share).unwrap_or(0.0),
+            100.0 * share.iter().copied().fold(0.0, f64::max)
         )?;
     }
     writeln!(
         w,
         "\nThe `cpu` budget's episode count (`BudgetName::eval` in cli/src/experiment.rs, where \
-         the measurement is written down) was chosen from this table measured at the earlier \
-         3 x 2 episodes: the largest count that keeps evaluation at about a quarter of a run's \
-         CPU or less for the method and the model-free baselines (BCQ, which ranks 100 \
-         candidate actions per step, is the dearest). The value-guided Diffuser's evaluation \
-         costs more than its training at any count."
+         the measurement is written down) was chosen from this table as it stood under the \
+         earlier, smaller protocol (its rows with fewer episodes per run): the largest count \
+         that keeps evaluation at about a quarter of a run's CPU or less for the method (both \
+         guidance weights) and the model-free baselines, of which BCQ, ranking many candidate \
+         actions per step, is the dearest. The value-guided Diffuser is the exception: its \
+         guided sampling cost more than its training already under the earlier protocol (in \
+         probe runs outside this grid), so its share here is high at any count."
     )?;
     writeln!(
         w,
@@ -683,7 +696,7 @@ pub fn build(
             writeln!(
                 w,
                 "Solid bars and rows `configured`: each bundle's configured guidance (w = \
-                 {abl_w}); light bars and rows `w = 0`: the same bundles, seeds and episodes \
+                 {abl_w}); outlined bars and rows `w = 0`: the same bundles, seeds and episodes \
                  sampled at w = 0.\n"
             )?;
         }
@@ -921,7 +934,7 @@ fn plot_ablation(path: &Path, groups: &[BarGroup]) -> anyhow::Result<()> {
         let vals = groups
             .iter()
             .flat_map(|g| g.1.iter().chain(g.2.iter()).flatten());
-        let y_max = vals.clone().map(|(m, s)| m + s).fold(10.0f64, f64::max) * 1.1;
+        let y_max = vals.clone().map(|(m, s)| m + s).fold(10.0f64, f64::max) * 1.4; // headroom for the legend
         let y_min = vals.map(|(m, s)| m - s).fold(0.0f64, f64::min);
         let n = groups.len();
         let names: Vec<String> = groups.iter().map(|g| g.0.clone()).collect();
@@ -965,8 +978,9 @@ fn plot_ablation(path: &Path, groups: &[BarGroup]) -> anyhow::Result<()> {
                     (x0, x0 + 0.8 / k * 0.9)
                 };
                 let value = |g: &BarGroup| if light { g.2[mi] } else { g.1[mi] };
+                // w = 0: an outline in the method's colour (the fills stay distinct).
                 let style = if light {
-                    color.mix(0.35).filled()
+                    color.stroke_width(3)
                 } else {
                     color.filled()
                 };
@@ -981,10 +995,6 @@ fn plot_ablation(path: &Path, groups: &[BarGroup]) -> anyhow::Result<()> {
                     drawn.label(ablation_label(*m)).legend(move |(x, y)| {
                         Rectangle::new([(x, y - 5), (x + 15, y + 5)], color.filled())
                     });
-                } else if mi == 0 {
-                    drawn.label("light bars: w = 0").legend(move |(x, y)| {
-                        Rectangle::new([(x, y - 5), (x + 15, y + 5)], color.mix(0.35).filled())
-                    });
                 }
                 chart
                     .draw_series(groups.iter().enumerate().filter_map(|(gi, g)| {
@@ -995,6 +1005,15 @@ fn plot_ablation(path: &Path, groups: &[BarGroup]) -> anyhow::Result<()> {
                     }))
                     .map_err(|e| err(e.to_string()))?;
             }
+        }
+        if any_w0 {
+            chart
+                .draw_series(std::iter::empty::<Rectangle<(f64, f64)>>())
+                .map_err(|e| err(e.to_string()))?
+                .label("solid: configured w; outlined: w = 0")
+                .legend(|(x, y)| {
+                    Rectangle::new([(x, y - 5), (x + 15, y + 5)], BLACK.stroke_width(2))
+                });
         }
         chart
             .configure_series_labels()
@@ -1177,7 +1196,7 @@ mod tests {
             "{page}"
         );
         assert!(
-            page.contains("| tiny | bcq-ft | 2 | 2 | 0.00 | 3600 | 0% |"),
+            page.contains("| tiny | bcq-ft | hopper | 2 | 2 | 0.00 | 3600 | 0%, 0% |"),
             "{page}"
         );
     }
