@@ -215,17 +215,17 @@ impl BudgetName {
                 extra_guidance: Vec::new(),
             },
             // 3 seeds x 4 = 12 episodes, chosen from the eval cost measured in the real run
-            // directories (runs/experiments/cpu-main, 35 runs at 3 x 2 = 6 episodes, CPU-s
-            // from each summary's `compute`): BCQ, the dearest model-free baseline, spends
-            // 2.8-3.1 eval CPU-s per 1000-step halfcheetah episode (100 candidates per step)
-            // against 97-125 CPU-s of training, so 12 episodes keep its eval at about 25% of
-            // the run (15 would be 27-32%); the method spends 1.3-1.6 CPU-s per halfcheetah
-            // episode against 166-171 CPU-s of training, so 12 episodes at both w's are about
-            // 17%; CQL 0.1-0.16 CPU-s per episode (about 1%); hopper episodes end early at
-            // this budget (0.4 CPU-s per episode for the method on leg-size). The
+            // directories (runs/experiments/cpu-main, 42 runs at 3 x 2 = 6 episodes, release
+            // binary, CPU-s from each summary's `compute`): BCQ, the dearest model-free
+            // baseline, spends 2.9-3.0 eval CPU-s per 1000-step halfcheetah episode (it ranks
+            // 100 candidates per step) against 100-117 CPU-s of training, so 12 episodes keep
+            // its eval at about 23-26% of the run (15 would be 28-31%); the method spends
+            // 1.3-1.6 CPU-s per halfcheetah episode against 166-171 CPU-s of training, so 12
+            // episodes at each of its two w's are about 17%; CQL 0.05-0.14 CPU-s per episode
+            // (about 1%); hopper and walker2d episodes often end early at this budget. The
             // value-guided Diffuser is the exception: 11-15 CPU-s per episode against 54-79
-            // CPU-s of training (runs/h2, revision 7c8ffff), more than its training at any
-            // episode count. The report's Protocol section prints these shares from the runs.
+            // CPU-s of training (runs/h2, revision 7c8ffff), already more than its training
+            // at 6 episodes. The report's Protocol section prints these costs from the runs.
             BudgetName::Cpu => EvalSpec {
                 seeds: vec![0, 1, 2],
                 episodes_per_seed: 4,

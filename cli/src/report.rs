@@ -513,7 +513,7 @@ pub fn build(
             "Column `ours` samples at its bundles' configured guidance (w = {ours_w}, from the \
              summaries); column `ours (w=0)` evaluates the same bundles with the same seeds and \
              episodes at w = 0, plain unconditional sampling (the diagnostics in \
-             docs/method-diagnostics.md found w = 0 better at the cpu budget). Runs evaluated \
+             docs/method-diagnostics.md found w = 0 better on their bundles at the cpu budget). Runs evaluated \
              before w = 0 was added have no `ours (w=0)` value.\n"
         )?;
     }
