@@ -9,14 +9,7 @@ pub fn git_revision() -> String {
     {
         return rev.trim().to_string();
     }
-    std::process::Command::new("git")
-        .args(["rev-parse", "HEAD"])
-        .output()
-        .ok()
-        .filter(|o| o.status.success())
-        .and_then(|o| String::from_utf8(o.stdout).ok())
-        .map(|s| s.trim().to_string())
-        .unwrap_or_else(|| "unknown".into())
+    offdyn_models::train::git_revision()
 }
 
 /// The command line as typed, for provenance.

@@ -157,6 +157,18 @@ fn conv1d_cm_unbiased(conv: &Conv1d, x: Tensor<3>) -> ConvOut {
     )
 }
 
+/// Whether the fast path of [`conv_transpose1d_cm`] (stride 2, `kernel = 2 (padding + 1)`, no
+/// groups, dilation or output padding) covers `conv` on `cin` input channels.
+fn transpose_covered(conv: &ConvTranspose1d, cin: usize) -> bool {
+    let [cin_w, _, k] = conv.weight.dims();
+    conv.groups == 1
+        && conv.dilation == 1
+        && conv.stride == 2
+        && conv.padding_out == 0
+        && cin_w == cin
+        && k == 2 * conv.padding + 2
+}
+
 /// `conv.forward` for a channel-major input `[in, batch, length]`, giving `[out, batch,
 /// length_out]`. Stride 2 with `kernel = 2 (padding + 1)` (the U-Net's k4 s2 p1) runs as one
 /// matmul plus an interleave; other shapes fall back to burn's layer.
@@ -164,15 +176,9 @@ pub fn conv_transpose1d_cm(conv: &ConvTranspose1d, x: Tensor<3>) -> Tensor<3> {
     let [cin, b, l] = x.dims();
     let device = x.device();
     let w = conv.weight.val();
-    let [cin_w, cout, k] = w.dims();
+    let [_, cout, k] = w.dims();
     let p = conv.padding;
-    let covered = conv.groups == 1
-        && conv.dilation == 1
-        && conv.stride == 2
-        && conv.padding_out == 0
-        && cin_w == cin
-        && k == 2 * p + 2;
-    if !covered {
+    if !transpose_covered(conv, cin) {
         return to_channel_major(conv.forward(to_channel_major(x)));
     }
     // out[o] = sum_i x[i] W[o + p - 2 i]. Output 2m + r (r = 0, 1) takes taps j = 2t + q with
@@ -346,15 +352,9 @@ pub fn conv_transpose1d_fused_cm(
     x: Tensor<3>,
 ) -> Result<Tensor<3>, ModelError> {
     let [cin, b, l] = x.dims();
-    let [cin_w, cout, k] = conv.weight.dims();
+    let [_, cout, k] = conv.weight.dims();
     let p = conv.padding;
-    let covered = conv.groups == 1
-        && conv.dilation == 1
-        && conv.stride == 2
-        && conv.padding_out == 0
-        && cin_w == cin
-        && k == 2 * p + 2;
-    if !covered {
+    if !transpose_covered(conv, cin) {
         return Ok(conv_transpose1d_cm(conv, x));
     }
     let device = x.device();
