@@ -69,8 +69,9 @@ use crate::planner::{
 use crate::preset::Preset;
 use crate::train::{
     LossWindow, Prepared, RunDir, RunOptions, StageState, adam, check_dataset, dataset_entry,
-    fit_normalizers_over, hash_str, load_into, open_run, plot_stage, read_dataset, read_state,
-    record_to_bytes, resume_progress, save_checkpoint, save_progress, window_row, with_params,
+    fit_normalizers_over, hash_str, load_into, open_run, plot_stage, read_dataset,
+    read_json_config, read_state, record_to_bytes, resume_progress, save_checkpoint, save_progress,
+    window_row, with_params,
 };
 use crate::unet::{N_CONTEXTS, TemporalUnet, UnetConfig};
 use crate::value::{ValueBatch, ValueConfig, ValueNet, value_loss};
@@ -687,12 +688,7 @@ impl DiffuserTrainConfig {
 
     /// Read a config from JSON (unknown fields refused) and validate it.
     pub fn from_json_file(path: &Path) -> Result<Self, ModelError> {
-        let text = fs::read_to_string(path)
-            .map_err(|e| ModelError::Config(format!("{}: cannot read: {e}", path.display())))?;
-        let cfg: DiffuserTrainConfig = serde_json::from_str(&text)
-            .map_err(|e| ModelError::Config(format!("{}: {e}", path.display())))?;
-        cfg.validate()?;
-        Ok(cfg)
+        read_json_config(path, Self::validate)
     }
 
     /// Check every value before training.

@@ -38,6 +38,7 @@ use offdyn_data::{
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
+use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
 use crate::ModelError;
@@ -190,12 +191,7 @@ impl TrainConfig {
 
     /// Read a config from JSON (unknown fields refused) and validate it.
     pub fn from_json_file(path: &Path) -> Result<Self, ModelError> {
-        let text = fs::read_to_string(path)
-            .map_err(|e| ModelError::Config(format!("{}: cannot read: {e}", path.display())))?;
-        let cfg: TrainConfig = serde_json::from_str(&text)
-            .map_err(|e| ModelError::Config(format!("{}: {e}", path.display())))?;
-        cfg.validate()?;
-        Ok(cfg)
+        read_json_config(path, Self::validate)
     }
 
     /// The horizon this run uses.
@@ -283,6 +279,20 @@ impl TrainConfig {
         unet.validate(self.horizon())?;
         Ok(())
     }
+}
+
+/// Read a JSON config of type `T` from `path` (unknown fields refused by `T`) and check it with
+/// `validate`; read and parse errors name the file.
+pub(crate) fn read_json_config<T: DeserializeOwned>(
+    path: &Path,
+    validate: impl FnOnce(&T) -> Result<(), ModelError>,
+) -> Result<T, ModelError> {
+    let text = fs::read_to_string(path)
+        .map_err(|e| ModelError::Config(format!("{}: cannot read: {e}", path.display())))?;
+    let cfg: T = serde_json::from_str(&text)
+        .map_err(|e| ModelError::Config(format!("{}: {e}", path.display())))?;
+    validate(&cfg)?;
+    Ok(cfg)
 }
 
 /// A dataset prepared for training: transitions normalized, windows indexed.
