@@ -511,10 +511,12 @@ pub fn build(
         writeln!(
             w,
             "Column `ours` samples at its bundles' configured guidance (w = {ours_w}, from the \
-             summaries); column `ours (w=0)` evaluates the same bundles with the same seeds and \
-             episodes at w = 0, plain unconditional sampling (the diagnostics in \
-             docs/method-diagnostics.md found w = 0 better on their bundles at the cpu budget). Runs evaluated \
-             before w = 0 was added have no `ours (w=0)` value.\n"
+             summaries); column `ours uncond. (w=0)` evaluates the same bundles with the same seeds and \
+             episodes at w = 0, which is plain unconditional sampling: the context `[1, 1, 0]` is \
+             ignored, so this column measures the network trained by Algorithm 1 without its \
+             conditioning, not the method (the diagnostics in docs/method-diagnostics.md found \
+             w = 0 better on their bundles at the cpu budget). Runs evaluated before w = 0 was \
+             added have no value in it.\n"
         )?;
     }
     // Columns: (label, method, at w = 0).
@@ -523,7 +525,7 @@ pub fn build(
         .map(|&m| (m.to_string(), m, false))
         .collect();
     if ours_w0 {
-        columns.push(("ours (w=0)".into(), Method::Ours, true));
+        columns.push(("ours uncond. (w=0)".into(), Method::Ours, true));
     }
     write!(w, "| setting |")?;
     for (label, _, _) in &columns {
@@ -643,7 +645,7 @@ pub fn build(
         if compared_w0 > 0 {
             writeln!(
                 w,
-                "\nAt w = 0 (the same bundles sampled without guidance), ours is above the best \
+                "\nAt w = 0 (the same bundles sampled unconditionally, ignoring the context), ours is above the best \
                  baseline in {wins_w0} of {compared_w0} compared settings; the lines above give \
                  ours at its configured guidance (w = {ours_w}) first."
             )?;
@@ -697,7 +699,7 @@ pub fn build(
                 w,
                 "Solid bars and rows `configured`: each bundle's configured guidance (w = \
                  {abl_w}); outlined bars and rows `w = 0`: the same bundles, seeds and episodes \
-                 sampled at w = 0.\n"
+                 sampled at w = 0 (unconditionally: the context is ignored).\n"
             )?;
         }
         write!(w, "| setting | guidance |")?;
@@ -1187,7 +1189,7 @@ mod tests {
         assert!(page.contains("Figure 3: mass interpolation\n\nNot run"));
         // Old summaries (no w = 0 result): no w = 0 column, series or text.
         assert!(
-            !page.contains("ours (w=0)") && !page.contains("w = 0"),
+            !page.contains("ours uncond. (w=0)") && !page.contains("w = 0"),
             "{page}"
         );
         // The protocol and its cost come from the summaries.
@@ -1231,7 +1233,10 @@ mod tests {
             .lines()
             .find(|l| l.starts_with("| setting | diffuser"))
             .unwrap();
-        assert!(header.ends_with("| ours | ours (w=0) |"), "{header}");
+        assert!(
+            header.ends_with("| ours | ours uncond. (w=0) |"),
+            "{header}"
+        );
         let row = page
             .lines()
             .find(|l| l.starts_with("| hopper-leg-size |"))
