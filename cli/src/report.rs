@@ -17,6 +17,8 @@ use crate::experiment::{
 };
 use crate::util::{command_line, git_revision};
 
+mod discussion;
+
 /// Table 1's columns, in the paper's order.
 pub const TABLE1_METHODS: [Method; 8] = [
     Method::DiffuserSource,
@@ -575,12 +577,11 @@ pub fn build(
          beating every baseline in every setting. Here, over the settings where the method and \
          at least one baseline finished:\n"
     )?;
-    let baselines = [
-        Method::CqlFt,
-        Method::BcqFt,
-        Method::CqlDara,
-        Method::BcqDara,
-    ];
+    let baselines: Vec<Method> = TABLE1_METHODS
+        .iter()
+        .copied()
+        .filter(|&m| m != Method::Ours)
+        .collect();
     let (mut wins, mut compared) = (0, 0);
     let (mut wins_w0, mut compared_w0) = (0, 0);
     for s in &settings {
@@ -651,6 +652,8 @@ pub fn build(
             )?;
         }
     }
+    writeln!(w)?;
+    discussion::write(w, &settings, &cells, &cells_w0)?;
 
     // Figure 2.
     writeln!(w, "\n## Figure 2: context ablation\n")?;
