@@ -149,6 +149,7 @@ pub fn run(a: TrainDiffuserArgs) -> anyhow::Result<()> {
         quiet: false,
         step_budget: a.step_budget,
     };
+    let _lock = crate::util::lock_run_dir(&cfg.run_dir)?;
     let bundle = run_diffuser(&cfg, opts)
         .with_context(|| format!("training run {}", cfg.run_dir.display()))?;
     println!("bundle:  {}", bundle.display());

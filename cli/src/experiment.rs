@@ -800,6 +800,8 @@ pub enum Status {
     Pending,
     /// A dataset is missing.
     NoData(String),
+    /// Another process holds the run directory's lock (`pid N`): it is being run now.
+    Running(String),
 }
 
 impl Status {
@@ -824,6 +826,7 @@ impl Status {
             Status::Failed(e) => format!("failed: {e}"),
             Status::Pending => "pending".into(),
             Status::NoData(m) => format!("no data: {m}"),
+            Status::Running(holder) => format!("running ({holder})"),
         }
     }
 }
@@ -846,6 +849,9 @@ fn missing_data(grid: &Grid, key: &RunKey) -> anyhow::Result<Option<String>> {
 /// The status of `key` in `runs_dir`.
 pub fn status(grid: &Grid, key: &RunKey, runs_dir: &Path) -> anyhow::Result<Status> {
     let dir = runs_dir.join(key.dir_name());
+    if let Some(holder) = crate::util::run_dir_holder(&dir) {
+        return Ok(Status::Running(holder));
+    }
     if dir.join(SUMMARY_FILE).is_file() {
         let s: RunSummary = read_json(&dir.join(SUMMARY_FILE))?;
         return Ok(if s.eval == grid.budget.eval_for(key.method) {
@@ -958,10 +964,16 @@ pub fn run_index(grid: &Grid, index: usize, runs_dir: &Path) -> Result<RunSummar
     })?;
     let dir = runs_dir.join(key.dir_name());
     let spec = resolve(grid, key, &dir)?;
-    let stale = if dir.join(SUMMARY_FILE).is_file() {
+    // The read-only decisions come first, so a finished, outdated or data-less run's files
+    // (the lock file included) stay untouched; they are made again under the lock, since
+    // another process may have finished the run in between.
+    let decide = || -> Result<Result<Option<RunSummary>, RunSummary>, RunError> {
+        if !dir.join(SUMMARY_FILE).is_file() {
+            return Ok(Ok(None));
+        }
         let s: RunSummary = read_json(&dir.join(SUMMARY_FILE)).map_err(RunError::Failed)?;
         if s.eval == spec.eval {
-            return Ok(s);
+            return Ok(Err(s));
         }
         if !same_training(grid, key, &dir).map_err(RunError::Failed)? {
             return Err(RunError::Failed(anyhow!(
@@ -970,13 +982,22 @@ pub fn run_index(grid: &Grid, index: usize, runs_dir: &Path) -> Result<RunSummar
                 dir.display()
             )));
         }
-        tracing::info!(run = %key.dir_name(), "evaluated under an earlier protocol; evaluating again");
-        Some(s)
-    } else {
-        None
+        Ok(Ok(Some(s)))
     };
+    if let Err(done) = decide()? {
+        return Ok(done);
+    }
     if let Some(m) = missing_data(grid, key).map_err(RunError::Failed)? {
         return Err(RunError::NoData(m));
+    }
+    // Held until this run is written; a failure to take it is not recorded in the directory.
+    let _lock = crate::util::lock_run_dir(&dir).map_err(RunError::Failed)?;
+    let stale = match decide()? {
+        Err(done) => return Ok(done),
+        Ok(stale) => stale,
+    };
+    if stale.is_some() {
+        tracing::info!(run = %key.dir_name(), "evaluated under an earlier protocol; evaluating again");
     }
     match execute(&spec, index, &dir, stale.as_ref()) {
         Ok(s) => {
@@ -1448,6 +1469,33 @@ mod tests {
         assert!(bad.is_err());
         let m: Method = serde_json::from_str("\"r+ds+id\"").unwrap();
         assert_eq!(m, Method::Ours);
+    }
+
+    /// A run directory held by another writer is `running`, and a second writer is refused
+    /// without a failure being recorded in the directory.
+    #[test]
+    fn a_locked_run_is_running_and_refused() {
+        let tmp = tempfile::tempdir().unwrap();
+        let grid = tiny_grid(tmp.path());
+        let runs_dir = tmp.path().join("runs");
+        let keys = grid.runs().unwrap();
+        let dir = runs_dir.join(keys[0].dir_name());
+        let lock = crate::util::lock_run_dir(&dir).unwrap();
+        let st = status(&grid, &keys[0], &runs_dir).unwrap();
+        assert!(st.label().starts_with("running (pid "), "{}", st.label());
+        let Err(RunError::Failed(e)) = run_index(&grid, 0, &runs_dir) else {
+            panic!("a second writer must be refused")
+        };
+        assert!(
+            format!("{e:#}").contains("in use by another offdyn process"),
+            "{e:#}"
+        );
+        assert!(!dir.join(ERROR_FILE).exists());
+        drop(lock);
+        assert!(matches!(
+            status(&grid, &keys[0], &runs_dir).unwrap(),
+            Status::Pending
+        ));
     }
 
     /// Every kind of run on tiny real data: trained, served by the real server on loopback,

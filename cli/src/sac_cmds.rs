@@ -68,6 +68,7 @@ pub fn run_train(a: TrainSacArgs) -> anyhow::Result<()> {
         )?
         .progress_chars("=> "),
     );
+    let _lock = crate::util::lock_run_dir(&a.run_dir)?;
     let summary = train(&a.run_dir, &config, &mut |p| {
         if p.step % 100 == 0 || p.step == p.total {
             bar.set_position(p.step);

@@ -144,6 +144,7 @@ pub fn run_train(a: TrainArgs) -> anyhow::Result<()> {
         println!("{}", serde_json::to_string_pretty(&cfg)?);
         return Ok(());
     }
+    let _lock = crate::util::lock_run_dir(&cfg.run_dir)?;
     let bundle =
         run_algorithm1(&cfg).with_context(|| format!("training run {}", cfg.run_dir.display()))?;
     let summary = cfg.run_dir.join("summary.json");
