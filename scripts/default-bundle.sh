@@ -39,8 +39,9 @@ target_data="$data/$env_name-target.hdf5"
 pipeline=()
 step() { echo "default-bundle: $*" >&2; pipeline+=("$*"); "$@"; }
 
-[[ -f "$source_data" ]] || step "$bin/offdyn" collect --source halfcheetah --data-dir "$data"
-[[ -f "$target_data" ]] || step "$bin/offdyn" collect --target "$env_name" --data-dir "$data"
+# Collecting is deterministic (same policies and seed, same bytes) and takes seconds.
+step "$bin/offdyn" collect --source halfcheetah --data-dir "$data"
+step "$bin/offdyn" collect --target "$env_name" --data-dir "$data"
 step "$bin/offdyn" train --env "$env_name" --source "$source_data" --target "$target_data" \
   --run-dir "$run" --preset cpu
 
