@@ -84,6 +84,9 @@ pub struct FoundRun {
     pub summary: Option<RunSummary>,
     /// `error.json`, when the last attempt failed.
     pub error: Option<String>,
+    /// `context_ranges` of `train/summary.json` (conditional planner runs): quantiles of each
+    /// context entry over the source and target training windows.
+    pub context_ranges: Option<serde_json::Value>,
 }
 
 /// Every run directory (holding `run.json`) at depth 1 or 2 under `root`, sorted by path.
@@ -120,10 +123,19 @@ pub fn scan(root: &Path) -> anyhow::Result<Vec<FoundRun>> {
             } else {
                 None
             };
+            let train_summary = dir.join("train").join("summary.json");
+            let context_ranges = if train_summary.is_file() {
+                read_json::<serde_json::Value>(&train_summary)?
+                    .get("context_ranges")
+                    .cloned()
+            } else {
+                None
+            };
             Ok(FoundRun {
                 run,
                 summary,
                 error,
+                context_ranges,
             })
         })
         .collect()
@@ -654,6 +666,19 @@ pub fn build(
     }
     writeln!(w)?;
     discussion::write(w, &settings, &cells, &cells_w0)?;
+    // The method's training windows against its target context, one run per setting.
+    let mut ranges: BTreeMap<String, serde_json::Value> = BTreeMap::new();
+    for r in &runs {
+        if let (Some(s), Some(cr)) = (&r.summary, &r.context_ranges)
+            && s.key.method == Method::Ours
+        {
+            ranges
+                .entry(s.key.setting.clone())
+                .or_insert_with(|| cr.clone());
+        }
+    }
+    writeln!(w)?;
+    discussion::write_context_ranges(w, &settings, &ranges)?;
 
     // Figure 2.
     writeln!(w, "\n## Figure 2: context ablation\n")?;

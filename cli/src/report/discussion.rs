@@ -414,6 +414,82 @@ pub fn write(
     Ok(())
 }
 
+/// Quantiles [min, 10%, 50%, 90%, max] of one context entry over one dataset's windows.
+fn quantiles(ranges: &serde_json::Value, set: &str, entry: &str) -> Option<[f64; 5]> {
+    let v = ranges.get(set)?.get(entry)?.as_array()?;
+    let q: Vec<f64> = v.iter().filter_map(serde_json::Value::as_f64).collect();
+    q.try_into().ok()
+}
+
+/// Write where the target context `[1, 1, 0]` lies among the contexts of the target windows the
+/// method was trained on (`context_ranges` of its runs' `train/summary.json`).
+pub fn write_context_ranges(
+    w: &mut String,
+    settings: &[&str],
+    ranges: &BTreeMap<String, serde_json::Value>,
+) -> std::fmt::Result {
+    writeln!(
+        w,
+        "### Where the target context [1, 1, 0] lies
+"
+    )?;
+    writeln!(
+        w,
+        "Quantiles of each context entry over the **target** training windows of the method's \
+         run (`context_ranges` in its `train/summary.json`; R is the normalized return, ds the \
+         dynamics score of Eq. 4, ic the inverse-dynamics context of Eq. 5). Planning asks for \
+         R = 1, ds = 1, ic = 0: where R = 1 lies above every target window, the denoiser is \
+         asked for a return it only saw on source windows.\n"
+    )?;
+    writeln!(
+        w,
+        "| setting | R (50%, 90%, max) | ds (10%, 50%, 90%) | ic (min, 50%) | R = 1 | ds = 1 |"
+    )?;
+    writeln!(w, "|---|---|---|---|---|---|")?;
+    let mut above = (0, 0);
+    for &s in settings {
+        let Some(r) = ranges.get(s) else { continue };
+        let (Some(rq), Some(dq), Some(iq)) = (
+            quantiles(r, "target", "return"),
+            quantiles(r, "target", "dynamics_score"),
+            quantiles(r, "target", "inverse_context"),
+        ) else {
+            continue;
+        };
+        above.1 += 1;
+        let r_text = if rq[4] < 1.0 {
+            above.0 += 1;
+            format!("above every target window (max {:.2})", rq[4])
+        } else {
+            "reached by target windows".to_string()
+        };
+        let d_text = if dq[3] < 0.995 {
+            format!("above 90% of target windows (90%: {:.2})", dq[3])
+        } else {
+            "inside the top 10%".to_string()
+        };
+        writeln!(
+            w,
+            "| {s} | {:.2}, {:.2}, {:.2} | {:.2}, {:.2}, {:.2} | {:.3}, {:.3} | {r_text} | {d_text} |",
+            rq[2], rq[3], rq[4], dq[1], dq[2], dq[3], iq[0], iq[2]
+        )?;
+    }
+    if above.1 == 0 {
+        writeln!(
+            w,
+            "| (no finished run of the method with context ranges) | | | | | |"
+        )?;
+    }
+    writeln!(
+        w,
+        "\nIn {} of {} settings no target window reaches R = 1: the context `[1, 1, 0]` pairs \
+         the best source return with target dynamics, a combination absent from the training \
+         data, so the planner extrapolates there.",
+        above.0, above.1
+    )?;
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -499,5 +575,31 @@ mod tests {
         );
         // No ablation cells: no Figure 2 claims.
         assert!(!out.contains("Figure 2:"));
+    }
+
+    #[test]
+    fn context_ranges_say_where_the_target_context_lies() {
+        let ranges: BTreeMap<String, serde_json::Value> = [(
+            "hopper-leg-size".to_string(),
+            serde_json::json!({
+                "source": {"return": [0, 0.1, 0.5, 0.9, 1], "dynamics_score": [-1, -1, -1, -1, 0],
+                           "inverse_context": [0, 0.1, 0.2, 0.3, 0.4]},
+                "target": {"return": [0, 0.2, 0.5, 0.6, 0.7], "dynamics_score": [0, 0.4, 0.8, 0.95, 1],
+                           "inverse_context": [0.01, 0.02, 0.04, 0.07, 0.2]}
+            }),
+        )]
+        .into();
+        let mut out = String::new();
+        write_context_ranges(
+            &mut out,
+            &["hopper-leg-size", "hopper-foot-friction"],
+            &ranges,
+        )
+        .unwrap();
+        assert!(
+            out.contains("| hopper-leg-size | 0.50, 0.60, 0.70 | 0.40, 0.80, 0.95 | 0.010, 0.040 | above every target window (max 0.70) | above 90% of target windows (90%: 0.95) |"),
+            "{out}"
+        );
+        assert!(out.contains("In 1 of 1 settings"), "{out}");
     }
 }
