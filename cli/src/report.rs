@@ -768,6 +768,9 @@ pub fn build(
                 points.display(),
                 rel_fig("interpolation.png")
             )?;
+            let result: offdyn_client::sweep::SweepResult = read_json(&points)?;
+            writeln!(w)?;
+            discussion::write_sweep(w, &result)?;
         }
         None => writeln!(
             w,

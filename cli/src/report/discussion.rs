@@ -490,6 +490,104 @@ pub fn write_context_ranges(
     Ok(())
 }
 
+/// Write Figure 3's numbers: mean return per mass and model, and the paper's robustness claim
+/// (Section V-D: the model keeps its performance at interpolated masses 8..13) checked.
+pub fn write_sweep(w: &mut String, result: &offdyn_client::sweep::SweepResult) -> std::fmt::Result {
+    let labels: Vec<&str> = result
+        .config
+        .models
+        .iter()
+        .map(|m| m.label.as_str())
+        .collect();
+    let at = |label: &str, mass: f64| {
+        result
+            .points
+            .iter()
+            .find(|p| p.label == label && (p.mass - mass).abs() < 1e-9)
+    };
+    write!(w, "| total mass (kg) | context sent |")?;
+    for l in &labels {
+        write!(w, " {l}: mean return ± std |")?;
+    }
+    writeln!(w)?;
+    writeln!(w, "|---|---|{}", "---|".repeat(labels.len()))?;
+    for &m in &result.config.masses {
+        let ctx = labels
+            .iter()
+            .find_map(|l| at(l, m))
+            .map(|p| {
+                let [r, d, i] = p.context.0;
+                format!("[{r:.2}, {d:.2}, {i:.2}]")
+            })
+            .unwrap_or_default();
+        write!(w, "| {m} | {ctx} |")?;
+        for l in &labels {
+            match at(l, m) {
+                Some(p) => write!(
+                    w,
+                    " {:.0} ± {:.0} ({} ep.) |",
+                    p.episode_return.mean, p.episode_return.std, p.completed
+                )?,
+                None => write!(w, " - |")?,
+            }
+        }
+        writeln!(w)?;
+    }
+    writeln!(w)?;
+    let target = result.config.schedule.target_mass;
+    for l in &labels {
+        let mean_over = |lo: f64, hi: f64| {
+            let v: Vec<f64> = result
+                .points
+                .iter()
+                .filter(|p| p.label == *l && p.mass >= lo && p.mass <= hi)
+                .map(|p| p.episode_return.mean)
+                .collect();
+            (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+        };
+        let (Some(t), Some(inter)) = (
+            at(l, target).map(|p| p.episode_return.mean),
+            mean_over(target + 0.5, result.config.schedule.source_mass - 0.5),
+        ) else {
+            continue;
+        };
+        writeln!(
+            w,
+            "- {l}: mean return {t:.0} at the target mass {target}; {inter:.0} averaged over the \
+             interpolated masses ({:.0}% of the target mass's){}",
+            100.0 * inter / t.abs().max(1e-9),
+            mean_over(0.0, target - 0.5)
+                .map(|e| format!("; {e:.0} averaged over the extrapolated masses below {target}"))
+                .unwrap_or_default()
+        )?;
+    }
+    if let [first, rest @ ..] = labels.as_slice() {
+        for other in rest {
+            let mut t = Tally::default();
+            for &m in &result.config.masses {
+                if let (Some(a), Some(b)) = (at(first, m), at(other, m)) {
+                    t.add(
+                        (a.episode_return.mean, a.episode_return.std),
+                        (b.episode_return.mean, b.episode_return.std),
+                    );
+                }
+            }
+            writeln!(
+                w,
+                "- {first} above {other}: {}.",
+                t.describe().replace("settings", "masses")
+            )?;
+        }
+    }
+    writeln!(
+        w,
+        "\nThe paper (Section V-D, Figure 3) reports smooth interpolation: the method keeps its \
+         return at the interpolated masses 8-13 and degrades gracefully when extrapolating to \
+         3-6."
+    )?;
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -601,5 +699,71 @@ mod tests {
             "{out}"
         );
         assert!(out.contains("In 1 of 1 settings"), "{out}");
+    }
+
+    #[test]
+    fn sweep_numbers_and_the_robustness_check() {
+        use offdyn_client::context::{Context, SweepSchedule};
+        use offdyn_client::eval::EvalConfig;
+        use offdyn_client::stats::Summary;
+        use offdyn_client::sweep::{SweepConfig, SweepModel, SweepPoint, SweepResult};
+        let summary = |mean: f64, std: f64| Summary {
+            n: 2,
+            mean,
+            std,
+            min: mean - std,
+            max: mean + std,
+        };
+        let masses = vec![6.0, 7.0, 10.0, 14.0];
+        let mut points = Vec::new();
+        for (label, base) in [("ours", 1000.0), ("cql-ft", 100.0)] {
+            for &m in &masses {
+                points.push(SweepPoint {
+                    label: label.into(),
+                    model: label.into(),
+                    mass: m,
+                    env: format!("halfcheetah-mass-{m}"),
+                    context: Context::TARGET,
+                    completed: 2,
+                    failed: 0,
+                    episode_return: summary(base * m / 7.0, 10.0),
+                    normalized_score: summary(1.0, 0.1),
+                    run_dir: format!("{label}/mass-{m}"),
+                });
+            }
+        }
+        let result = SweepResult {
+            command: "sweep".into(),
+            config: SweepConfig {
+                models: ["ours", "cql-ft"]
+                    .iter()
+                    .map(|l| SweepModel {
+                        label: l.to_string(),
+                        model: l.to_string(),
+                    })
+                    .collect(),
+                masses,
+                schedule: SweepSchedule::default(),
+                eval: EvalConfig::new("ours", "halfcheetah-total-mass"),
+            },
+            servers: vec![],
+            models: vec![],
+            git_revision: "x".into(),
+            started_unix: 0,
+            points,
+            plot: "sweep.png".into(),
+        };
+        let mut out = String::new();
+        write_sweep(&mut out, &result).unwrap();
+        assert!(
+            out.contains("| 7 | [1.00, 1.00, 0.00] | 1000 ± 10 (2 ep.) | 100 ± 10 (2 ep.) |"),
+            "{out}"
+        );
+        // Interpolated masses: only 10 (14 is the source mass) -> 1429 = 143% of 1000.
+        assert!(out.contains("- ours: mean return 1000 at the target mass 7; 1429 averaged over the interpolated masses (143% of the target mass's); 857 averaged over the extrapolated masses below 7"), "{out}");
+        assert!(
+            out.contains("- ours above cql-ft: holds in 4 of 4 masses"),
+            "{out}"
+        );
     }
 }
