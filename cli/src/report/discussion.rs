@@ -118,6 +118,18 @@ impl Tally {
     }
 }
 
+/// Tally of the claim "`a` beats `b`" over `settings`, where `a` is read from `ca` and `b`
+/// from `cb`, on the settings where both finished.
+fn pairwise(settings: &[&str], ca: &Cells, a: Method, cb: &Cells, b: Method) -> Tally {
+    let mut t = Tally::default();
+    for &s in settings {
+        if let (Some(x), Some(y)) = (get(ca, s, a), get(cb, s, b)) {
+            t.add(x, y);
+        }
+    }
+    t
+}
+
 /// Mean of each method's cells over `settings` where every method in `methods` finished.
 fn common_averages(
     cells: &Cells,
@@ -254,15 +266,13 @@ pub fn write(
     ));
 
     // V-B: training on target only is slightly better than on source only (Diffuser).
-    let mut t = Tally::default();
-    for &s in settings {
-        if let (Some(a), Some(b)) = (
-            get(cells, s, Method::DiffuserTarget),
-            get(cells, s, Method::DiffuserSource),
-        ) {
-            t.add(a, b);
-        }
-    }
+    let t = pairwise(
+        settings,
+        cells,
+        Method::DiffuserTarget,
+        cells,
+        Method::DiffuserSource,
+    );
     claims.push((
         "The target-only Diffuser is slightly better than the source-only one (all 9 in the paper)"
             .into(),
@@ -272,12 +282,7 @@ pub fn write(
 
     // V-B: fine-tuning generally performs worse than the source-only Diffuser.
     for ft in [Method::DiffuserFt, Method::CqlFt, Method::BcqFt] {
-        let mut t = Tally::default();
-        for &s in settings {
-            if let (Some(a), Some(b)) = (get(cells, s, Method::DiffuserSource), get(cells, s, ft)) {
-                t.add(a, b);
-            }
-        }
+        let t = pairwise(settings, cells, Method::DiffuserSource, cells, ft);
         let paper = |m| {
             PAPER_TABLE1
                 .iter()
@@ -310,12 +315,7 @@ pub fn write(
             "BCQ+DARA 45.6 above BCQ-FT 40.8",
         ),
     ] {
-        let mut t = Tally::default();
-        for &s in settings {
-            if let (Some(a), Some(b)) = (get(cells, s, dara), get(cells, s, ft)) {
-                t.add(a, b);
-            }
-        }
+        let t = pairwise(settings, cells, dara, cells, ft);
         claims.push((
             format!("{dara} beats {ft} (paper: {paper_says} on average; not a claim of the text)"),
             t.verdict(),
@@ -351,12 +351,7 @@ pub fn write(
             "the inverse-dynamics context beats applying the inverse action",
         ),
     ] {
-        let mut t = Tally::default();
-        for &s in settings {
-            if let (Some(a), Some(b)) = (get(cells, s, better), get(cells, s, worse)) {
-                t.add(a, b);
-            }
-        }
+        let t = pairwise(settings, cells, better, cells, worse);
         if t.n > 0 {
             claims.push((
                 format!(
@@ -371,12 +366,7 @@ pub fn write(
     }
 
     // Sampling at the target context (w = 0.9) beats ignoring it (w = 0).
-    let mut t = Tally::default();
-    for &s in settings {
-        if let (Some(a), Some(b)) = (get(cells, s, Method::Ours), get(cells_w0, s, Method::Ours)) {
-            t.add(a, b);
-        }
-    }
+    let t = pairwise(settings, cells, Method::Ours, cells_w0, Method::Ours);
     if t.n > 0 {
         claims.push((
             "Guidance towards the target context [1, 1, 0] beats unconditional sampling \
