@@ -599,10 +599,68 @@ pub(crate) fn reverse_step(
     inpaint(x, state0.clone(), act_dim)
 }
 
+/// Fewest rows per part when [`reverse`] splits a batch across rayon's threads.
+const SPLIT_MIN_ROWS: usize = 2;
+
 /// The guided reverse process over `sched` from `x` (`rows * horizon * transition`, at the
 /// schedule's last entry), the first state inpainted before the first and after every step.
+///
+/// Rows never interact (the U-Net, its GroupNorm and every step are per row, and row `i`'s
+/// noise comes from `rngs[i]` alone), so a batch of at least `2 * SPLIT_MIN_ROWS` rows is cut
+/// into contiguous parts, one per thread of rayon's pool, sampled at once and joined in order.
+/// burn flex runs the small per-step tensor ops of one batch on one core; the parts put the
+/// second core to work on large batches (docs/service.md), with one hand-off per plan.
 #[allow(clippy::too_many_arguments)]
 fn reverse(
+    model: &TemporalUnet,
+    cfg: &DiffusionConfig,
+    act_dim: usize,
+    obs_dim: usize,
+    horizon: usize,
+    spec: &SampleSpec<'_>,
+    sched: &Schedule,
+    x: Vec<f32>,
+    rngs: &mut [ChaCha8Rng],
+    device: &Device,
+) -> Result<Vec<f32>, ModelError> {
+    use rayon::prelude::*;
+    let rows = rngs.len();
+    let parts = rayon::current_num_threads().min(rows / SPLIT_MIN_ROWS);
+    if parts < 2 {
+        return reverse_rows(
+            model, cfg, act_dim, obs_dim, horizon, spec, sched, x, rngs, device,
+        );
+    }
+    let per = rows.div_ceil(parts);
+    let row_len = horizon * (act_dim + obs_dim);
+    let jobs: Vec<_> = rngs
+        .chunks_mut(per)
+        .zip(x.chunks(per * row_len))
+        .enumerate()
+        .map(|(p, (rngs, x))| {
+            let (lo, hi) = (p * per, p * per + rngs.len());
+            let part = SampleSpec {
+                state0: &spec.state0[lo * obs_dim..hi * obs_dim],
+                context: &spec.context[lo..hi],
+                ..*spec
+            };
+            (part, x.to_vec(), rngs)
+        })
+        .collect();
+    let outs: Vec<Vec<f32>> = jobs
+        .into_par_iter()
+        .map(|(part, x, rngs)| {
+            reverse_rows(
+                model, cfg, act_dim, obs_dim, horizon, &part, sched, x, rngs, device,
+            )
+        })
+        .collect::<Result<_, _>>()?;
+    Ok(outs.concat())
+}
+
+/// [`reverse`] on the calling thread, all rows in one U-Net batch per step.
+#[allow(clippy::too_many_arguments)]
+fn reverse_rows(
     model: &TemporalUnet,
     cfg: &DiffusionConfig,
     act_dim: usize,

@@ -287,6 +287,31 @@ fn unfold_host(
 ) -> Vec<f32> {
     let n = b * lo;
     let mut cols = vec![0f32; cin * k * n];
+    if s == 1 && lo == l {
+        // Row (c, j) is channel c's `[batch, length]` block shifted by `j - pl` as one flat
+        // copy, with the `|j - pl|` values that crossed a batch row's edge zeroed: one long
+        // copy instead of `batch` copies of `length` values (the horizon-4 rows are 4 long).
+        for ci in 0..cin {
+            let src = &x[ci * n..(ci + 1) * n];
+            for j in 0..k {
+                let row = &mut cols[(ci * k + j) * n..(ci * k + j + 1) * n];
+                let sh = j as isize - pl as isize;
+                let m = sh.unsigned_abs().min(l);
+                if sh >= 0 {
+                    row[..n - m].copy_from_slice(&src[m..]);
+                    for bi in 0..b {
+                        row[bi * l + l - m..(bi + 1) * l].fill(0.0);
+                    }
+                } else {
+                    row[m..].copy_from_slice(&src[..n - m]);
+                    for bi in 0..b {
+                        row[bi * l..bi * l + m].fill(0.0);
+                    }
+                }
+            }
+        }
+        return cols;
+    }
     for ci in 0..cin {
         for j in 0..k {
             let row = &mut cols[(ci * k + j) * n..(ci * k + j + 1) * n];
@@ -392,10 +417,36 @@ pub fn conv_transpose1d_fused_cm(
     Ok(tensor3(out, [cout, b, 2 * l], &device))
 }
 
-/// Mish in the closed form of [`crate::nn::mish`], on one value.
+/// `e^x` for `x` in `[-87, 20]` (clamped to it), to about 3e-7 relative: `x = n ln 2 + r`
+/// with `n` the integer nearest `x log2 e` and `|r| <= ln 2 / 2`, `e^r` by its Taylor series to
+/// degree 7, and `2^n` built in the exponent bits. Branch-free with no library call, so loops over it
+/// vectorize (the scalar `expf` call was 9% of a batch-32 plan).
 #[inline]
-fn mish_scalar(x: f32) -> f32 {
-    let e = x.min(20.0).exp();
+fn exp_fast(x: f32) -> f32 {
+    // Adding and subtracting 1.5 * 2^23 rounds to the nearest integer in f32 arithmetic.
+    const ROUND: f32 = 12_582_912.0;
+    // ln 2 split in two (Cody and Waite) so that `x - n ln 2` keeps its precision.
+    const LN2_HI: f32 = 0.693_359_4;
+    const LN2_LO: f32 = -2.121_944_4e-4;
+    let x = x.clamp(-87.0, 20.0);
+    let nf = (x * std::f32::consts::LOG2_E + ROUND) - ROUND;
+    let r = (x - nf * LN2_HI) - nf * LN2_LO;
+    let p = 1.0
+        + r * (1.0
+            + r * (0.5
+                + r * (1.0 / 6.0
+                    + r * (1.0 / 24.0
+                        + r * (1.0 / 120.0 + r * (1.0 / 720.0 + r * (1.0 / 5040.0)))))));
+    // nf is in [-126, 29], so the biased exponent nf + 127 is a normal one.
+    let two_n = f32::from_bits(((nf as i32 + 127) as u32) << 23);
+    p * two_n
+}
+
+/// Mish in the closed form of [`crate::nn::mish`] (`x n / (n + 2)`, `n = e^x (e^x + 2)`, the
+/// exponent clamped at 20) with [`exp_fast`]; within 1e-6 of it (tested).
+#[inline]
+fn mish_fast(x: f32) -> f32 {
+    let e = exp_fast(x);
     let n = e * (e + 2.0);
     x * n / (n + 2.0)
 }
@@ -444,41 +495,76 @@ pub fn conv_block_fused_cm(
     let beta = host(norm.beta.as_ref().map(|p| p.val()))?;
     let add = add.map(to_vec).transpose()?;
     let residual = residual.map(to_vec).transpose()?;
+    if c * b * l == 0 {
+        return Ok(tensor3(Vec::new(), [c, b, l], &device));
+    }
     let cg = c / g;
     let n = (cg * l) as f64;
-    for gi in 0..g {
-        for bi in 0..b {
-            let (mut s1, mut s2) = (0f64, 0f64);
-            for ci in gi * cg..(gi + 1) * cg {
-                let bc = bias.as_ref().map_or(0.0, |v| v[ci]);
-                let row = &mut v[(ci * b + bi) * l..(ci * b + bi + 1) * l];
-                for y in row.iter_mut() {
-                    *y += bc;
-                    let z = f64::from(*y);
-                    s1 += z;
-                    s2 += z * z;
+    let (row, block) = (b * l, cg * b * l);
+    let (mut mean, mut rstd) = (vec![0f64; b], vec![0f64; b]);
+    let (mut acc, mut mu) = (vec![0f32; b * l], vec![0f32; b * l]);
+    let mut scale = vec![0f32; cg * b];
+    let mut shift = vec![0f32; cg * b];
+    // Group `gi` is the contiguous block of channels `gi*cg..(gi+1)*cg`, all batch rows; in it,
+    // local channel `cl` of batch row `bi` is `vg[cl*row + bi*l..][..l]`. Every pass below runs
+    // over long contiguous runs so that it vectorizes (the rows themselves are `l` = 4..32).
+    for (gi, vg) in v.chunks_mut(block).enumerate() {
+        for (cl, ch) in vg.chunks_mut(row).enumerate() {
+            if let Some(bias) = &bias {
+                let bc = bias[gi * cg + cl];
+                ch.iter_mut().for_each(|y| *y += bc);
+            }
+        }
+        // Statistics per batch row over the group's channels and the length, two-pass (mean,
+        // then centered squares). Channels are summed elementwise first (`acc`, one contiguous
+        // `[batch, length]` run per channel, so it vectorizes), then each row's `l` sums in f64.
+        acc.fill(0.0);
+        for ch in vg.chunks(row) {
+            acc.iter_mut().zip(ch).for_each(|(a, &y)| *a += y);
+        }
+        for (bi, r) in acc.chunks(l).enumerate() {
+            mean[bi] = r.iter().map(|&a| f64::from(a)).sum::<f64>() / n;
+            mu[bi * l..(bi + 1) * l].fill(mean[bi] as f32);
+        }
+        acc.fill(0.0);
+        for ch in vg.chunks(row) {
+            for ((a, &y), &m) in acc.iter_mut().zip(ch).zip(&mu) {
+                *a += (y - m) * (y - m);
+            }
+        }
+        for (bi, r) in acc.chunks(l).enumerate() {
+            let var = r.iter().map(|&a| f64::from(a)).sum::<f64>() / n;
+            rstd[bi] = 1.0 / (var + norm.epsilon).sqrt();
+        }
+        for cl in 0..cg {
+            let ci = gi * cg + cl;
+            let gamma = gamma.as_ref().map_or(1.0, |v| f64::from(v[ci]));
+            let beta = beta.as_ref().map_or(0.0, |v| v[ci]);
+            for bi in 0..b {
+                let sc = (rstd[bi] * gamma) as f32;
+                scale[cl * b + bi] = sc;
+                shift[cl * b + bi] = beta - (mean[bi] as f32) * sc;
+            }
+        }
+        for (i, r) in vg.chunks_mut(l).enumerate() {
+            let (sc, sh) = (scale[i], shift[i]);
+            r.iter_mut().for_each(|y| *y = *y * sc + sh);
+        }
+        match &residual {
+            Some(res) => {
+                let rg = &res[gi * block..(gi + 1) * block];
+                for (y, r) in vg.iter_mut().zip(rg) {
+                    *y = mish_fast(*y) + r;
                 }
             }
-            let mean = s1 / n;
-            let var = (s2 / n - mean * mean).max(0.0);
-            let rstd = 1.0 / (var + norm.epsilon).sqrt();
-            for ci in gi * cg..(gi + 1) * cg {
-                let scale = (rstd * gamma.as_ref().map_or(1.0, |v| f64::from(v[ci]))) as f32;
-                let shift = beta.as_ref().map_or(0.0, |v| v[ci]) - (mean as f32) * scale;
-                let a = add.as_ref().map_or(0.0, |v| v[ci * b + bi]);
-                let start = (ci * b + bi) * l;
-                let row = &mut v[start..start + l];
-                match &residual {
-                    Some(r) => {
-                        for (y, r) in row.iter_mut().zip(&r[start..start + l]) {
-                            *y = mish_scalar(*y * scale + shift) + a + r;
-                        }
-                    }
-                    None => {
-                        for y in row.iter_mut() {
-                            *y = mish_scalar(*y * scale + shift) + a;
-                        }
-                    }
+            None => vg.iter_mut().for_each(|y| *y = mish_fast(*y)),
+        }
+        if let Some(add) = &add {
+            for (cl, ch) in vg.chunks_mut(row).enumerate() {
+                let ci = gi * cg + cl;
+                for (bi, r) in ch.chunks_mut(l).enumerate() {
+                    let a = add[ci * b + bi];
+                    r.iter_mut().for_each(|y| *y += a);
                 }
             }
         }
@@ -524,17 +610,24 @@ mod tests {
             (64, 32, 1, 1, 0, 4, 8),
             (7, 5, 4, 1, 0, 2, 9),
             (6, 4, 3, 3, 2, 2, 11),
+            // The horizon-4 U-Net's deepest rows: shorter than the kernel's reach.
+            (16, 8, 5, 1, 2, 3, 2),
+            (16, 8, 5, 1, 2, 3, 1),
         ] {
             let conv = Conv1dConfig::new(cin, cout, k)
                 .with_stride(s)
                 .with_padding(PaddingConfig1d::Explicit(p, p))
                 .init(&device);
             let x = rand3([b, cin, l], &device);
+            let want = conv.forward(x.clone());
+            let what = format!("conv1d {cin}->{cout} k{k} s{s} p{p} b{b} l{l}");
             assert_cm_close(
-                conv.forward(x.clone()),
-                conv1d_cm(&conv, to_channel_major(x)),
-                format_args!("conv1d {cin}->{cout} k{k} s{s} p{p} b{b} l{l}"),
+                want.clone(),
+                conv1d_cm(&conv, to_channel_major(x.clone())),
+                &what,
             );
+            let host = conv1d_fused_cm(&conv, to_channel_major(x)).expect("host unfold");
+            assert_cm_close(want, host, format_args!("host {what}"));
         }
     }
 
@@ -591,6 +684,53 @@ mod tests {
                 format_args!("fused block {cin}->{cout} b{b} l{l}"),
             );
         }
+    }
+
+    #[test]
+    fn fused_conv_block_without_extras_and_with_offset_inputs_matches() {
+        let device = Device::flex();
+        device.seed(11);
+        for &(cin, cout, g, b, l) in &[(8, 16, 8, 5, 4), (32, 64, 8, 4, 1), (16, 32, 4, 3, 2)] {
+            let conv = Conv1dConfig::new(cin, cout, 5)
+                .with_padding(PaddingConfig1d::Explicit(2, 2))
+                .init(&device);
+            let mut norm = GroupNormConfig::new(g, cout).init(&device);
+            norm.beta = Some(Param::from_tensor(Tensor::random(
+                [cout],
+                Distribution::Normal(0.0, 0.5),
+                &device,
+            )));
+            // A large common offset: the two-pass statistics must not lose the variance.
+            let x = rand3([b, cin, l], &device) * 3.0 + 5.0;
+            let want = crate::nn::mish(norm.forward(conv.forward(x.clone())));
+            let got =
+                conv_block_fused_cm(&conv, &norm, to_channel_major(x), None, None).expect("fused");
+            assert_cm_close(
+                want,
+                got,
+                format_args!("bare block {cin}->{cout} b{b} l{l}"),
+            );
+        }
+    }
+
+    #[test]
+    fn fast_exp_and_mish_match_the_library_ones() {
+        let mut worst_exp = 0f32;
+        let mut worst_mish = 0f32;
+        for i in -20_000..=6_000 {
+            let x = i as f32 * 0.005; // -100 .. 30
+            let want = x.min(20.0).exp();
+            if x >= -87.0 {
+                worst_exp = worst_exp.max((exp_fast(x) - want).abs() / want);
+            }
+            let e = want;
+            let n = e * (e + 2.0);
+            let mish = x * n / (n + 2.0);
+            worst_mish = worst_mish.max((mish_fast(x) - mish).abs() / mish.abs().max(1.0));
+        }
+        assert!(worst_exp < 5e-7, "exp relative error {worst_exp}");
+        assert!(worst_mish < 1e-6, "mish error {worst_mish}");
+        assert!(mish_fast(f32::NAN).is_nan());
     }
 
     #[test]

@@ -72,6 +72,19 @@ fn untrained_bundle_plans_with_right_shapes_and_is_deterministic() {
     let alone = planner.plan_batch(&reqs[..1]).expect("plan");
     assert_eq!(alone[0], plans[0]);
 
+    // A batch large enough to be split across threads (three parts in a three-thread pool,
+    // whatever this machine's core count) gives every request exactly its plan alone.
+    let many: Vec<PlanRequest> = (0..9).map(|s| request(Some(10 + s))).collect();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(3)
+        .build()
+        .expect("pool");
+    let split = pool.install(|| planner.plan_batch(&many)).expect("plan");
+    for (i, r) in many.iter().enumerate() {
+        let alone = planner.plan_batch(std::slice::from_ref(r)).expect("plan");
+        assert_eq!(alone[0], split[i], "request {i} of a split batch");
+    }
+
     // Reloading the bundle gives the same plans.
     let mut again = load_planner(&b, "m2").expect("reload");
     assert_eq!(again.plan_batch(&reqs[..1]).expect("plan")[0], plans[0]);

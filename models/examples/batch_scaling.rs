@@ -1,0 +1,102 @@
+//! How a bundle's `plan_batch` scales with the batch size: the most the server's dynamic
+//! batching can gain on this machine ("bare gain", docs/service.md).
+//!
+//! ```sh
+//! cargo run --release -p offdyn-models --example batch_scaling -- \
+//!     --bundle models/bundles/default --sizes 1,8,32,64 --secs 3
+//! RAYON_NUM_THREADS=1 cargo run --release -p offdyn-models --example batch_scaling -- ...
+//! ```
+//!
+//! Each size is timed for `--secs` after one warm-up call; the requests are the same as the
+//! server benchmark's (a fixed state, the target context `[1, 1, 0]`, one seed per row).
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, ensure};
+use clap::Parser;
+use offdyn_models::planner::PlanRequest;
+
+/// Time `plan_batch` of one bundle at several batch sizes.
+#[derive(Parser, Debug)]
+struct Args {
+    /// Bundle directory (manifest.json and checkpoints).
+    #[arg(long, default_value = "models/bundles/default")]
+    bundle: PathBuf,
+    /// Batch sizes to time, comma separated.
+    #[arg(long, value_delimiter = ',', default_value = "1,8,32,64")]
+    sizes: Vec<usize>,
+    /// Seconds per batch size.
+    #[arg(long, default_value_t = 3.0)]
+    secs: f64,
+    /// Write the figures as JSON here as well.
+    #[arg(long)]
+    json: Option<PathBuf>,
+}
+
+fn main() -> Result<()> {
+    let args = Args::parse();
+    ensure!(
+        args.secs.is_finite() && args.secs > 0.0,
+        "--secs must be a positive number of seconds, got {}",
+        args.secs
+    );
+    ensure!(
+        !args.sizes.is_empty() && args.sizes.iter().all(|&b| b > 0),
+        "--sizes must list batch sizes of at least 1"
+    );
+    let window = Duration::from_secs_f64(args.secs);
+    let mut planner = offdyn_models::load_planner(&args.bundle, "bench")
+        .with_context(|| format!("loading {}", args.bundle.display()))?;
+    let info = planner.info().clone();
+    println!(
+        "model: {} preset {}, dims {}/{}, horizon {}, {} denoising steps; rayon threads {}",
+        info.env,
+        info.preset,
+        info.obs_dim,
+        info.act_dim,
+        info.horizon,
+        info.default_steps,
+        std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "all cores".into())
+    );
+    println!("batch  plans/s   ms/call  gain(batch 1)");
+    let mut rows = Vec::new();
+    let mut thr1 = None;
+    for &b in &args.sizes {
+        let batch: Vec<PlanRequest> = (0..b)
+            .map(|i| PlanRequest {
+                state: (0..info.obs_dim).map(|j| 0.01 * j as f32).collect(),
+                context: [1.0, 1.0, 0.0],
+                guidance: None,
+                steps: None,
+                seed: Some(i as u64),
+                candidates: None,
+            })
+            .collect();
+        planner.plan_batch(&batch)?;
+        let (start, mut calls) = (Instant::now(), 0usize);
+        while start.elapsed() < window || calls < 3 {
+            planner.plan_batch(&batch)?;
+            calls += 1;
+        }
+        let secs = start.elapsed().as_secs_f64();
+        let thr = (calls * b) as f64 / secs;
+        let gain = thr / *thr1.get_or_insert(thr);
+        println!(
+            "{b:>5}  {thr:>8.1}  {:>8.3}  {gain:>6.2}",
+            1e3 * secs / calls as f64
+        );
+        rows.push(serde_json::json!({
+            "batch": b, "plans_per_s": thr, "ms_per_call": 1e3 * secs / calls as f64, "gain": gain,
+        }));
+    }
+    if let Some(path) = &args.json {
+        let out = serde_json::json!({
+            "bundle": args.bundle, "model": info.name, "preset": info.preset,
+            "rayon_threads": std::env::var("RAYON_NUM_THREADS").ok(), "rows": rows,
+        });
+        std::fs::write(path, serde_json::to_string_pretty(&out)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(())
+}
