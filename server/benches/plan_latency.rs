@@ -148,9 +148,13 @@ fn main() -> anyhow::Result<()> {
         config.limits.max_concurrent = 1024;
         config.batch.max_batch = env_or("OFFDYN_BENCH_MAX_BATCH", config.batch.max_batch);
         config.batch.max_wait = Duration::from_micros(env_or("OFFDYN_BENCH_MAX_WAIT_US", 0));
+        config.batch.fill_wait = Duration::from_micros(env_or(
+            "OFFDYN_BENCH_FILL_WAIT_US",
+            config.batch.fill_wait.as_micros() as u64,
+        ));
         println!(
-            "server: max batch {}, max wait {:?}",
-            config.batch.max_batch, config.batch.max_wait
+            "server: max batch {}, max wait {:?}, fill wait {:?}",
+            config.batch.max_batch, config.batch.max_wait, config.batch.fill_wait
         );
         let server = RunningServer::start(config).await?;
         let url = format!("http://{}", server.grpc_addr());

@@ -70,6 +70,14 @@ pub struct Args {
     #[arg(long, env = "OFFDYN_MAX_WAIT_US", default_value_t = 0)]
     pub max_wait_us: u64,
 
+    /// How long (microseconds) a batch smaller than the one before it may wait for more
+    /// requests, up to that size. Under steady load (closed-loop controllers) the callers
+    /// answered by one batch re-send within a fraction of a millisecond, and the wait lets the
+    /// next batch take them instead of running half full; a lone caller (previous batch 1)
+    /// never waits. 0 = off.
+    #[arg(long, env = "OFFDYN_FILL_WAIT_US", default_value_t = 1000)]
+    pub fill_wait_us: u64,
+
     /// Requests per model that may be queued or running at once; more are rejected at once with
     /// RESOURCE_EXHAUSTED instead of queueing without bound.
     #[arg(long, env = "OFFDYN_MAX_CONCURRENT", default_value_t = 256)]
@@ -159,6 +167,9 @@ pub struct BatchConfig {
     pub max_batch: usize,
     /// How long a batch waits for more requests after its first (zero = no timer).
     pub max_wait: Duration,
+    /// How long a batch smaller than the previous one waits for more, up to the previous size
+    /// (zero = never).
+    pub fill_wait: Duration,
 }
 
 /// Limits that protect the server from its clients.
@@ -220,6 +231,7 @@ impl ServerConfig {
             batch: BatchConfig {
                 max_batch: 64,
                 max_wait: Duration::ZERO,
+                fill_wait: Duration::from_micros(1000),
             },
             limits: Limits {
                 max_concurrent: 256,
@@ -249,6 +261,7 @@ impl ServerConfig {
         config.batch = BatchConfig {
             max_batch: args.max_batch,
             max_wait: Duration::from_micros(args.max_wait_us),
+            fill_wait: Duration::from_micros(args.fill_wait_us),
         };
         config.limits = Limits {
             max_concurrent: args.max_concurrent,

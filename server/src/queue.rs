@@ -3,7 +3,8 @@
 //! A request takes a permit from the model's semaphore (none left: rejected at once with
 //! [`PlanError::Overloaded`]), gets its own oneshot, and is appended to the queue. The model
 //! thread blocks for the first entry, then packs whatever else queued meanwhile (optionally
-//! waiting up to `max_wait` for more) up to `max_batch` entries; entries whose caller has gone
+//! waiting up to `max_wait` for more, and up to `fill_wait` while the batch is smaller than the
+//! one before it) up to `max_batch` entries; entries whose caller has gone
 //! or whose deadline passed are dropped and counted before inference. The batch runs as one
 //! `plan_batch_warm` call; requests with different overrides (steps, guidance, sampler, warm
 //! start) share the call and the model groups them internally (`offdyn_models::sampler`), so
@@ -288,6 +289,45 @@ fn panic_message(panic: &Box<dyn std::any::Any + Send>) -> String {
         .unwrap_or_else(|| "unknown panic payload".into())
 }
 
+/// Block for one entry, then take what else is queued, up to `batch.max_batch`: waiting up to
+/// `batch.max_wait` from the first entry for more, and, while the batch is smaller than
+/// `previous` (the size of the batch before it), up to `batch.fill_wait`. `None` once every
+/// sender is gone and the queue is empty.
+fn collect_batch<T>(
+    rx: &mpsc::Receiver<T>,
+    batch: &BatchConfig,
+    previous: usize,
+) -> Option<Vec<T>> {
+    let first = rx.recv().ok()?;
+    let start = Instant::now();
+    let wait_until = start + batch.max_wait;
+    let fill_until = start + batch.fill_wait;
+    let fill_to = previous.min(batch.max_batch);
+    let mut entries = vec![first];
+    while entries.len() < batch.max_batch {
+        match rx.try_recv() {
+            Ok(e) => entries.push(e),
+            Err(TryRecvError::Disconnected) => break,
+            Err(TryRecvError::Empty) => {
+                let now = Instant::now();
+                let until = if entries.len() < fill_to {
+                    wait_until.max(fill_until)
+                } else {
+                    wait_until
+                };
+                if now >= until {
+                    break;
+                }
+                match rx.recv_timeout(until - now) {
+                    Ok(e) => entries.push(e),
+                    Err(RecvTimeoutError::Timeout | RecvTimeoutError::Disconnected) => break,
+                }
+            }
+        }
+    }
+    Some(entries)
+}
+
 /// The loop of the thread that owns one model.
 struct ModelThread {
     planner: Box<dyn Planner>,
@@ -300,7 +340,9 @@ struct ModelThread {
 impl ModelThread {
     fn run(mut self) {
         tracing::debug!(model = %self.model, "model thread serving");
-        while let Some(entries) = self.next_batch() {
+        let mut previous = 1;
+        while let Some(entries) = self.next_batch(previous) {
+            previous = entries.len();
             let live = self.drop_gone(entries);
             if !live.is_empty() {
                 self.run_batch(live);
@@ -309,28 +351,9 @@ impl ModelThread {
         tracing::debug!(model = %self.model, "model thread stopped");
     }
 
-    /// Block for one entry, then take what else is queued (waiting up to `max_wait`).
-    /// `None` once every sender is gone and the queue is empty.
-    fn next_batch(&self) -> Option<Vec<Entry>> {
-        let first = self.rx.recv().ok()?;
-        let wait_until = Instant::now() + self.batch.max_wait;
-        let mut entries = vec![first];
-        while entries.len() < self.batch.max_batch {
-            match self.rx.try_recv() {
-                Ok(e) => entries.push(e),
-                Err(TryRecvError::Disconnected) => break,
-                Err(TryRecvError::Empty) => {
-                    let now = Instant::now();
-                    if now >= wait_until {
-                        break;
-                    }
-                    match self.rx.recv_timeout(wait_until - now) {
-                        Ok(e) => entries.push(e),
-                        Err(RecvTimeoutError::Timeout | RecvTimeoutError::Disconnected) => break,
-                    }
-                }
-            }
-        }
+    /// The next batch ([`collect_batch`]), taken off the queue-depth gauge.
+    fn next_batch(&self, previous: usize) -> Option<Vec<Entry>> {
+        let entries = collect_batch(&self.rx, &self.batch, previous)?;
         self.metrics
             .queue_depth
             .with_label_values(&[&self.model])
@@ -471,5 +494,68 @@ impl ModelThread {
                 Ok(plans)
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn config(max_wait_ms: u64, fill_wait_ms: u64) -> BatchConfig {
+        BatchConfig {
+            max_batch: 8,
+            max_wait: Duration::from_millis(max_wait_ms),
+            fill_wait: Duration::from_millis(fill_wait_ms),
+        }
+    }
+
+    #[test]
+    fn a_lone_caller_never_waits_to_fill() {
+        let (tx, rx) = mpsc::channel();
+        tx.send(1).unwrap();
+        let t = Instant::now();
+        // Previous batch 1: the 10 s fill wait does not apply.
+        assert_eq!(collect_batch(&rx, &config(0, 10_000), 1), Some(vec![1]));
+        assert!(t.elapsed() < Duration::from_secs(5), "{:?}", t.elapsed());
+        // What is queued is taken whole, with no wait, up to max_batch.
+        for i in 0..10 {
+            tx.send(i).unwrap();
+        }
+        assert_eq!(
+            collect_batch(&rx, &config(0, 0), 8).map(|v| v.len()),
+            Some(8)
+        );
+        assert_eq!(
+            collect_batch(&rx, &config(0, 0), 8).map(|v| v.len()),
+            Some(2)
+        );
+    }
+
+    #[test]
+    fn a_smaller_batch_waits_for_the_previous_size_then_stops_waiting() {
+        let (tx, rx) = mpsc::channel();
+        tx.send(0).unwrap();
+        let late = tx.clone();
+        let sender = std::thread::spawn(move || {
+            for i in 1..3 {
+                std::thread::sleep(Duration::from_millis(50));
+                late.send(i).unwrap();
+            }
+        });
+        // Previous batch 3: waits (up to 10 s) until the two late entries arrived, no longer.
+        let t = Instant::now();
+        assert_eq!(
+            collect_batch(&rx, &config(0, 10_000), 3),
+            Some(vec![0, 1, 2])
+        );
+        assert!(t.elapsed() < Duration::from_secs(5), "{:?}", t.elapsed());
+        sender.join().unwrap();
+        // Nobody else comes: the wait ends after fill_wait with what there is.
+        tx.send(3).unwrap();
+        let t = Instant::now();
+        assert_eq!(collect_batch(&rx, &config(0, 100), 3), Some(vec![3]));
+        assert!(t.elapsed() >= Duration::from_millis(100));
+        drop(tx);
+        assert_eq!(collect_batch(&rx, &config(0, 100), 3), None);
     }
 }
