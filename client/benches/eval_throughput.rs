@@ -85,6 +85,10 @@ fn main() -> anyhow::Result<()> {
             dir: bundle.clone(),
         }]);
         config.metrics_listen = None;
+        if let Ok(us) = var("OFFDYN_BENCH_FILL_WAIT_US", "").parse::<u64>() {
+            config.batch.fill_wait = std::time::Duration::from_micros(us);
+        }
+        println!("server fill wait {:?}", config.batch.fill_wait);
         let server = RunningServer::start(config).await?;
         let pool = Pool::connect(&ConnectOptions::new(vec![format!(
             "http://{}",

@@ -75,7 +75,7 @@ pub struct Args {
     /// answered by one batch re-send within a fraction of a millisecond, and the wait lets the
     /// next batch take them instead of running half full; a lone caller (previous batch 1)
     /// never waits. 0 = off.
-    #[arg(long, env = "OFFDYN_FILL_WAIT_US", default_value_t = 1000)]
+    #[arg(long, env = "OFFDYN_FILL_WAIT_US", default_value_t = 2000)]
     pub fill_wait_us: u64,
 
     /// Requests per model that may be queued or running at once; more are rejected at once with
@@ -231,7 +231,7 @@ impl ServerConfig {
             batch: BatchConfig {
                 max_batch: 64,
                 max_wait: Duration::ZERO,
-                fill_wait: Duration::from_micros(1000),
+                fill_wait: Duration::from_micros(2000),
             },
             limits: Limits {
                 max_concurrent: 256,
