@@ -624,12 +624,15 @@ fn reverse(
     device: &Device,
 ) -> Result<Vec<f32>, ModelError> {
     use rayon::prelude::*;
+    let run = |spec: &SampleSpec<'_>, x: Vec<f32>, rngs: &mut [ChaCha8Rng]| {
+        reverse_rows(
+            model, cfg, act_dim, obs_dim, horizon, spec, sched, x, rngs, device,
+        )
+    };
     let rows = rngs.len();
     let parts = rayon::current_num_threads().min(rows / SPLIT_MIN_ROWS);
     if parts < 2 {
-        return reverse_rows(
-            model, cfg, act_dim, obs_dim, horizon, spec, sched, x, rngs, device,
-        );
+        return run(spec, x, rngs);
     }
     let per = rows.div_ceil(parts);
     let row_len = horizon * (act_dim + obs_dim);
@@ -649,11 +652,7 @@ fn reverse(
         .collect();
     let outs: Vec<Vec<f32>> = jobs
         .into_par_iter()
-        .map(|(part, x, rngs)| {
-            reverse_rows(
-                model, cfg, act_dim, obs_dim, horizon, &part, sched, x, rngs, device,
-            )
-        })
+        .map(|(part, x, rngs)| run(&part, x, rngs))
         .collect::<Result<_, _>>()?;
     Ok(outs.concat())
 }
