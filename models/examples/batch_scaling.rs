@@ -7,7 +7,8 @@
 //! RAYON_NUM_THREADS=1 cargo run --release -p offdyn-models --example batch_scaling -- ...
 //! ```
 //!
-//! Each size is timed for `--secs` after one warm-up call; the requests are the same as the
+//! Each size is timed for `--secs` after one warm-up call, whose plans are hashed into the
+//! printed digest (equal across builds = bitwise-equal plans); the requests are the same as the
 //! server benchmark's (a fixed state, the target context `[1, 1, 0]`, one seed per row).
 
 use std::path::PathBuf;
@@ -32,6 +33,20 @@ struct Args {
     /// Write the figures as JSON here as well.
     #[arg(long)]
     json: Option<PathBuf>,
+}
+
+/// FNV-1a over the bits of every planned state and action: equal digests from two builds mean
+/// bitwise-equal plans (a check that a kernel change left the numbers as they were).
+fn plans_digest(plans: &[offdyn_models::Plan]) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for p in plans {
+        for v in p.states.iter().chain(&p.actions) {
+            for byte in v.to_bits().to_le_bytes() {
+                h = (h ^ u64::from(byte)).wrapping_mul(0x0100_0000_01b3);
+            }
+        }
+    }
+    h
 }
 
 fn main() -> Result<()> {
@@ -59,7 +74,7 @@ fn main() -> Result<()> {
         info.default_steps,
         std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "all cores".into())
     );
-    println!("batch  plans/s   ms/call  gain(batch 1)");
+    println!("batch  plans/s   ms/call  gain(batch 1)  plans digest");
     let mut rows = Vec::new();
     let mut thr1 = None;
     for &b in &args.sizes {
@@ -73,7 +88,7 @@ fn main() -> Result<()> {
                 candidates: None,
             })
             .collect();
-        planner.plan_batch(&batch)?;
+        let digest = plans_digest(&planner.plan_batch(&batch)?);
         let (start, mut calls) = (Instant::now(), 0usize);
         while start.elapsed() < window || calls < 3 {
             planner.plan_batch(&batch)?;
@@ -83,11 +98,12 @@ fn main() -> Result<()> {
         let thr = (calls * b) as f64 / secs;
         let gain = thr / *thr1.get_or_insert(thr);
         println!(
-            "{b:>5}  {thr:>8.1}  {:>8.3}  {gain:>6.2}",
+            "{b:>5}  {thr:>8.1}  {:>8.3}  {gain:>6.2}         {digest:016x}",
             1e3 * secs / calls as f64
         );
         rows.push(serde_json::json!({
             "batch": b, "plans_per_s": thr, "ms_per_call": 1e3 * secs / calls as f64, "gain": gain,
+            "plans_digest": format!("{digest:016x}"),
         }));
     }
     if let Some(path) = &args.json {

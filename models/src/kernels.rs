@@ -272,71 +272,127 @@ fn covered_padding(conv: &Conv1d, cin: usize, l: usize) -> Option<(usize, usize,
     Some((pl, pr, (l + pl + pr - k) / s + 1))
 }
 
+/// A host loop that [`simd`] runs compiled for the best instruction set this CPU has.
+trait HostLoop {
+    type Output;
+    /// The loop itself; implementations are `#[inline(always)]` so that they are compiled
+    /// inside the target-feature function that `pulp` picks.
+    fn run(self) -> Self::Output;
+}
+
+/// Adapts a [`HostLoop`] to `pulp`'s dispatch.
+struct Dispatch<T>(T);
+
+impl<T: HostLoop> pulp::WithSimd for Dispatch<T> {
+    type Output = T::Output;
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _simd: S) -> T::Output {
+        self.0.run()
+    }
+}
+
+/// Run a host loop compiled for the best instruction set this CPU has (AVX2 + FMA, or the
+/// SSE2 baseline): `pulp` detects it at run time and inlines `op` into a function built with
+/// those target features, so its loops vectorize 8 wide instead of 4. Plain multiplies and
+/// adds are never fused, so the results are bitwise those of the baseline build.
+fn simd<T: HostLoop>(op: T) -> T::Output {
+    pulp::Arch::new().dispatch(Dispatch(op))
+}
+
 /// Unfold on the host: `x` `[in, batch, length]` to `[in * K, batch * lo]`, row `(c, j)`
 /// holding tap `j` of channel `c` (`x[c, b, o s + j - pl]`, zero outside).
-#[allow(clippy::too_many_arguments)]
-fn unfold_host(
-    x: &[f32],
-    cin: usize,
-    b: usize,
-    l: usize,
+struct Unfold<'a> {
+    x: &'a [f32],
+    /// `[in, batch, length]` of `x`.
+    dims: [usize; 3],
+    /// Kernel size, stride, left padding, output length.
     k: usize,
     s: usize,
     pl: usize,
     lo: usize,
-) -> Vec<f32> {
-    let n = b * lo;
-    let mut cols = vec![0f32; cin * k * n];
-    if s == 1 && lo == l {
-        // Row (c, j) is channel c's `[batch, length]` block shifted by `j - pl` as one flat
-        // copy, with the `|j - pl|` values that crossed a batch row's edge zeroed: one long
-        // copy instead of `batch` copies of `length` values (the horizon-4 rows are 4 long).
-        for ci in 0..cin {
-            let src = &x[ci * n..(ci + 1) * n];
-            for j in 0..k {
-                let row = &mut cols[(ci * k + j) * n..(ci * k + j + 1) * n];
-                let sh = j as isize - pl as isize;
-                let m = sh.unsigned_abs().min(l);
-                if sh >= 0 {
-                    row[..n - m].copy_from_slice(&src[m..]);
-                    for bi in 0..b {
-                        row[bi * l + l - m..(bi + 1) * l].fill(0.0);
-                    }
-                } else {
-                    row[m..].copy_from_slice(&src[..n - m]);
-                    for bi in 0..b {
-                        row[bi * l..bi * l + m].fill(0.0);
+}
+
+impl HostLoop for Unfold<'_> {
+    type Output = Vec<f32>;
+    #[inline(always)]
+    fn run(self) -> Vec<f32> {
+        let Unfold {
+            x,
+            dims: [cin, b, l],
+            k,
+            s,
+            pl,
+            lo,
+        } = self;
+        let n = b * lo;
+        let mut cols = vec![0f32; cin * k * n];
+        if s == 1 && lo == l {
+            // Row (c, j) is channel c's `[batch, length]` block shifted by `sh = j - pl` as one
+            // flat pass, with the `|sh|` values that crossed a batch row's edge masked to zero:
+            // one long vectorized pass instead of `batch` copies of `length` values (the
+            // horizon-4 rows are 4 long). `keep[j][i]` is all ones where position `i % l` of
+            // the shifted row has a source value, else zero; the AND gives exactly 0.0 or the
+            // value.
+            let keep: Vec<Vec<u32>> = (0..k)
+                .map(|j| {
+                    let sh = j as isize - pl as isize;
+                    (0..n)
+                        .map(|i| {
+                            let src = (i % l) as isize + sh;
+                            if (0..l as isize).contains(&src) {
+                                u32::MAX
+                            } else {
+                                0
+                            }
+                        })
+                        .collect()
+                })
+                .collect();
+            for ci in 0..cin {
+                let src = &x[ci * n..(ci + 1) * n];
+                for (j, keep) in keep.iter().enumerate() {
+                    let row = &mut cols[(ci * k + j) * n..(ci * k + j + 1) * n];
+                    let sh = j as isize - pl as isize;
+                    let m = sh.unsigned_abs().min(n);
+                    // Masked positions are left as they are: `cols` starts zeroed.
+                    let (dst, from, keep) = if sh >= 0 {
+                        (&mut row[..n - m], &src[m..], &keep[..n - m])
+                    } else {
+                        (&mut row[m..], &src[..n - m], &keep[m..])
+                    };
+                    for ((d, &v), &mk) in dst.iter_mut().zip(from).zip(keep) {
+                        *d = f32::from_bits(v.to_bits() & mk);
                     }
                 }
             }
+            return cols;
         }
-        return cols;
-    }
-    for ci in 0..cin {
-        for j in 0..k {
-            let row = &mut cols[(ci * k + j) * n..(ci * k + j + 1) * n];
-            for bi in 0..b {
-                let src = &x[(ci * b + bi) * l..(ci * b + bi + 1) * l];
-                let dst = &mut row[bi * lo..(bi + 1) * lo];
-                if s == 1 {
-                    // dst[o] = src[o + j - pl] where that index exists.
-                    let o0 = pl.saturating_sub(j);
-                    let o1 = (l + pl).saturating_sub(j).min(lo);
-                    if o0 < o1 {
-                        dst[o0..o1].copy_from_slice(&src[o0 + j - pl..o1 + j - pl]);
-                    }
-                } else {
-                    for (o, d) in dst.iter_mut().enumerate() {
-                        let i = o * s + j;
-                        if i >= pl && i - pl < l {
-                            *d = src[i - pl];
+        for ci in 0..cin {
+            for j in 0..k {
+                let row = &mut cols[(ci * k + j) * n..(ci * k + j + 1) * n];
+                for bi in 0..b {
+                    let src = &x[(ci * b + bi) * l..(ci * b + bi + 1) * l];
+                    let dst = &mut row[bi * lo..(bi + 1) * lo];
+                    if s == 1 {
+                        // dst[o] = src[o + j - pl] where that index exists.
+                        let o0 = pl.saturating_sub(j);
+                        let o1 = (l + pl).saturating_sub(j).min(lo);
+                        if o0 < o1 {
+                            dst[o0..o1].copy_from_slice(&src[o0 + j - pl..o1 + j - pl]);
+                        }
+                    } else {
+                        for (o, d) in dst.iter_mut().enumerate() {
+                            let i = o * s + j;
+                            if i >= pl && i - pl < l {
+                                *d = src[i - pl];
+                            }
                         }
                     }
                 }
             }
         }
+        cols
     }
-    cols
 }
 
 /// [`conv1d_cm_unbiased`] for inference, with the unfold done on the host in one pass.
@@ -353,7 +409,14 @@ fn conv1d_host_unbiased(conv: &Conv1d, x: Tensor<3>) -> Result<ConvOut, ModelErr
         return Ok(conv1d_cm_unbiased(conv, x));
     }
     let xv = to_vec(x)?;
-    let cols = unfold_host(&xv, cin, b, l, k, s, pl, lo);
+    let cols = simd(Unfold {
+        x: &xv,
+        dims: [cin, b, l],
+        k,
+        s,
+        pl,
+        lo,
+    });
     let cols = crate::nn::tensor2(cols, [cin * k, b * lo], &device);
     Ok(ConvOut::Unbiased(
         w.reshape([cout, cin * k])
@@ -421,7 +484,7 @@ pub fn conv_transpose1d_fused_cm(
 /// with `n` the integer nearest `x log2 e` and `|r| <= ln 2 / 2`, `e^r` by its Taylor series to
 /// degree 7, and `2^n` built in the exponent bits. Branch-free with no library call, so loops over it
 /// vectorize (the scalar `expf` call was 9% of a batch-32 plan).
-#[inline]
+#[inline(always)]
 fn exp_fast(x: f32) -> f32 {
     // Adding and subtracting 1.5 * 2^23 rounds to the nearest integer in f32 arithmetic.
     const ROUND: f32 = 12_582_912.0;
@@ -444,11 +507,126 @@ fn exp_fast(x: f32) -> f32 {
 
 /// Mish in the closed form of [`crate::nn::mish`] (`x n / (n + 2)`, `n = e^x (e^x + 2)`, the
 /// exponent clamped at 20) with [`exp_fast`]; within 1e-6 of it (tested).
-#[inline]
+#[inline(always)]
 fn mish_fast(x: f32) -> f32 {
     let e = exp_fast(x);
     let n = e * (e + 2.0);
     x * n / (n + 2.0)
+}
+
+/// The host pass of [`conv_block_fused_cm`] over the unbiased convolution output `v`
+/// `[c, b, l]`, in place: bias, GroupNorm statistics and affine, Mish, then the adds.
+struct NormMish<'a> {
+    v: &'a mut [f32],
+    dims: [usize; 3],
+    groups: usize,
+    epsilon: f64,
+    bias: Option<&'a [f32]>,
+    gamma: Option<&'a [f32]>,
+    beta: Option<&'a [f32]>,
+    /// `[c, b]`, broadcast over the length.
+    add: Option<&'a [f32]>,
+    /// `[c, b, l]`.
+    residual: Option<&'a [f32]>,
+}
+
+impl HostLoop for NormMish<'_> {
+    type Output = ();
+    #[inline(always)]
+    fn run(self) {
+        let NormMish {
+            v,
+            dims: [c, b, l],
+            groups: g,
+            epsilon,
+            bias,
+            gamma,
+            beta,
+            add,
+            residual,
+        } = self;
+        let cg = c / g;
+        let n = (cg * l) as f64;
+        let (row, block) = (b * l, cg * b * l);
+        // Per batch row, broadcast over its `l` positions so that every pass below runs over
+        // the long contiguous `[batch, length]` run of one channel and vectorizes (the rows
+        // themselves are only `l` = 1..32 long).
+        let (mut acc, mut mu) = (vec![0f32; row], vec![0f32; row]);
+        let mut rstd = vec![0f64; row];
+        let mut add_row = vec![0f32; row];
+        let mut scale = vec![0f32; row];
+        // Group `gi` is the contiguous block of channels `gi*cg..(gi+1)*cg`, all batch rows; in
+        // it, local channel `cl` of batch row `bi` is `vg[cl*row + bi*l..][..l]`.
+        for (gi, vg) in v.chunks_mut(block).enumerate() {
+            // Bias, and the statistics per batch row over the group's channels and the length,
+            // two-pass (mean, then centered squares): channels are summed elementwise into
+            // `acc`, then each row's `l` sums in f64.
+            acc.fill(0.0);
+            for (cl, ch) in vg.chunks_mut(row).enumerate() {
+                match bias {
+                    Some(bias) => {
+                        let bc = bias[gi * cg + cl];
+                        for (a, y) in acc.iter_mut().zip(ch.iter_mut()) {
+                            *y += bc;
+                            *a += *y;
+                        }
+                    }
+                    None => acc.iter_mut().zip(&*ch).for_each(|(a, &y)| *a += y),
+                }
+            }
+            for (r, m) in acc.chunks(l).zip(mu.chunks_mut(l)) {
+                let mean = r.iter().map(|&a| f64::from(a)).sum::<f64>() / n;
+                m.fill(mean as f32);
+            }
+            acc.fill(0.0);
+            for ch in vg.chunks(row) {
+                for ((a, &y), &m) in acc.iter_mut().zip(ch).zip(&mu) {
+                    *a += (y - m) * (y - m);
+                }
+            }
+            for (r, s) in acc.chunks(l).zip(rstd.chunks_mut(l)) {
+                let var = r.iter().map(|&a| f64::from(a)).sum::<f64>() / n;
+                s.fill(1.0 / (var + epsilon).sqrt());
+            }
+            // One pass per channel: affine `y sc + (beta - mean sc)` with `sc = rstd gamma`,
+            // Mish, then the residual and the embedding.
+            for (cl, ch) in vg.chunks_mut(row).enumerate() {
+                let ci = gi * cg + cl;
+                let gamma = gamma.map_or(1.0, |v| f64::from(v[ci]));
+                let beta = beta.map_or(0.0, |v| v[ci]);
+                // `sc` in its own pass: mixed with f64 the Mish loop would vectorize 4 wide.
+                for (sc, &s) in scale.iter_mut().zip(&rstd) {
+                    *sc = (s * gamma) as f32;
+                }
+                let norm_mish = |y: f32, m: f32, sc: f32| mish_fast(y * sc + (beta - m * sc));
+                let stats = ch.iter_mut().zip(&mu).zip(&scale);
+                let res = residual.map(|r| &r[(gi * cg + cl) * row..][..row]);
+                if let Some(add) = add {
+                    for (a, &e) in add_row.chunks_mut(l).zip(&add[ci * b..(ci + 1) * b]) {
+                        a.fill(e);
+                    }
+                }
+                match (res, add) {
+                    (Some(res), Some(_)) => {
+                        for (((y, &m), &s), (&r, &a)) in stats.zip(res.iter().zip(&add_row)) {
+                            *y = norm_mish(*y, m, s) + r + a;
+                        }
+                    }
+                    (Some(res), None) => {
+                        for (((y, &m), &s), &r) in stats.zip(res) {
+                            *y = norm_mish(*y, m, s) + r;
+                        }
+                    }
+                    (None, Some(_)) => {
+                        for (((y, &m), &s), &a) in stats.zip(&add_row) {
+                            *y = norm_mish(*y, m, s) + a;
+                        }
+                    }
+                    (None, None) => stats.for_each(|((y, &m), &s)| *y = norm_mish(*y, m, s)),
+                }
+            }
+        }
+    }
 }
 
 /// A whole conv block for inference on channel-major `[in, batch, length]`:
@@ -498,77 +676,17 @@ pub fn conv_block_fused_cm(
     if c * b * l == 0 {
         return Ok(tensor3(Vec::new(), [c, b, l], &device));
     }
-    let cg = c / g;
-    let n = (cg * l) as f64;
-    let (row, block) = (b * l, cg * b * l);
-    let (mut mean, mut rstd) = (vec![0f64; b], vec![0f64; b]);
-    let (mut acc, mut mu) = (vec![0f32; b * l], vec![0f32; b * l]);
-    let mut scale = vec![0f32; cg * b];
-    let mut shift = vec![0f32; cg * b];
-    // Group `gi` is the contiguous block of channels `gi*cg..(gi+1)*cg`, all batch rows; in it,
-    // local channel `cl` of batch row `bi` is `vg[cl*row + bi*l..][..l]`. Every pass below runs
-    // over long contiguous runs so that it vectorizes (the rows themselves are `l` = 4..32).
-    for (gi, vg) in v.chunks_mut(block).enumerate() {
-        for (cl, ch) in vg.chunks_mut(row).enumerate() {
-            if let Some(bias) = &bias {
-                let bc = bias[gi * cg + cl];
-                ch.iter_mut().for_each(|y| *y += bc);
-            }
-        }
-        // Statistics per batch row over the group's channels and the length, two-pass (mean,
-        // then centered squares). Channels are summed elementwise first (`acc`, one contiguous
-        // `[batch, length]` run per channel, so it vectorizes), then each row's `l` sums in f64.
-        acc.fill(0.0);
-        for ch in vg.chunks(row) {
-            acc.iter_mut().zip(ch).for_each(|(a, &y)| *a += y);
-        }
-        for (bi, r) in acc.chunks(l).enumerate() {
-            mean[bi] = r.iter().map(|&a| f64::from(a)).sum::<f64>() / n;
-            mu[bi * l..(bi + 1) * l].fill(mean[bi] as f32);
-        }
-        acc.fill(0.0);
-        for ch in vg.chunks(row) {
-            for ((a, &y), &m) in acc.iter_mut().zip(ch).zip(&mu) {
-                *a += (y - m) * (y - m);
-            }
-        }
-        for (bi, r) in acc.chunks(l).enumerate() {
-            let var = r.iter().map(|&a| f64::from(a)).sum::<f64>() / n;
-            rstd[bi] = 1.0 / (var + norm.epsilon).sqrt();
-        }
-        for cl in 0..cg {
-            let ci = gi * cg + cl;
-            let gamma = gamma.as_ref().map_or(1.0, |v| f64::from(v[ci]));
-            let beta = beta.as_ref().map_or(0.0, |v| v[ci]);
-            for bi in 0..b {
-                let sc = (rstd[bi] * gamma) as f32;
-                scale[cl * b + bi] = sc;
-                shift[cl * b + bi] = beta - (mean[bi] as f32) * sc;
-            }
-        }
-        for (i, r) in vg.chunks_mut(l).enumerate() {
-            let (sc, sh) = (scale[i], shift[i]);
-            r.iter_mut().for_each(|y| *y = *y * sc + sh);
-        }
-        match &residual {
-            Some(res) => {
-                let rg = &res[gi * block..(gi + 1) * block];
-                for (y, r) in vg.iter_mut().zip(rg) {
-                    *y = mish_fast(*y) + r;
-                }
-            }
-            None => vg.iter_mut().for_each(|y| *y = mish_fast(*y)),
-        }
-        if let Some(add) = &add {
-            for (cl, ch) in vg.chunks_mut(row).enumerate() {
-                let ci = gi * cg + cl;
-                for (bi, r) in ch.chunks_mut(l).enumerate() {
-                    let a = add[ci * b + bi];
-                    r.iter_mut().for_each(|y| *y += a);
-                }
-            }
-        }
-    }
+    simd(NormMish {
+        v: &mut v,
+        dims: [c, b, l],
+        groups: g,
+        epsilon: norm.epsilon,
+        bias: bias.as_deref(),
+        gamma: gamma.as_deref(),
+        beta: beta.as_deref(),
+        add: add.as_deref(),
+        residual: residual.as_deref(),
+    });
     Ok(tensor3(v, [c, b, l], &device))
 }
 
