@@ -18,6 +18,9 @@
 //! 2. service, 1 client: sequential `Plan` calls over loopback gRPC (p50/p99);
 //! 3. service, C concurrent clients (own channel each) for a fixed time: throughput and the
 //!    batching gain = throughput(C) / throughput(1), plus the mean batch size;
+//!    Then *paired*: one bare plan and one service plan in alternation (the order flipping
+//!    every pair), the service/bare ratio of their p50s and the median per-pair ratio; the
+//!    fairest form of the overhead on a machine whose speed drifts;
 //! 4. bare batch-1 again (drift on a shared machine), then the service/bare p50 ratio against
 //!    the faster of the two bare runs.
 
@@ -138,6 +141,7 @@ fn main() -> anyhow::Result<()> {
         .enable_all()
         .build()?;
     let service_dir = dir.clone();
+    let service_dir_paired = dir.clone();
     let (ceilings, bare_thr1_before) = (before.batch_thr.clone(), before.thr1);
     let (service_p50, service_thr1) = runtime.block_on(async move {
         let mut config = ServerConfig::new(vec![ModelSource {
@@ -176,6 +180,38 @@ fn main() -> anyhow::Result<()> {
             ms(p50),
             ms(percentile(&lat, 0.99)),
             lat.len(),
+        );
+
+        // The floor of a unary call on this machine: ListModels does no model work.
+        let mut floor = Vec::new();
+        let start = Instant::now();
+        while start.elapsed() < window / 3 || floor.len() < 5 {
+            let t = Instant::now();
+            client.list_models(pb::ListModelsRequest {}).await?;
+            floor.push(t.elapsed());
+        }
+        floor.sort();
+        println!(
+            "unary floor (ListModels, no model work): p50 {:.0} us  p99 {:.0} us (n={})",
+            1e6 * percentile(&floor, 0.5).as_secs_f64(),
+            1e6 * percentile(&floor, 0.99).as_secs_f64(),
+            floor.len()
+        );
+        // Paired: bare and service plans alternate (the order flips every pair), so that both
+        // see the same machine; a shared machine's drift cancels in the ratio.
+        let paired = paired_latency(&service_dir_paired, &mut client, obs_dim, window).await?;
+        println!(
+            "paired 1 client ({} pairs): service p50 {:.3} ms, bare p50 {:.3} ms, ratio {:.3}; median of per-pair ratios {:.3}",
+            paired.pairs,
+            ms(paired.service_p50),
+            ms(paired.bare_p50),
+            paired.service_p50.as_secs_f64() / paired.bare_p50.as_secs_f64(),
+            paired.median_ratio
+        );
+        let [svc_us, queue_us, infer_us, bare_us] = paired.mean_us;
+        println!(
+            "paired means: round trip {svc_us:.0} us = queue {queue_us:.0} + inference {infer_us:.0} + transport and handler {:.0}; bare plan {bare_us:.0} us",
+            svc_us - queue_us - infer_us
         );
 
         let mut base = None;
@@ -241,6 +277,95 @@ fn main() -> anyhow::Result<()> {
         bare_thr1 / service_thr1
     );
     Ok(())
+}
+
+/// Batch-1 latencies of the bare loop and the service, measured in alternation.
+struct Paired {
+    pairs: usize,
+    service_p50: Duration,
+    bare_p50: Duration,
+    /// Median over pairs of service / bare.
+    median_ratio: f64,
+    /// Means in µs: service round trip, its queue time and inference time (the server's
+    /// `timings`), and the bare plan.
+    mean_us: [f64; 4],
+}
+
+/// Alternate one bare `plan_batch` (a planner of its own on a thread of its own, like the
+/// server's model thread) with one `Plan` call through `client`, for `window`.
+async fn paired_latency(
+    dir: &std::path::Path,
+    client: &mut pb::planner_client::PlannerClient<tonic::transport::Channel>,
+    obs_dim: usize,
+    window: Duration,
+) -> anyhow::Result<Paired> {
+    let (req_tx, req_rx) = std::sync::mpsc::channel::<usize>();
+    let (lat_tx, lat_rx) = std::sync::mpsc::channel::<anyhow::Result<Duration>>();
+    let dir = dir.to_path_buf();
+    let bare = std::thread::spawn(move || {
+        let mut planner = match offdyn_models::load_planner(&dir, "bench") {
+            Ok(p) => p,
+            Err(e) => return lat_tx.send(Err(e.into())).unwrap_or(()),
+        };
+        for i in req_rx {
+            let t = Instant::now();
+            let r = planner.plan_batch(&[domain_request(obs_dim, i)]);
+            if lat_tx.send(r.map(|_| t.elapsed()).map_err(Into::into)).is_err() {
+                break;
+            }
+        }
+    });
+    let bare_once = |i: usize| -> anyhow::Result<Duration> {
+        req_tx.send(i)?;
+        tokio::task::block_in_place(|| lat_rx.recv())?
+    };
+    bare_once(0)?;
+    let (mut svc, mut raw, mut ratios) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut queue_us, mut inference_us) = (0u64, 0u64);
+    let start = Instant::now();
+    while start.elapsed() < window || svc.len() < 5 {
+        let i = svc.len();
+        let mut service = async || -> anyhow::Result<Duration> {
+            let t = Instant::now();
+            let reply = client.plan(grpc_request(obs_dim, i)).await?.into_inner();
+            let took = t.elapsed();
+            let timings = reply.timings.unwrap_or_default();
+            queue_us += timings.queue_us;
+            inference_us += timings.inference_us;
+            Ok(took)
+        };
+        let (s, b) = if i % 2 == 0 {
+            let b = bare_once(i)?;
+            (service().await?, b)
+        } else {
+            let s = service().await?;
+            (s, bare_once(i)?)
+        };
+        ratios.push(s.as_secs_f64() / b.as_secs_f64());
+        svc.push(s);
+        raw.push(b);
+    }
+    drop(req_tx);
+    bare.join()
+        .map_err(|_| anyhow::anyhow!("paired bare thread panicked"))?;
+    let n = svc.len() as f64;
+    let mean_us = |d: &[Duration]| 1e6 * d.iter().sum::<Duration>().as_secs_f64() / n;
+    let (svc_mean, bare_mean) = (mean_us(&svc), mean_us(&raw));
+    svc.sort();
+    raw.sort();
+    ratios.sort_by(f64::total_cmp);
+    Ok(Paired {
+        mean_us: [
+            svc_mean,
+            queue_us as f64 / n,
+            inference_us as f64 / n,
+            bare_mean,
+        ],
+        pairs: svc.len(),
+        service_p50: percentile(&svc, 0.5),
+        bare_p50: percentile(&raw, 0.5),
+        median_ratio: ratios[ratios.len() / 2],
+    })
 }
 
 /// What the model alone does: batch-1 latencies and throughput at each batch size.
