@@ -30,6 +30,10 @@ struct Args {
     /// Seconds per batch size.
     #[arg(long, default_value_t = 3.0)]
     secs: f64,
+    /// Also plan every request of each batch alone and report how many rows of the batch are
+    /// bitwise equal to their lone plan, and the largest difference.
+    #[arg(long)]
+    check_rows: bool,
     /// Write the figures as JSON here as well.
     #[arg(long)]
     json: Option<PathBuf>,
@@ -88,7 +92,26 @@ fn main() -> Result<()> {
                 candidates: None,
             })
             .collect();
-        let digest = plans_digest(&planner.plan_batch(&batch)?);
+        let plans = planner.plan_batch(&batch)?;
+        let digest = plans_digest(&plans);
+        if args.check_rows {
+            let (mut equal, mut max_diff) = (0usize, 0f32);
+            for (req, plan) in batch.iter().zip(&plans) {
+                let alone = planner.plan_batch(std::slice::from_ref(req))?.remove(0);
+                let pairs = alone.states.iter().chain(&alone.actions);
+                let batched = plan.states.iter().chain(&plan.actions);
+                let d = pairs
+                    .zip(batched)
+                    .map(|(a, b)| (a - b).abs())
+                    .fold(0f32, f32::max);
+                equal +=
+                    usize::from(plans_digest(&[alone]) == plans_digest(std::slice::from_ref(plan)));
+                max_diff = max_diff.max(d);
+            }
+            println!(
+                "batch {b}: {equal} of {b} rows bitwise equal to their lone plan; max |diff| {max_diff:e}"
+            );
+        }
         let (start, mut calls) = (Instant::now(), 0usize);
         while start.elapsed() < window || calls < 3 {
             planner.plan_batch(&batch)?;

@@ -291,10 +291,11 @@ impl<T: HostLoop> pulp::WithSimd for Dispatch<T> {
     }
 }
 
-/// Run a host loop compiled for the best instruction set this CPU has (AVX2 + FMA, or the
-/// SSE2 baseline): `pulp` detects it at run time and inlines `op` into a function built with
-/// those target features, so its loops vectorize 8 wide instead of 4. Plain multiplies and
-/// adds are never fused, so the results are bitwise those of the baseline build.
+/// Run a host loop compiled for the best instruction set this CPU has (AVX-512, AVX2 + FMA,
+/// or the SSE2 baseline): `pulp` detects it at run time and inlines `op` into a function built
+/// with those target features, so its loops vectorize 8 or 16 wide instead of 4. Plain
+/// multiplies and adds are never fused, so the results are bitwise those of the baseline build
+/// (`models/examples/batch_scaling.rs` prints a digest of the plans to check it).
 fn simd<T: HostLoop>(op: T) -> T::Output {
     pulp::Arch::new().dispatch(Dispatch(op))
 }

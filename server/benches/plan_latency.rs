@@ -310,7 +310,10 @@ async fn paired_latency(
         for i in req_rx {
             let t = Instant::now();
             let r = planner.plan_batch(&[domain_request(obs_dim, i)]);
-            if lat_tx.send(r.map(|_| t.elapsed()).map_err(Into::into)).is_err() {
+            if lat_tx
+                .send(r.map(|_| t.elapsed()).map_err(Into::into))
+                .is_err()
+            {
                 break;
             }
         }
