@@ -208,10 +208,11 @@ fn main() -> anyhow::Result<()> {
             paired.service_p50.as_secs_f64() / paired.bare_p50.as_secs_f64(),
             paired.median_ratio
         );
-        let [svc_us, queue_us, infer_us, bare_us] = paired.mean_us;
+        let [svc_us, queue_us, infer_us, total_us, bare_us] = paired.mean_us;
         println!(
-            "paired means: round trip {svc_us:.0} us = queue {queue_us:.0} + inference {infer_us:.0} + transport and handler {:.0}; bare plan {bare_us:.0} us",
-            svc_us - queue_us - infer_us
+            "paired means: round trip {svc_us:.0} us = queue {queue_us:.0} + inference {infer_us:.0} + in-server rest {:.0} + transport {:.0}; bare plan {bare_us:.0} us",
+            total_us - queue_us - infer_us,
+            svc_us - total_us
         );
 
         let mut base = None;
@@ -286,9 +287,9 @@ struct Paired {
     bare_p50: Duration,
     /// Median over pairs of service / bare.
     median_ratio: f64,
-    /// Means in µs: service round trip, its queue time and inference time (the server's
-    /// `timings`), and the bare plan.
-    mean_us: [f64; 4],
+    /// Means in µs: service round trip, its queue, inference and in-server total time (the
+    /// server's `timings`), and the bare plan.
+    mean_us: [f64; 5],
 }
 
 /// Alternate one bare `plan_batch` (a planner of its own on a thread of its own, like the
@@ -324,7 +325,7 @@ async fn paired_latency(
     };
     bare_once(0)?;
     let (mut svc, mut raw, mut ratios) = (Vec::new(), Vec::new(), Vec::new());
-    let (mut queue_us, mut inference_us) = (0u64, 0u64);
+    let (mut queue_us, mut inference_us, mut total_us) = (0u64, 0u64, 0u64);
     let start = Instant::now();
     while start.elapsed() < window || svc.len() < 5 {
         let i = svc.len();
@@ -335,6 +336,7 @@ async fn paired_latency(
             let timings = reply.timings.unwrap_or_default();
             queue_us += timings.queue_us;
             inference_us += timings.inference_us;
+            total_us += timings.total_us;
             Ok(took)
         };
         let (s, b) = if i % 2 == 0 {
@@ -362,6 +364,7 @@ async fn paired_latency(
             svc_mean,
             queue_us as f64 / n,
             inference_us as f64 / n,
+            total_us as f64 / n,
             bare_mean,
         ],
         pairs: svc.len(),
