@@ -236,6 +236,15 @@ fn shift_length(x: Tensor<3>, shift: isize) -> Tensor<3> {
 /// (group, batch row) over the group's channels and the length, biased variance, then the
 /// affine transform per channel.
 pub fn group_norm_cm(norm: &GroupNorm, x: Tensor<3>) -> Tensor<3> {
+    // Under autodiff on flex: one recorded operation with a host backward.
+    match crate::autodiff_ops::group_norm_cm(norm, &x) {
+        Some(y) => y,
+        None => group_norm_cm_ops(norm, x),
+    }
+}
+
+/// [`group_norm_cm`] in burn tensor ops (any backend; the reference of the autodiff op).
+pub(crate) fn group_norm_cm_ops(norm: &GroupNorm, x: Tensor<3>) -> Tensor<3> {
     let [c, b, l] = x.dims();
     let g = norm.num_groups;
     if g == 0 || !c.is_multiple_of(g) {
@@ -273,7 +282,7 @@ fn covered_padding(conv: &Conv1d, cin: usize, l: usize) -> Option<(usize, usize,
 }
 
 /// A host loop that [`simd`] runs compiled for the best instruction set this CPU has.
-trait HostLoop {
+pub(crate) trait HostLoop {
     type Output;
     /// The loop itself; implementations are `#[inline(always)]` so that they are compiled
     /// inside the target-feature function that `pulp` picks.
@@ -296,7 +305,7 @@ impl<T: HostLoop> pulp::WithSimd for Dispatch<T> {
 /// with those target features, so its loops vectorize 8 or 16 wide instead of 4. Plain
 /// multiplies and adds are never fused, so the results are bitwise those of the baseline build
 /// (`models/examples/batch_scaling.rs` prints a digest of the plans to check it).
-fn simd<T: HostLoop>(op: T) -> T::Output {
+pub(crate) fn simd<T: HostLoop>(op: T) -> T::Output {
     pulp::Arch::new().dispatch(Dispatch(op))
 }
 
@@ -486,7 +495,7 @@ pub fn conv_transpose1d_fused_cm(
 /// degree 7, and `2^n` built in the exponent bits. Branch-free with no library call, so loops over it
 /// vectorize (the scalar `expf` call was 9% of a batch-32 plan).
 #[inline(always)]
-fn exp_fast(x: f32) -> f32 {
+pub(crate) fn exp_fast(x: f32) -> f32 {
     // Adding and subtracting 1.5 * 2^23 rounds to the nearest integer in f32 arithmetic.
     const ROUND: f32 = 12_582_912.0;
     // ln 2 split in two (Cody and Waite) so that `x - n ln 2` keeps its precision.

@@ -10,6 +10,7 @@
 //! chosen at run time by `Device`.
 #![deny(missing_docs)]
 
+pub mod autodiff_ops;
 pub mod bundle;
 pub mod context;
 pub mod diffuser;

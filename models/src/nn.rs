@@ -14,6 +14,15 @@ use crate::ModelError;
 /// The exponent is clamped at 20: beyond it `n / (n + 2)` is 1 to f32 precision, so
 /// `mish(x) = x` there and nothing overflows.
 pub fn mish<const D: usize>(x: Tensor<D>) -> Tensor<D> {
+    // Under autodiff on flex: one recorded operation with a host backward.
+    match crate::autodiff_ops::mish(&x) {
+        Some(y) => y,
+        None => mish_ops(x),
+    }
+}
+
+/// [`mish`] in burn tensor ops (any backend; the reference of the autodiff op).
+pub(crate) fn mish_ops<const D: usize>(x: Tensor<D>) -> Tensor<D> {
     let e = x.clone().clamp_max(20.0).exp();
     let n = e.clone() * (e + 2.0);
     let ratio = n.clone() / (n + 2.0);

@@ -1,0 +1,373 @@
+//! Custom autodiff operations on burn flex: one forward and one backward host pass each, in
+//! place of the dozen recorded tensor ops (and their backward steps) that the same layer costs
+//! when written with burn's tensor API.
+//!
+//! - [`group_norm_cm`]: GroupNorm with affine parameters on a channel-major
+//!   `[channels, batch, length]` input. Written with tensor ops under autodiff it was the
+//!   costliest layer of a paper-preset training step (docs/performance.md, session 7).
+//!
+//! Each operation is reached through burn 0.22's extension path
+//! (`Tensor::try_into_primitive::<Autodiff<Flex>>` and `Tensor::from_primitive`). It returns
+//! `None` where it does not apply (another backend, no autodiff, another dtype), and the
+//! caller then uses its tensor-op formulation. Its tests check forward and gradients against
+//! that formulation.
+
+use burn::backend::autodiff::checkpoint::base::Checkpointer;
+use burn::backend::autodiff::checkpoint::strategy::NoCheckpointing;
+use burn::backend::autodiff::grads::Gradients;
+use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::flex::FlexTensor;
+use burn::backend::{Autodiff, Flex};
+use burn::nn::GroupNorm;
+use burn::tensor::{DType, Tensor, TensorData};
+
+type AdFlex = Autodiff<Flex>;
+
+/// The f32 values of a flex tensor, in row-major order.
+fn host(t: &FlexTensor) -> Option<Vec<f32>> {
+    if t.dtype() != DType::F32 {
+        return None;
+    }
+    let t = t.to_contiguous();
+    t.as_slice::<f32>().map(<[f32]>::to_vec)
+}
+
+/// A flex tensor holding `values` in `shape`.
+fn flex(values: Vec<f32>, shape: &[usize]) -> FlexTensor {
+    FlexTensor::from_data(TensorData::new(values, shape.to_vec()))
+}
+
+/// What GroupNorm's backward needs from its forward.
+#[derive(Clone, Debug)]
+struct GroupNormState {
+    /// Normalized input `(x - mean) * rstd`, `[c, b, l]`.
+    xhat: Vec<f32>,
+    /// `1 / sqrt(var + eps)` per (group, batch row), `[g, b]`.
+    rstd: Vec<f64>,
+    gamma: Vec<f32>,
+    /// `[c, b, l, groups]`.
+    dims: [usize; 4],
+}
+
+#[derive(Debug)]
+struct GroupNormBackward;
+
+impl Backward<Flex, 3> for GroupNormBackward {
+    type State = GroupNormState;
+
+    fn backward(
+        self,
+        ops: Ops<Self::State, 3>,
+        grads: &mut Gradients,
+        _checkpointer: &mut Checkpointer,
+    ) {
+        let [px, pgamma, pbeta] = ops.parents;
+        let dy = grads.consume::<Flex>(&ops.node);
+        let GroupNormState {
+            xhat,
+            rstd,
+            gamma,
+            dims: [c, b, l, g],
+        } = ops.state;
+        let Some(dy) = host(&dy) else {
+            // Only f32 tensors enter the forward; a gradient of another dtype cannot arrive.
+            unreachable!("GroupNorm gradient is not f32");
+        };
+        let cg = c / g;
+        let n = (cg * l) as f64;
+        let mut dgamma = vec![0f32; c];
+        let mut dbeta = vec![0f32; c];
+        for ci in 0..c {
+            let run = ci * b * l..(ci + 1) * b * l;
+            let (mut sg, mut sb) = (0f64, 0f64);
+            for (&d, &xh) in dy[run.clone()].iter().zip(&xhat[run]) {
+                sg += f64::from(d) * f64::from(xh);
+                sb += f64::from(d);
+            }
+            dgamma[ci] = sg as f32;
+            dbeta[ci] = sb as f32;
+        }
+        if let Some(px) = px {
+            // dx = rstd (dxhat - mean(dxhat) - xhat mean(dxhat xhat)) over each (group, row),
+            // with dxhat = dy gamma.
+            let mut dx = vec![0f32; c * b * l];
+            for gi in 0..g {
+                for bi in 0..b {
+                    let (mut s1, mut s2) = (0f64, 0f64);
+                    let group = gi * cg..(gi + 1) * cg;
+                    for (ci, &gm) in group.clone().zip(&gamma[group.clone()]) {
+                        let at = (ci * b + bi) * l;
+                        let gm = f64::from(gm);
+                        for t in at..at + l {
+                            let dxh = f64::from(dy[t]) * gm;
+                            s1 += dxh;
+                            s2 += dxh * f64::from(xhat[t]);
+                        }
+                    }
+                    let (m1, m2, r) = (s1 / n, s2 / n, rstd[gi * b + bi]);
+                    for (ci, &gm) in group.clone().zip(&gamma[group]) {
+                        let at = (ci * b + bi) * l;
+                        let gm = f64::from(gm);
+                        for t in at..at + l {
+                            let dxh = f64::from(dy[t]) * gm;
+                            dx[t] = (r * (dxh - m1 - f64::from(xhat[t]) * m2)) as f32;
+                        }
+                    }
+                }
+            }
+            grads.register::<Flex>(px.id, flex(dx, &[c, b, l]));
+        }
+        if let Some(p) = pgamma {
+            grads.register::<Flex>(p.id, flex(dgamma, &[c]));
+        }
+        if let Some(p) = pbeta {
+            grads.register::<Flex>(p.id, flex(dbeta, &[c]));
+        }
+    }
+}
+
+/// GroupNorm of `norm` (which must have both affine parameters) on a channel-major
+/// `[channels, batch, length]` input under autodiff on flex, as one recorded operation.
+/// Statistics per (group, batch row) over the group's channels and the length, biased
+/// variance, in f64. `None` where it does not apply; the caller falls back.
+pub fn group_norm_cm(norm: &GroupNorm, x: &Tensor<3>) -> Option<Tensor<3>> {
+    let (gamma, beta) = (norm.gamma.as_ref()?, norm.beta.as_ref()?);
+    let [c, b, l] = x.dims();
+    let g = norm.num_groups;
+    if g == 0 || !c.is_multiple_of(g) || c * b * l == 0 {
+        return None;
+    }
+    let xp = x.clone().try_into_primitive::<AdFlex>().ok()?;
+    let gp = gamma.val().try_into_primitive::<AdFlex>().ok()?;
+    let bp = beta.val().try_into_primitive::<AdFlex>().ok()?;
+    let xs = host(xp.primitive())?;
+    let gs = host(gp.primitive())?;
+    let bs = host(bp.primitive())?;
+    if gs.len() != c || bs.len() != c {
+        return None;
+    }
+    let cg = c / g;
+    let n = (cg * l) as f64;
+    let mut rstd = vec![0f64; g * b];
+    let mut xhat = vec![0f32; c * b * l];
+    let mut y = vec![0f32; c * b * l];
+    for gi in 0..g {
+        for bi in 0..b {
+            let rows = || (gi * cg..(gi + 1) * cg).map(|ci| (ci * b + bi) * l);
+            let sum: f64 = rows()
+                .flat_map(|at| &xs[at..at + l])
+                .map(|&v| f64::from(v))
+                .sum();
+            let mean = sum / n;
+            let var: f64 = rows()
+                .flat_map(|at| &xs[at..at + l])
+                .map(|&v| (f64::from(v) - mean).powi(2))
+                .sum::<f64>()
+                / n;
+            let r = 1.0 / (var + norm.epsilon).sqrt();
+            rstd[gi * b + bi] = r;
+            for (ci, at) in (gi * cg..(gi + 1) * cg).zip(rows()) {
+                for t in at..at + l {
+                    let xh = ((f64::from(xs[t]) - mean) * r) as f32;
+                    xhat[t] = xh;
+                    y[t] = xh * gs[ci] + bs[ci];
+                }
+            }
+        }
+    }
+    let out = flex(y, &[c, b, l]);
+    let state = GroupNormState {
+        xhat,
+        rstd,
+        gamma: gs,
+        dims: [c, b, l, g],
+    };
+    let nodes = [xp.node(), gp.node(), bp.node()];
+    let out = match GroupNormBackward
+        .prepare::<NoCheckpointing>(nodes)
+        .compute_bound()
+        .stateful()
+    {
+        OpsKind::Tracked(prep) => prep.finish(state, out),
+        OpsKind::UnTracked(prep) => prep.finish(out),
+    };
+    Some(Tensor::from_primitive::<AdFlex>(out))
+}
+
+/// Mish's forward over `x` (the closed form of [`crate::nn::mish`] with the fast exp).
+struct MishForward<'a>(&'a [f32]);
+
+impl crate::kernels::HostLoop for MishForward<'_> {
+    type Output = Vec<f32>;
+    #[inline(always)]
+    fn run(self) -> Vec<f32> {
+        self.0
+            .iter()
+            .map(|&x| {
+                let e = crate::kernels::exp_fast(x.min(20.0));
+                let n = e * (e + 2.0);
+                x * n / (n + 2.0)
+            })
+            .collect()
+    }
+}
+
+/// Mish's backward: `dy * (t + x (1 - t^2) e / (1 + e))` with `e = exp(x)` and
+/// `t = tanh(softplus(x)) = n / (n + 2)`, `n = e (e + 2)`; the exponent clamped at 20 as in
+/// the forward (beyond it `t` is 1 and the derivative 1 to f32 precision).
+struct MishBackward<'a> {
+    x: &'a [f32],
+    dy: &'a [f32],
+}
+
+impl crate::kernels::HostLoop for MishBackward<'_> {
+    type Output = Vec<f32>;
+    #[inline(always)]
+    fn run(self) -> Vec<f32> {
+        self.x
+            .iter()
+            .zip(self.dy)
+            .map(|(&x, &dy)| {
+                let e = crate::kernels::exp_fast(x.min(20.0));
+                let n = e * (e + 2.0);
+                let t = n / (n + 2.0);
+                dy * (t + x * (1.0 - t * t) * (e / (1.0 + e)))
+            })
+            .collect()
+    }
+}
+
+#[derive(Debug)]
+struct MishOp;
+
+impl Backward<Flex, 1> for MishOp {
+    /// The input, `[n]` flat, and its shape.
+    type State = (FlexTensor, Vec<usize>);
+
+    fn backward(
+        self,
+        ops: Ops<Self::State, 1>,
+        grads: &mut Gradients,
+        _checkpointer: &mut Checkpointer,
+    ) {
+        let [parent] = ops.parents;
+        let dy = grads.consume::<Flex>(&ops.node);
+        let Some(parent) = parent else { return };
+        let (x, shape) = ops.state;
+        let (Some(x), Some(dy)) = (host(&x), host(&dy)) else {
+            unreachable!("Mish tensors are f32");
+        };
+        let dx = crate::kernels::simd(MishBackward { x: &x, dy: &dy });
+        grads.register::<Flex>(parent.id, flex(dx, &shape));
+    }
+}
+
+/// Mish (`x tanh(softplus(x))`) under autodiff on flex as one recorded operation, with a
+/// host forward and backward pass. `None` where it does not apply; the caller falls back.
+pub fn mish<const D: usize>(x: &Tensor<D>) -> Option<Tensor<D>> {
+    let shape = x.dims().to_vec();
+    let xp = x.clone().try_into_primitive::<AdFlex>().ok()?;
+    let xs = host(xp.primitive())?;
+    let out = flex(crate::kernels::simd(MishForward(&xs)), &shape);
+    let input = xp.primitive().clone();
+    let out = match MishOp
+        .prepare::<NoCheckpointing>([xp.node()])
+        .compute_bound()
+        .stateful()
+    {
+        OpsKind::Tracked(prep) => prep.finish((input, shape), out),
+        OpsKind::UnTracked(prep) => prep.finish(out),
+    };
+    Some(Tensor::from_primitive::<AdFlex>(out))
+}
+
+#[cfg(test)]
+mod tests {
+    use burn::module::Param;
+    use burn::nn::GroupNormConfig;
+    use burn::tensor::{Device, Distribution, Tensor};
+
+    use super::*;
+
+    fn max_abs(a: Tensor<1>, b: Tensor<1>) -> f32 {
+        let d = (a - b).abs().max().into_data();
+        d.try_to_vec::<f32>().expect("f32")[0]
+    }
+
+    /// Forward and the gradients of x, gamma and beta equal the tensor-op formulation's.
+    #[test]
+    fn group_norm_matches_tensor_ops() {
+        let device = Device::flex().autodiff();
+        device.seed(11);
+        for &(c, g, b, l) in &[(8, 2, 3, 5), (32, 8, 4, 16), (6, 3, 1, 1), (4, 1, 2, 7)] {
+            let mut norm = GroupNormConfig::new(g, c).init(&device);
+            let rand = |n| Tensor::<1>::random([n], Distribution::Normal(0.0, 1.0), &device);
+            norm.gamma = Some(Param::from_tensor(rand(c) + 1.0));
+            norm.beta = Some(Param::from_tensor(rand(c)));
+            let x0 = Tensor::<3>::random([c, b, l], Distribution::Normal(0.5, 2.0), &device);
+            let w = Tensor::<3>::random([c, b, l], Distribution::Normal(0.0, 1.0), &device);
+            let run = |custom: bool| {
+                let x = x0.clone().detach().require_grad();
+                let y = if custom {
+                    group_norm_cm(&norm, &x).expect("applies under autodiff on flex")
+                } else {
+                    crate::kernels::group_norm_cm_ops(&norm, x.clone())
+                };
+                let grads = (y.clone() * w.clone()).sum().backward();
+                let gx = x.grad(&grads).expect("x grad");
+                let gg = norm.gamma.as_ref().and_then(|p| p.val().grad(&grads));
+                let gb = norm.beta.as_ref().and_then(|p| p.val().grad(&grads));
+                (
+                    y.inner().reshape([c * b * l]),
+                    gx.reshape([c * b * l]),
+                    gg.expect("gamma grad"),
+                    gb.expect("beta grad"),
+                )
+            };
+            let (y1, gx1, gg1, gb1) = run(true);
+            let (y2, gx2, gg2, gb2) = run(false);
+            let what = format!("c {c} g {g} b {b} l {l}");
+            assert!(max_abs(y1, y2) < 1e-5, "{what}: forward");
+            assert!(max_abs(gx1, gx2) < 1e-4, "{what}: dx");
+            assert!(max_abs(gg1, gg2) < 1e-4, "{what}: dgamma");
+            assert!(max_abs(gb1, gb2) < 1e-4, "{what}: dbeta");
+        }
+    }
+
+    /// Without autodiff (inference on flex) the op does not apply.
+    #[test]
+    fn group_norm_declines_without_autodiff() {
+        let device = Device::flex();
+        let norm = GroupNormConfig::new(2, 4).init(&device);
+        let x = Tensor::<3>::zeros([4, 1, 3], &device);
+        assert!(group_norm_cm(&norm, &x).is_none());
+    }
+
+    /// Mish's forward and gradient equal the tensor-op closed form's, across its clamp.
+    #[test]
+    fn mish_matches_tensor_ops() {
+        let device = Device::flex().autodiff();
+        device.seed(5);
+        let x0 = Tensor::<2>::random([7, 33], Distribution::Normal(0.0, 6.0), &device);
+        let x0 = x0.clone().slice_assign(
+            [0..1, 0..3],
+            Tensor::from_floats([[25.0, -30.0, 0.0]], &device),
+        );
+        let w = Tensor::<2>::random([7, 33], Distribution::Normal(0.0, 1.0), &device);
+        let run = |custom: bool| {
+            let x = x0.clone().detach().require_grad();
+            let y = if custom {
+                mish(&x).expect("applies under autodiff on flex")
+            } else {
+                crate::nn::mish_ops(x.clone())
+            };
+            let grads = (y.clone() * w.clone()).sum().backward();
+            let gx = x.grad(&grads).expect("x grad");
+            (y.inner().reshape([7 * 33]), gx.reshape([7 * 33]))
+        };
+        let (y1, g1) = run(true);
+        let (y2, g2) = run(false);
+        assert!(max_abs(y1, y2) < 1e-5, "forward");
+        assert!(max_abs(g1, g2) < 1e-4, "gradient");
+    }
+}
