@@ -194,7 +194,7 @@ pub fn group_norm_cm(norm: &GroupNorm, x: &Tensor<3>) -> Option<Tensor<3>> {
     Some(Tensor::from_primitive::<AdFlex>(out))
 }
 
-/// Mish's forward over `x` (the closed form of [`crate::nn::mish`] with the fast exp).
+/// Mish's forward over `x`: the inference kernels' [`crate::kernels::mish_fast`].
 struct MishForward<'a>(&'a [f32]);
 
 impl crate::kernels::HostLoop for MishForward<'_> {
@@ -203,11 +203,7 @@ impl crate::kernels::HostLoop for MishForward<'_> {
     fn run(self) -> Vec<f32> {
         self.0
             .iter()
-            .map(|&x| {
-                let e = crate::kernels::exp_fast(x.min(20.0));
-                let n = e * (e + 2.0);
-                x * n / (n + 2.0)
-            })
+            .map(|&x| crate::kernels::mish_fast(x))
             .collect()
     }
 }

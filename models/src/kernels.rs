@@ -518,7 +518,7 @@ pub(crate) fn exp_fast(x: f32) -> f32 {
 /// Mish in the closed form of [`crate::nn::mish`] (`x n / (n + 2)`, `n = e^x (e^x + 2)`, the
 /// exponent clamped at 20) with [`exp_fast`]; within 1e-6 of it (tested).
 #[inline(always)]
-fn mish_fast(x: f32) -> f32 {
+pub(crate) fn mish_fast(x: f32) -> f32 {
     let e = exp_fast(x);
     let n = e * (e + 2.0);
     x * n / (n + 2.0)
