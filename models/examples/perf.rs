@@ -60,6 +60,14 @@ struct Args {
     /// variable RAYON_NUM_THREADS (scripts/perf/run.sh sets both from PERF_THREADS).
     #[arg(long, default_value_t = 2)]
     threads: usize,
+    /// Rounds of training-step timing after the main report, ours and then PyTorch's in each
+    /// round, so that both see the machine in the same state; the report prints each round's
+    /// ratio and their median. 0 = none.
+    #[arg(long, default_value_t = 3)]
+    train_rounds: usize,
+    /// Timed training steps per preset in each round.
+    #[arg(long, default_value_t = 10)]
+    train_steps: usize,
 }
 
 fn loadavg() -> String {
@@ -126,7 +134,7 @@ fn flex_sgemm(n: usize, reps: usize) -> f64 {
         .fold(0.0, f64::max)
 }
 
-fn run_reference(args: &Args, iters: usize) -> Result<Value, String> {
+fn run_reference(args: &Args, iters: usize, train_only: bool) -> Result<Value, String> {
     let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../scripts/perf/reference.py");
     let out = Command::new(&args.python)
         .arg(&script)
@@ -136,6 +144,7 @@ fn run_reference(args: &Args, iters: usize) -> Result<Value, String> {
             "--threads",
             &args.threads.to_string(),
         ])
+        .args(train_only.then_some("--train-only"))
         .output()
         .map_err(|e| format!("cannot run {}: {e}", args.python.display()))?;
     if !out.status.success() {
@@ -251,19 +260,9 @@ fn main() -> Result<()> {
         r["ddim"] = Value::Array(ddim);
 
         eprintln!("[perf] {name}: training");
-        let ad = Device::flex().autodiff();
-        let tm = default_manifest(ENV, OBS, ACT, preset, ContextSet::RDsId);
-        let b = 32;
         // Under autodiff Kernels::Fused runs Kernels::Unfold.
         for kernels in [Kernels::Burn, Kernels::Unfold] {
-            let mut model = tm.unet.init(&ad);
-            let mut optim = AdamConfig::new().init();
-            let s = timed((iters / 3).max(3), 2, || {
-                let lb = train_batch(b, h, ch, k, &ad);
-                let loss = diffusion_loss_with(&model, &tm.diffusion, ACT, lb, kernels);
-                let grads = GradientsParams::from_grads(loss.backward(), &model);
-                model = optim.step(2e-4, model.clone(), grads);
-            });
+            let s = train_steps(preset, kernels, (iters / 3).max(3));
             r[format!("train_b32_{}", kernels.name())] = stats_json(s);
         }
         report["presets"][name] = r;
@@ -275,12 +274,30 @@ fn main() -> Result<()> {
         Err("skipped (--no-reference)".to_string())
     } else {
         eprintln!("[perf] PyTorch reference");
-        run_reference(&args, iters)
+        run_reference(&args, iters, false)
     };
+    let reference_runs = reference.is_ok();
     match &reference {
         Ok(v) => report["pytorch"] = v.clone(),
         Err(e) => report["pytorch_skipped"] = json!(e),
     }
+    let mut rounds = Vec::new();
+    for round in 0..args.train_rounds {
+        eprintln!("[perf] training round {}/{}", round + 1, args.train_rounds);
+        let mut entry = json!({ "ours": {} });
+        for preset in [Preset::Cpu, Preset::Paper] {
+            let s = train_steps(preset, Kernels::Unfold, args.train_steps);
+            entry["ours"][preset.name()] = stats_json(s);
+        }
+        if reference_runs {
+            match run_reference(&args, args.train_steps, true) {
+                Ok(v) => entry["pytorch"] = v["presets"].clone(),
+                Err(e) => entry["pytorch_skipped"] = json!(e),
+            }
+        }
+        rounds.push(entry);
+    }
+    report["train_rounds"] = Value::Array(rounds);
     report["wall_s"] = json!(started.elapsed().as_secs_f64());
     report["loadavg_end"] = json!(loadavg());
     print_report(&report);
@@ -289,6 +306,71 @@ fn main() -> Result<()> {
         offdyn_models::bundle::write_atomic(path, text.as_bytes())?;
     }
     Ok(())
+}
+
+/// Time `n` training steps (batch 32: forward, backward, Adam) of a freshly initialised
+/// U-Net of `preset`'s shapes with `kernels`, after two untimed ones.
+fn train_steps(preset: Preset, kernels: Kernels, n: usize) -> Stats {
+    let ad = Device::flex().autodiff();
+    let tm = default_manifest(ENV, OBS, ACT, preset, ContextSet::RDsId);
+    let (h, ch, k) = (tm.horizon, OBS + ACT, tm.diffusion.n_steps);
+    let mut model = tm.unet.init(&ad);
+    let mut optim = AdamConfig::new().init();
+    timed(n, 2, || {
+        let lb = train_batch(32, h, ch, k, &ad);
+        let loss = diffusion_loss_with(&model, &tm.diffusion, ACT, lb, kernels);
+        let grads = GradientsParams::from_grads(loss.backward(), &model);
+        model = optim.step(2e-4, model.clone(), grads);
+    })
+}
+
+/// The training rounds' table: per round, ours and PyTorch's steps/s and the time ratio per
+/// preset, then the median ratio.
+fn print_train_rounds(r: &Value) {
+    let Some(rounds) = r["train_rounds"].as_array().filter(|v| !v.is_empty()) else {
+        return;
+    };
+    println!("\n## Training step, batch 32, in alternating rounds (ours, then PyTorch)\n");
+    println!(
+        "| round | cpu: ours / PyTorch steps/s | cpu time ratio | paper: ours / PyTorch steps/s | paper time ratio |"
+    );
+    println!("|---|---|---|---|---|");
+    let mut ratios: [Vec<f64>; 2] = [Vec::new(), Vec::new()];
+    for (i, round) in rounds.iter().enumerate() {
+        let mut cells = Vec::new();
+        for (p, preset) in ["cpu", "paper"].iter().enumerate() {
+            let ours = round["ours"][preset]["p50_ms"].as_f64();
+            let theirs = round["pytorch"][preset]["train_b32"]["p50_ms"].as_f64();
+            let ratio = ours.zip(theirs).map(|(a, b)| a / b);
+            if let Some(x) = ratio {
+                ratios[p].push(x);
+            }
+            cells.push(format!(
+                "{} / {} | {}",
+                f(ours.map(|m| 1e3 / m), 2),
+                f(theirs.map(|m| 1e3 / m), 2),
+                f(ratio, 2)
+            ));
+        }
+        println!("| {} | {} | {} |", i + 1, cells[0], cells[1]);
+    }
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        (!v.is_empty()).then(|| {
+            let n = v.len();
+            if n % 2 == 1 {
+                v[n / 2]
+            } else {
+                (v[n / 2 - 1] + v[n / 2]) / 2.0
+            }
+        })
+    };
+    let [cpu, paper] = &mut ratios;
+    println!(
+        "| **median** | | **{}** | | **{}** |",
+        f(median(cpu), 2),
+        f(median(paper), 2)
+    );
 }
 
 fn print_report(r: &Value) {
@@ -413,6 +495,8 @@ fn print_report(r: &Value) {
             f(ratio(best, t), 2)
         );
     }
+
+    print_train_rounds(r);
 
     println!("\n## Fewer steps: DDIM (eta 0) against the DDPM plan, batch 1\n");
     println!("| preset | sampler | steps | p50 ms | plans/s | x DDPM |");

@@ -6,6 +6,11 @@
 //!   `[channels, batch, length]` input. Written with tensor ops under autodiff it was the
 //!   costliest layer of a paper-preset training step (docs/performance.md, session 7).
 //!
+//! - [`unfold`] and [`fold`]: a convolution's im2col and a transposed convolution's
+//!   overlap-add, each the other's adjoint, so each one's backward pass is the other's
+//!   forward. In tensor ops they were a padding concatenation, `K` slices and a stack (or
+//!   shifts, sums and an interleave), each op with its own backward step.
+//!
 //! Each operation is reached through burn 0.22's extension path
 //! (`Tensor::try_into_primitive::<Autodiff<Flex>>` and `Tensor::from_primitive`). It returns
 //! `None` where it does not apply (another backend, no autodiff, another dtype), and the
@@ -30,6 +35,16 @@ fn host(t: &FlexTensor) -> Option<Vec<f32>> {
     }
     let t = t.to_contiguous();
     t.as_slice::<f32>().map(<[f32]>::to_vec)
+}
+
+/// `f` applied to the f32 values of a flex tensor in row-major order, without copying them
+/// when the tensor is already contiguous.
+fn with_host<R>(t: &FlexTensor, f: impl FnOnce(&[f32]) -> R) -> Option<R> {
+    if t.dtype() != DType::F32 {
+        return None;
+    }
+    let t = t.to_contiguous();
+    t.as_slice::<f32>().map(f)
 }
 
 /// A flex tensor holding `values` in `shape`.
@@ -277,6 +292,165 @@ pub fn mish<const D: usize>(x: &Tensor<D>) -> Option<Tensor<D>> {
     Some(Tensor::from_primitive::<AdFlex>(out))
 }
 
+/// The geometry shared by an unfold and its adjoint fold: the folded side is
+/// `[in, batch, length]`, the unfolded side `[in * K, batch * lo]`.
+#[derive(Clone, Copy, Debug)]
+struct FoldGeometry {
+    /// `[in, batch, length]` of the folded side.
+    dims: [usize; 3],
+    /// Kernel size, stride, left padding, unfolded row length.
+    k: usize,
+    s: usize,
+    pl: usize,
+    lo: usize,
+}
+
+impl FoldGeometry {
+    fn unfold(self, x: &[f32]) -> Vec<f32> {
+        let FoldGeometry { dims, k, s, pl, lo } = self;
+        crate::kernels::simd(crate::kernels::Unfold {
+            x,
+            dims,
+            k,
+            s,
+            pl,
+            lo,
+        })
+    }
+
+    fn fold(self, cols: &[f32]) -> Vec<f32> {
+        let FoldGeometry { dims, k, s, pl, lo } = self;
+        crate::kernels::simd(crate::kernels::Fold {
+            cols,
+            dims,
+            k,
+            s,
+            pl,
+            lo,
+        })
+    }
+
+    fn folded_shape(self) -> [usize; 3] {
+        self.dims
+    }
+
+    fn unfolded_shape(self) -> [usize; 2] {
+        let [c, b, _] = self.dims;
+        [c * self.k, b * self.lo]
+    }
+}
+
+/// The unfold (im2col) of a convolution; its backward folds the gradient back.
+#[derive(Debug)]
+struct UnfoldOp;
+
+impl Backward<Flex, 1> for UnfoldOp {
+    type State = FoldGeometry;
+
+    fn backward(
+        self,
+        ops: Ops<Self::State, 1>,
+        grads: &mut Gradients,
+        _checkpointer: &mut Checkpointer,
+    ) {
+        let [parent] = ops.parents;
+        let dcols = grads.consume::<Flex>(&ops.node);
+        let Some(parent) = parent else { return };
+        let geo = ops.state;
+        let Some(dx) = with_host(&dcols, |d| geo.fold(d)) else {
+            unreachable!("unfold gradient is not f32");
+        };
+        grads.register::<Flex>(parent.id, flex(dx, &geo.folded_shape()));
+    }
+}
+
+/// The fold (overlap-add) of a transposed convolution; its backward unfolds the gradient.
+#[derive(Debug)]
+struct FoldOp;
+
+impl Backward<Flex, 1> for FoldOp {
+    type State = FoldGeometry;
+
+    fn backward(
+        self,
+        ops: Ops<Self::State, 1>,
+        grads: &mut Gradients,
+        _checkpointer: &mut Checkpointer,
+    ) {
+        let [parent] = ops.parents;
+        let dy = grads.consume::<Flex>(&ops.node);
+        let Some(parent) = parent else { return };
+        let geo = ops.state;
+        let Some(dcols) = with_host(&dy, |d| geo.unfold(d)) else {
+            unreachable!("fold gradient is not f32");
+        };
+        grads.register::<Flex>(parent.id, flex(dcols, &geo.unfolded_shape()));
+    }
+}
+
+/// The unfold of a convolution with kernel `k`, stride `s` and left padding `pl` on a
+/// channel-major `[in, batch, length]` input, giving `[in * k, batch * lo]` (row `(c, j)`
+/// holds `x[c, b, o s + j - pl]`, zero outside), under autodiff on flex as one recorded
+/// operation whose backward is the fold ([`crate::kernels`]'s host loops). In tensor ops it
+/// is a padding concatenation, `k` slices and a stack, each with its own backward step.
+/// `None` where it does not apply; the caller falls back.
+pub fn unfold(x: &Tensor<3>, k: usize, s: usize, pl: usize, lo: usize) -> Option<Tensor<2>> {
+    let dims = x.dims();
+    if k == 0 || s == 0 || dims.iter().product::<usize>() == 0 || lo == 0 {
+        return None;
+    }
+    let geo = FoldGeometry { dims, k, s, pl, lo };
+    let xp = x.clone().try_into_primitive::<AdFlex>().ok()?;
+    let cols = with_host(xp.primitive(), |v| geo.unfold(v))?;
+    let out = flex(cols, &geo.unfolded_shape());
+    let out = match UnfoldOp
+        .prepare::<NoCheckpointing>([xp.node()])
+        .compute_bound()
+        .stateful()
+    {
+        OpsKind::Tracked(prep) => prep.finish(geo, out),
+        OpsKind::UnTracked(prep) => prep.finish(out),
+    };
+    Some(Tensor::from_primitive::<AdFlex>(out))
+}
+
+/// The adjoint of [`unfold`]: `cols` `[in * k, batch * lo]` summed into `dims` =
+/// `[in, batch, length]` at `o s + j - pl` (the overlap-add that turns a transposed
+/// convolution's per-tap products into its output), under autodiff on flex as one recorded
+/// operation whose backward is the unfold. `None` where it does not apply.
+pub fn fold(
+    cols: &Tensor<2>,
+    dims: [usize; 3],
+    k: usize,
+    s: usize,
+    pl: usize,
+) -> Option<Tensor<3>> {
+    let [rows, n] = cols.dims();
+    let [c, b, _] = dims;
+    if k == 0 || s == 0 || b == 0 || rows != c * k || !n.is_multiple_of(b) || n == 0 {
+        return None;
+    }
+    let geo = FoldGeometry {
+        dims,
+        k,
+        s,
+        pl,
+        lo: n / b,
+    };
+    let cp = cols.clone().try_into_primitive::<AdFlex>().ok()?;
+    let y = with_host(cp.primitive(), |v| geo.fold(v))?;
+    let out = flex(y, &geo.folded_shape());
+    let out = match FoldOp
+        .prepare::<NoCheckpointing>([cp.node()])
+        .compute_bound()
+        .stateful()
+    {
+        OpsKind::Tracked(prep) => prep.finish(geo, out),
+        OpsKind::UnTracked(prep) => prep.finish(out),
+    };
+    Some(Tensor::from_primitive::<AdFlex>(out))
+}
+
 #[cfg(test)]
 mod tests {
     use burn::module::Param;
@@ -327,6 +501,105 @@ mod tests {
             assert!(max_abs(gx1, gx2) < 1e-4, "{what}: dx");
             assert!(max_abs(gg1, gg2) < 1e-4, "{what}: dgamma");
             assert!(max_abs(gb1, gb2) < 1e-4, "{what}: dbeta");
+        }
+    }
+
+    /// A convolution and a transposed convolution through the recorded unfold and fold equal
+    /// burn's own layers: forward, and the gradients of the input, weight and bias.
+    #[test]
+    fn unfold_and_fold_convolutions_match_burn_layers() {
+        use crate::kernels::{conv_transpose1d_cm, conv1d_cm, to_channel_major};
+        use burn::nn::PaddingConfig1d;
+        use burn::nn::conv::{Conv1dConfig, ConvTranspose1dConfig};
+        let device = Device::flex().autodiff();
+        device.seed(3);
+        let rand =
+            |shape: [usize; 3]| Tensor::<3>::random(shape, Distribution::Normal(0.0, 1.0), &device);
+        let flat = |t: Tensor<3>| {
+            let n: usize = t.dims().iter().product();
+            t.inner().reshape([n])
+        };
+        // (in, out, kernel, stride, padding, batch, length)
+        let convs = [
+            (3, 5, 5, 1, 2, 2, 8),
+            (4, 4, 3, 2, 1, 3, 8),
+            (2, 3, 5, 1, 2, 1, 1),
+            (6, 2, 3, 2, 1, 2, 5),
+            (3, 2, 3, 1, 1, 4, 4),
+        ];
+        for (cin, cout, k, s, p, b, l) in convs {
+            let conv = Conv1dConfig::new(cin, cout, k)
+                .with_stride(s)
+                .with_padding(PaddingConfig1d::Explicit(p, p))
+                .init(&device);
+            let x0 = rand([b, cin, l]);
+            let lo = (l + 2 * p - k) / s + 1;
+            let probe = to_channel_major(x0.clone());
+            assert!(unfold(&probe, k, s, p, lo).is_some(), "the op applies");
+            let w = rand([b, cout, lo]);
+            let run = |custom: bool| {
+                let x = x0.clone().detach().require_grad();
+                let y = if custom {
+                    to_channel_major(conv1d_cm(&conv, to_channel_major(x.clone())))
+                } else {
+                    conv.forward(x.clone())
+                };
+                let grads = (y.clone() * w.clone()).sum().backward();
+                let gw = conv.weight.val().grad(&grads).expect("weight grad");
+                let gb = conv.bias.as_ref().and_then(|p| p.val().grad(&grads));
+                (
+                    flat(y),
+                    x.grad(&grads).expect("x grad"),
+                    gw,
+                    gb.expect("bias grad"),
+                )
+            };
+            let (y1, gx1, gw1, gb1) = run(true);
+            let (y2, gx2, gw2, gb2) = run(false);
+            let what = format!("conv in {cin} out {cout} k {k} s {s} p {p} b {b} l {l}");
+            assert!(max_abs(y1, y2) < 1e-5, "{what}: forward");
+            assert!(max_abs(flat(gx1), flat(gx2)) < 1e-4, "{what}: dx");
+            assert!(max_abs(flat(gw1), flat(gw2)) < 1e-4, "{what}: dweight");
+            assert!(max_abs(gb1, gb2) < 1e-4, "{what}: dbias");
+        }
+        // (in, out, padding, batch, length): stride 2, kernel 2 (padding + 1).
+        for (cin, cout, p, b, l) in [(4, 3, 1, 2, 4), (2, 5, 0, 3, 3), (3, 3, 1, 1, 1)] {
+            let k = 2 * p + 2;
+            let conv = ConvTranspose1dConfig::new([cin, cout], k)
+                .with_stride(2)
+                .with_padding(p)
+                .init(&device);
+            let x0 = rand([b, cin, l]);
+            let probe = Tensor::<2>::zeros([cout * k, b * l], &device);
+            assert!(
+                fold(&probe, [cout, b, 2 * l], k, 2, p).is_some(),
+                "the op applies"
+            );
+            let w = rand([b, cout, 2 * l]);
+            let run = |custom: bool| {
+                let x = x0.clone().detach().require_grad();
+                let y = if custom {
+                    to_channel_major(conv_transpose1d_cm(&conv, to_channel_major(x.clone())))
+                } else {
+                    conv.forward(x.clone())
+                };
+                let grads = (y.clone() * w.clone()).sum().backward();
+                let gw = conv.weight.val().grad(&grads).expect("weight grad");
+                let gb = conv.bias.as_ref().and_then(|p| p.val().grad(&grads));
+                (
+                    flat(y),
+                    x.grad(&grads).expect("x grad"),
+                    gw,
+                    gb.expect("bias grad"),
+                )
+            };
+            let (y1, gx1, gw1, gb1) = run(true);
+            let (y2, gx2, gw2, gb2) = run(false);
+            let what = format!("transposed in {cin} out {cout} p {p} b {b} l {l}");
+            assert!(max_abs(y1, y2) < 1e-5, "{what}: forward");
+            assert!(max_abs(flat(gx1), flat(gx2)) < 1e-4, "{what}: dx");
+            assert!(max_abs(flat(gw1), flat(gw2)) < 1e-4, "{what}: dweight");
+            assert!(max_abs(gb1, gb2) < 1e-4, "{what}: dbias");
         }
     }
 

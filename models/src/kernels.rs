@@ -135,6 +135,14 @@ fn conv1d_cm_unbiased(conv: &Conv1d, x: Tensor<3>) -> ConvOut {
                 .reshape([cout, b, l]),
         );
     }
+    // Under autodiff on flex: the unfold as one recorded operation, its backward a fold.
+    if let Some(cols) = crate::autodiff_ops::unfold(&x, k, s, pl, lo) {
+        return ConvOut::Unbiased(
+            w.reshape([cout, cin * k])
+                .matmul(cols)
+                .reshape([cout, b, lo]),
+        );
+    }
     let xp = pad_length(x, pl, pr);
     let taps: Vec<Tensor<3>> = (0..k)
         .map(|j| {
@@ -188,10 +196,14 @@ pub fn conv_transpose1d_cm(conv: &ConvTranspose1d, x: Tensor<3>) -> Tensor<3> {
     let taps = w
         .reshape([cin, cout * k])
         .transpose()
-        .matmul(x.reshape([cin, b * l]))
-        .reshape([cout, k, b, l]);
-    let half = k / 2; // taps per output phase
+        .matmul(x.reshape([cin, b * l]));
     let bias = conv.bias.as_ref().map(|p| p.val());
+    // Under autodiff on flex: the overlap-add as one recorded fold, its backward an unfold.
+    if let Some(y) = crate::autodiff_ops::fold(&taps, [cout, b, 2 * l], k, 2, p) {
+        return add_bias(y, bias);
+    }
+    let taps = taps.reshape([cout, k, b, l]);
+    let half = k / 2; // taps per output phase
     let mut phases = Vec::with_capacity(2);
     for r in 0..2usize {
         let q = (r + p) % 2;
@@ -311,15 +323,106 @@ pub(crate) fn simd<T: HostLoop>(op: T) -> T::Output {
 
 /// Unfold on the host: `x` `[in, batch, length]` to `[in * K, batch * lo]`, row `(c, j)`
 /// holding tap `j` of channel `c` (`x[c, b, o s + j - pl]`, zero outside).
-struct Unfold<'a> {
-    x: &'a [f32],
+pub(crate) struct Unfold<'a> {
+    pub(crate) x: &'a [f32],
     /// `[in, batch, length]` of `x`.
-    dims: [usize; 3],
+    pub(crate) dims: [usize; 3],
     /// Kernel size, stride, left padding, output length.
-    k: usize,
-    s: usize,
-    pl: usize,
-    lo: usize,
+    pub(crate) k: usize,
+    pub(crate) s: usize,
+    pub(crate) pl: usize,
+    pub(crate) lo: usize,
+}
+
+/// Where the taps of a stride-1 unfold with `lo == length` come from: for tap `j`, all ones
+/// at the positions `i` of a flat `[batch * length]` row whose source `i % length + j - pl`
+/// lies inside the row, else zero. `value & mask` is then exactly the value or `0.0`.
+fn tap_masks(k: usize, pl: usize, l: usize, n: usize) -> Vec<Vec<u32>> {
+    (0..k)
+        .map(|j| {
+            let sh = j as isize - pl as isize;
+            (0..n)
+                .map(|i| {
+                    let src = (i % l) as isize + sh;
+                    if (0..l as isize).contains(&src) {
+                        u32::MAX
+                    } else {
+                        0
+                    }
+                })
+                .collect()
+        })
+        .collect()
+}
+
+/// The adjoint of [`Unfold`] (col2im): `cols` `[in * K, batch * lo]` summed back into
+/// `[in, batch, length]`, `x[c, b, o s + j - pl] += cols[(c, j), (b, o)]` wherever that index
+/// exists. It is the unfold's backward pass, and the overlap-add of a transposed convolution
+/// (whose output is the fold of its per-tap products).
+pub(crate) struct Fold<'a> {
+    pub(crate) cols: &'a [f32],
+    /// `[in, batch, length]` of the result.
+    pub(crate) dims: [usize; 3],
+    /// Kernel size, stride, left padding, and the length `lo` of the unfolded rows.
+    pub(crate) k: usize,
+    pub(crate) s: usize,
+    pub(crate) pl: usize,
+    pub(crate) lo: usize,
+}
+
+impl HostLoop for Fold<'_> {
+    type Output = Vec<f32>;
+    #[inline(always)]
+    fn run(self) -> Vec<f32> {
+        let Fold {
+            cols,
+            dims: [cin, b, l],
+            k,
+            s,
+            pl,
+            lo,
+        } = self;
+        let n = b * lo;
+        let mut x = vec![0f32; cin * b * l];
+        if s == 1 && lo == l {
+            // The unfold's masked shift run backwards: row (c, j) is added into channel c's
+            // flat `[batch, length]` block shifted back by `j - pl`, the masked taps adding
+            // exactly 0.0.
+            let keep = tap_masks(k, pl, l, n);
+            for ci in 0..cin {
+                let dst = &mut x[ci * n..(ci + 1) * n];
+                for (j, keep) in keep.iter().enumerate() {
+                    let row = &cols[(ci * k + j) * n..(ci * k + j + 1) * n];
+                    let sh = j as isize - pl as isize;
+                    let m = sh.unsigned_abs().min(n);
+                    let (dst, from, keep) = if sh >= 0 {
+                        (&mut dst[m..], &row[..n - m], &keep[..n - m])
+                    } else {
+                        (&mut dst[..n - m], &row[m..], &keep[m..])
+                    };
+                    for ((d, &v), &mk) in dst.iter_mut().zip(from).zip(keep) {
+                        *d += f32::from_bits(v.to_bits() & mk);
+                    }
+                }
+            }
+            return x;
+        }
+        for ci in 0..cin {
+            for j in 0..k {
+                let row = &cols[(ci * k + j) * n..(ci * k + j + 1) * n];
+                for bi in 0..b {
+                    let dst = &mut x[(ci * b + bi) * l..(ci * b + bi + 1) * l];
+                    for (o, &v) in row[bi * lo..(bi + 1) * lo].iter().enumerate() {
+                        let i = o * s + j;
+                        if i >= pl && i - pl < l {
+                            dst[i - pl] += v;
+                        }
+                    }
+                }
+            }
+        }
+        x
+    }
 }
 
 impl HostLoop for Unfold<'_> {
@@ -343,21 +446,7 @@ impl HostLoop for Unfold<'_> {
             // horizon-4 rows are 4 long). `keep[j][i]` is all ones where position `i % l` of
             // the shifted row has a source value, else zero; the AND gives exactly 0.0 or the
             // value.
-            let keep: Vec<Vec<u32>> = (0..k)
-                .map(|j| {
-                    let sh = j as isize - pl as isize;
-                    (0..n)
-                        .map(|i| {
-                            let src = (i % l) as isize + sh;
-                            if (0..l as isize).contains(&src) {
-                                u32::MAX
-                            } else {
-                                0
-                            }
-                        })
-                        .collect()
-                })
-                .collect();
+            let keep = tap_masks(k, pl, l, n);
             for ci in 0..cin {
                 let src = &x[ci * n..(ci + 1) * n];
                 for (j, keep) in keep.iter().enumerate() {

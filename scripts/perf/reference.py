@@ -185,11 +185,29 @@ def peak_sgemm(n=2048, reps=10):
     return {"n": n, "best_gflops": max(rates), "median_gflops": statistics.median(rates)}
 
 
+def inference(r, model, h, c, k, iters):
+    """Time the guided passes and the batch-1 plan of `model` into `r`."""
+    model.eval()
+    for b in (1, 2, 64):
+        rows = 2 * b
+        x = torch.full((rows, h, c), 0.1)
+        ctx = torch.ones(rows, N_CONTEXTS)
+        keep = torch.cat([torch.ones(b, N_CONTEXTS), torch.zeros(b, N_CONTEXTS)])
+        st = torch.full((rows,), 5)
+        n = max(3, iters // (4 if b == 64 else 1))
+        r[f"pass_b{b}"] = timed(lambda: model(x, st, ctx, keep), n)
+    s0 = torch.zeros(1, OBS)
+    r["plan_b1"] = timed(lambda: plan(model, s0, k), iters)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--iters", type=int, default=30, help="timed plans per preset")
     ap.add_argument("--quick", action="store_true", help="few iterations (smoke run)")
+    ap.add_argument("--train-only", action="store_true",
+                    help="time only the training steps (iters of them per preset); no plans, "
+                         "passes or sgemm")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
@@ -201,18 +219,9 @@ def main():
         model.horizon = h
         r = {"params": sum(p.numel() for p in model.parameters()),
              "flops_per_sample": flops_per_sample(model, h, c), "steps": k}
-        with torch.inference_mode():
-            model.eval()
-            for b in (1, 2, 64):
-                rows = 2 * b
-                x = torch.full((rows, h, c), 0.1)
-                ctx = torch.ones(rows, N_CONTEXTS)
-                keep = torch.cat([torch.ones(b, N_CONTEXTS), torch.zeros(b, N_CONTEXTS)])
-                st = torch.full((rows,), 5)
-                n = max(3, iters // (4 if b == 64 else 1))
-                r[f"pass_b{b}"] = timed(lambda: model(x, st, ctx, keep), n)
-            s0 = torch.zeros(1, OBS)
-            r["plan_b1"] = timed(lambda: plan(model, s0, k), iters)
+        if not args.train_only:
+            with torch.inference_mode():
+                inference(r, model, h, c, k, iters)
         model.train()
         opt = torch.optim.Adam(model.parameters(), lr=2e-4)
         b = 32
@@ -236,9 +245,10 @@ def main():
             loss.backward()
             opt.step()
 
-        r["train_b32"] = timed(train_step, max(3, iters // 3))
+        r["train_b32"] = timed(train_step, iters if args.train_only else max(3, iters // 3))
         out["presets"][name] = r
-    out["sgemm"] = peak_sgemm()
+    if not args.train_only:
+        out["sgemm"] = peak_sgemm()
     json.dump(out, sys.stdout)
     print()
 
