@@ -6,8 +6,9 @@
 //! OFFDYN_BENCH_BUNDLE=models/bundles/default cargo bench -p offdyn-server --bench plan_latency
 //! ```
 //!
-//! `OFFDYN_BENCH_MAX_BATCH` and `OFFDYN_BENCH_MAX_WAIT_US` set the server's batching (defaults:
-//! the server's, 64 and 0).
+//! `OFFDYN_BENCH_MAX_BATCH`, `OFFDYN_BENCH_MAX_WAIT_US`, `OFFDYN_BENCH_FILL_WAIT_US`,
+//! `OFFDYN_BENCH_IDLE_SPIN_US` and `OFFDYN_BENCH_REPLY_SPIN_US` set the server's batching
+//! (defaults: the server's).
 //!
 //! Measures, on the bundle `OFFDYN_BENCH_BUNDLE` names (a trained model; relative paths are
 //! resolved against the workspace root) or else on an untrained bundle of the chosen preset
@@ -156,9 +157,21 @@ fn main() -> anyhow::Result<()> {
             "OFFDYN_BENCH_FILL_WAIT_US",
             config.batch.fill_wait.as_micros() as u64,
         ));
+        config.batch.idle_spin = Duration::from_micros(env_or(
+            "OFFDYN_BENCH_IDLE_SPIN_US",
+            config.batch.idle_spin.as_micros() as u64,
+        ));
+        config.batch.reply_spin = Duration::from_micros(env_or(
+            "OFFDYN_BENCH_REPLY_SPIN_US",
+            config.batch.reply_spin.as_micros() as u64,
+        ));
         println!(
-            "server: max batch {}, max wait {:?}, fill wait {:?}",
-            config.batch.max_batch, config.batch.max_wait, config.batch.fill_wait
+            "server: max batch {}, max wait {:?}, fill wait {:?}, idle spin {:?}, reply spin {:?}",
+            config.batch.max_batch,
+            config.batch.max_wait,
+            config.batch.fill_wait,
+            config.batch.idle_spin,
+            config.batch.reply_spin
         );
         let server = RunningServer::start(config).await?;
         let url = format!("http://{}", server.grpc_addr());

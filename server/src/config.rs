@@ -78,6 +78,25 @@ pub struct Args {
     #[arg(long, env = "OFFDYN_FILL_WAIT_US", default_value_t = 2000)]
     pub fill_wait_us: u64,
 
+    /// How long (microseconds) a model thread keeps polling its queue on its core after a
+    /// batch before it sleeps. A lone closed-loop caller sends its next request a fraction of
+    /// a millisecond after its answer; taking it without a thread wake-up saves that wake-up
+    /// (tens of microseconds on a VM whose idle core has halted). Costs at most this much CPU
+    /// per batch when no request follows. 0 (the default) = sleep at once: on a 2-vCPU
+    /// machine the spin took the core the network threads needed and measured no faster
+    /// (docs/service.md, session 8); it is for machines with cores to spare.
+    #[arg(long, env = "OFFDYN_IDLE_SPIN_US", default_value_t = 0)]
+    pub idle_spin_us: u64,
+
+    /// How long (microseconds) a Plan handler that is its model's only request in flight waits
+    /// for the answer by re-polling it (yielding to the runtime in between) instead of
+    /// parking its runtime thread, so that the answer is sent without waking a sleeping
+    /// thread. Only a lone request spins: with two or more in flight the handlers park as
+    /// usual and leave the cores to the model. 0 (the default) = always park; like
+    /// `--idle-spin-us`, for machines with cores to spare (slower on 2 vCPUs).
+    #[arg(long, env = "OFFDYN_REPLY_SPIN_US", default_value_t = 0)]
+    pub reply_spin_us: u64,
+
     /// Requests per model that may be queued or running at once; more are rejected at once with
     /// RESOURCE_EXHAUSTED instead of queueing without bound.
     #[arg(long, env = "OFFDYN_MAX_CONCURRENT", default_value_t = 256)]
@@ -170,6 +189,12 @@ pub struct BatchConfig {
     /// How long a batch smaller than the previous one waits for more, up to the previous size
     /// (zero = never).
     pub fill_wait: Duration,
+    /// How long the model thread polls its queue after a batch before it sleeps (zero = sleep
+    /// at once).
+    pub idle_spin: Duration,
+    /// How long a lone request's handler re-polls for its answer before parking (zero =
+    /// park at once).
+    pub reply_spin: Duration,
 }
 
 /// Limits that protect the server from its clients.
@@ -232,6 +257,8 @@ impl ServerConfig {
                 max_batch: 64,
                 max_wait: Duration::ZERO,
                 fill_wait: Duration::from_micros(2000),
+                idle_spin: Duration::ZERO,
+                reply_spin: Duration::ZERO,
             },
             limits: Limits {
                 max_concurrent: 256,
@@ -262,6 +289,8 @@ impl ServerConfig {
             max_batch: args.max_batch,
             max_wait: Duration::from_micros(args.max_wait_us),
             fill_wait: Duration::from_micros(args.fill_wait_us),
+            idle_spin: Duration::from_micros(args.idle_spin_us),
+            reply_spin: Duration::from_micros(args.reply_spin_us),
         };
         config.limits = Limits {
             max_concurrent: args.max_concurrent,

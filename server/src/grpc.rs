@@ -150,10 +150,7 @@ impl PlannerService {
         let rx = queue
             .submit_with(request, options, warm, deadline)
             .map_err(to_status)?;
-        let planned = rx
-            .await
-            .map_err(|_| to_status(PlanError::Unavailable("model thread stopped".into())))?
-            .map_err(to_status)?;
+        let planned = queue.reply(rx).await.map_err(to_status)?;
         self.metrics
             .queue_time
             .with_label_values(&[&queue.info().name])

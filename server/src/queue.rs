@@ -73,6 +73,7 @@ impl Entry {
 pub struct ModelQueue {
     info: ModelInfo,
     max_batch: usize,
+    reply_spin: Duration,
     capacity: usize,
     permits: Arc<Semaphore>,
     sender: Mutex<Option<mpsc::Sender<Entry>>>,
@@ -156,6 +157,7 @@ impl ModelQueue {
         Ok(Self {
             info,
             max_batch: batch.max_batch,
+            reply_spin: batch.reply_spin,
             capacity,
             permits: Arc::new(Semaphore::new(capacity)),
             sender: Mutex::new(Some(tx)),
@@ -223,6 +225,33 @@ impl ModelQueue {
             .with_label_values(&[&self.info.name])
             .inc();
         Ok(rx)
+    }
+
+    /// Requests queued or running now.
+    pub fn in_flight(&self) -> usize {
+        self.capacity
+            .saturating_sub(self.permits.available_permits())
+    }
+
+    /// Wait for the answer to a request [`ModelQueue::submit_with`] queued. While it is the
+    /// model's only request in flight, for up to the batch config's `reply_spin`, the caller
+    /// re-polls the answer and yields to the runtime in between instead of parking its thread:
+    /// the answer is then sent on without waking a sleeping thread. With more requests in
+    /// flight it parks as usual, leaving the cores to the model.
+    pub async fn reply(&self, mut rx: oneshot::Receiver<Reply>) -> Reply {
+        let stopped =
+            || PlanError::Unavailable(format!("model `{}` thread stopped", self.info.name));
+        if !self.reply_spin.is_zero() {
+            let until = Instant::now() + self.reply_spin;
+            while self.in_flight() <= 1 && Instant::now() < until {
+                match rx.try_recv() {
+                    Ok(reply) => return reply,
+                    Err(oneshot::error::TryRecvError::Closed) => return Err(stopped()),
+                    Err(oneshot::error::TryRecvError::Empty) => tokio::task::yield_now().await,
+                }
+            }
+        }
+        rx.await.unwrap_or_else(|_| Err(stopped()))
     }
 
     /// Stop taking requests, let the thread finish what is queued, and wait for it.
@@ -298,7 +327,10 @@ fn collect_batch<T>(
     batch: &BatchConfig,
     previous: usize,
 ) -> Option<Vec<T>> {
-    let first = rx.recv().ok()?;
+    let first = match spin_recv(rx, batch.idle_spin) {
+        Some(first) => first,
+        None => rx.recv().ok()?,
+    };
     let start = Instant::now();
     let wait_until = start + batch.max_wait;
     let fill_until = start + batch.fill_wait;
@@ -326,6 +358,24 @@ fn collect_batch<T>(
         }
     }
     Some(entries)
+}
+
+/// Poll `rx` without sleeping for up to `spin`: the model thread stays on its core, so a
+/// request that comes soon is taken without a thread wake-up. `None` if nothing came (or every
+/// sender is gone); the caller then blocks.
+fn spin_recv<T>(rx: &mpsc::Receiver<T>, spin: Duration) -> Option<T> {
+    if spin.is_zero() {
+        return None;
+    }
+    let until = Instant::now() + spin;
+    loop {
+        match rx.try_recv() {
+            Ok(e) => return Some(e),
+            Err(TryRecvError::Disconnected) => return None,
+            Err(TryRecvError::Empty) if Instant::now() >= until => return None,
+            Err(TryRecvError::Empty) => std::hint::spin_loop(),
+        }
+    }
 }
 
 /// The loop of the thread that owns one model.
@@ -506,7 +556,42 @@ mod tests {
             max_batch: 8,
             max_wait: Duration::from_millis(max_wait_ms),
             fill_wait: Duration::from_millis(fill_wait_ms),
+            idle_spin: Duration::ZERO,
+            reply_spin: Duration::ZERO,
         }
+    }
+
+    #[test]
+    fn the_idle_spin_takes_what_comes_and_gives_up_after_its_time() {
+        let (tx, rx) = mpsc::channel();
+        let spin = Duration::from_secs(10);
+        // An entry that arrives during the spin is taken by it.
+        let sender = std::thread::spawn(move || {
+            std::thread::sleep(Duration::from_millis(20));
+            tx.send(7).unwrap();
+            tx
+        });
+        assert_eq!(spin_recv(&rx, spin), Some(7));
+        let tx = sender.join().unwrap();
+        // Nothing comes: the spin ends after its time, and a zero spin does not poll at all.
+        let t = Instant::now();
+        assert_eq!(spin_recv(&rx, Duration::from_millis(30)), None);
+        assert!(
+            t.elapsed() >= Duration::from_millis(30),
+            "{:?}",
+            t.elapsed()
+        );
+        tx.send(8).unwrap();
+        assert_eq!(spin_recv(&rx, Duration::ZERO), None);
+        // With the spin on, a batch still collects as before.
+        let mut with_spin = config(0, 0);
+        with_spin.idle_spin = Duration::from_millis(5);
+        assert_eq!(collect_batch(&rx, &with_spin, 1), Some(vec![8]));
+        // Every sender gone: the spin stops at once instead of running out its time.
+        drop(tx);
+        let t = Instant::now();
+        assert_eq!(spin_recv(&rx, spin), None);
+        assert!(t.elapsed() < Duration::from_secs(5), "{:?}", t.elapsed());
     }
 
     #[test]

@@ -267,6 +267,50 @@ async fn concurrent_requests_are_batched_and_each_gets_its_own_answer() {
     server.shutdown().await.expect("clean shutdown");
 }
 
+/// With the idle and reply spins on, a lone caller's plans and concurrent callers' plans are
+/// the same as with them off.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_spins_change_no_answer() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let (plain, mut client) = start(config(tmp.path())).await;
+    let mut want = Vec::new();
+    for seed in 0..4 {
+        want.push(client.plan(request(seed)).await.expect("plan").into_inner());
+    }
+    plain.shutdown().await.expect("clean shutdown");
+
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let mut cfg = config(tmp.path());
+    cfg.batch.idle_spin = Duration::from_millis(2);
+    cfg.batch.reply_spin = Duration::from_secs(5);
+    let (server, mut client) = start(cfg).await;
+    for (seed, want) in want.iter().enumerate() {
+        let got = client
+            .plan(request(seed as u64))
+            .await
+            .expect("plan")
+            .into_inner();
+        assert_eq!(got.planned_states, want.planned_states, "lone seed {seed}");
+    }
+    let handles: Vec<_> = (0..4u64)
+        .map(|seed| {
+            let mut c = client.clone();
+            tokio::spawn(async move { c.plan(request(seed)).await.map(|r| r.into_inner()) })
+        })
+        .collect();
+    for (seed, h) in handles.into_iter().enumerate() {
+        let got = h.await.expect("task").expect("plan");
+        let diff = got
+            .planned_states
+            .iter()
+            .zip(&want[seed].planned_states)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f32, f32::max);
+        assert!(diff < 1e-3, "concurrent seed {seed}: differs by {diff}");
+    }
+    server.shutdown().await.expect("clean shutdown");
+}
+
 #[tokio::test]
 async fn a_full_queue_answers_resource_exhausted_and_a_deadline_drops_the_entry() {
     let tmp = tempfile::tempdir().expect("tempdir");
