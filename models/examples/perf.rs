@@ -17,11 +17,10 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use burn::module::Module;
-use burn::optim::{AdamConfig, GradientsParams};
+use burn::optim::AdamConfig;
 use burn::tensor::{Device, Distribution, Tensor};
 use clap::Parser;
 use offdyn_models::bundle::{default_manifest, load_parts, write_untrained_bundle};
-use offdyn_models::diffusion::diffusion_loss_with;
 use offdyn_models::{
     ContextSet, DiffusionPlanner, Kernels, PlanOptions, PlanRequest, Planner, Preset, Sampler,
     TARGET_CONTEXT,
@@ -318,8 +317,10 @@ fn train_steps(preset: Preset, kernels: Kernels, n: usize) -> Stats {
     let mut optim = AdamConfig::new().init();
     timed(n, 2, || {
         let lb = train_batch(32, h, ch, k, &ad);
-        let loss = diffusion_loss_with(&model, &tm.diffusion, ACT, lb, kernels);
-        let grads = GradientsParams::from_grads(loss.backward(), &model);
+        // As `offdyn train` does: the batch split across rayon's threads.
+        let (_, grads) =
+            offdyn_models::parallel::diffusion_grads(&model, &tm.diffusion, ACT, lb, kernels)
+                .expect("training step");
         model = optim.step(2e-4, model.clone(), grads);
     })
 }

@@ -17,6 +17,7 @@ pub mod diffuser;
 pub mod diffusion;
 pub mod kernels;
 pub mod nn;
+pub mod parallel;
 pub mod params;
 pub mod planner;
 pub mod preset;

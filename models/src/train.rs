@@ -49,7 +49,7 @@ use crate::context::{
     ContextModels, ContextSet, ContextStats, DEFAULT_EPS, classifier_input, context_mlp_configs,
     dynamics_log_ratio, dynamics_score, inverse_context, inverse_input,
 };
-use crate::diffusion::{LossBatch, diffusion_loss, join_trajectory};
+use crate::diffusion::{LossBatch, join_trajectory};
 use crate::nn::{Mlp, MlpConfig, tensor2, tensor3, to_vec};
 use crate::params::{Ema, collect_params, write_params};
 use crate::preset::Preset;
@@ -1129,13 +1129,19 @@ pub fn train_denoiser(
             steps,
             noise: tensor3(noise, [b, h, c], &device),
         };
-        let loss = diffusion_loss(&model, &manifest.diffusion, a, lb);
+        // The batch is split across rayon's threads, one part each (crate::parallel).
+        let (loss, grads) = crate::parallel::diffusion_grads(
+            &model,
+            &manifest.diffusion,
+            a,
+            lb,
+            crate::kernels::Kernels::default(),
+        )?;
         let done = step + 1;
-        losses.push(to_vec(loss.clone())?.first().copied().unwrap_or(f32::NAN));
+        losses.push(loss);
         if done.is_multiple_of(cfg.log_every) || done == d.steps {
             run.log_loss(&bar, stage, done, losses.mean())?;
         }
-        let grads = GradientsParams::from_grads(loss.backward(), &model);
         model = optim.step(d.lr, model, grads);
         ema.track(&model, done, d.ema_start, d.ema_every);
         bar.inc(1);
