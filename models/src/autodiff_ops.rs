@@ -30,11 +30,7 @@ type AdFlex = Autodiff<Flex>;
 
 /// The f32 values of a flex tensor, in row-major order.
 fn host(t: &FlexTensor) -> Option<Vec<f32>> {
-    if t.dtype() != DType::F32 {
-        return None;
-    }
-    let t = t.to_contiguous();
-    t.as_slice::<f32>().map(<[f32]>::to_vec)
+    with_host(t, <[f32]>::to_vec)
 }
 
 /// `f` applied to the f32 values of a flex tensor in row-major order, without copying them
@@ -504,6 +500,36 @@ mod tests {
         }
     }
 
+    /// Forward output and the gradients of input, weight and bias of one layer, flattened,
+    /// for the loss `sum(y * w)`.
+    fn layer_grads(
+        x0: &Tensor<3>,
+        w: &Tensor<3>,
+        forward: impl Fn(Tensor<3>) -> Tensor<3>,
+        weight: &Param<Tensor<3>>,
+        bias: Option<&Param<Tensor<1>>>,
+    ) -> [Tensor<1>; 4] {
+        let flat = |t: Tensor<3>| {
+            let n: usize = t.dims().iter().product();
+            t.inner().reshape([n])
+        };
+        let x = x0.clone().detach().require_grad();
+        let y = forward(x.clone());
+        let grads = (y.clone() * w.clone()).sum().backward();
+        let gw = weight.val().grad(&grads).expect("weight grad");
+        let gb = bias.and_then(|p| p.val().grad(&grads)).expect("bias grad");
+        [flat(y), flat(x.grad(&grads).expect("x grad")), flat(gw), gb]
+    }
+
+    /// The forward to 1e-5 and the gradients to 1e-4.
+    fn assert_layer_close(what: &str, got: [Tensor<1>; 4], want: [Tensor<1>; 4]) {
+        let names = ["forward", "dx", "dweight", "dbias"];
+        for ((name, a), b) in names.into_iter().zip(got).zip(want) {
+            let tol = if name == "forward" { 1e-5 } else { 1e-4 };
+            assert!(max_abs(a, b) < tol, "{what}: {name}");
+        }
+    }
+
     /// A convolution and a transposed convolution through the recorded unfold and fold equal
     /// burn's own layers: forward, and the gradients of the input, weight and bias.
     #[test]
@@ -515,10 +541,6 @@ mod tests {
         device.seed(3);
         let rand =
             |shape: [usize; 3]| Tensor::<3>::random(shape, Distribution::Normal(0.0, 1.0), &device);
-        let flat = |t: Tensor<3>| {
-            let n: usize = t.dims().iter().product();
-            t.inner().reshape([n])
-        };
         // (in, out, kernel, stride, padding, batch, length)
         let convs = [
             (3, 5, 5, 1, 2, 2, 8),
@@ -537,30 +559,17 @@ mod tests {
             let probe = to_channel_major(x0.clone());
             assert!(unfold(&probe, k, s, p, lo).is_some(), "the op applies");
             let w = rand([b, cout, lo]);
-            let run = |custom: bool| {
-                let x = x0.clone().detach().require_grad();
-                let y = if custom {
-                    to_channel_major(conv1d_cm(&conv, to_channel_major(x.clone())))
-                } else {
-                    conv.forward(x.clone())
-                };
-                let grads = (y.clone() * w.clone()).sum().backward();
-                let gw = conv.weight.val().grad(&grads).expect("weight grad");
-                let gb = conv.bias.as_ref().and_then(|p| p.val().grad(&grads));
-                (
-                    flat(y),
-                    x.grad(&grads).expect("x grad"),
-                    gw,
-                    gb.expect("bias grad"),
-                )
-            };
-            let (y1, gx1, gw1, gb1) = run(true);
-            let (y2, gx2, gw2, gb2) = run(false);
+            let (weight, bias) = (&conv.weight, conv.bias.as_ref());
+            let got = layer_grads(
+                &x0,
+                &w,
+                |x| to_channel_major(conv1d_cm(&conv, to_channel_major(x))),
+                weight,
+                bias,
+            );
+            let want = layer_grads(&x0, &w, |x| conv.forward(x), weight, bias);
             let what = format!("conv in {cin} out {cout} k {k} s {s} p {p} b {b} l {l}");
-            assert!(max_abs(y1, y2) < 1e-5, "{what}: forward");
-            assert!(max_abs(flat(gx1), flat(gx2)) < 1e-4, "{what}: dx");
-            assert!(max_abs(flat(gw1), flat(gw2)) < 1e-4, "{what}: dweight");
-            assert!(max_abs(gb1, gb2) < 1e-4, "{what}: dbias");
+            assert_layer_close(&what, got, want);
         }
         // (in, out, padding, batch, length): stride 2, kernel 2 (padding + 1).
         for (cin, cout, p, b, l) in [(4, 3, 1, 2, 4), (2, 5, 0, 3, 3), (3, 3, 1, 1, 1)] {
@@ -576,30 +585,17 @@ mod tests {
                 "the op applies"
             );
             let w = rand([b, cout, 2 * l]);
-            let run = |custom: bool| {
-                let x = x0.clone().detach().require_grad();
-                let y = if custom {
-                    to_channel_major(conv_transpose1d_cm(&conv, to_channel_major(x.clone())))
-                } else {
-                    conv.forward(x.clone())
-                };
-                let grads = (y.clone() * w.clone()).sum().backward();
-                let gw = conv.weight.val().grad(&grads).expect("weight grad");
-                let gb = conv.bias.as_ref().and_then(|p| p.val().grad(&grads));
-                (
-                    flat(y),
-                    x.grad(&grads).expect("x grad"),
-                    gw,
-                    gb.expect("bias grad"),
-                )
-            };
-            let (y1, gx1, gw1, gb1) = run(true);
-            let (y2, gx2, gw2, gb2) = run(false);
+            let (weight, bias) = (&conv.weight, conv.bias.as_ref());
+            let got = layer_grads(
+                &x0,
+                &w,
+                |x| to_channel_major(conv_transpose1d_cm(&conv, to_channel_major(x))),
+                weight,
+                bias,
+            );
+            let want = layer_grads(&x0, &w, |x| conv.forward(x), weight, bias);
             let what = format!("transposed in {cin} out {cout} p {p} b {b} l {l}");
-            assert!(max_abs(y1, y2) < 1e-5, "{what}: forward");
-            assert!(max_abs(flat(gx1), flat(gx2)) < 1e-4, "{what}: dx");
-            assert!(max_abs(flat(gw1), flat(gw2)) < 1e-4, "{what}: dweight");
-            assert!(max_abs(gb1, gb2) < 1e-4, "{what}: dbias");
+            assert_layer_close(&what, got, want);
         }
     }
 

@@ -65,7 +65,7 @@ fn rows(batch: &LossBatch, start: usize, end: usize) -> LossBatch {
     }
 }
 
-/// Eq. 10's loss on `batch` (its value) and its gradients with respect to `model`'s
+/// [`diffusion_loss_with`] on `batch` (its value) and its gradients with respect to `model`'s
 /// parameters, the batch cut into one part per rayon thread (at least
 /// [`MIN_ROWS_PER_PART`] rows each; one part runs on the calling thread as the plain
 /// `loss.backward()` would).
