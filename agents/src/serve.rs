@@ -9,7 +9,7 @@
 
 use std::path::Path;
 
-use offdyn_models::{ModelError, ModelInfo, Plan, PlanRequest, Planner, PlannerKind};
+use offdyn_models::{Backend, ModelError, ModelInfo, Plan, PlanRequest, Planner, PlannerKind};
 
 use crate::offline::{Algo, Mode, OfflinePolicy};
 
@@ -155,14 +155,19 @@ impl Planner for PolicyPlanner {
 /// planner, `offdyn_models::load_planner`) or `value_guided_diffuser` (the Diffuser baseline,
 /// [`offdyn_models::diffuser::ValueGuidedPlanner`], which ignores request contexts) — and a
 /// `policy.json` is an exported offline policy ([`PolicyPlanner`]). A directory with neither
-/// is refused, naming both.
-pub fn load_servable(dir: &Path, name: &str) -> Result<Box<dyn Planner>, ModelError> {
+/// is refused, naming both. Diffusion planners run on `backend`; a policy (a small MLP) always
+/// runs on flex.
+pub fn load_servable(
+    dir: &Path,
+    name: &str,
+    backend: Backend,
+) -> Result<Box<dyn Planner>, ModelError> {
     if dir.join(BUNDLE_MANIFEST).is_file() {
         match offdyn_models::diffuser::manifest_kind(dir)? {
             PlannerKind::ValueGuidedDiffuser => Ok(Box::new(
-                offdyn_models::diffuser::ValueGuidedPlanner::load(dir, name)?,
+                offdyn_models::diffuser::ValueGuidedPlanner::load_on(dir, name, backend)?,
             )),
-            PlannerKind::ConditionalDiffusion => offdyn_models::load_planner(dir, name),
+            PlannerKind::ConditionalDiffusion => offdyn_models::load_planner_on(dir, name, backend),
             PlannerKind::Policy => Err(ModelError::Bundle {
                 path: dir.join(BUNDLE_MANIFEST).display().to_string(),
                 message: format!(

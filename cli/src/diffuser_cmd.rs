@@ -6,6 +6,7 @@ use std::path::PathBuf;
 
 use anyhow::Context as _;
 use clap::{Args, ValueEnum};
+use offdyn_models::Backend;
 use offdyn_models::Preset;
 use offdyn_models::diffuser::{DiffuserMode, DiffuserTrainConfig, run_diffuser};
 use offdyn_models::train::RunOptions;
@@ -93,6 +94,10 @@ pub struct TrainDiffuserArgs {
     /// Stop after this many updates in this process (a checkpoint is written; rerun resumes).
     #[arg(long)]
     step_budget: Option<usize>,
+    /// burn backend to train on: flex (the default, pure-Rust CPU), tch / tch-cuda:N
+    /// (LibTorch; a build with `--features tch`) or wgpu / wgpu:N / wgpu-cpu (`--features wgpu`).
+    #[arg(long, env = "OFFDYN_BACKEND", default_value = "flex")]
+    backend: Backend,
     /// Write the resolved config to stdout and exit without training.
     #[arg(long)]
     print_config: bool,
@@ -145,9 +150,12 @@ pub fn run(a: TrainDiffuserArgs) -> anyhow::Result<()> {
         println!("{}", serde_json::to_string_pretty(&cfg)?);
         return Ok(());
     }
+    // A backend this build lacks is refused before anything is read or written.
+    a.backend.device().context("--backend")?;
     let opts = RunOptions {
         quiet: false,
         step_budget: a.step_budget,
+        backend: a.backend,
     };
     let _lock = crate::util::lock_run_dir(&cfg.run_dir)?;
     let bundle = run_diffuser(&cfg, opts)

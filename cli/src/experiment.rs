@@ -1747,7 +1747,7 @@ mod tests {
             &cfg,
             RunOptions {
                 quiet: true,
-                step_budget: None,
+                ..RunOptions::default()
             },
         )
         .expect("tiny diffuser trains");

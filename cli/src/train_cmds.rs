@@ -5,8 +5,8 @@ use std::path::PathBuf;
 
 use anyhow::Context as _;
 use clap::{Args, ValueEnum};
-use offdyn_models::train::{TrainConfig, run_algorithm1};
-use offdyn_models::{ContextSet, Preset};
+use offdyn_models::train::{RunOptions, TrainConfig, run_algorithm1_with};
+use offdyn_models::{Backend, ContextSet, Preset};
 
 /// Size preset on the command line.
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -100,6 +100,13 @@ pub struct TrainArgs {
     /// Override the classifier's and inverse model's number of updates.
     #[arg(long)]
     context_steps: Option<usize>,
+    /// burn backend to train on: flex (the default, pure-Rust CPU; the fastest measured here,
+    /// docs/performance.md "Backends"), tch / tch-cuda:N (LibTorch; a build with
+    /// `--features tch`) or wgpu / wgpu:N / wgpu-cpu (CubeCL on Vulkan, the GPU backend;
+    /// `--features wgpu`). Recorded in
+    /// provenance.json; not part of the config, so a run may resume on another backend.
+    #[arg(long, env = "OFFDYN_BACKEND", default_value = "flex")]
+    backend: Backend,
     /// Write the resolved config to stdout and exit without training.
     #[arg(long)]
     print_config: bool,
@@ -144,9 +151,15 @@ pub fn run_train(a: TrainArgs) -> anyhow::Result<()> {
         println!("{}", serde_json::to_string_pretty(&cfg)?);
         return Ok(());
     }
+    // A backend this build lacks is refused before anything is read or written.
+    a.backend.device().context("--backend")?;
     let _lock = crate::util::lock_run_dir(&cfg.run_dir)?;
-    let bundle =
-        run_algorithm1(&cfg).with_context(|| format!("training run {}", cfg.run_dir.display()))?;
+    let opts = RunOptions {
+        backend: a.backend,
+        ..RunOptions::default()
+    };
+    let bundle = run_algorithm1_with(&cfg, opts)
+        .with_context(|| format!("training run {}", cfg.run_dir.display()))?;
     let summary = cfg.run_dir.join("summary.json");
     println!("bundle:  {}", bundle.display());
     println!("summary: {}", summary.display());

@@ -22,8 +22,8 @@ use burn::tensor::{Device, Distribution, Tensor};
 use clap::Parser;
 use offdyn_models::bundle::{default_manifest, load_parts, write_untrained_bundle};
 use offdyn_models::{
-    ContextSet, DiffusionPlanner, Kernels, PlanOptions, PlanRequest, Planner, Preset, Sampler,
-    TARGET_CONTEXT,
+    Backend, ContextSet, DiffusionPlanner, Kernels, PlanOptions, PlanRequest, Planner, Preset,
+    Sampler, TARGET_CONTEXT,
 };
 use serde_json::{Value, json};
 
@@ -67,6 +67,11 @@ struct Args {
     /// Timed training steps per preset in each round.
     #[arg(long, default_value_t = 10)]
     train_steps: usize,
+    /// Backends for the "Backends" section, comma-separated (flex, tch, tch-cuda:N, wgpu,
+    /// wgpu:N, wgpu-cpu). Default: the CPU backends compiled in (flex; tch and wgpu-cpu in a
+    /// build with `--features tch,wgpu`).
+    #[arg(long, value_delimiter = ',')]
+    backends: Option<Vec<Backend>>,
 }
 
 fn loadavg() -> String {
@@ -261,7 +266,7 @@ fn main() -> Result<()> {
         eprintln!("[perf] {name}: training");
         // Under autodiff Kernels::Fused runs Kernels::Unfold.
         for kernels in [Kernels::Burn, Kernels::Unfold] {
-            let s = train_steps(preset, kernels, (iters / 3).max(3));
+            let s = train_steps(preset, kernels, (iters / 3).max(3), &Device::flex());
             r[format!("train_b32_{}", kernels.name())] = stats_json(s);
         }
         report["presets"][name] = r;
@@ -285,7 +290,7 @@ fn main() -> Result<()> {
         eprintln!("[perf] training round {}/{}", round + 1, args.train_rounds);
         let mut entry = json!({ "ours": {} });
         for preset in [Preset::Cpu, Preset::Paper] {
-            let s = train_steps(preset, Kernels::Unfold, args.train_steps);
+            let s = train_steps(preset, Kernels::Unfold, args.train_steps, &Device::flex());
             entry["ours"][preset.name()] = stats_json(s);
         }
         if reference_runs {
@@ -297,6 +302,18 @@ fn main() -> Result<()> {
         rounds.push(entry);
     }
     report["train_rounds"] = Value::Array(rounds);
+    let backends = args.backends.clone().unwrap_or_else(|| {
+        Backend::compiled()
+            .into_iter()
+            .filter(|b| b.is_cpu())
+            .collect()
+    });
+    let mut per_backend = Vec::new();
+    for backend in backends {
+        eprintln!("[perf] backend {backend}");
+        per_backend.push(backend_figures(backend, iters, tmp.path())?);
+    }
+    report["backends"] = Value::Array(per_backend);
     report["wall_s"] = json!(started.elapsed().as_secs_f64());
     report["loadavg_end"] = json!(loadavg());
     print_report(&report);
@@ -307,10 +324,44 @@ fn main() -> Result<()> {
     Ok(())
 }
 
+/// The "Backends" figures of `backend`: per preset, the batch-1 plan, one guided pass at
+/// batch 1 with burn's layers and with the unfold kernels, and the training step with each.
+fn backend_figures(backend: Backend, iters: usize, tmp: &std::path::Path) -> Result<Value> {
+    let device = backend.device()?;
+    let mut out = json!({ "backend": backend.to_string(), "presets": {} });
+    for preset in [Preset::Cpu, Preset::Paper] {
+        let dir = tmp.join(preset.name());
+        let parts = load_parts(&dir, &device)?;
+        let m = parts.manifest.clone();
+        let (h, ch) = (m.horizon, OBS + ACT);
+        let mut r = json!({});
+        let pass = GuidedPass::new(1, h, ch);
+        for kernels in [Kernels::Burn, Kernels::Unfold] {
+            let s = timed(iters * 2, 3, || {
+                std::hint::black_box(pass.run(&parts.unet, kernels, &device));
+            });
+            r[format!("pass_b1_{}", kernels.name())] = stats_json(s);
+        }
+        let mut planner = DiffusionPlanner::new("perf", parts, device.clone());
+        let req = [request(None)];
+        let s = timed(iters, 2, || {
+            std::hint::black_box(planner.plan_batch(&req).expect("plan"));
+        });
+        r["plan_b1"] = stats_json(s);
+        for kernels in [Kernels::Burn, Kernels::Unfold] {
+            let s = train_steps(preset, kernels, (iters / 3).max(3), &device);
+            r[format!("train_b32_{}", kernels.name())] = stats_json(s);
+        }
+        out["presets"][preset.name()] = r;
+    }
+    Ok(out)
+}
+
 /// Time `n` training steps (batch 32: forward, backward, Adam) of a freshly initialised
-/// U-Net of `preset`'s shapes with `kernels`, after two untimed ones.
-fn train_steps(preset: Preset, kernels: Kernels, n: usize) -> Stats {
-    let ad = Device::flex().autodiff();
+/// U-Net of `preset`'s shapes with `kernels` on `device` (under autodiff), after two untimed
+/// ones. Each step ends with a device sync, so a GPU's queued work is inside the timing.
+fn train_steps(preset: Preset, kernels: Kernels, n: usize, device: &Device) -> Stats {
+    let ad = device.clone().autodiff();
     let tm = default_manifest(ENV, OBS, ACT, preset, ContextSet::RDsId);
     let (h, ch, k) = (tm.horizon, OBS + ACT, tm.diffusion.n_steps);
     let mut model = tm.unet.init(&ad);
@@ -322,6 +373,7 @@ fn train_steps(preset: Preset, kernels: Kernels, n: usize) -> Stats {
             offdyn_models::parallel::diffusion_grads(&model, &tm.diffusion, ACT, lb, kernels)
                 .expect("training step");
         model = optim.step(2e-4, model.clone(), grads);
+        ad.sync().expect("device sync");
     })
 }
 
@@ -372,6 +424,47 @@ fn print_train_rounds(r: &Value) {
         f(median(cpu), 2),
         f(median(paper), 2)
     );
+}
+
+/// The "Backends" table: each backend's plan, pass and training figures, and its times over
+/// flex's.
+fn print_backends(r: &Value) {
+    let Some(rows) = r["backends"].as_array().filter(|v| !v.is_empty()) else {
+        return;
+    };
+    let p50 = |b: &Value, preset: &str, key: &str| b["presets"][preset][key]["p50_ms"].as_f64();
+    let flex = rows.iter().find(|b| b["backend"] == "flex");
+    println!("\n## Backends (same run, same shapes; p50 ms, training steps/s)\n");
+    println!(
+        "| backend | preset | plan b1 ms | plan / flex | pass b1 burn layers | pass b1 unfold | train steps/s burn layers | train steps/s unfold | best train time / flex |"
+    );
+    println!("|---|---|---|---|---|---|---|---|---|");
+    let best = |b: &Value, preset: &str| {
+        let a = p50(b, preset, "train_b32_burn");
+        let c = p50(b, preset, "train_b32_unfold");
+        match (a, c) {
+            (Some(a), Some(c)) => Some(a.min(c)),
+            (a, c) => a.or(c),
+        }
+    };
+    for b in rows {
+        for preset in ["cpu", "paper"] {
+            let plan = p50(b, preset, "plan_b1");
+            let flex_plan = flex.and_then(|x| p50(x, preset, "plan_b1"));
+            let flex_train = flex.and_then(|x| best(x, preset));
+            println!(
+                "| {} | {preset} | {} | {} | {} | {} | {} | {} | {} |",
+                b["backend"].as_str().unwrap_or("?"),
+                f(plan, 2),
+                f(plan.zip(flex_plan).map(|(a, c)| a / c), 2),
+                f(p50(b, preset, "pass_b1_burn"), 2),
+                f(p50(b, preset, "pass_b1_unfold"), 2),
+                f(p50(b, preset, "train_b32_burn").map(|m| 1e3 / m), 2),
+                f(p50(b, preset, "train_b32_unfold").map(|m| 1e3 / m), 2),
+                f(best(b, preset).zip(flex_train).map(|(a, c)| a / c), 2),
+            );
+        }
+    }
 }
 
 fn print_report(r: &Value) {
@@ -498,6 +591,7 @@ fn print_report(r: &Value) {
     }
 
     print_train_rounds(r);
+    print_backends(r);
 
     println!("\n## Fewer steps: DDIM (eta 0) against the DDPM plan, batch 1\n");
     println!("| preset | sampler | steps | p50 ms | plans/s | x DDPM |");

@@ -23,6 +23,7 @@ use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
 use crate::ModelError;
+use crate::backend::Backend;
 use crate::context::{ContextModels, ContextSet, ContextStats, context_mlp_configs};
 use crate::diffusion::{DiffusionConfig, Sampler};
 use crate::nn::{Mlp, MlpConfig};
@@ -498,7 +499,16 @@ pub fn load_parts(dir: &Path, device: &Device) -> Result<PlannerParts, ModelErro
 /// Refuses missing or corrupt weights or manifest, and weights whose shapes disagree with the
 /// manifest, naming the file and what was wrong.
 pub fn load_planner(dir: &Path, name: &str) -> Result<Box<dyn Planner>, ModelError> {
-    let device = Device::flex();
+    load_planner_on(dir, name, Backend::Flex)
+}
+
+/// [`load_planner`] on `backend` (refused if this build lacks it).
+pub fn load_planner_on(
+    dir: &Path,
+    name: &str,
+    backend: Backend,
+) -> Result<Box<dyn Planner>, ModelError> {
+    let device = backend.device()?;
     let parts = load_parts(dir, &device)?;
     Ok(Box::new(DiffusionPlanner::new(name, parts, device)))
 }

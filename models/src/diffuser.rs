@@ -51,6 +51,7 @@ use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 
 use crate::ModelError;
+use crate::backend::Backend;
 use crate::bundle::{
     FORMAT_VERSION, MANIFEST_FILE, WeightFile, bundle_err, check_header, check_normalizers,
     load_module, read_manifest_with, record_bytes, weight_file, write_dir_atomic,
@@ -449,7 +450,12 @@ impl ValueGuidedPlanner {
     /// Load the bundle at `dir` on the flex backend under the service name `name`; refuses a
     /// missing or corrupt manifest or weights, naming the file.
     pub fn load(dir: &Path, name: &str) -> Result<Self, ModelError> {
-        let device = Device::flex();
+        Self::load_on(dir, name, Backend::Flex)
+    }
+
+    /// [`ValueGuidedPlanner::load`] on `backend` (refused if this build lacks it).
+    pub fn load_on(dir: &Path, name: &str, backend: Backend) -> Result<Self, ModelError> {
+        let device = backend.device()?;
         let manifest = read_diffuser_manifest(dir)?;
         let unet = load_module(dir, &manifest.weights.denoiser, manifest.unet.init(&device))?;
         let value = load_module(dir, &manifest.weights.value, manifest.value.init(&device))?;
@@ -1091,7 +1097,7 @@ pub fn run_diffuser_on(
     };
     manifest.validate()?;
 
-    let plain = Device::flex();
+    let plain = opts.backend.device()?;
     let (mut den, mut val, report) = fit_both(&run, cfg, &manifest, &pre, false, None, &plain)?;
     let mut reports = vec![report];
     if let Some(t) = &ft {

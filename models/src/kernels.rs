@@ -39,8 +39,9 @@ pub enum Kernels {
     Unfold,
     /// [`Kernels::Unfold`] with each conv block's bias, GroupNorm, Mish, embedding add and
     /// residual add fused into one host loop over the matmul's output
-    /// ([`conv_block_fused_cm`]). Inference only: on an autodiff device it runs
-    /// [`Kernels::Unfold`], so gradients are never lost. The default (docs/performance.md).
+    /// ([`conv_block_fused_cm`]). Inference on flex only: on an autodiff device it runs
+    /// [`Kernels::Unfold`], so gradients are never lost, and on another backend too (its host
+    /// loop would copy every activation off the device). The default (docs/performance.md).
     #[default]
     Fused,
 }
@@ -143,18 +144,8 @@ fn conv1d_cm_unbiased(conv: &Conv1d, x: Tensor<3>) -> ConvOut {
                 .reshape([cout, b, lo]),
         );
     }
-    let xp = pad_length(x, pl, pr);
-    let taps: Vec<Tensor<3>> = (0..k)
-        .map(|j| {
-            if s == 1 {
-                xp.clone().narrow(2, j, lo)
-            } else {
-                let end = j + s * (lo - 1) + 1;
-                xp.clone()
-                    .slice_dim(2, Slice::new(j as isize, Some(end as isize), s as isize))
-            }
-        })
-        .collect();
+    let stepped = crate::backend::is_flex(&x.device());
+    let taps = unfold_taps(x, k, s, (pl, pr), lo, stepped);
     // [in, K, batch, length_out]: row (c, j) of the unfolded matrix is tap j of channel c,
     // matching the weight's `[out, in, K]` order.
     let cols: Tensor<4> = Tensor::stack(taps, 1);
@@ -163,6 +154,41 @@ fn conv1d_cm_unbiased(conv: &Conv1d, x: Tensor<3>) -> ConvOut {
             .matmul(cols.reshape([cin * k, b * lo]))
             .reshape([cout, b, lo]),
     )
+}
+
+/// The `k` taps of a convolution's unfold: tap `j` is `[in, batch, lo]` with element `m` at
+/// padded position `j + s m`. With `stepped`, a stride is a stepped slice (flex). Without it,
+/// it is a reshape: burn-tch's backward of a stepped slice fails on a non-contiguous
+/// gradient. `s - 1` more zeros on the right keep every tap's `s * lo` window in bounds, and
+/// position `j + s m` is element 0 of row `m` of that window viewed `[lo, s]`.
+fn unfold_taps(
+    x: Tensor<3>,
+    k: usize,
+    s: usize,
+    (pl, pr): (usize, usize),
+    lo: usize,
+    stepped: bool,
+) -> Vec<Tensor<3>> {
+    let [cin, b, _] = x.dims();
+    let reshaped = s > 1 && !stepped;
+    let xp = pad_length(x, pl, pr + if reshaped { s - 1 } else { 0 });
+    (0..k)
+        .map(|j| {
+            if s == 1 {
+                xp.clone().narrow(2, j, lo)
+            } else if reshaped {
+                xp.clone()
+                    .narrow(2, j, s * lo)
+                    .reshape([cin, b, lo, s])
+                    .narrow(3, 0, 1)
+                    .reshape([cin, b, lo])
+            } else {
+                let end = j + s * (lo - 1) + 1;
+                xp.clone()
+                    .slice_dim(2, Slice::new(j as isize, Some(end as isize), s as isize))
+            }
+        })
+        .collect()
 }
 
 /// Whether the fast path of [`conv_transpose1d_cm`] (stride 2, `kernel = 2 (padding + 1)`, no
@@ -845,6 +871,29 @@ mod tests {
             );
             let host = conv1d_fused_cm(&conv, to_channel_major(x)).expect("host unfold");
             assert_cm_close(want, host, format_args!("host {what}"));
+        }
+    }
+
+    #[test]
+    fn reshaped_stride_taps_equal_stepped_slices() {
+        let device = Device::flex();
+        device.seed(9);
+        // (kernel, stride, padding left, right, length): the U-Net's k3 s2 p1 and odd cases.
+        for &(k, s, pl, pr, l) in &[
+            (3, 2, 1, 1, 16),
+            (3, 2, 1, 1, 5),
+            (3, 3, 2, 2, 11),
+            (4, 2, 0, 0, 9),
+        ] {
+            let x = rand3([3, 2, l], &device);
+            let lo = (l + pl + pr - k) / s + 1;
+            let a = unfold_taps(x.clone(), k, s, (pl, pr), lo, true);
+            let b = unfold_taps(x, k, s, (pl, pr), lo, false);
+            for (j, (a, b)) in a.into_iter().zip(b).enumerate() {
+                assert_eq!(a.dims(), b.dims());
+                let d = max_abs_diff(a, b);
+                assert!(d == 0.0, "k{k} s{s} p{pl},{pr} l{l} tap {j}: {d}");
+            }
         }
     }
 

@@ -6,11 +6,12 @@
 //! context sets), [`preset`] (model sizes), [`bundle`] (the on-disk model format the server
 //! loads), [`sampler`] (the [`Planner`] implementation), [`kernels`] (faster formulations of
 //! the U-Net's layers on flex), [`diffuser`] and [`value`] (the value-guided Diffuser baseline).
-//! Backend: burn's flex CPU backend,
-//! chosen at run time by `Device`.
+//! Backend: chosen at run time by `Device` ([`backend`]); burn flex, the pure-Rust CPU
+//! backend, by default.
 #![deny(missing_docs)]
 
 pub mod autodiff_ops;
+pub mod backend;
 pub mod bundle;
 pub mod context;
 pub mod diffuser;
@@ -26,7 +27,8 @@ pub mod train;
 pub mod unet;
 pub mod value;
 
-pub use bundle::{Manifest, load_planner, write_untrained_bundle};
+pub use backend::{Backend, WgpuAdapter};
+pub use bundle::{Manifest, load_planner, load_planner_on, write_untrained_bundle};
 pub use context::ContextSet;
 pub use diffusion::{Sampler, SamplerKind};
 pub use kernels::Kernels;

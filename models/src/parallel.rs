@@ -77,9 +77,14 @@ pub fn diffusion_grads(
     kernels: Kernels,
 ) -> Result<(f32, GradientsParams), ModelError> {
     let b = batch.steps.len();
-    let parts = rayon::current_num_threads()
-        .min(b / MIN_ROWS_PER_PART)
-        .max(1);
+    // On another backend the backend runs its own threads (or a GPU): one part.
+    let parts = if crate::backend::is_flex(&batch.x0.device()) {
+        rayon::current_num_threads()
+            .min(b / MIN_ROWS_PER_PART)
+            .max(1)
+    } else {
+        1
+    };
     if parts == 1 {
         let loss = diffusion_loss_with(model, cfg, act_dim, batch, kernels);
         let value = to_vec(loss.clone())?.first().copied().unwrap_or(f32::NAN);

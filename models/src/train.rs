@@ -42,6 +42,7 @@ use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
 use crate::ModelError;
+use crate::backend::Backend;
 use crate::bundle::{
     PlannerParts, default_manifest, sha256_file, write_atomic, write_bundle, write_json_atomic,
 };
@@ -1377,6 +1378,7 @@ pub(crate) fn open_run<C: Serialize + PartialEq>(
         "config": cfg,
         "datasets": dataset_info,
         "seed": seed,
+        "backend": opts.backend,
         "git_revision": revision,
     });
     if let (Some(p), serde_json::Value::Object(e)) = (provenance.as_object_mut(), extra) {
@@ -1412,7 +1414,7 @@ pub fn run_algorithm1_on(
         }),
     )?;
 
-    let plain = Device::flex();
+    let plain = opts.backend.device()?;
     let (obs_n, act_n) = fit_normalizers(&source, &target)?;
     let horizon = cfg.horizon();
     let source = Prepared::new(source, horizon, &obs_n, &act_n);
@@ -1455,7 +1457,7 @@ pub fn run_algorithm1_on(
             context: models,
         },
     )?;
-    let generation = generation_check(&bundle, &target, cfg.seed)?;
+    let generation = generation_check(&bundle, &target, cfg.seed, &plain)?;
     run.log(serde_json::json!({"stage": "eval", "generation": generation}))?;
     let summary = serde_json::json!({
         "context_models": report,
@@ -1474,6 +1476,11 @@ pub fn run_algorithm1_on(
 /// Run Algorithm 1 end to end: read and hash both datasets, fit the classifier and the inverse
 /// model, compute the contexts, train the denoiser, write the bundle. Returns the bundle path.
 pub fn run_algorithm1(cfg: &TrainConfig) -> Result<PathBuf, ModelError> {
+    run_algorithm1_with(cfg, RunOptions::default())
+}
+
+/// [`run_algorithm1`] under `opts` (backend, step budget, progress bars).
+pub fn run_algorithm1_with(cfg: &TrainConfig, opts: RunOptions) -> Result<PathBuf, ModelError> {
     cfg.validate()?;
     let source = read_dataset(&cfg.source)?;
     let target = read_dataset(&cfg.target)?;
@@ -1481,7 +1488,7 @@ pub fn run_algorithm1(cfg: &TrainConfig) -> Result<PathBuf, ModelError> {
         "source": dataset_entry(&cfg.source, &source)?,
         "target": dataset_entry(&cfg.target, &target)?,
     });
-    run_algorithm1_on(cfg, source, target, info, RunOptions::default())
+    run_algorithm1_on(cfg, source, target, info, opts)
 }
 
 /// How to run Algorithm 1.
@@ -1491,6 +1498,9 @@ pub struct RunOptions {
     pub quiet: bool,
     /// Stop after this many optimizer updates in this process ([`RunDir::step_budget`]).
     pub step_budget: Option<usize>,
+    /// The backend every stage trains on (recorded in `provenance.json`). Not part of the
+    /// config: a run may resume on another backend.
+    pub backend: Backend,
 }
 
 /// Draw the loss curve of `stage` from `metrics.jsonl` into `loss_<stage>.png` (best effort:
@@ -1547,13 +1557,14 @@ pub fn write_file_atomic(path: &Path, bytes: &[u8]) -> Result<(), ModelError> {
 
 /// Sanity check of a trained bundle: sample plans from target start states under the target
 /// context `[1, 1, 0]` and under `[1, -1, 0]`, and report their mean dynamics score (Eq. 4)
-/// under the classifier. A working planner scores the first higher.
+/// under the classifier, planning on `device`. A working planner scores the first higher.
 pub fn generation_check(
     bundle: &Path,
     target: &Prepared,
     seed: u64,
+    device: &Device,
 ) -> Result<serde_json::Value, ModelError> {
-    let device = Device::flex();
+    let device = device.clone();
     let parts = crate::bundle::load_parts(bundle, &device)?;
     let planner = crate::sampler::DiffusionPlanner::new("sanity", parts, device);
     let m = planner.manifest();

@@ -367,7 +367,9 @@ impl TemporalUnet {
         match kernels {
             Kernels::Burn => self.body_burn(x, emb),
             Kernels::Unfold => self.body_cm(x, emb),
-            Kernels::Fused if x.is_autodiff() => self.body_cm(x, emb),
+            Kernels::Fused if x.is_autodiff() || !crate::backend::is_flex(&x.device()) => {
+                self.body_cm(x, emb)
+            }
             Kernels::Fused => match self.body_fused(x.clone(), emb.clone()) {
                 Ok(out) => out,
                 Err(e) => {

@@ -94,6 +94,11 @@ fn tiny_run_reduces_loss_writes_a_bundle_and_resumes() {
     assert!(metrics.lines().any(|l| l.contains("\"classifier\"")));
     assert!(metrics.lines().any(|l| l.contains("\"denoiser\"")));
     assert!(run.join("config.json").exists() && run.join("provenance.json").exists());
+    let provenance: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(run.join("provenance.json")).expect("provenance"),
+    )
+    .expect("json");
+    assert_eq!(provenance["backend"], "flex", "the backend is recorded");
 
     let mut planner = load_planner(&bundle, "tiny").expect("load trained bundle");
     let plan = planner

@@ -7,6 +7,7 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use clap::{Parser, ValueEnum};
+use offdyn_models::Backend;
 use serde::Deserialize;
 
 use crate::error::ServerError;
@@ -96,6 +97,14 @@ pub struct Args {
     /// `--idle-spin-us`, for machines with cores to spare (slower on 2 vCPUs).
     #[arg(long, env = "OFFDYN_REPLY_SPIN_US", default_value_t = 0)]
     pub reply_spin_us: u64,
+
+    /// burn backend the diffusion planners run on: `flex` (pure-Rust CPU, the default and the
+    /// fastest measured here, docs/performance.md "Backends"), `tch` / `tch-cuda:N` (LibTorch,
+    /// a build with `--features tch`) or `wgpu` / `wgpu:N` / `wgpu-cpu` (CubeCL on Vulkan, the GPU
+    /// backend; `--features wgpu`). A backend
+    /// this binary lacks is refused at start with the feature to build.
+    #[arg(long, env = "OFFDYN_BACKEND", default_value = "flex")]
+    pub backend: Backend,
 
     /// Requests per model that may be queued or running at once; more are rejected at once with
     /// RESOURCE_EXHAUSTED instead of queueing without bound.
@@ -225,6 +234,8 @@ pub struct TlsPaths {
 pub struct ServerConfig {
     /// Models to load.
     pub models: Vec<ModelSource>,
+    /// Backend the diffusion planners run on.
+    pub backend: Backend,
     /// gRPC listen address (port 0 = any free port; see `RunningServer::grpc_addr`).
     pub listen: SocketAddr,
     /// HTTP admin listen address, or `None` for no admin server.
@@ -251,6 +262,7 @@ impl ServerConfig {
         let loopback_any: SocketAddr = SocketAddr::from(([127, 0, 0, 1], 0));
         Self {
             models,
+            backend: Backend::Flex,
             listen: loopback_any,
             metrics_listen: Some(loopback_any),
             batch: BatchConfig {
@@ -283,6 +295,7 @@ impl ServerConfig {
             models.push(parse_model_spec(spec)?);
         }
         let mut config = Self::new(models);
+        config.backend = args.backend;
         config.listen = args.listen;
         config.metrics_listen = (!args.no_metrics).then_some(args.metrics_listen);
         config.batch = BatchConfig {
@@ -321,6 +334,9 @@ impl ServerConfig {
                 "no models to serve: name at least one with --model NAME=DIR or --config FILE"
                     .into(),
             );
+        }
+        if let Err(e) = self.backend.device() {
+            return bad(format!("--backend: {e}"));
         }
         let mut seen = std::collections::BTreeSet::new();
         for m in &self.models {
@@ -422,6 +438,21 @@ mod tests {
         assert_eq!(c.max_connection_age, Some(Duration::from_secs(300)));
         let c = args(&["--model", "a=/x", "--max-connection-age-s", "0"]).expect("parses");
         assert_eq!(c.max_connection_age, None, "0 disables the age limit");
+        assert_eq!(c.backend, Backend::Flex, "flex is the default backend");
+    }
+
+    #[test]
+    fn a_backend_this_build_lacks_is_refused_naming_its_feature() {
+        for (name, feature) in [("tch", "tch"), ("wgpu-cpu", "wgpu")] {
+            let compiled = Backend::compiled().iter().any(|b| b.to_string() == name);
+            let got = args(&["--model", "a=/x", "--backend", name]);
+            if compiled {
+                assert_eq!(got.expect("compiled in").backend.to_string(), name);
+            } else {
+                let err = got.expect_err("not compiled in");
+                assert!(err.contains(&format!("--features {feature}")), "{err}");
+            }
+        }
     }
 
     #[test]
@@ -432,6 +463,14 @@ mod tests {
             (&["--model", "a=/x", "--model", "a=/y"], "given twice"),
             (&["--model", "a b=/x"], "letters, digits"),
             (&["--model", "a=/x", "--max-batch", "0"], "max_batch"),
+            (
+                &["--model", "a=/x", "--backend", "gpu"],
+                "unknown backend `gpu`",
+            ),
+            (
+                &["--model", "a=/x", "--backend", "flex:1"],
+                "no device index",
+            ),
             (
                 &["--config", "/nonexistent/offdyn.json"],
                 "/nonexistent/offdyn.json",

@@ -20,6 +20,7 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+use offdyn_models::Backend;
 use offdyn_models::{
     ModelError, ModelInfo, Plan, PlanOptions, PlanRequest, Planner, TARGET_CONTEXT, WarmStart,
 };
@@ -84,10 +85,11 @@ pub struct ModelQueue {
 impl ModelQueue {
     /// Start the thread for the bundle at `dir`: it loads the model, runs one warm-up plan and
     /// only then returns. A missing, corrupt or mis-shaped bundle, or a failed warm-up, is an
-    /// error naming the model and directory.
+    /// error naming the model and directory. Diffusion planners run on `backend`.
     pub fn start(
         name: &str,
         dir: &Path,
+        backend: Backend,
         batch: BatchConfig,
         capacity: usize,
         metrics: Metrics,
@@ -109,7 +111,7 @@ impl ModelQueue {
             .name(thread_name)
             .spawn(move || {
                 let loaded = catch_unwind(AssertUnwindSafe(|| {
-                    offdyn_agents::serve::load_servable(&dir_owned, &name_owned)
+                    offdyn_agents::serve::load_servable(&dir_owned, &name_owned, backend)
                 }));
                 let mut planner = match loaded {
                     Ok(Ok(p)) => p,

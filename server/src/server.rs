@@ -53,21 +53,23 @@ impl RunningServer {
         // 1. Load and warm up every model on its own thread; nothing listens yet.
         let mut models = BTreeMap::new();
         for source in &config.models {
-            let (source, batch, cap, m) = (
+            let (source, backend, batch, cap, m) = (
                 source.clone(),
+                config.backend,
                 config.batch,
                 config.limits.max_concurrent,
                 metrics.clone(),
             );
             let queue = tokio::task::spawn_blocking(move || {
-                ModelQueue::start(&source.name, &source.dir, batch, cap, m)
+                ModelQueue::start(&source.name, &source.dir, backend, batch, cap, m)
             })
             .await
             .map_err(|e| ServerError::Config(format!("model loader task failed: {e}")))??;
             let info = queue.info();
             tracing::info!(
                 model = %info.name, env = %info.env, obs_dim = info.obs_dim, act_dim = info.act_dim,
-                horizon = info.horizon, preset = %info.preset, "model loaded and warmed up"
+                horizon = info.horizon, preset = %info.preset, backend = %config.backend,
+                "model loaded and warmed up"
             );
             models.insert(info.name.clone(), Arc::new(queue));
         }

@@ -47,5 +47,6 @@ pub fn opts(step_budget: Option<usize>) -> RunOptions {
     RunOptions {
         quiet: true,
         step_budget,
+        ..RunOptions::default()
     }
 }
