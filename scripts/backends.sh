@@ -11,7 +11,6 @@
 # Usage: scripts/backends.sh [perf args...]   e.g. scripts/backends.sh --iters 15 --json FILE
 #   BACKENDS=flex,tch,wgpu-cpu (default) picks the report's backends; OFFDYN_TEST_GPU=1 adds
 #   the GPU devices (tch-cuda:0, wgpu) to the test on a machine that has one.
-# Built into target/backends, so that the default build in target/ is left as it is.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -30,11 +29,10 @@ fi
 export LIBTORCH_USE_PYTORCH=1 PATH="$PWD/.venv/bin:$PATH"
 torch_lib=$(.venv/bin/python -c 'import os, torch; print(os.path.join(os.path.dirname(torch.__file__), "lib"))')
 export LD_LIBRARY_PATH="$torch_lib${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}"
-export CARGO_TARGET_DIR="$PWD/target/backends"
 
 features=tch,wgpu
 cargo test --release -p offdyn-models --features "$features" --test backends
 cargo build --release -p offdyn-models --features "$features" --example perf
 threads=${PERF_THREADS:-2}
-RAYON_NUM_THREADS=$threads "$CARGO_TARGET_DIR/release/examples/perf" --threads "$threads" \
+RAYON_NUM_THREADS=$threads target/release/examples/perf --threads "$threads" \
   --train-rounds 0 --backends "${BACKENDS:-flex,tch,wgpu-cpu}" "$@"
