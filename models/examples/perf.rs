@@ -326,6 +326,8 @@ fn main() -> Result<()> {
 
 /// The "Backends" figures of `backend`: per preset, the batch-1 plan, one guided pass at
 /// batch 1 with burn's layers and with the unfold kernels, and the training step with each.
+/// flex is timed here again, next to the others, rather than taken from the main block, so
+/// that each backend's ratio to flex compares runs of the same minutes on this noisy VM.
 fn backend_figures(backend: Backend, iters: usize, tmp: &std::path::Path) -> Result<Value> {
     let device = backend.device()?;
     let mut out = json!({ "backend": backend.to_string(), "presets": {} });

@@ -127,7 +127,7 @@ fn wgpu_device(adapter: WgpuAdapter) -> Result<Device, ModelError> {
 
 #[allow(dead_code)] // unused when every backend is compiled in
 fn not_compiled(b: Backend) -> ModelError {
-    let feature = b.feature().unwrap_or("flex");
+    let feature = b.feature().unwrap_or_default();
     ModelError::Config(format!(
         "backend `{b}` is not compiled into this binary: rebuild with `--features {feature}` \
          (compiled in: {})",

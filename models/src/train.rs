@@ -1564,9 +1564,8 @@ pub fn generation_check(
     seed: u64,
     device: &Device,
 ) -> Result<serde_json::Value, ModelError> {
-    let device = device.clone();
-    let parts = crate::bundle::load_parts(bundle, &device)?;
-    let planner = crate::sampler::DiffusionPlanner::new("sanity", parts, device);
+    let parts = crate::bundle::load_parts(bundle, device)?;
+    let planner = crate::sampler::DiffusionPlanner::new("sanity", parts, device.clone());
     let m = planner.manifest();
     let o = m.obs_dim;
     let n = 16.min(target.windows.len()).max(1);

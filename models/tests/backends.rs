@@ -1,7 +1,7 @@
 //! Every other backend compiled in gives flex's answers: the committed default bundle plans
 //! the same trajectory for the same seed (the noise is drawn on the host), and the diffusion
-//! loss (Eq. 10) of one batch and its gradient agree, with burn's layers and with the unfold
-//! kernels.
+//! training loss (`diffusion_loss_with`) of one batch and its gradient agree, with burn's
+//! layers and with the unfold kernels.
 //!
 //! Only built with a non-default backend: `scripts/backends.sh` runs it with `--features
 //! tch,wgpu` (LibTorch on the CPU, and wgpu on a CPU adapter: Mesa's lavapipe Vulkan driver).
