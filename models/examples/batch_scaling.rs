@@ -24,6 +24,10 @@ struct Args {
     /// Bundle directory (manifest.json and checkpoints).
     #[arg(long, default_value = "models/bundles/default")]
     bundle: PathBuf,
+    /// Time an untrained bundle of this preset with hopper's dimensions instead of `--bundle`
+    /// (`tiny`, `cpu` or `paper`; speed does not depend on the weights).
+    #[arg(long, conflicts_with = "bundle")]
+    untrained: Option<offdyn_models::Preset>,
     /// Batch sizes to time, comma separated.
     #[arg(long, value_delimiter = ',', default_value = "1,8,32,64")]
     sizes: Vec<usize>,
@@ -65,8 +69,18 @@ fn main() -> Result<()> {
         "--sizes must list batch sizes of at least 1"
     );
     let window = Duration::from_secs_f64(args.secs);
-    let mut planner = offdyn_models::load_planner(&args.bundle, "bench")
-        .with_context(|| format!("loading {}", args.bundle.display()))?;
+    let tmp = tempfile::tempdir()?;
+    let bundle = match args.untrained {
+        Some(preset) => {
+            // Hopper: 11 observations, 3 actions.
+            let dir = tmp.path().join("bundle");
+            offdyn_models::write_untrained_bundle(&dir, "hopper", 11, 3, preset, 0)?;
+            dir
+        }
+        None => args.bundle.clone(),
+    };
+    let mut planner = offdyn_models::load_planner(&bundle, "bench")
+        .with_context(|| format!("loading {}", bundle.display()))?;
     let info = planner.info().clone();
     println!(
         "model: {} preset {}, dims {}/{}, horizon {}, {} denoising steps; rayon threads {}",
@@ -131,7 +145,7 @@ fn main() -> Result<()> {
     }
     if let Some(path) = &args.json {
         let out = serde_json::json!({
-            "bundle": args.bundle, "model": info.name, "preset": info.preset,
+            "bundle": args.bundle, "untrained": args.untrained.map(|p| p.name()), "model": info.name, "preset": info.preset,
             "rayon_threads": std::env::var("RAYON_NUM_THREADS").ok(), "rows": rows,
         });
         std::fs::write(path, serde_json::to_string_pretty(&out)?)

@@ -617,7 +617,8 @@ pub(crate) fn exp_fast(x: f32) -> f32 {
     const LN2_HI: f32 = 0.693_359_4;
     const LN2_LO: f32 = -2.121_944_4e-4;
     let x = x.clamp(-87.0, 20.0);
-    let nf = (x * std::f32::consts::LOG2_E + ROUND) - ROUND;
+    let t = x * std::f32::consts::LOG2_E + ROUND;
+    let nf = t - ROUND;
     let r = (x - nf * LN2_HI) - nf * LN2_LO;
     let p = 1.0
         + r * (1.0
@@ -625,8 +626,12 @@ pub(crate) fn exp_fast(x: f32) -> f32 {
                 + r * (1.0 / 6.0
                     + r * (1.0 / 24.0
                         + r * (1.0 / 120.0 + r * (1.0 / 720.0 + r * (1.0 / 5040.0)))))));
-    // nf is in [-126, 29], so the biased exponent nf + 127 is a normal one.
-    let two_n = f32::from_bits(((nf as i32 + 127) as u32) << 23);
+    // `t` lies in [2^23, 2^24), where one unit of the last place is 1, so its bits are
+    // ROUND's plus `n` (two's complement): integer ops only, where the saturating `nf as i32`
+    // did not vectorize (7% of a batch-32 plan). n is in [-126, 29], so the biased exponent
+    // n + 127 is a normal one.
+    let n = t.to_bits().wrapping_sub(ROUND.to_bits());
+    let two_n = f32::from_bits(n.wrapping_add(127) << 23);
     p * two_n
 }
 
@@ -671,15 +676,28 @@ impl HostLoop for NormMish<'_> {
             residual,
         } = self;
         let cg = c / g;
-        let n = (cg * l) as f64;
+        let inv_n = 1.0 / (cg * l) as f64;
         let (row, block) = (b * l, cg * b * l);
         // Per batch row, broadcast over its `l` positions so that every pass below runs over
         // the long contiguous `[batch, length]` run of one channel and vectorizes (the rows
         // themselves are only `l` = 1..32 long).
-        let (mut acc, mut mu) = (vec![0f32; row], vec![0f32; row]);
-        let mut rstd = vec![0f64; row];
+        let (mut acc, mut mu, mut rs) = (vec![0f32; row], vec![0f32; row], vec![0f32; row]);
+        // Per batch row: its sum over the group (f64), then its mean or 1 / std.
+        let mut per_row = vec![0f64; b];
         let mut add_row = vec![0f32; row];
-        let mut scale = vec![0f32; row];
+        // Sum each batch row's `l` entries of `acc` into `per_row` (in f64), then map the
+        // whole `per_row` at once, so that the divisions and square roots vectorize across
+        // batch rows instead of waiting on each other row by row.
+        let row_sums = |acc: &[f32], per_row: &mut [f64]| {
+            for (p, r) in per_row.iter_mut().zip(acc.chunks(l)) {
+                *p = r.iter().map(|&a| f64::from(a)).sum::<f64>();
+            }
+        };
+        let broadcast = |per_row: &[f64], out: &mut [f32]| {
+            for (o, &p) in out.chunks_mut(l).zip(per_row) {
+                o.fill(p as f32);
+            }
+        };
         // Group `gi` is the contiguous block of channels `gi*cg..(gi+1)*cg`, all batch rows; in
         // it, local channel `cl` of batch row `bi` is `vg[cl*row + bi*l..][..l]`.
         for (gi, vg) in v.chunks_mut(block).enumerate() {
@@ -699,32 +717,28 @@ impl HostLoop for NormMish<'_> {
                     None => acc.iter_mut().zip(&*ch).for_each(|(a, &y)| *a += y),
                 }
             }
-            for (r, m) in acc.chunks(l).zip(mu.chunks_mut(l)) {
-                let mean = r.iter().map(|&a| f64::from(a)).sum::<f64>() / n;
-                m.fill(mean as f32);
-            }
+            row_sums(&acc, &mut per_row);
+            per_row.iter_mut().for_each(|p| *p *= inv_n);
+            broadcast(&per_row, &mut mu);
             acc.fill(0.0);
             for ch in vg.chunks(row) {
                 for ((a, &y), &m) in acc.iter_mut().zip(ch).zip(&mu) {
                     *a += (y - m) * (y - m);
                 }
             }
-            for (r, s) in acc.chunks(l).zip(rstd.chunks_mut(l)) {
-                let var = r.iter().map(|&a| f64::from(a)).sum::<f64>() / n;
-                s.fill(1.0 / (var + epsilon).sqrt());
-            }
-            // One pass per channel: affine `y sc + (beta - mean sc)` with `sc = rstd gamma`,
-            // Mish, then the residual and the embedding.
+            row_sums(&acc, &mut per_row);
+            per_row
+                .iter_mut()
+                .for_each(|p| *p = 1.0 / (*p * inv_n + epsilon).sqrt());
+            broadcast(&per_row, &mut rs);
+            // One pass per channel: affine `(y - mean) rstd gamma + beta`, Mish, then the
+            // residual and the embedding.
             for (cl, ch) in vg.chunks_mut(row).enumerate() {
                 let ci = gi * cg + cl;
-                let gamma = gamma.map_or(1.0, |v| f64::from(v[ci]));
+                let gamma = gamma.map_or(1.0, |v| v[ci]);
                 let beta = beta.map_or(0.0, |v| v[ci]);
-                // `sc` in its own pass: mixed with f64 the Mish loop would vectorize 4 wide.
-                for (sc, &s) in scale.iter_mut().zip(&rstd) {
-                    *sc = (s * gamma) as f32;
-                }
-                let norm_mish = |y: f32, m: f32, sc: f32| mish_fast(y * sc + (beta - m * sc));
-                let stats = ch.iter_mut().zip(&mu).zip(&scale);
+                let norm_mish = |y: f32, m: f32, r: f32| mish_fast((y - m) * (r * gamma) + beta);
+                let stats = ch.iter_mut().zip(&mu).zip(&rs);
                 let res = residual.map(|r| &r[(gi * cg + cl) * row..][..row]);
                 if let Some(add) = add {
                     for (a, &e) in add_row.chunks_mut(l).zip(&add[ci * b..(ci + 1) * b]) {
