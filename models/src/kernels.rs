@@ -644,6 +644,33 @@ pub(crate) fn mish_fast(x: f32) -> f32 {
     x * n / (n + 2.0)
 }
 
+/// `out[i * l + t] = src[i]`: each value of `src` repeated `l` times (a batch row's value
+/// broadcast over its length). The common short lengths get a loop with the length known at
+/// compile time, where a `fill` call per batch row cost more than the values it wrote (64
+/// channels x 32 rows of 4 in a horizon-16 U-Net's deepest block).
+#[inline(always)]
+fn repeat_each(src: &[f32], l: usize, out: &mut [f32]) {
+    #[inline(always)]
+    fn fixed<const L: usize>(src: &[f32], out: &mut [f32]) {
+        for (o, &e) in out.chunks_exact_mut(L).zip(src) {
+            o.copy_from_slice(&[e; L]);
+        }
+    }
+    match l {
+        1 => out[..src.len()].copy_from_slice(src),
+        2 => fixed::<2>(src, out),
+        4 => fixed::<4>(src, out),
+        8 => fixed::<8>(src, out),
+        16 => fixed::<16>(src, out),
+        32 => fixed::<32>(src, out),
+        _ => {
+            for (o, &e) in out.chunks_mut(l).zip(src) {
+                o.fill(e);
+            }
+        }
+    }
+}
+
 /// The host pass of [`conv_block_fused_cm`] over the unbiased convolution output `v`
 /// `[c, b, l]`, in place: bias, GroupNorm statistics and affine, Mish, then the adds.
 struct NormMish<'a> {
@@ -693,10 +720,12 @@ impl HostLoop for NormMish<'_> {
                 *p = r.iter().map(|&a| f64::from(a)).sum::<f64>();
             }
         };
-        let broadcast = |per_row: &[f64], out: &mut [f32]| {
-            for (o, &p) in out.chunks_mut(l).zip(per_row) {
-                o.fill(p as f32);
+        let mut per_row32 = vec![0f32; b];
+        let mut broadcast = |per_row: &[f64], out: &mut [f32]| {
+            for (o, &p) in per_row32.iter_mut().zip(per_row) {
+                *o = p as f32;
             }
+            repeat_each(&per_row32, l, out);
         };
         // Group `gi` is the contiguous block of channels `gi*cg..(gi+1)*cg`, all batch rows; in
         // it, local channel `cl` of batch row `bi` is `vg[cl*row + bi*l..][..l]`.
@@ -741,9 +770,7 @@ impl HostLoop for NormMish<'_> {
                 let stats = ch.iter_mut().zip(&mu).zip(&rs);
                 let res = residual.map(|r| &r[(gi * cg + cl) * row..][..row]);
                 if let Some(add) = add {
-                    for (a, &e) in add_row.chunks_mut(l).zip(&add[ci * b..(ci + 1) * b]) {
-                        a.fill(e);
-                    }
+                    repeat_each(&add[ci * b..(ci + 1) * b], l, &mut add_row);
                 }
                 match (res, add) {
                     (Some(res), Some(_)) => {
