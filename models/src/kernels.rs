@@ -23,7 +23,7 @@
 
 use burn::nn::conv::{Conv1d, ConvTranspose1d};
 use burn::nn::{GroupNorm, PaddingConfig1d};
-use burn::tensor::{Slice, Tensor};
+use burn::tensor::{Device, Slice, Tensor};
 use serde::{Deserialize, Serialize};
 
 use crate::ModelError;
@@ -809,51 +809,109 @@ pub fn conv_block_fused_cm(
     residual: Option<Tensor<3>>,
 ) -> Result<Tensor<3>, ModelError> {
     let device = x.device();
-    let y = match conv1d_host_unbiased(conv, x)? {
-        ConvOut::Unbiased(y) => y,
+    let dims = x.dims();
+    let [cin, b, l] = dims;
+    if covered_padding(conv, cin, l).is_none() {
         // Uncovered conv shape: burn's output already has its bias; norm it the tensor way.
-        ConvOut::Complete(y) => {
-            let mut h = crate::nn::mish(group_norm_cm(norm, y));
-            if let Some(a) = add {
-                h = h + a.unsqueeze_dim::<3>(2);
-            }
-            if let Some(r) = residual {
-                h = h + r;
-            }
-            return Ok(h);
+        let y = conv1d_fused_cm(conv, x)?;
+        let mut h = crate::nn::mish(group_norm_cm(norm, y));
+        if let Some(a) = add {
+            h = h + a.unsqueeze_dim::<3>(2);
         }
-    };
-    let [c, b, l] = y.dims();
-    let g = norm.num_groups;
-    if g == 0 || !c.is_multiple_of(g) {
+        if let Some(r) = residual {
+            h = h + r;
+        }
+        return Ok(h);
+    }
+    let xv = to_vec(x)?;
+    let add = add.map(to_vec).transpose()?;
+    let residual = residual.map(to_vec).transpose()?;
+    let cout = conv.weight.dims()[0];
+    let lo = covered_padding(conv, cin, l).map_or(l, |(_, _, lo)| lo);
+    let v = conv_block_host(
+        conv,
+        norm,
+        &xv,
+        dims,
+        add.as_deref(),
+        residual.as_deref(),
+        &device,
+    )?;
+    Ok(tensor3(v, [cout, b, lo], &device))
+}
+
+/// [`conv_block_fused_cm`] on host data: `x` is `[in, batch, length]` row-major, `add`
+/// `[out, batch]`, `residual` `[out, batch, lo]`; returns `[out, batch, lo]`. A chain of blocks
+/// ([`crate::unet`]'s fused residual block) passes host vectors from one to the next instead of
+/// a tensor, which would be copied back to the host at each step. Shapes that
+/// [`conv_block_fused_cm`] hands to burn's layer (a `Same`-padded, grouped or dilated
+/// convolution) are an error here, and so are inputs of the wrong length.
+pub(crate) fn conv_block_host(
+    conv: &Conv1d,
+    norm: &GroupNorm,
+    x: &[f32],
+    [cin, b, l]: [usize; 3],
+    add: Option<&[f32]>,
+    residual: Option<&[f32]>,
+    device: &Device,
+) -> Result<Vec<f32>, ModelError> {
+    let w = conv.weight.val();
+    let [cout, _, k] = w.dims();
+    let Some((pl, _, lo)) = covered_padding(conv, cin, l) else {
         return Err(ModelError::Config(format!(
-            "group norm of {c} channels in {g} groups"
+            "conv {cin}->{cout} kernel {k} on length {l} has no host block"
+        )));
+    };
+    let g = norm.num_groups;
+    if g == 0 || !cout.is_multiple_of(g) {
+        return Err(ModelError::Config(format!(
+            "group norm of {cout} channels in {g} groups"
         )));
     }
-    let mut v = to_vec(y)?;
+    let lengths = [
+        ("input", Some(x.len()), cin * b * l),
+        ("embedding", add.map(<[f32]>::len), cout * b),
+        ("residual", residual.map(<[f32]>::len), cout * b * lo),
+    ];
+    for (what, got, want) in lengths {
+        if got.is_some_and(|n| n != want) {
+            return Err(ModelError::Config(format!(
+                "conv block {what} of {} values where [{cin}->{cout}, {b}, {l}] needs {want}",
+                got.unwrap_or(0)
+            )));
+        }
+    }
+    if cout * b * lo == 0 {
+        return Ok(Vec::new());
+    }
+    let cols = simd(Unfold {
+        x,
+        dims: [cin, b, l],
+        k,
+        s: conv.stride,
+        pl,
+        lo,
+    });
+    let cols = crate::nn::tensor2(cols, [cin * k, b * lo], device);
+    let mut v = to_vec(w.reshape([cout, cin * k]).matmul(cols))?;
     let host = |t: Option<Tensor<1>>| -> Result<Option<Vec<f32>>, ModelError> {
         t.map(to_vec).transpose()
     };
     let bias = host(conv.bias.as_ref().map(|p| p.val()))?;
     let gamma = host(norm.gamma.as_ref().map(|p| p.val()))?;
     let beta = host(norm.beta.as_ref().map(|p| p.val()))?;
-    let add = add.map(to_vec).transpose()?;
-    let residual = residual.map(to_vec).transpose()?;
-    if c * b * l == 0 {
-        return Ok(tensor3(Vec::new(), [c, b, l], &device));
-    }
     simd(NormMish {
         v: &mut v,
-        dims: [c, b, l],
+        dims: [cout, b, lo],
         groups: g,
         epsilon: norm.epsilon,
         bias: bias.as_deref(),
         gamma: gamma.as_deref(),
         beta: beta.as_deref(),
-        add: add.as_deref(),
-        residual: residual.as_deref(),
+        add,
+        residual,
     });
-    Ok(tensor3(v, [c, b, l], &device))
+    Ok(v)
 }
 
 #[cfg(test)]

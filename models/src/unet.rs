@@ -12,10 +12,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::ModelError;
 use crate::kernels::{
-    Kernels, conv_block_fused_cm, conv_transpose1d_cm, conv_transpose1d_fused_cm, conv1d_cm,
-    conv1d_fused_cm, group_norm_cm,
+    Kernels, conv_block_fused_cm, conv_block_host, conv_transpose1d_cm, conv_transpose1d_fused_cm,
+    conv1d_cm, conv1d_fused_cm, group_norm_cm,
 };
-use crate::nn::{mish, sinusoidal_embedding};
+use crate::nn::{mish, sinusoidal_embedding, tensor3, to_vec};
 
 /// Number of context entries: `[return, dynamics score, inverse context]` (Eq. 9).
 pub const N_CONTEXTS: usize = 3;
@@ -260,21 +260,41 @@ impl ResidualBlock {
         h + skip
     }
 
-    /// [`ResidualBlock::forward_cm`] with [`conv_block_fused_cm`] (inference only).
+    /// [`ResidualBlock::forward_cm`] with [`conv_block_fused_cm`] (inference only). The input
+    /// is read to the host once; the first block's output and the skip path stay host vectors
+    /// into the second block ([`crate::kernels::conv_block_host`]).
     fn forward_fused(&self, x: Tensor<3>, mish_emb: Tensor<2>) -> Result<Tensor<3>, ModelError> {
-        let e = self.emb.forward(mish_emb).transpose();
-        let h = conv_block_fused_cm(
+        let device = x.device();
+        let [cin, b, l] = x.dims();
+        let cout = self.block1.conv.weight.dims()[0];
+        let e = to_vec(self.emb.forward(mish_emb).transpose())?;
+        // The 1x1 skip convolution first, so that `x` is no longer shared when it is read back
+        // (a shared tensor is copied twice on the way to the host).
+        let skip = match &self.skip {
+            Some(c) => Some(to_vec(conv1d_fused_cm(c, x.clone())?)?),
+            None => None,
+        };
+        let xv = to_vec(x)?;
+        let h = conv_block_host(
             &self.block0.conv,
             &self.block0.norm,
-            x.clone(),
-            Some(e),
+            &xv,
+            [cin, b, l],
+            Some(&e),
             None,
+            &device,
         )?;
-        let skip = match &self.skip {
-            Some(c) => conv1d_fused_cm(c, x)?,
-            None => x,
-        };
-        conv_block_fused_cm(&self.block1.conv, &self.block1.norm, h, None, Some(skip))
+        let skip = skip.as_deref().unwrap_or(&xv);
+        let out = conv_block_host(
+            &self.block1.conv,
+            &self.block1.norm,
+            &h,
+            [cout, b, l],
+            None,
+            Some(skip),
+            &device,
+        )?;
+        Ok(tensor3(out, [cout, b, l], &device))
     }
 }
 
