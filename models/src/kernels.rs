@@ -365,18 +365,20 @@ pub(crate) struct Unfold<'a> {
 /// lies inside the row, else zero. `value & mask` is then exactly the value or `0.0`.
 fn tap_masks(k: usize, pl: usize, l: usize, n: usize) -> Vec<Vec<u32>> {
     (0..k)
-        .map(|j| {
-            let sh = j as isize - pl as isize;
-            (0..n)
-                .map(|i| {
-                    let src = (i % l) as isize + sh;
-                    if (0..l as isize).contains(&src) {
-                        u32::MAX
-                    } else {
-                        0
-                    }
-                })
-                .collect()
+        .map(|j| shift_mask(j as isize - pl as isize, l, n))
+        .collect()
+}
+
+/// All ones at the positions `i` of a flat `[batch * l]` run (`n` long) whose source
+/// `i % l + sh` lies inside its batch row, else zero.
+fn shift_mask(sh: isize, l: usize, n: usize) -> Vec<u32> {
+    (0..n)
+        .map(|i| {
+            if (0..l as isize).contains(&((i % l) as isize + sh)) {
+                u32::MAX
+            } else {
+                0
+            }
         })
         .collect()
 }
@@ -579,30 +581,79 @@ pub fn conv_transpose1d_fused_cm(
             .matmul(x.reshape([cin, b * l])),
     )?;
     let bias = conv.bias.as_ref().map(|p| to_vec(p.val())).transpose()?;
-    let n = b * l;
-    let mut out = vec![0f32; cout * b * 2 * l];
-    for o in 0..cout {
-        let bo = bias.as_ref().map_or(0.0, |v| v[o]);
-        for bi in 0..b {
-            let dst = &mut out[(o * b + bi) * 2 * l..(o * b + bi + 1) * 2 * l];
-            for r in 0..2usize {
-                let q = (r + p) % 2;
-                let base = (r + p) / 2;
-                for m in 0..l {
-                    let mut acc = bo;
-                    for t in 0..k / 2 {
-                        // Input m + base - t, tap 2t + q (see conv_transpose1d_cm).
-                        if m + base >= t && m + base - t < l {
-                            let row = o * k + 2 * t + q;
-                            acc += taps[row * n + bi * l + m + base - t];
-                        }
+    let out = simd(TransposeTaps {
+        taps: &taps,
+        bias: bias.as_deref(),
+        dims: [cout, b, l],
+        k,
+        p,
+    });
+    Ok(tensor3(out, [cout, b, 2 * l], &device))
+}
+
+/// The host pass of [`conv_transpose1d_fused_cm`]: `taps` `[out * K, batch * length]` (the
+/// per-tap products) shifted, summed, interleaved and biased into `[out, batch, 2 length]`.
+struct TransposeTaps<'a> {
+    taps: &'a [f32],
+    bias: Option<&'a [f32]>,
+    /// `[out, batch, length]` of the input side.
+    dims: [usize; 3],
+    k: usize,
+    p: usize,
+}
+
+impl HostLoop for TransposeTaps<'_> {
+    type Output = Vec<f32>;
+    #[inline(always)]
+    fn run(self) -> Vec<f32> {
+        let TransposeTaps {
+            taps,
+            bias,
+            dims: [cout, b, l],
+            k,
+            p,
+        } = self;
+        let n = b * l;
+        // Output position `2 m + r` of batch row `bi` is phase `r` at `i = bi l + m` of the
+        // flat `[batch, length]` run: the sum over `t` of tap `2 t + q` at input `m + base - t`
+        // (see conv_transpose1d_cm). Each phase is built over the whole run with shifted,
+        // masked adds (`masks[r][t]`, as in the unfold), then the two phases are interleaved:
+        // channel `o`'s output run is exactly `[ph0[0], ph1[0], ph0[1], ph1[1], ...]`.
+        let phase = |r: usize| ((r + p) % 2, (r + p) / 2);
+        let masks: Vec<Vec<Vec<u32>>> = (0..2)
+            .map(|r| {
+                let (_, base) = phase(r);
+                (0..k / 2)
+                    .map(|t| shift_mask(base as isize - t as isize, l, n))
+                    .collect()
+            })
+            .collect();
+        let mut out = Vec::with_capacity(cout * 2 * n);
+        let mut ph = [vec![0f32; n], vec![0f32; n]];
+        for o in 0..cout {
+            let bo = bias.map_or(0.0, |v| v[o]);
+            for (r, acc) in ph.iter_mut().enumerate() {
+                let (q, base) = phase(r);
+                acc.fill(bo);
+                for (t, keep) in masks[r].iter().enumerate() {
+                    let row = &taps[(o * k + 2 * t + q) * n..][..n];
+                    // acc[i] += row[i + sh] where that input is inside the batch row.
+                    let sh = base as isize - t as isize;
+                    let m = sh.unsigned_abs().min(n);
+                    let (dst, from, keep) = if sh >= 0 {
+                        (&mut acc[..n - m], &row[m..], &keep[..n - m])
+                    } else {
+                        (&mut acc[m..], &row[..n - m], &keep[m..])
+                    };
+                    for ((d, &v), &mk) in dst.iter_mut().zip(from).zip(keep) {
+                        *d += f32::from_bits(v.to_bits() & mk);
                     }
-                    dst[2 * m + r] = acc;
                 }
             }
+            out.extend(ph[0].iter().zip(&ph[1]).flat_map(|(&a, &z)| [a, z]));
         }
+        out
     }
-    Ok(tensor3(out, [cout, b, 2 * l], &device))
 }
 
 /// `e^x` for `x` in `[-87, 20]` (clamped to it), to about 3e-7 relative: `x = n ln 2 + r`
