@@ -1081,7 +1081,15 @@ mod tests {
     fn fused_conv_block_matches_burn_layers() {
         let device = Device::flex();
         device.seed(10);
-        for &(cin, cout, g, b, l) in &[(14, 32, 8, 2, 32), (64, 32, 8, 3, 8), (256, 256, 8, 2, 4)] {
+        // Lengths 32, 8, 4 and 16 take `repeat_each`'s fixed-length loops, 3 its general one.
+        let shapes = [
+            (14, 32, 8, 2, 32),
+            (64, 32, 8, 3, 8),
+            (256, 256, 8, 2, 4),
+            (16, 16, 8, 4, 16),
+            (8, 16, 4, 3, 3),
+        ];
+        for &(cin, cout, g, b, l) in &shapes {
             let conv = Conv1dConfig::new(cin, cout, 5)
                 .with_padding(PaddingConfig1d::Explicit(2, 2))
                 .init(&device);
@@ -1104,6 +1112,29 @@ mod tests {
                 got,
                 format_args!("fused block {cin}->{cout} b{b} l{l}"),
             );
+        }
+    }
+
+    #[test]
+    fn host_conv_block_refuses_inputs_of_the_wrong_length() {
+        let device = Device::flex();
+        let conv = Conv1dConfig::new(4, 8, 5)
+            .with_padding(PaddingConfig1d::Explicit(2, 2))
+            .init(&device);
+        let norm = GroupNormConfig::new(4, 8).init(&device);
+        let (b, l) = (3, 4);
+        let x = vec![0.5f32; 4 * b * l];
+        let (add, res) = (vec![0.1f32; 8 * b], vec![0.2f32; 8 * b * l]);
+        let ok = conv_block_host(&conv, &norm, &x, [4, b, l], Some(&add), Some(&res), &device);
+        assert_eq!(ok.expect("right lengths").len(), 8 * b * l);
+        for (x, add, res, what) in [
+            (&x[1..], &add[..], &res[..], "input"),
+            (&x[..], &add[1..], &res[..], "embedding"),
+            (&x[..], &add[..], &res[..res.len() - 1], "residual"),
+        ] {
+            let err = conv_block_host(&conv, &norm, x, [4, b, l], Some(add), Some(res), &device)
+                .expect_err(what);
+            assert!(err.to_string().contains(what), "{what}: {err}");
         }
     }
 
