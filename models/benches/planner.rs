@@ -72,6 +72,17 @@ fn bench(c: &mut Criterion) {
                 )
             })
         });
+        // 32 requests in one batch, one seed each: what the server runs at 32 clients (its
+        // time / 32 against batch 1's is the most batching can gain; docs/performance.md).
+        let batch: Vec<PlanRequest> = (0..32)
+            .map(|i| PlanRequest {
+                seed: Some(i),
+                ..req.clone()
+            })
+            .collect();
+        g.bench_function(format!("batch32_{steps}steps"), |bn| {
+            bn.iter(|| black_box(planner.plan_batch(&batch).expect("plan")))
+        });
         g.finish();
 
         // One training step at batch 32 (forward, backward, Adam).
