@@ -580,6 +580,15 @@ pub fn write_untrained_bundle(
             "obs_dim {obs_dim} and act_dim {act_dim} must be positive"
         )));
     }
+    // burn flex has one random generator per process, and parameters draw from it lazily
+    // (when first read, here while the bundle is written). Two bundles written at once, say
+    // by tests on parallel threads, would interleave their draws and get weights that depend
+    // on timing; the lock makes seeding, drawing and writing one step, so the same seed always
+    // gives the same weights.
+    static SEEDED_INIT: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _one_at_a_time = SEEDED_INIT
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
     let device = Device::flex();
     device.seed(seed);
     let mut manifest = default_manifest(env, obs_dim, act_dim, preset, ContextSet::RDsId);

@@ -245,3 +245,33 @@ fn committed_default_bundle_still_loads_and_plans() {
     assert_eq!(plan[0].action.len(), info.act_dim);
     assert!(plan[0].actions.iter().all(|v| v.is_finite()));
 }
+
+/// Bundles written at the same time from several threads with the same seed get the same
+/// weights: the process-wide random generator is seeded and drawn from one bundle at a time.
+#[test]
+fn concurrent_untrained_bundles_with_one_seed_are_identical() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let start = std::sync::Barrier::new(4);
+    let dirs: Vec<_> = (0..4).map(|i| tmp.path().join(format!("b{i}"))).collect();
+    std::thread::scope(|s| {
+        for dir in &dirs {
+            let start = &start;
+            s.spawn(move || {
+                start.wait();
+                write_untrained_bundle(dir, "hopper", OBS, ACT, Preset::Tiny, 11).expect("write");
+            });
+        }
+    });
+    // The weight files also hold parameter ids, unique per process; compare what they plan.
+    let plan = |dir: &Path| {
+        let mut planner = load_planner(dir, "x").expect("load");
+        planner
+            .plan_batch(&[request(Some(5))])
+            .expect("plan")
+            .remove(0)
+    };
+    let first = plan(&dirs[0]);
+    for dir in &dirs[1..] {
+        assert_eq!(plan(dir), first, "{} plans differently", dir.display());
+    }
+}
