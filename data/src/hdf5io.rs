@@ -13,6 +13,12 @@
 //! Writing is atomic and deterministic: the file is written to `<path>.tmp`, synced and renamed
 //! over `path`; on any error the temporary file is removed and `path` is left as it was. Object
 //! timestamps are disabled, so the same [`Dataset`] always gives the same bytes.
+//!
+//! Neither reading nor writing takes HDF5's advisory file lock (`flock`). Files are only ever
+//! replaced by rename, so the lock guards nothing here, and it breaks reads: the C library opens
+//! files without close-on-exec, so any child process started while a file is open (a `git` run
+//! for provenance, a spawned server) inherits the descriptor and holds the lock until it exits,
+//! and the next open fails with "unable to lock file, errno = 11".
 
 use std::path::{Path, PathBuf};
 use std::str::FromStr;
@@ -104,6 +110,7 @@ fn tmp_path(path: &Path) -> PathBuf {
 fn write_file(ds: &Dataset, json: &str, path: &Path, tmp: &Path) -> Result<()> {
     let file = hdf5::File::with_options()
         .with_fcpl(|p| p.obj_track_times(false))
+        .with_fapl(|p| p.file_locking(false))
         .create(tmp)
         .map_err(h5err(path, "<file>"))?;
     let n = ds.len();
@@ -202,7 +209,10 @@ fn read_impl(path: &Path, expect: Option<(usize, usize)>) -> Result<Dataset> {
         op: "open",
         source,
     })?;
-    let file = hdf5::File::open(path).map_err(h5err(path, "<file>"))?;
+    let file = hdf5::File::with_options()
+        .with_fapl(|p| p.file_locking(false))
+        .open(path)
+        .map_err(h5err(path, "<file>"))?;
 
     let obs = open(&file, path, "observations")?;
     let act = open(&file, path, "actions")?;

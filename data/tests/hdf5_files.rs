@@ -381,3 +381,36 @@ fn writing_into_a_missing_directory_says_so() {
     assert!(msg.contains("no-such-dir"), "{msg}");
     assert!(!path.exists());
 }
+
+/// A child process started while an HDF5 file is open inherits its descriptor (the C library
+/// opens files without close-on-exec), and with it the file's `flock`, until the child exits.
+/// Tests that run `git` on one thread while another writes a dataset hit exactly this: the
+/// dataset, renamed into place, then refused to open with "unable to lock file, errno = 11".
+/// Our files are replaced only by atomic rename, never written in place, so reads and writes do
+/// not take HDF5's advisory lock.
+#[test]
+fn a_child_holding_an_inherited_descriptor_does_not_block_reading() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("held.hdf5");
+    let ds = own_dataset(9);
+    write_hdf5(&ds, &path).expect("write");
+
+    // Open with HDF5's default (locking) access, as any other program would, and start a child
+    // while the file is open; then close our handle. The child still holds the lock.
+    let held = hdf5::File::open_rw(&path).expect("open rw");
+    let mut child = std::process::Command::new("sleep")
+        .arg("30")
+        .spawn()
+        .expect("spawn sleep");
+    held.close().expect("close");
+
+    let read = read_hdf5(&path);
+    let rewritten = write_hdf5(&ds, &path).and_then(|()| read_hdf5(&path));
+    let _ = child.kill();
+    let _ = child.wait();
+    assert_eq!(
+        read.expect("read while a child holds the old descriptor"),
+        ds
+    );
+    assert_eq!(rewritten.expect("write and read again"), ds);
+}
