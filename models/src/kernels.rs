@@ -388,6 +388,37 @@ fn shift_mask(sh: isize, l: usize, n: usize) -> Vec<u32> {
     mask
 }
 
+/// The windows of a flat shift by `sh` over runs `n` long: `dst[i]` pairs with `src[i + sh]`
+/// for the `i` of the first range and the `i + sh` of the second, both inside `0..n`. The
+/// masked shifted passes of [`Unfold`], [`Fold`] and [`TransposeTaps`] all take their slices
+/// from here.
+#[inline(always)]
+fn shift_windows(sh: isize, n: usize) -> (std::ops::Range<usize>, std::ops::Range<usize>) {
+    let m = sh.unsigned_abs().min(n);
+    if sh >= 0 {
+        (0..n - m, m..n)
+    } else {
+        (m..n, 0..n - m)
+    }
+}
+
+/// `dst[i] = src[i]` where `keep[i]` is all ones, `0.0` where it is zero (a bit mask, so the
+/// loop has no branch and vectorizes).
+#[inline(always)]
+fn masked_copy(dst: &mut [f32], src: &[f32], keep: &[u32]) {
+    for ((d, &v), &mk) in dst.iter_mut().zip(src).zip(keep) {
+        *d = f32::from_bits(v.to_bits() & mk);
+    }
+}
+
+/// `dst[i] += src[i]` where `keep[i]` is all ones; masked positions add exactly `0.0`.
+#[inline(always)]
+fn masked_add(dst: &mut [f32], src: &[f32], keep: &[u32]) {
+    for ((d, &v), &mk) in dst.iter_mut().zip(src).zip(keep) {
+        *d += f32::from_bits(v.to_bits() & mk);
+    }
+}
+
 /// The adjoint of [`Unfold`] (col2im): `cols` `[in * K, batch * lo]` summed back into
 /// `[in, batch, length]`, `x[c, b, o s + j - pl] += cols[(c, j), (b, o)]` wherever that index
 /// exists. It is the unfold's backward pass, and the overlap-add of a transposed convolution
@@ -426,16 +457,10 @@ impl HostLoop for Fold<'_> {
                 let dst = &mut x[ci * n..(ci + 1) * n];
                 for (j, keep) in keep.iter().enumerate() {
                     let row = &cols[(ci * k + j) * n..(ci * k + j + 1) * n];
+                    // dst[i + sh] += row[i], the mask aligned with the row.
                     let sh = j as isize - pl as isize;
-                    let m = sh.unsigned_abs().min(n);
-                    let (dst, from, keep) = if sh >= 0 {
-                        (&mut dst[m..], &row[..n - m], &keep[..n - m])
-                    } else {
-                        (&mut dst[..n - m], &row[m..], &keep[m..])
-                    };
-                    for ((d, &v), &mk) in dst.iter_mut().zip(from).zip(keep) {
-                        *d += f32::from_bits(v.to_bits() & mk);
-                    }
+                    let (d, r) = shift_windows(-sh, n);
+                    masked_add(&mut dst[d], &row[r.clone()], &keep[r]);
                 }
             }
             return x;
@@ -484,17 +509,10 @@ impl HostLoop for Unfold<'_> {
                 let src = &x[ci * n..(ci + 1) * n];
                 for (j, keep) in keep.iter().enumerate() {
                     let row = &mut cols[(ci * k + j) * n..(ci * k + j + 1) * n];
-                    let sh = j as isize - pl as isize;
-                    let m = sh.unsigned_abs().min(n);
-                    // Masked positions are left as they are: `cols` starts zeroed.
-                    let (dst, from, keep) = if sh >= 0 {
-                        (&mut row[..n - m], &src[m..], &keep[..n - m])
-                    } else {
-                        (&mut row[m..], &src[..n - m], &keep[m..])
-                    };
-                    for ((d, &v), &mk) in dst.iter_mut().zip(from).zip(keep) {
-                        *d = f32::from_bits(v.to_bits() & mk);
-                    }
+                    // row[i] = src[i + sh]; the positions outside the window stay as they
+                    // are, since `cols` starts zeroed.
+                    let (d, r) = shift_windows(j as isize - pl as isize, n);
+                    masked_copy(&mut row[d.clone()], &src[r], &keep[d]);
                 }
             }
             return cols;
@@ -643,16 +661,8 @@ impl HostLoop for TransposeTaps<'_> {
                 for (t, keep) in masks[r].iter().enumerate() {
                     let row = &taps[(o * k + 2 * t + q) * n..][..n];
                     // acc[i] += row[i + sh] where that input is inside the batch row.
-                    let sh = base as isize - t as isize;
-                    let m = sh.unsigned_abs().min(n);
-                    let (dst, from, keep) = if sh >= 0 {
-                        (&mut acc[..n - m], &row[m..], &keep[..n - m])
-                    } else {
-                        (&mut acc[m..], &row[..n - m], &keep[m..])
-                    };
-                    for ((d, &v), &mk) in dst.iter_mut().zip(from).zip(keep) {
-                        *d += f32::from_bits(v.to_bits() & mk);
-                    }
+                    let (d, r) = shift_windows(base as isize - t as isize, n);
+                    masked_add(&mut acc[d.clone()], &row[r], &keep[d]);
                 }
             }
             out.extend(ph[0].iter().zip(&ph[1]).flat_map(|(&a, &z)| [a, z]));
