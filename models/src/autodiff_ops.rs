@@ -35,7 +35,7 @@ fn host(t: &FlexTensor) -> Option<Vec<f32>> {
 
 /// `f` applied to the f32 values of a flex tensor in row-major order, without copying them
 /// when the tensor is already contiguous.
-fn with_host<R>(t: &FlexTensor, f: impl FnOnce(&[f32]) -> R) -> Option<R> {
+pub(crate) fn with_host<R>(t: &FlexTensor, f: impl FnOnce(&[f32]) -> R) -> Option<R> {
     if t.dtype() != DType::F32 {
         return None;
     }

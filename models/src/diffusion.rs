@@ -610,10 +610,12 @@ const SPLIT_MIN_ROWS: usize = 2;
 /// into contiguous parts, one per thread of rayon's pool, sampled at once and joined in order.
 /// burn flex runs the small per-step tensor ops of one batch on one core; the parts put the
 /// second core to work on large batches (docs/service.md), with one hand-off per plan.
-/// A row's plan is the same in any batch up to float rounding: below burn flex's threshold for
-/// a parallel gemm (about 7M multiply-adds per matmul) it is bitwise its lone plan; above it,
-/// gemm's blocking changes and rows move by up to 2e-5 (cpu-preset default model at 20 or more
-/// requests per part; `models/examples/batch_scaling.rs --check-rows` measures it).
+/// A row's plan is the same in any batch up to float rounding. It is bitwise its lone plan
+/// while the batch stays on the lone plan's kernels; rows move by up to 5e-5 once a larger
+/// batch switches a convolution to Winograd's form (`crate::winograd`, from 64 positions per
+/// level) or gemm's blocking changes (about 7M multiply-adds per matmul). The committed default
+/// model (halfcheetah, cpu preset) is bitwise at 8 requests and moves by 4.7e-5 at 32
+/// (`models/examples/batch_scaling.rs --check-rows` measures it).
 #[allow(clippy::too_many_arguments)]
 fn reverse(
     model: &TemporalUnet,

@@ -371,7 +371,7 @@ fn tap_masks(k: usize, pl: usize, l: usize, n: usize) -> Vec<Vec<u32>> {
 
 /// All ones at the positions `i` of a flat `[batch * l]` run (`n` long) whose source
 /// `i % l + sh` lies inside its batch row, else zero.
-fn shift_mask(sh: isize, l: usize, n: usize) -> Vec<u32> {
+pub(crate) fn shift_mask(sh: isize, l: usize, n: usize) -> Vec<u32> {
     // One batch row's pattern, repeated: no division per position (the `i % l` per entry was
     // 4% of a batch-32 plan).
     let row: Vec<u32> = (0..l as isize)
@@ -393,7 +393,10 @@ fn shift_mask(sh: isize, l: usize, n: usize) -> Vec<u32> {
 /// masked shifted passes of [`Unfold`], [`Fold`] and [`TransposeTaps`] all take their slices
 /// from here.
 #[inline(always)]
-fn shift_windows(sh: isize, n: usize) -> (std::ops::Range<usize>, std::ops::Range<usize>) {
+pub(crate) fn shift_windows(
+    sh: isize,
+    n: usize,
+) -> (std::ops::Range<usize>, std::ops::Range<usize>) {
     let m = sh.unsigned_abs().min(n);
     if sh >= 0 {
         (0..n - m, m..n)
@@ -405,7 +408,7 @@ fn shift_windows(sh: isize, n: usize) -> (std::ops::Range<usize>, std::ops::Rang
 /// `dst[i] = src[i]` where `keep[i]` is all ones, `0.0` where it is zero (a bit mask, so the
 /// loop has no branch and vectorizes).
 #[inline(always)]
-fn masked_copy(dst: &mut [f32], src: &[f32], keep: &[u32]) {
+pub(crate) fn masked_copy(dst: &mut [f32], src: &[f32], keep: &[u32]) {
     for ((d, &v), &mk) in dst.iter_mut().zip(src).zip(keep) {
         *d = f32::from_bits(v.to_bits() & mk);
     }
@@ -950,16 +953,20 @@ pub(crate) fn conv_block_host(
     if cout * b * lo == 0 {
         return Ok(Vec::new());
     }
-    let cols = simd(Unfold {
-        x,
-        dims: [cin, b, l],
-        k,
-        s: conv.stride,
-        pl,
-        lo,
-    });
-    let cols = crate::nn::tensor2(cols, [cin * k, b * lo], device);
-    let mut v = to_vec(w.reshape([cout, cin * k]).matmul(cols))?;
+    let mut v = if crate::winograd::applies(k, conv.stride, pl, l, lo, b) {
+        crate::winograd::conv1d_f45(&conv.weight, x, [cin, b, l], device)?
+    } else {
+        let cols = simd(Unfold {
+            x,
+            dims: [cin, b, l],
+            k,
+            s: conv.stride,
+            pl,
+            lo,
+        });
+        let cols = crate::nn::tensor2(cols, [cin * k, b * lo], device);
+        to_vec(w.reshape([cout, cin * k]).matmul(cols))?
+    };
     let host = |t: Option<Tensor<1>>| -> Result<Option<Vec<f32>>, ModelError> {
         t.map(to_vec).transpose()
     };

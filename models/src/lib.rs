@@ -26,6 +26,7 @@ pub mod sampler;
 pub mod train;
 pub mod unet;
 pub mod value;
+mod winograd;
 
 pub use backend::{Backend, WgpuAdapter};
 pub use bundle::{Manifest, load_planner, load_planner_on, write_untrained_bundle};

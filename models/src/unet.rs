@@ -525,21 +525,30 @@ mod tests {
             let (obs, act) = (11, 3);
             let h = preset.horizon(env);
             let unet = preset.unet(env, obs + act).init(&device);
-            let b = 3;
-            let x = Tensor::<3>::random([b, h, obs + act], Distribution::Normal(0.0, 1.0), &device);
-            let ctx = Tensor::<2>::random([b, N_CONTEXTS], Distribution::Default, &device);
-            let keep = Tensor::<2>::ones([b, N_CONTEXTS], &device);
-            let steps = [0, 3, 7];
-            let a = unet.forward_with(Kernels::Burn, x.clone(), &steps, ctx.clone(), keep.clone());
-            for kernels in [Kernels::Unfold, Kernels::Fused] {
-                let u = unet.forward_with(kernels, x.clone(), &steps, ctx.clone(), keep.clone());
-                let d = (a.clone() - u)
-                    .abs()
-                    .max()
-                    .into_data()
-                    .try_to_vec::<f32>()
-                    .expect("f32")[0];
-                assert!(d < 1e-4, "{env} {preset} {kernels:?}: max diff {d}");
+            // 16 rows take the fused path's Winograd convolutions (crate::winograd) at every
+            // level whose length is a multiple of 4; 3 rows only where 3 * length >= 64.
+            for b in [3, 16] {
+                let x =
+                    Tensor::<3>::random([b, h, obs + act], Distribution::Normal(0.0, 1.0), &device);
+                let ctx = Tensor::<2>::random([b, N_CONTEXTS], Distribution::Default, &device);
+                let keep = Tensor::<2>::ones([b, N_CONTEXTS], &device);
+                let steps: Vec<usize> = (0..b).map(|i| (i * 3) % 10).collect();
+                let a =
+                    unet.forward_with(Kernels::Burn, x.clone(), &steps, ctx.clone(), keep.clone());
+                for kernels in [Kernels::Unfold, Kernels::Fused] {
+                    let u =
+                        unet.forward_with(kernels, x.clone(), &steps, ctx.clone(), keep.clone());
+                    let d = (a.clone() - u)
+                        .abs()
+                        .max()
+                        .into_data()
+                        .try_to_vec::<f32>()
+                        .expect("f32")[0];
+                    assert!(
+                        d < 1e-4,
+                        "{env} {preset} {kernels:?} batch {b}: max diff {d}"
+                    );
+                }
             }
         }
     }

@@ -1,0 +1,430 @@
+//! Winograd's minimal filtering for the U-Net's kernel-5 convolutions at large batches:
+//! F(4, 5) computes 4 outputs of a 5-tap filter from 8 inputs with 8 multiplications where the
+//! direct form needs 20.
+//!
+//! As a layer: the input is cut into tiles of 4 positions (each batch row separately, so the
+//! length must be a multiple of 4), each tile's 8 inputs (2 on either side, zero past the row's
+//! ends: `Same` padding) are transformed, `V = Bᵀ d`, the filters too, `U = G g`, and the
+//! products summed over input channels are 8 independent matmuls, `M[ξ] = U[ξ] V[ξ]`
+//! (`[out, in] x [in, tiles]`). The outputs are `y = Aᵀ M`. The matmuls do 2 / 5 of the direct
+//! convolution's multiply-adds, and the input transform writes 2 values per input value where
+//! the unfold writes 5.
+//!
+//! The transforms are exact rational matrices for the interpolation points 0, ±1, ±2, ±1/2 and
+//! infinity (Lavin and Gray, "Fast Algorithms for Convolutional Neural Networks", 2016). In f32
+//! the outputs stay within about 2e-6 of the direct form's for the U-Net's sizes (tested against
+//! it to 1e-5). Transformed kernels are cached per parameter and checked against a fingerprint
+//! of the current values, which costs one read of the kernel per call where transforming it
+//! again would cost eight passes (training updates a parameter's values under the same id).
+//!
+//! Only [`crate::kernels::conv_block_host`] uses it, and only where [`applies`] says yes: a
+//! guided plan of one request on the `cpu` preset (2 rows of at most 16 positions) is computed
+//! exactly as before, while the `paper` preset's first level (2 x 32) and every larger batch
+//! move by float rounding.
+
+use std::collections::HashMap;
+use std::sync::Mutex;
+
+use burn::backend::Flex;
+use burn::module::{Param, ParamId};
+use burn::tensor::{Device, Tensor};
+
+use crate::ModelError;
+use crate::autodiff_ops::with_host;
+use crate::kernels::{HostLoop, masked_copy, shift_mask, shift_windows, simd};
+use crate::nn::{tensor3, to_vec};
+
+/// Positions per tile (the `m` of F(m, r)).
+const TILE: usize = 4;
+/// Transformed values per tile, `m + r - 1`.
+const POINTS: usize = 8;
+
+/// Whether a stride-1, `Same`-padded kernel-5 convolution over `[cin, batch, length]` should
+/// run as F(4, 5): the length a multiple of 4 and at least [`MIN_COLUMNS`] positions in the
+/// batch. Below that the direct form's one matmul is as fast or faster: the fingerprint, the
+/// transforms and the eight smaller matmuls have fixed costs.
+pub(crate) fn applies(k: usize, s: usize, pl: usize, l: usize, lo: usize, b: usize) -> bool {
+    k == 5 && s == 1 && pl == 2 && lo == l && l.is_multiple_of(TILE) && b * l >= MIN_COLUMNS
+}
+
+/// Fewest `batch * length` positions for [`applies`]. Chosen with
+/// `models/examples/batch_scaling.rs` on one thread (cpu preset, hopper): at 32 positions and
+/// batch 2 the direct form was faster; at 64 batches 1 to 4 were unchanged and batch 8 was 15%
+/// faster.
+pub(crate) const MIN_COLUMNS: usize = 64;
+
+/// Transformed kernels by parameter, each with a fingerprint of the values it was made from.
+/// A parameter keeps its id when training updates it, so an entry is used only while the
+/// fingerprint of the current values matches; a mismatch transforms again and replaces it.
+static TRANSFORMED: Mutex<Option<HashMap<ParamId, (u64, Tensor<3>)>>> = Mutex::new(None);
+
+/// Most cached kernels; past this the cache starts over (a U-Net has a few dozen).
+const MAX_CACHED: usize = 1024;
+
+/// A 64-bit fingerprint of `w`'s bits and length: sixteen independent multiplicative lanes,
+/// so the pass vectorizes (it reads the kernel once, where transforming it costs 8 passes).
+#[inline(always)]
+fn fingerprint(w: &[f32]) -> u64 {
+    let mut lanes = [0x811c_9dc5u32; 16];
+    let chunks = w.chunks_exact(16);
+    let tail = chunks.remainder();
+    for c in chunks {
+        for (h, &v) in lanes.iter_mut().zip(c) {
+            *h = (*h ^ v.to_bits()).wrapping_mul(0x0100_0193);
+        }
+    }
+    for (h, &v) in lanes.iter_mut().zip(tail) {
+        *h = (*h ^ v.to_bits()).wrapping_mul(0x0100_0193);
+    }
+    lanes.iter().fold(w.len() as u64, |acc, &h| {
+        (acc ^ u64::from(h)).wrapping_mul(0x0000_0100_0000_01b3)
+    })
+}
+
+/// `U = G g` of a conv's kernel as a `[8, cout, cin]` tensor, from the cache when its values
+/// are unchanged (a cached tensor is shared, not copied).
+fn transformed(weight: &Param<Tensor<3>>, device: &Device) -> Result<Tensor<3>, ModelError> {
+    let w = weight.val();
+    let [cout, cin, _] = w.dims();
+    let make = |w: &[f32]| tensor3(simd(WeightTransform { w }), [POINTS, cout, cin], device);
+    // Flex tensors are read in place; other backends copy the kernel out and skip the cache.
+    let Some(found) = w
+        .clone()
+        .try_into_primitive::<Flex>()
+        .ok()
+        .and_then(|t| with_host(&t, |w| lookup(weight.id, w, make)))
+    else {
+        return Ok(make(&to_vec(w)?));
+    };
+    found
+}
+
+fn lookup(
+    id: ParamId,
+    w: &[f32],
+    make: impl FnOnce(&[f32]) -> Tensor<3>,
+) -> Result<Tensor<3>, ModelError> {
+    let fp = simd(Fingerprint { w });
+    let poisoned = |_| ModelError::Config("the Winograd kernel cache lock is poisoned".into());
+    if let Some((f, u)) = TRANSFORMED
+        .lock()
+        .map_err(poisoned)?
+        .as_ref()
+        .and_then(|m| m.get(&id))
+        && *f == fp
+    {
+        return Ok(u.clone());
+    }
+    let u = make(w);
+    let mut cache = TRANSFORMED.lock().map_err(poisoned)?;
+    let map = cache.get_or_insert_with(HashMap::new);
+    if map.len() >= MAX_CACHED {
+        map.clear();
+    }
+    map.insert(id, (fp, u.clone()));
+    Ok(u)
+}
+
+/// [`fingerprint`] as a [`HostLoop`].
+struct Fingerprint<'a> {
+    w: &'a [f32],
+}
+
+impl HostLoop for Fingerprint<'_> {
+    type Output = u64;
+    #[inline(always)]
+    fn run(self) -> u64 {
+        fingerprint(self.w)
+    }
+}
+
+/// The unbiased convolution of `x` `[cin, b, l]` (row-major on the host) with the kernel
+/// `weight` `[cout, cin, 5]`, `Same`-padded, as F(4, 5): `[cout, b, l]`.
+pub(crate) fn conv1d_f45(
+    weight: &Param<Tensor<3>>,
+    x: &[f32],
+    [cin, b, l]: [usize; 3],
+    device: &Device,
+) -> Result<Vec<f32>, ModelError> {
+    let [cout, wcin, k] = weight.dims();
+    if k != 5 || wcin != cin || !l.is_multiple_of(TILE) || x.len() != cin * b * l {
+        return Err(ModelError::Config(format!(
+            "F(4, 5) convolution of a [{cout}, {wcin}, {k}] kernel on {} values as [{cin}, {b}, {l}]",
+            x.len()
+        )));
+    }
+    let tiles = b * l / TILE;
+    if cout * tiles * cin == 0 {
+        return Ok(vec![0.0; cout * b * l]);
+    }
+    let u = transformed(weight, device)?;
+    let v = simd(InputTransform { x, cin, l, tiles });
+    let v = tensor3(v, [POINTS, cin, tiles], device);
+    let m = to_vec(u.matmul(v))?;
+    Ok(simd(OutputTransform { m: &m, cout, tiles }))
+}
+
+/// `v` cut into `P` consecutive planes of `plane` values (empty past its end).
+#[inline(always)]
+fn planes<const P: usize>(v: &mut [f32], plane: usize) -> [&mut [f32]; P] {
+    let mut it = v.chunks_mut(plane.max(1));
+    std::array::from_fn(|_| it.next().unwrap_or_default())
+}
+
+/// [`planes`] for reading.
+#[inline(always)]
+fn planes_ref<const P: usize>(v: &[f32], plane: usize) -> [&[f32]; P] {
+    let mut it = v.chunks(plane.max(1));
+    std::array::from_fn(|_| it.next().unwrap_or_default())
+}
+
+/// `U = G g` for every (out, in) pair of a `[cout, cin, 5]` kernel: `[8, cout, cin]`.
+struct WeightTransform<'a> {
+    w: &'a [f32],
+}
+
+impl HostLoop for WeightTransform<'_> {
+    type Output = Vec<f32>;
+    #[inline(always)]
+    fn run(self) -> Vec<f32> {
+        let pairs = self.w.len() / 5;
+        // The taps as five planes first, so that the transform runs along contiguous planes.
+        let mut g = vec![0f32; 5 * pairs];
+        {
+            let [g0, g1, g2, g3, g4] = planes(&mut g, pairs).map(|p| &mut p[..pairs]);
+            let w = &self.w[..5 * pairs];
+            for p in 0..pairs {
+                let t = &w[5 * p..5 * p + 5];
+                (g0[p], g1[p], g2[p], g3[p], g4[p]) = (t[0], t[1], t[2], t[3], t[4]);
+            }
+        }
+        let mut u = vec![0f32; POINTS * pairs];
+        {
+            let [g0, g1, g2, g3, g4] = planes_ref(&g, pairs).map(|p| &p[..pairs]);
+            let [u0, u1, u2, u3, u4, u5, u6, u7] = planes(&mut u, pairs).map(|p| &mut p[..pairs]);
+            for p in 0..pairs {
+                let (a0, a1, a2, a3, a4) = (g0[p], g1[p], g2[p], g3[p], g4[p]);
+                // G's rows: -1 0 0 0 0; -2/9 (1 1 1 1 1); -2/9 (1 -1 1 -1 1);
+                // (1/90 1/45 2/45 4/45 8/45) and its odd terms negated; (32 16 8 4 2) / 45 and
+                // its odd terms negated; 0 0 0 0 1.
+                let (even, odd) = (a0 + a2 + a4, a1 + a3);
+                let e3 = a0 * (1.0 / 90.0) + a2 * (2.0 / 45.0) + a4 * (8.0 / 45.0);
+                let o3 = a1 * (1.0 / 45.0) + a3 * (4.0 / 45.0);
+                let e5 = a0 * (32.0 / 45.0) + a2 * (8.0 / 45.0) + a4 * (2.0 / 45.0);
+                let o5 = a1 * (16.0 / 45.0) + a3 * (4.0 / 45.0);
+                u0[p] = -a0;
+                u1[p] = (even + odd) * (-2.0 / 9.0);
+                u2[p] = (even - odd) * (-2.0 / 9.0);
+                u3[p] = e3 + o3;
+                u4[p] = e3 - o3;
+                u5[p] = e5 + o5;
+                u6[p] = e5 - o5;
+                u7[p] = a4;
+            }
+        }
+        u
+    }
+}
+
+/// `V = Bᵀ d` for every tile of every input channel of `x` `[cin, b, l]`: `[8, cin, tiles]`.
+struct InputTransform<'a> {
+    x: &'a [f32],
+    cin: usize,
+    l: usize,
+    tiles: usize,
+}
+
+impl HostLoop for InputTransform<'_> {
+    type Output = Vec<f32>;
+    #[inline(always)]
+    fn run(self) -> Vec<f32> {
+        let InputTransform { x, cin, l, tiles } = self;
+        // All channels' tiles as one flat run of `cin * tiles`: a channel's tiles are whole
+        // batch rows, so every tile of a row, and only those, is a neighbour of another.
+        let n = cin * tiles;
+        let per_row = l / TILE;
+        // Tile `t`'s inputs are positions `4t - 2 .. 4t + 6` of the flat input: the last two of
+        // the tile before, its own four (the phases `own`) and the first two of the tile after,
+        // the neighbours masked to zero across a batch row's ends (`Same` padding).
+        let mut own = vec![0f32; TILE * n];
+        {
+            let [o0, o1, o2, o3] = planes(&mut own, n).map(|p| &mut p[..n]);
+            let x = &x[..TILE * n];
+            for t in 0..n {
+                let q = &x[TILE * t..TILE * t + TILE];
+                (o0[t], o1[t], o2[t], o3[t]) = (q[0], q[1], q[2], q[3]);
+            }
+        }
+        let [p0, p1, p2, p3] = planes_ref(&own, n);
+        // The shifted neighbours; a shifted copy never writes the first or last tile, which
+        // stay zero.
+        let mut side = vec![0f32; 4 * n];
+        {
+            let [d0, d1, d6, d7] = planes(&mut side, n);
+            let (dl, rl) = shift_windows(-1, n);
+            let keep = shift_mask(-1, per_row, n);
+            masked_copy(&mut d0[dl.clone()], &p2[rl.clone()], &keep[dl.clone()]);
+            masked_copy(&mut d1[dl.clone()], &p3[rl], &keep[dl]);
+            let (dr, rr) = shift_windows(1, n);
+            let keep = shift_mask(1, per_row, n);
+            masked_copy(&mut d6[dr.clone()], &p0[rr.clone()], &keep[dr.clone()]);
+            masked_copy(&mut d7[dr.clone()], &p1[rr], &keep[dr]);
+        }
+        let [d0, d1, d6, d7] = planes_ref(&side, n).map(|p| &p[..n]);
+        let [d2, d3, d4, d5] = [p0, p1, p2, p3].map(|p| &p[..n]);
+        let mut v = vec![0f32; POINTS * n];
+        {
+            let [v0, v1, v2, v3, v4, v5, v6, v7] = planes(&mut v, n).map(|p| &mut p[..n]);
+            for t in 0..n {
+                let (a0, a1, a2, a3) = (d0[t], d1[t], d2[t], d3[t]);
+                let (a4, a5, a6, a7) = (d4[t], d5[t], d6[t], d7[t]);
+                // Bᵀ's rows, paired where they differ only in the sign of the odd terms.
+                v0[t] = a6 - a0 + (a2 - a4) * 5.25;
+                let (e, o) = (a2 - a4 * 4.25 + a6, a1 - a3 * 4.25 + a5);
+                v1[t] = e + o;
+                v2[t] = e - o;
+                let (e, o) = (a2 * 0.25 - a4 * 1.25 + a6, a1 * 0.5 - a3 * 2.5 + a5 * 2.0);
+                v3[t] = e + o;
+                v4[t] = e - o;
+                let (e, o) = (a2 * 4.0 - a4 * 5.0 + a6, a1 * 2.0 - a3 * 2.5 + a5 * 0.5);
+                v5[t] = e + o;
+                v6[t] = e - o;
+                v7[t] = a7 - a1 + (a3 - a5) * 5.25;
+            }
+        }
+        v
+    }
+}
+
+/// `y = Aᵀ M` for every tile of every output channel, `M` `[8, cout, tiles]`: `[cout, b, l]`.
+struct OutputTransform<'a> {
+    m: &'a [f32],
+    cout: usize,
+    tiles: usize,
+}
+
+impl HostLoop for OutputTransform<'_> {
+    type Output = Vec<f32>;
+    #[inline(always)]
+    fn run(self) -> Vec<f32> {
+        let OutputTransform { m, cout, tiles } = self;
+        // All channels' tiles as one flat run, as in the input transform.
+        let n = cout * tiles;
+        let [m0, m1, m2, m3, m4, m5, m6, m7] = planes_ref(m, n).map(|p| &p[..n]);
+        let mut y = vec![0f32; TILE * n];
+        let y4 = &mut y[..TILE * n];
+        for t in 0..n {
+            // Aᵀ's rows: the points' powers 0 to 3, the last row also taking infinity's.
+            let (s12, d12) = (m1[t] + m2[t], m1[t] - m2[t]);
+            let (s34, d34) = (m3[t] + m4[t], m3[t] - m4[t]);
+            let (s56, d56) = (m5[t] + m6[t], m5[t] - m6[t]);
+            let q = &mut y4[TILE * t..TILE * t + TILE];
+            q[0] = m0[t] + s12 + s34 + s56;
+            q[1] = d12 + d34 * 2.0 + d56 * 0.5;
+            q[2] = s12 + s34 * 4.0 + s56 * 0.25;
+            q[3] = d12 + d34 * 8.0 + d56 * 0.125 + m7[t];
+        }
+        y
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use burn::tensor::{Distribution, Tensor};
+
+    use super::*;
+    use crate::kernels::Unfold;
+
+    /// The direct form: unfold, then one matmul.
+    fn direct(w: Tensor<3>, x: &[f32], [cin, b, l]: [usize; 3], device: &Device) -> Vec<f32> {
+        let [cout, _, k] = w.dims();
+        let cols = simd(Unfold {
+            x,
+            dims: [cin, b, l],
+            k,
+            s: 1,
+            pl: 2,
+            lo: l,
+        });
+        let cols = crate::nn::tensor2(cols, [cin * k, b * l], device);
+        to_vec(w.reshape([cout, cin * k]).matmul(cols)).expect("direct")
+    }
+
+    #[test]
+    fn f45_matches_the_direct_convolution() {
+        let device = Device::default();
+        for (cin, cout, b, l) in [
+            (3, 5, 1, 4),
+            (16, 32, 3, 8),
+            (64, 64, 2, 16),
+            (14, 16, 5, 32),
+        ] {
+            let x: Vec<f32> = to_vec(Tensor::<3>::random(
+                [cin, b, l],
+                Distribution::Normal(0.0, 1.0),
+                &device,
+            ))
+            .expect("x");
+            let bound = 1.0 / ((cin * 5) as f64).sqrt();
+            let w = Tensor::<3>::random(
+                [cout, cin, 5],
+                Distribution::Uniform(-bound, bound),
+                &device,
+            );
+            let want = direct(w.clone(), &x, [cin, b, l], &device);
+            let w = Param::from_tensor(w);
+            let got = conv1d_f45(&w, &x, [cin, b, l], &device).expect("f45");
+            // Again from the cache: the same values.
+            assert_eq!(
+                conv1d_f45(&w, &x, [cin, b, l], &device).expect("cached"),
+                got
+            );
+            let diff = want
+                .iter()
+                .zip(&got)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0f32, f32::max);
+            assert_eq!(want.len(), got.len());
+            assert!(diff < 1e-5, "[{cin}->{cout}, {b}, {l}]: max |diff| {diff}");
+        }
+    }
+
+    #[test]
+    fn a_parameter_with_new_values_is_transformed_again() {
+        // Training keeps a parameter's id while its values change: the cache must notice.
+        let device = Device::default();
+        let (cin, cout, b, l) = (8, 8, 4, 16);
+        let x = to_vec(Tensor::<3>::random(
+            [cin, b, l],
+            Distribution::Normal(0.0, 1.0),
+            &device,
+        ))
+        .expect("x");
+        let first = Tensor::<3>::random([cout, cin, 5], Distribution::Uniform(-0.3, 0.3), &device);
+        let w = Param::from_tensor(first);
+        conv1d_f45(&w, &x, [cin, b, l], &device).expect("first");
+        let second = Tensor::<3>::random([cout, cin, 5], Distribution::Uniform(-0.3, 0.3), &device);
+        let w2 = Param::initialized(w.id, second.clone());
+        let got = conv1d_f45(&w2, &x, [cin, b, l], &device).expect("second");
+        let want = direct(second, &x, [cin, b, l], &device);
+        let diff = want
+            .iter()
+            .zip(&got)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0f32, f32::max);
+        assert!(diff < 1e-5, "stale transformed kernel: max |diff| {diff}");
+    }
+
+    #[test]
+    fn f45_refuses_lengths_it_cannot_tile() {
+        let device = Device::default();
+        let w = Param::from_tensor(Tensor::<3>::zeros([2, 3, 5], &device));
+        let err = conv1d_f45(&w, &[0.0; 3 * 6], [3, 1, 6], &device).expect_err("length 6");
+        assert!(err.to_string().contains("[3, 1, 6]"), "{err}");
+        assert!(conv1d_f45(&w, &[0.0; 5], [3, 1, 4], &device).is_err());
+        assert!(!applies(5, 1, 2, 6, 6, 100));
+        assert!(!applies(3, 1, 1, 16, 16, 100));
+        assert!(applies(5, 1, 2, 16, 16, 4));
+        assert!(!applies(5, 1, 2, 16, 16, 2));
+    }
+}
