@@ -31,7 +31,7 @@ use burn::tensor::{Device, Tensor};
 
 use crate::ModelError;
 use crate::autodiff_ops::with_host;
-use crate::kernels::{HostLoop, masked_copy, shift_mask, shift_windows, simd};
+use crate::kernels::{HostLoop, shift_mask, simd};
 use crate::nn::{tensor3, to_vec};
 
 /// Positions per tile (the `m` of F(m, r)).
@@ -234,6 +234,24 @@ struct InputTransform<'a> {
     tiles: usize,
 }
 
+/// One tile's `Bᵀ d`: Bᵀ's rows, paired where they differ only in the sign of the odd terms.
+#[inline(always)]
+fn input_tile([a0, a1, a2, a3, a4, a5, a6, a7]: [f32; 8]) -> [f32; 8] {
+    let (e1, o1) = (a2 - a4 * 4.25 + a6, a1 - a3 * 4.25 + a5);
+    let (e3, o3) = (a2 * 0.25 - a4 * 1.25 + a6, a1 * 0.5 - a3 * 2.5 + a5 * 2.0);
+    let (e5, o5) = (a2 * 4.0 - a4 * 5.0 + a6, a1 * 2.0 - a3 * 2.5 + a5 * 0.5);
+    [
+        a6 - a0 + (a2 - a4) * 5.25,
+        e1 + o1,
+        e1 - o1,
+        e3 + o3,
+        e3 - o3,
+        e5 + o5,
+        e5 - o5,
+        a7 - a1 + (a3 - a5) * 5.25,
+    ]
+}
+
 impl HostLoop for InputTransform<'_> {
     type Output = Vec<f32>;
     #[inline(always)]
@@ -243,9 +261,11 @@ impl HostLoop for InputTransform<'_> {
         // batch rows, so every tile of a row, and only those, is a neighbour of another.
         let n = cin * tiles;
         let per_row = l / TILE;
-        // Tile `t`'s inputs are positions `4t - 2 .. 4t + 6` of the flat input: the last two of
-        // the tile before, its own four (the phases `own`) and the first two of the tile after,
-        // the neighbours masked to zero across a batch row's ends (`Same` padding).
+        let mut v = vec![0f32; POINTS * n];
+        if n == 0 {
+            return v;
+        }
+        // The input's four phases: `own[q][t]` is position `4t + q`.
         let mut own = vec![0f32; TILE * n];
         {
             let [o0, o1, o2, o3] = planes(&mut own, n).map(|p| &mut p[..n]);
@@ -255,43 +275,58 @@ impl HostLoop for InputTransform<'_> {
                 (o0[t], o1[t], o2[t], o3[t]) = (q[0], q[1], q[2], q[3]);
             }
         }
-        let [p0, p1, p2, p3] = planes_ref(&own, n);
-        // The shifted neighbours; a shifted copy never writes the first or last tile, which
-        // stay zero.
-        let mut side = vec![0f32; 4 * n];
-        {
-            let [d0, d1, d6, d7] = planes(&mut side, n);
-            let (dl, rl) = shift_windows(-1, n);
-            let keep = shift_mask(-1, per_row, n);
-            masked_copy(&mut d0[dl.clone()], &p2[rl.clone()], &keep[dl.clone()]);
-            masked_copy(&mut d1[dl.clone()], &p3[rl], &keep[dl]);
-            let (dr, rr) = shift_windows(1, n);
-            let keep = shift_mask(1, per_row, n);
-            masked_copy(&mut d6[dr.clone()], &p0[rr.clone()], &keep[dr.clone()]);
-            masked_copy(&mut d7[dr.clone()], &p1[rr], &keep[dr]);
-        }
-        let [d0, d1, d6, d7] = planes_ref(&side, n).map(|p| &p[..n]);
-        let [d2, d3, d4, d5] = [p0, p1, p2, p3].map(|p| &p[..n]);
-        let mut v = vec![0f32; POINTS * n];
-        {
-            let [v0, v1, v2, v3, v4, v5, v6, v7] = planes(&mut v, n).map(|p| &mut p[..n]);
-            for t in 0..n {
-                let (a0, a1, a2, a3) = (d0[t], d1[t], d2[t], d3[t]);
-                let (a4, a5, a6, a7) = (d4[t], d5[t], d6[t], d7[t]);
-                // Bᵀ's rows, paired where they differ only in the sign of the odd terms.
-                v0[t] = a6 - a0 + (a2 - a4) * 5.25;
-                let (e, o) = (a2 - a4 * 4.25 + a6, a1 - a3 * 4.25 + a5);
-                v1[t] = e + o;
-                v2[t] = e - o;
-                let (e, o) = (a2 * 0.25 - a4 * 1.25 + a6, a1 * 0.5 - a3 * 2.5 + a5 * 2.0);
-                v3[t] = e + o;
-                v4[t] = e - o;
-                let (e, o) = (a2 * 4.0 - a4 * 5.0 + a6, a1 * 2.0 - a3 * 2.5 + a5 * 0.5);
-                v5[t] = e + o;
-                v6[t] = e - o;
-                v7[t] = a7 - a1 + (a3 - a5) * 5.25;
+        let [p0, p1, p2, p3] = planes_ref(&own, n).map(|p| &p[..n]);
+        // Tile `t`'s inputs are positions `4t - 2 .. 4t + 6`: phases 2 and 3 of the tile
+        // before, its own four, phases 0 and 1 of the tile after, the neighbours masked to
+        // zero across a batch row's ends (`Same` padding). They are read shifted in place.
+        let keep_left = shift_mask(-1, per_row, n);
+        let keep_right = shift_mask(1, per_row, n);
+        let masked = |v: f32, k: u32| f32::from_bits(v.to_bits() & k);
+        let mut out = planes(&mut v, n).map(|p| &mut p[..n]);
+        let gather = |t: usize| {
+            let left = |p: &[f32]| t.checked_sub(1).map_or(0.0, |s| masked(p[s], keep_left[t]));
+            let right = |p: &[f32]| p.get(t + 1).map_or(0.0, |&v| masked(v, keep_right[t]));
+            [
+                left(p2),
+                left(p3),
+                p0[t],
+                p1[t],
+                p2[t],
+                p3[t],
+                right(p0),
+                right(p1),
+            ]
+        };
+        // The first and the last tile, whose neighbours may lie outside the run.
+        for t in [0, n - 1] {
+            for (o, v) in out.iter_mut().zip(input_tile(gather(t))) {
+                o[t] = v;
             }
         }
+        // Every other tile `t = i + 1`, all reads as equal-length slices so the loop vectorizes.
+        if n > 2 {
+            let m = n - 2;
+            let (l2, l3) = (&p2[..m], &p3[..m]);
+            let [c0, c1, c2, c3] = [p0, p1, p2, p3].map(|p| &p[1..m + 1]);
+            let (r0, r1) = (&p0[2..m + 2], &p1[2..m + 2]);
+            let (kl, kr) = (&keep_left[1..m + 1], &keep_right[1..m + 1]);
+            let [v0, v1, v2, v3, v4, v5, v6, v7] = out.each_mut().map(|p| &mut p[1..m + 1]);
+            for i in 0..m {
+                let [w0, w1, w2, w3, w4, w5, w6, w7] = input_tile([
+                    masked(l2[i], kl[i]),
+                    masked(l3[i], kl[i]),
+                    c0[i],
+                    c1[i],
+                    c2[i],
+                    c3[i],
+                    masked(r0[i], kr[i]),
+                    masked(r1[i], kr[i]),
+                ]);
+                (v0[i], v1[i], v2[i], v3[i]) = (w0, w1, w2, w3);
+                (v4[i], v5[i], v6[i], v7[i]) = (w4, w5, w6, w7);
+            }
+        }
+        drop(out);
         v
     }
 }
