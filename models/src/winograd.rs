@@ -326,7 +326,6 @@ impl HostLoop for InputTransform<'_> {
                 (v4[i], v5[i], v6[i], v7[i]) = (w4, w5, w6, w7);
             }
         }
-        drop(out);
         v
     }
 }
