@@ -23,7 +23,7 @@
 //! move by float rounding.
 
 use std::collections::HashMap;
-use std::sync::Mutex;
+use std::sync::{Mutex, PoisonError};
 
 use burn::backend::Flex;
 use burn::module::{Param, ParamId};
@@ -49,8 +49,8 @@ pub(crate) fn applies(k: usize, s: usize, pl: usize, l: usize, lo: usize, b: usi
 
 /// Fewest `batch * length` positions for [`applies`]. Chosen with
 /// `models/examples/batch_scaling.rs` on one thread (cpu preset, hopper): at 32 positions and
-/// batch 2 the direct form was faster; at 64 batches 1 to 4 were unchanged and batch 8 was 15%
-/// faster.
+/// batch 2 the direct form was 7% slower; at 64 batches 1 to 4 were unchanged and batch 8 was
+/// 16% faster (`docs/perf/s11/threshold_exploration.txt`).
 pub(crate) const MIN_COLUMNS: usize = 64;
 
 /// Transformed kernels by parameter, each with a fingerprint of the values it was made from.
@@ -96,33 +96,27 @@ fn transformed(weight: &Param<Tensor<3>>, device: &Device) -> Result<Tensor<3>, 
     else {
         return Ok(make(&to_vec(w)?));
     };
-    found
+    Ok(found)
 }
 
-fn lookup(
-    id: ParamId,
-    w: &[f32],
-    make: impl FnOnce(&[f32]) -> Tensor<3>,
-) -> Result<Tensor<3>, ModelError> {
+fn lookup(id: ParamId, w: &[f32], make: impl FnOnce(&[f32]) -> Tensor<3>) -> Tensor<3> {
     let fp = simd(Fingerprint { w });
-    let poisoned = |_| ModelError::Config("the Winograd kernel cache lock is poisoned".into());
-    if let Some((f, u)) = TRANSFORMED
-        .lock()
-        .map_err(poisoned)?
-        .as_ref()
-        .and_then(|m| m.get(&id))
+    // A panic elsewhere while the lock was held leaves at worst a missing entry: the cache is
+    // only ever read through the fingerprint, so a poisoned lock is used as it is.
+    let cache = || TRANSFORMED.lock().unwrap_or_else(PoisonError::into_inner);
+    if let Some((f, u)) = cache().as_ref().and_then(|m| m.get(&id))
         && *f == fp
     {
-        return Ok(u.clone());
+        return u.clone();
     }
     let u = make(w);
-    let mut cache = TRANSFORMED.lock().map_err(poisoned)?;
+    let mut cache = cache();
     let map = cache.get_or_insert_with(HashMap::new);
     if map.len() >= MAX_CACHED {
         map.clear();
     }
     map.insert(id, (fp, u.clone()));
-    Ok(u)
+    u
 }
 
 /// [`fingerprint`] as a [`HostLoop`].
@@ -384,6 +378,13 @@ mod tests {
         to_vec(w.reshape([cout, cin * k]).matmul(cols)).expect("direct")
     }
 
+    fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
+        a.iter()
+            .zip(b)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0f32, f32::max)
+    }
+
     #[test]
     fn f45_matches_the_direct_convolution() {
         let device = Device::default();
@@ -413,11 +414,7 @@ mod tests {
                 conv1d_f45(&w, &x, [cin, b, l], &device).expect("cached"),
                 got
             );
-            let diff = want
-                .iter()
-                .zip(&got)
-                .map(|(a, b)| (a - b).abs())
-                .fold(0f32, f32::max);
+            let diff = max_abs_diff(&want, &got);
             assert_eq!(want.len(), got.len());
             assert!(diff < 1e-5, "[{cin}->{cout}, {b}, {l}]: max |diff| {diff}");
         }
@@ -441,11 +438,7 @@ mod tests {
         let w2 = Param::initialized(w.id, second.clone());
         let got = conv1d_f45(&w2, &x, [cin, b, l], &device).expect("second");
         let want = direct(second, &x, [cin, b, l], &device);
-        let diff = want
-            .iter()
-            .zip(&got)
-            .map(|(a, b)| (a - b).abs())
-            .fold(0f32, f32::max);
+        let diff = max_abs_diff(&want, &got);
         assert!(diff < 1e-5, "stale transformed kernel: max |diff| {diff}");
     }
 
