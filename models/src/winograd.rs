@@ -11,9 +11,10 @@
 //! the unfold writes 5.
 //!
 //! The transforms are exact rational matrices for the interpolation points 0, ±1, ±2, ±1/2 and
-//! infinity (Lavin and Gray, "Fast Algorithms for Convolutional Neural Networks", 2016). In f32
-//! the outputs stay within about 2e-6 of the direct form's for the U-Net's sizes (tested against
-//! it to 1e-5). Transformed kernels are cached per parameter and checked against a fingerprint
+//! infinity (Lavin and Gray, "Fast Algorithms for Convolutional Neural Networks", 2016), as
+//! derived by `scripts/perf/winograd_matrices.py`. In f32 that script measures the form within
+//! 1.1e-6 of exact over 64 input channels, against 4.8e-7 for the direct form; the tests hold it
+//! to 1e-5 of the direct form. Transformed kernels are cached per parameter and checked against a fingerprint
 //! of the current values, which costs one read of the kernel per call where transforming it
 //! again would cost eight passes (training updates a parameter's values under the same id).
 //!
