@@ -1,9 +1,10 @@
 //! Small network pieces shared by the U-Net and the context models: Mish, an MLP, the sinusoidal
 //! step embedding, and host/tensor conversions.
 
+use burn::backend::Flex;
 use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
-use burn::tensor::{Device, Tensor, TensorData};
+use burn::tensor::{DType, Device, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 
 use crate::ModelError;
@@ -110,6 +111,19 @@ pub fn tensor2(data: Vec<f32>, shape: [usize; 2], device: &Device) -> Tensor<2> 
 /// A `[a, b, c]` tensor from row-major host data.
 pub fn tensor3(data: Vec<f32>, shape: [usize; 3], device: &Device) -> Tensor<3> {
     Tensor::from_data(TensorData::new(data, shape), device)
+}
+
+/// `f` applied to a tensor's row-major f32 values: read in place from a flex tensor (no copy
+/// where it is contiguous), copied out of any other.
+pub(crate) fn with_values<const D: usize, R>(
+    t: Tensor<D>,
+    f: impl FnOnce(&[f32]) -> R,
+) -> Result<R, ModelError> {
+    match t.clone().try_into_primitive::<Flex>() {
+        Ok(p) if p.dtype() == DType::F32 => crate::autodiff_ops::with_host(&p, f)
+            .ok_or_else(|| ModelError::Request("reading a tensor in place".into())),
+        _ => Ok(f(&to_vec(t)?)),
+    }
 }
 
 /// Read a tensor back to the host as row-major f32.

@@ -14,9 +14,9 @@
 //! infinity (Lavin and Gray, "Fast Algorithms for Convolutional Neural Networks", 2016), as
 //! derived by `scripts/perf/winograd_matrices.py`. In f32 that script measures the form within
 //! 1.1e-6 of exact over 64 input channels, against 4.8e-7 for the direct form; the tests hold it
-//! to 1e-5 of the direct form. Transformed kernels are cached per parameter and checked against a fingerprint
-//! of the current values, which costs one read of the kernel per call where transforming it
-//! again would cost eight passes (training updates a parameter's values under the same id).
+//! to 1e-5 of the direct form. Transformed kernels are cached per parameter, each entry holding
+//! the kernel tensor it was made from: it is used while the parameter still holds that very
+//! storage, a check of two pointers (training gives a parameter new storage under the same id).
 //!
 //! Only [`crate::kernels::conv_block_host`] uses it, and only where [`applies`] says yes: a
 //! guided plan of one request on the `cpu` preset (2 rows of at most 16 positions) is computed
@@ -24,16 +24,17 @@
 //! move by float rounding.
 
 use std::collections::HashMap;
-use std::sync::{Mutex, PoisonError};
+use std::sync::{Arc, Mutex, PoisonError};
 
 use burn::backend::Flex;
+use burn::backend::flex::FlexTensor;
 use burn::module::{Param, ParamId};
 use burn::tensor::{Device, Tensor};
 
 use crate::ModelError;
 use crate::autodiff_ops::with_host;
 use crate::kernels::{HostLoop, shift_mask, simd};
-use crate::nn::{tensor3, to_vec};
+use crate::nn::{tensor3, to_vec, with_values};
 
 /// Positions per tile (the `m` of F(m, r)).
 const TILE: usize = 4;
@@ -42,8 +43,7 @@ const POINTS: usize = 8;
 
 /// Whether a stride-1, `Same`-padded kernel-5 convolution over `[cin, batch, length]` should
 /// run as F(4, 5): the length a multiple of 4 and at least [`MIN_COLUMNS`] positions in the
-/// batch. Below that the direct form's one matmul is as fast or faster: the fingerprint, the
-/// transforms and the eight smaller matmuls have fixed costs.
+/// batch. Below that the direct form's one matmul is as fast or faster: the transforms and the eight smaller matmuls have fixed costs.
 pub(crate) fn applies(k: usize, s: usize, pl: usize, l: usize, lo: usize, b: usize) -> bool {
     k == 5 && s == 1 && pl == 2 && lo == l && l.is_multiple_of(TILE) && b * l >= MIN_COLUMNS
 }
@@ -54,83 +54,63 @@ pub(crate) fn applies(k: usize, s: usize, pl: usize, l: usize, lo: usize, b: usi
 /// 16% faster (`docs/perf/s11/threshold_exploration.txt`).
 pub(crate) const MIN_COLUMNS: usize = 64;
 
-/// Transformed kernels by parameter, each with a fingerprint of the values it was made from.
-/// A parameter keeps its id when training updates it, so an entry is used only while the
-/// fingerprint of the current values matches; a mismatch transforms again and replaces it.
-static TRANSFORMED: Mutex<Option<HashMap<ParamId, (u64, Tensor<3>)>>> = Mutex::new(None);
+/// Transformed kernels by parameter, each beside the flex tensor it was made from. A parameter
+/// keeps its id when training updates it, so an entry is used only while the parameter still
+/// holds that very tensor storage (the same shared buffer and layout); anything else
+/// transforms again and replaces the entry.
+///
+/// Why the same storage means the same values: the entry holds a clone of the source tensor,
+/// so its buffer stays alive (its address cannot be handed to another tensor) and is shared
+/// (flex writes to a tensor's storage only through copy-on-write, `Arc::make_mut`, or where it
+/// is uniquely owned, so a write through any other handle copies it first).
+static TRANSFORMED: Mutex<Option<HashMap<ParamId, Cached>>> = Mutex::new(None);
+
+/// One cache entry: the kernel's storage as it was transformed, and `U = G g`.
+struct Cached {
+    source: FlexTensor,
+    transformed: Tensor<3>,
+}
 
 /// Most cached kernels; past this the cache starts over (a U-Net has a few dozen).
 const MAX_CACHED: usize = 1024;
 
-/// A 64-bit fingerprint of `w`'s bits and length: sixteen independent multiplicative lanes,
-/// so the pass vectorizes (it reads the kernel once, where transforming it costs 8 passes).
-#[inline(always)]
-fn fingerprint(w: &[f32]) -> u64 {
-    let mut lanes = [0x811c_9dc5u32; 16];
-    let chunks = w.chunks_exact(16);
-    let tail = chunks.remainder();
-    for c in chunks {
-        for (h, &v) in lanes.iter_mut().zip(c) {
-            *h = (*h ^ v.to_bits()).wrapping_mul(0x0100_0193);
-        }
-    }
-    for (h, &v) in lanes.iter_mut().zip(tail) {
-        *h = (*h ^ v.to_bits()).wrapping_mul(0x0100_0193);
-    }
-    lanes.iter().fold(w.len() as u64, |acc, &h| {
-        (acc ^ u64::from(h)).wrapping_mul(0x0000_0100_0000_01b3)
-    })
+/// Whether two flex tensors are views of the same live storage with the same layout.
+fn same_storage(a: &FlexTensor, b: &FlexTensor) -> bool {
+    Arc::ptr_eq(&a.data_arc(), &b.data_arc()) && a.layout() == b.layout() && a.dtype() == b.dtype()
 }
 
-/// `U = G g` of a conv's kernel as a `[8, cout, cin]` tensor, from the cache when its values
-/// are unchanged (a cached tensor is shared, not copied).
+/// `U = G g` of a conv's kernel as a `[8, cout, cin]` tensor, from the cache when the parameter
+/// still holds the storage it was made from (a cached tensor is shared, not copied).
 fn transformed(weight: &Param<Tensor<3>>, device: &Device) -> Result<Tensor<3>, ModelError> {
     let w = weight.val();
     let [cout, cin, _] = w.dims();
     let make = |w: &[f32]| tensor3(simd(WeightTransform { w }), [POINTS, cout, cin], device);
     // Flex tensors are read in place; other backends copy the kernel out and skip the cache.
-    let Some(found) = w
-        .clone()
-        .try_into_primitive::<Flex>()
-        .ok()
-        .and_then(|t| with_host(&t, |w| lookup(weight.id, w, make)))
-    else {
+    let Ok(flex) = w.clone().try_into_primitive::<Flex>() else {
         return Ok(make(&to_vec(w)?));
     };
-    Ok(found)
-}
-
-fn lookup(id: ParamId, w: &[f32], make: impl FnOnce(&[f32]) -> Tensor<3>) -> Tensor<3> {
-    let fp = simd(Fingerprint { w });
-    // A panic elsewhere while the lock was held leaves at worst a missing entry: the cache is
-    // only ever read through the fingerprint, so a poisoned lock is used as it is.
+    // A poisoned lock is used as it is: entries are only ever read through `same_storage`,
+    // so a panic elsewhere while it was held leaves at worst a missing entry.
     let cache = || TRANSFORMED.lock().unwrap_or_else(PoisonError::into_inner);
-    if let Some((f, u)) = cache().as_ref().and_then(|m| m.get(&id))
-        && *f == fp
+    if let Some(found) = cache().as_ref().and_then(|m| m.get(&weight.id))
+        && same_storage(&found.source, &flex)
     {
-        return u.clone();
+        return Ok(found.transformed.clone());
     }
-    let u = make(w);
+    let Some(u) = with_host(&flex, make) else {
+        return Ok(make(&to_vec(w)?));
+    };
     let mut cache = cache();
     let map = cache.get_or_insert_with(HashMap::new);
     if map.len() >= MAX_CACHED {
         map.clear();
     }
-    map.insert(id, (fp, u.clone()));
-    u
-}
-
-/// [`fingerprint`] as a [`HostLoop`].
-struct Fingerprint<'a> {
-    w: &'a [f32],
-}
-
-impl HostLoop for Fingerprint<'_> {
-    type Output = u64;
-    #[inline(always)]
-    fn run(self) -> u64 {
-        fingerprint(self.w)
-    }
+    let entry = Cached {
+        source: flex,
+        transformed: u.clone(),
+    };
+    map.insert(weight.id, entry);
+    Ok(u)
 }
 
 /// The unbiased convolution of `x` `[cin, b, l]` (row-major on the host) with the kernel
@@ -155,8 +135,8 @@ pub(crate) fn conv1d_f45(
     let u = transformed(weight, device)?;
     let v = simd(InputTransform { x, cin, l, tiles });
     let v = tensor3(v, [POINTS, cin, tiles], device);
-    let m = to_vec(u.matmul(v))?;
-    Ok(simd(OutputTransform { m: &m, cout, tiles }))
+    // M is read in place: it is only an intermediate.
+    with_values(u.matmul(v), |m| simd(OutputTransform { m, cout, tiles }))
 }
 
 /// `v` cut into `P` consecutive planes of `plane` values (empty past its end).
@@ -394,6 +374,7 @@ mod tests {
             (16, 32, 3, 8),
             (64, 64, 2, 16),
             (14, 16, 5, 32),
+            (5, 7, 3, 12),
         ] {
             let x: Vec<f32> = to_vec(Tensor::<3>::random(
                 [cin, b, l],
@@ -441,6 +422,35 @@ mod tests {
         let want = direct(second, &x, [cin, b, l], &device);
         let diff = max_abs_diff(&want, &got);
         assert!(diff < 1e-5, "stale transformed kernel: max |diff| {diff}");
+    }
+
+    #[test]
+    fn a_parameter_updated_by_an_in_place_op_is_transformed_again() {
+        // `Param::map` hands the parameter's own tensor to the op, which flex may run in place
+        // when the storage is unique: the cache's clone must make it copy instead, so that the
+        // stale entry no longer matches.
+        let device = Device::default();
+        let (cin, cout, b, l) = (6, 4, 4, 16);
+        let x = to_vec(Tensor::<3>::random(
+            [cin, b, l],
+            Distribution::Normal(0.0, 1.0),
+            &device,
+        ))
+        .expect("x");
+        let first = Tensor::<3>::random([cout, cin, 5], Distribution::Uniform(-0.3, 0.3), &device);
+        let w = Param::from_tensor(first);
+        let before = conv1d_f45(&w, &x, [cin, b, l], &device).expect("first");
+        let id = w.id;
+        let w = w.map(|t| t.mul_scalar(2.0).add_scalar(0.1));
+        assert_eq!(w.id, id);
+        let got = conv1d_f45(&w, &x, [cin, b, l], &device).expect("after the update");
+        let want = direct(w.val(), &x, [cin, b, l], &device);
+        let diff = max_abs_diff(&want, &got);
+        assert!(diff < 1e-5, "stale transformed kernel: max |diff| {diff}");
+        assert!(
+            max_abs_diff(&before, &got) > 0.1,
+            "the update changed nothing"
+        );
     }
 
     #[test]
