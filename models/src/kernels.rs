@@ -23,10 +23,11 @@
 
 use burn::nn::conv::{Conv1d, ConvTranspose1d};
 use burn::nn::{GroupNorm, PaddingConfig1d};
-use burn::tensor::{Device, Slice, Tensor};
+use burn::tensor::{Slice, Tensor};
 use serde::{Deserialize, Serialize};
 
 use crate::ModelError;
+use crate::hostmm::matmul_into;
 use crate::nn::{tensor3, to_vec};
 
 /// Which implementation of the convolutions and norms the U-Net uses.
@@ -548,42 +549,69 @@ impl HostLoop for Unfold<'_> {
     }
 }
 
-/// [`conv1d_cm_unbiased`] for inference, with the unfold done on the host in one pass.
-fn conv1d_host_unbiased(conv: &Conv1d, x: Tensor<3>) -> Result<ConvOut, ModelError> {
-    let [cin, b, l] = x.dims();
+/// A covered convolution of host data for inference: `x` `[in, batch, length]` row-major to
+/// `[out, batch, lo]` with the bias, as the host unfold (none for a 1x1 kernel) and one matmul
+/// into the output. `None` for the shapes [`covered_padding`] leaves to burn's layer.
+pub(crate) fn conv1d_host(
+    conv: &Conv1d,
+    x: &[f32],
+    [cin, b, l]: [usize; 3],
+) -> Result<Option<Vec<f32>>, ModelError> {
     let Some((pl, pr, lo)) = covered_padding(conv, cin, l) else {
-        return Ok(ConvOut::Complete(conv1d_fallback(conv, x)));
+        return Ok(None);
     };
+    if x.len() != cin * b * l {
+        return Err(ModelError::Config(format!(
+            "conv input of {} values where [{cin}, {b}, {l}] needs {}",
+            x.len(),
+            cin * b * l
+        )));
+    }
     let w = conv.weight.val();
     let [cout, _, k] = w.dims();
     let s = conv.stride;
-    let device = x.device();
-    if k == 1 && s == 1 && pl == 0 && pr == 0 {
-        return Ok(conv1d_cm_unbiased(conv, x));
+    let unfolded;
+    let cols = if k == 1 && s == 1 && pl == 0 && pr == 0 {
+        x
+    } else {
+        unfolded = simd(Unfold {
+            x,
+            dims: [cin, b, l],
+            k,
+            s,
+            pl,
+            lo,
+        });
+        &unfolded[..]
+    };
+    let n = b * lo;
+    let mut y = vec![0f32; cout * n];
+    // The kernel `[out, in, K]` is the matrix `[out, in * K]`, read in place.
+    crate::nn::with_values(w, |w| matmul_into(&mut y, w, cols, [cout, cin * k, n]))??;
+    if let Some(bias) = &conv.bias {
+        crate::nn::with_values(bias.val(), |bias| {
+            for (yc, &bc) in y.chunks_exact_mut(n).zip(bias) {
+                yc.iter_mut().for_each(|v| *v += bc);
+            }
+        })?;
     }
-    let xv = to_vec(x)?;
-    let cols = simd(Unfold {
-        x: &xv,
-        dims: [cin, b, l],
-        k,
-        s,
-        pl,
-        lo,
-    });
-    let cols = crate::nn::tensor2(cols, [cin * k, b * lo], &device);
-    Ok(ConvOut::Unbiased(
-        w.reshape([cout, cin * k])
-            .matmul(cols)
-            .reshape([cout, b, lo]),
-    ))
+    Ok(Some(y))
 }
 
-/// [`conv1d_cm`] for inference (host unfold); no autodiff graph is recorded.
+/// [`conv1d_cm`] for inference ([`conv1d_host`]); no autodiff graph is recorded.
 pub fn conv1d_fused_cm(conv: &Conv1d, x: Tensor<3>) -> Result<Tensor<3>, ModelError> {
-    Ok(match conv1d_host_unbiased(conv, x)? {
-        ConvOut::Unbiased(y) => add_bias(y, conv.bias.as_ref().map(|p| p.val())),
-        ConvOut::Complete(y) => y,
-    })
+    let [cin, b, l] = x.dims();
+    let Some((_, _, lo)) = covered_padding(conv, cin, l) else {
+        return Ok(conv1d_fallback(conv, x));
+    };
+    let device = x.device();
+    let cout = conv.weight.dims()[0];
+    match conv1d_host(conv, &to_vec(x)?, [cin, b, l])? {
+        Some(y) => Ok(tensor3(y, [cout, b, lo], &device)),
+        None => Err(ModelError::Config(format!(
+            "conv {cin}->{cout} on length {l} has no host form"
+        ))),
+    }
 }
 
 /// [`conv_transpose1d_cm`] for inference: the taps matmul, then shift, sum, interleave and
@@ -599,13 +627,14 @@ pub fn conv_transpose1d_fused_cm(
         return Ok(conv_transpose1d_cm(conv, x));
     }
     let device = x.device();
-    let taps = to_vec(
-        conv.weight
-            .val()
-            .reshape([cin, cout * k])
-            .transpose()
-            .matmul(x.reshape([cin, b * l])),
-    )?;
+    // The kernel `[in, out, K]` is the matrix `[in, out * K]`, read in place and used
+    // transposed: `taps = Wᵀ x`, `[out * K, batch * length]`.
+    let xv = to_vec(x)?;
+    let mut taps = vec![0f32; cout * k * b * l];
+    let dims = [cout * k, cin, b * l];
+    crate::nn::with_values(conv.weight.val(), |w| {
+        crate::hostmm::matmul_lhs_t_into(&mut taps, w, &xv, dims)
+    })??;
     let bias = conv.bias.as_ref().map(|p| to_vec(p.val())).transpose()?;
     let out = simd(TransposeTaps {
         taps: &taps,
@@ -897,15 +926,7 @@ pub fn conv_block_fused_cm(
     let residual = residual.map(to_vec).transpose()?;
     let cout = conv.weight.dims()[0];
     let lo = covered_padding(conv, cin, l).map_or(l, |(_, _, lo)| lo);
-    let v = conv_block_host(
-        conv,
-        norm,
-        &xv,
-        dims,
-        add.as_deref(),
-        residual.as_deref(),
-        &device,
-    )?;
+    let v = conv_block_host(conv, norm, &xv, dims, add.as_deref(), residual.as_deref())?;
     Ok(tensor3(v, [cout, b, lo], &device))
 }
 
@@ -922,7 +943,6 @@ pub(crate) fn conv_block_host(
     [cin, b, l]: [usize; 3],
     add: Option<&[f32]>,
     residual: Option<&[f32]>,
-    device: &Device,
 ) -> Result<Vec<f32>, ModelError> {
     let w = conv.weight.val();
     let [cout, _, k] = w.dims();
@@ -954,7 +974,7 @@ pub(crate) fn conv_block_host(
         return Ok(Vec::new());
     }
     let mut v = if crate::winograd::applies(k, conv.stride, pl, l, lo, b) {
-        crate::winograd::conv1d_f45(&conv.weight, x, [cin, b, l], device)?
+        crate::winograd::conv1d_f45(&conv.weight, x, [cin, b, l])?
     } else {
         let cols = simd(Unfold {
             x,
@@ -964,8 +984,11 @@ pub(crate) fn conv_block_host(
             pl,
             lo,
         });
-        let cols = crate::nn::tensor2(cols, [cin * k, b * lo], device);
-        to_vec(w.reshape([cout, cin * k]).matmul(cols))?
+        // The kernel `[out, in, K]` is the matrix `[out, in * K]`, read in place.
+        let mut v = vec![0f32; cout * b * lo];
+        let dims = [cout, cin * k, b * lo];
+        crate::nn::with_values(w, |w| matmul_into(&mut v, w, &cols, dims))??;
+        v
     };
     let host = |t: Option<Tensor<1>>| -> Result<Option<Vec<f32>>, ModelError> {
         t.map(to_vec).transpose()
@@ -1142,15 +1165,15 @@ mod tests {
         let (b, l) = (3, 4);
         let x = vec![0.5f32; 4 * b * l];
         let (add, res) = (vec![0.1f32; 8 * b], vec![0.2f32; 8 * b * l]);
-        let ok = conv_block_host(&conv, &norm, &x, [4, b, l], Some(&add), Some(&res), &device);
+        let ok = conv_block_host(&conv, &norm, &x, [4, b, l], Some(&add), Some(&res));
         assert_eq!(ok.expect("right lengths").len(), 8 * b * l);
         for (x, add, res, what) in [
             (&x[1..], &add[..], &res[..], "input"),
             (&x[..], &add[1..], &res[..], "embedding"),
             (&x[..], &add[..], &res[..res.len() - 1], "residual"),
         ] {
-            let err = conv_block_host(&conv, &norm, x, [4, b, l], Some(add), Some(res), &device)
-                .expect_err(what);
+            let err =
+                conv_block_host(&conv, &norm, x, [4, b, l], Some(add), Some(res)).expect_err(what);
             assert!(err.to_string().contains(what), "{what}: {err}");
         }
     }

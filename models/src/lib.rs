@@ -16,6 +16,7 @@ pub mod bundle;
 pub mod context;
 pub mod diffuser;
 pub mod diffusion;
+mod hostmm;
 pub mod kernels;
 pub mod nn;
 pub mod parallel;

@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 use crate::ModelError;
 use crate::kernels::{
     Kernels, conv_block_fused_cm, conv_block_host, conv_transpose1d_cm, conv_transpose1d_fused_cm,
-    conv1d_cm, conv1d_fused_cm, group_norm_cm,
+    conv1d_cm, conv1d_fused_cm, conv1d_host, group_norm_cm,
 };
 use crate::nn::{mish, sinusoidal_embedding, tensor3, to_vec};
 
@@ -268,13 +268,14 @@ impl ResidualBlock {
         let [cin, b, l] = x.dims();
         let cout = self.block1.conv.weight.dims()[0];
         let e = to_vec(self.emb.forward(mish_emb).transpose())?;
-        // The 1x1 skip convolution first, so that `x` is no longer shared when it is read back
-        // (a shared tensor is copied twice on the way to the host).
+        let xv = to_vec(x)?;
+        // The 1x1 skip convolution on the host copy too.
         let skip = match &self.skip {
-            Some(c) => Some(to_vec(conv1d_fused_cm(c, x.clone())?)?),
+            Some(c) => Some(conv1d_host(c, &xv, [cin, b, l])?.ok_or_else(|| {
+                ModelError::Config(format!("skip conv {cin}->{cout} has no host form"))
+            })?),
             None => None,
         };
-        let xv = to_vec(x)?;
         let h = conv_block_host(
             &self.block0.conv,
             &self.block0.norm,
@@ -282,7 +283,6 @@ impl ResidualBlock {
             [cin, b, l],
             Some(&e),
             None,
-            &device,
         )?;
         let skip = skip.as_deref().unwrap_or(&xv);
         let out = conv_block_host(
@@ -292,7 +292,6 @@ impl ResidualBlock {
             [cout, b, l],
             None,
             Some(skip),
-            &device,
         )?;
         Ok(tensor3(out, [cout, b, l], &device))
     }

@@ -23,18 +23,20 @@
 //! exactly as before, while the `paper` preset's first level (2 x 32) and every larger batch
 //! move by float rounding.
 
+use std::cell::RefCell;
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex, PoisonError};
 
 use burn::backend::Flex;
 use burn::backend::flex::FlexTensor;
 use burn::module::{Param, ParamId};
-use burn::tensor::{Device, Tensor};
+use burn::tensor::Tensor;
 
 use crate::ModelError;
 use crate::autodiff_ops::with_host;
+use crate::hostmm::matmul_into;
 use crate::kernels::{HostLoop, shift_mask, simd};
-use crate::nn::{tensor3, to_vec, with_values};
+use crate::nn::to_vec;
 
 /// Positions per tile (the `m` of F(m, r)).
 const TILE: usize = 4;
@@ -65,10 +67,11 @@ pub(crate) const MIN_COLUMNS: usize = 64;
 /// is uniquely owned, so a write through any other handle copies it first).
 static TRANSFORMED: Mutex<Option<HashMap<ParamId, Cached>>> = Mutex::new(None);
 
-/// One cache entry: the kernel's storage as it was transformed, and `U = G g`.
+/// One cache entry: the kernel's storage as it was transformed, and `U = G g` (`[8, cout,
+/// cin]`, row-major), shared with the plans that use it.
 struct Cached {
     source: FlexTensor,
-    transformed: Tensor<3>,
+    transformed: Arc<Vec<f32>>,
 }
 
 /// Most cached kernels; past this the cache starts over (a U-Net has a few dozen).
@@ -79,12 +82,11 @@ fn same_storage(a: &FlexTensor, b: &FlexTensor) -> bool {
     Arc::ptr_eq(&a.data_arc(), &b.data_arc()) && a.layout() == b.layout() && a.dtype() == b.dtype()
 }
 
-/// `U = G g` of a conv's kernel as a `[8, cout, cin]` tensor, from the cache when the parameter
-/// still holds the storage it was made from (a cached tensor is shared, not copied).
-fn transformed(weight: &Param<Tensor<3>>, device: &Device) -> Result<Tensor<3>, ModelError> {
+/// `U = G g` of a conv's kernel, `[8, cout, cin]` row-major, from the cache when the parameter
+/// still holds the storage it was made from (a cached kernel is shared, not copied).
+fn transformed(weight: &Param<Tensor<3>>) -> Result<Arc<Vec<f32>>, ModelError> {
     let w = weight.val();
-    let [cout, cin, _] = w.dims();
-    let make = |w: &[f32]| tensor3(simd(WeightTransform { w }), [POINTS, cout, cin], device);
+    let make = |w: &[f32]| Arc::new(simd(WeightTransform { w }));
     // Flex tensors are read in place; other backends copy the kernel out and skip the cache.
     let Ok(flex) = w.clone().try_into_primitive::<Flex>() else {
         return Ok(make(&to_vec(w)?));
@@ -95,7 +97,7 @@ fn transformed(weight: &Param<Tensor<3>>, device: &Device) -> Result<Tensor<3>, 
     if let Some(found) = cache().as_ref().and_then(|m| m.get(&weight.id))
         && same_storage(&found.source, &flex)
     {
-        return Ok(found.transformed.clone());
+        return Ok(Arc::clone(&found.transformed));
     }
     let Some(u) = with_host(&flex, make) else {
         return Ok(make(&to_vec(w)?));
@@ -107,10 +109,31 @@ fn transformed(weight: &Param<Tensor<3>>, device: &Device) -> Result<Tensor<3>, 
     }
     let entry = Cached {
         source: flex,
-        transformed: u.clone(),
+        transformed: Arc::clone(&u),
     };
     map.insert(weight.id, entry);
     Ok(u)
+}
+
+/// Per-thread buffers for `V` and `M`, reused from call to call: both are written whole before
+/// they are read, so they are never cleared, and they only grow (to the largest convolution
+/// the thread has run: `8 x channels x tiles` values each).
+#[derive(Default)]
+struct Scratch {
+    v: Vec<f32>,
+    m: Vec<f32>,
+}
+
+thread_local! {
+    static SCRATCH: RefCell<Scratch> = RefCell::default();
+}
+
+/// `buf`'s first `len` values, growing it when it is shorter.
+fn take(buf: &mut Vec<f32>, len: usize) -> &mut [f32] {
+    if buf.len() < len {
+        buf.resize(len, 0.0);
+    }
+    &mut buf[..len]
 }
 
 /// The unbiased convolution of `x` `[cin, b, l]` (row-major on the host) with the kernel
@@ -119,7 +142,6 @@ pub(crate) fn conv1d_f45(
     weight: &Param<Tensor<3>>,
     x: &[f32],
     [cin, b, l]: [usize; 3],
-    device: &Device,
 ) -> Result<Vec<f32>, ModelError> {
     let [cout, wcin, k] = weight.dims();
     if k != 5 || wcin != cin || !l.is_multiple_of(TILE) || x.len() != cin * b * l {
@@ -132,11 +154,33 @@ pub(crate) fn conv1d_f45(
     if cout * tiles * cin == 0 {
         return Ok(vec![0.0; cout * b * l]);
     }
-    let u = transformed(weight, device)?;
-    let v = simd(InputTransform { x, cin, l, tiles });
-    let v = tensor3(v, [POINTS, cin, tiles], device);
-    // M is read in place: it is only an intermediate.
-    with_values(u.matmul(v), |m| simd(OutputTransform { m, cout, tiles }))
+    let u = transformed(weight)?;
+    let run = |scratch: &mut Scratch| -> Result<Vec<f32>, ModelError> {
+        let v = take(&mut scratch.v, POINTS * cin * tiles);
+        simd(InputTransform {
+            x,
+            v: &mut *v,
+            cin,
+            l,
+            tiles,
+        });
+        let m = take(&mut scratch.m, POINTS * cout * tiles);
+        // The eight independent products M[ξ] = U[ξ] V[ξ].
+        let planes = u
+            .chunks_exact(cout * cin)
+            .zip(v.chunks_exact(cin * tiles))
+            .zip(m.chunks_exact_mut(cout * tiles));
+        for ((uk, vk), mk) in planes {
+            matmul_into(mk, uk, vk, [cout, cin, tiles])?;
+        }
+        Ok(simd(OutputTransform { m, cout, tiles }))
+    };
+    // The buffers are borrowed only inside this call, which never re-enters itself; should one
+    // be borrowed anyway, fresh buffers do the same work.
+    SCRATCH.with(|s| match s.try_borrow_mut() {
+        Ok(mut scratch) => run(&mut scratch),
+        Err(_) => run(&mut Scratch::default()),
+    })
 }
 
 /// `v` cut into `P` consecutive planes of `plane` values (empty past its end).
@@ -204,6 +248,8 @@ impl HostLoop for WeightTransform<'_> {
 /// `V = Bᵀ d` for every tile of every input channel of `x` `[cin, b, l]`: `[8, cin, tiles]`.
 struct InputTransform<'a> {
     x: &'a [f32],
+    /// `[8, cin, tiles]`, written whole.
+    v: &'a mut [f32],
     cin: usize,
     l: usize,
     tiles: usize,
@@ -228,17 +274,22 @@ fn input_tile([a0, a1, a2, a3, a4, a5, a6, a7]: [f32; 8]) -> [f32; 8] {
 }
 
 impl HostLoop for InputTransform<'_> {
-    type Output = Vec<f32>;
+    type Output = ();
     #[inline(always)]
-    fn run(self) -> Vec<f32> {
-        let InputTransform { x, cin, l, tiles } = self;
+    fn run(self) {
+        let InputTransform {
+            x,
+            v,
+            cin,
+            l,
+            tiles,
+        } = self;
         // All channels' tiles as one flat run of `cin * tiles`: a channel's tiles are whole
         // batch rows, so every tile of a row, and only those, is a neighbour of another.
         let n = cin * tiles;
         let per_row = l / TILE;
-        let mut v = vec![0f32; POINTS * n];
         if n == 0 {
-            return v;
+            return;
         }
         // The input's four phases: `own[q][t]` is position `4t + q`.
         let mut own = vec![0f32; TILE * n];
@@ -257,7 +308,7 @@ impl HostLoop for InputTransform<'_> {
         let keep_left = shift_mask(-1, per_row, n);
         let keep_right = shift_mask(1, per_row, n);
         let masked = |v: f32, k: u32| f32::from_bits(v.to_bits() & k);
-        let mut out = planes(&mut v, n).map(|p| &mut p[..n]);
+        let mut out = planes(v, n).map(|p| &mut p[..n]);
         let gather = |t: usize| {
             let left = |p: &[f32]| t.checked_sub(1).map_or(0.0, |s| masked(p[s], keep_left[t]));
             let right = |p: &[f32]| p.get(t + 1).map_or(0.0, |&v| masked(v, keep_right[t]));
@@ -301,7 +352,6 @@ impl HostLoop for InputTransform<'_> {
                 (v4[i], v5[i], v6[i], v7[i]) = (w4, w5, w6, w7);
             }
         }
-        v
     }
 }
 
@@ -339,7 +389,7 @@ impl HostLoop for OutputTransform<'_> {
 
 #[cfg(test)]
 mod tests {
-    use burn::tensor::{Distribution, Tensor};
+    use burn::tensor::{Device, Distribution, Tensor};
 
     use super::*;
     use crate::kernels::Unfold;
@@ -390,12 +440,9 @@ mod tests {
             );
             let want = direct(w.clone(), &x, [cin, b, l], &device);
             let w = Param::from_tensor(w);
-            let got = conv1d_f45(&w, &x, [cin, b, l], &device).expect("f45");
+            let got = conv1d_f45(&w, &x, [cin, b, l]).expect("f45");
             // Again from the cache: the same values.
-            assert_eq!(
-                conv1d_f45(&w, &x, [cin, b, l], &device).expect("cached"),
-                got
-            );
+            assert_eq!(conv1d_f45(&w, &x, [cin, b, l]).expect("cached"), got);
             let diff = max_abs_diff(&want, &got);
             assert_eq!(want.len(), got.len());
             assert!(diff < 1e-5, "[{cin}->{cout}, {b}, {l}]: max |diff| {diff}");
@@ -415,10 +462,10 @@ mod tests {
         .expect("x");
         let first = Tensor::<3>::random([cout, cin, 5], Distribution::Uniform(-0.3, 0.3), &device);
         let w = Param::from_tensor(first);
-        conv1d_f45(&w, &x, [cin, b, l], &device).expect("first");
+        conv1d_f45(&w, &x, [cin, b, l]).expect("first");
         let second = Tensor::<3>::random([cout, cin, 5], Distribution::Uniform(-0.3, 0.3), &device);
         let w2 = Param::initialized(w.id, second.clone());
-        let got = conv1d_f45(&w2, &x, [cin, b, l], &device).expect("second");
+        let got = conv1d_f45(&w2, &x, [cin, b, l]).expect("second");
         let want = direct(second, &x, [cin, b, l], &device);
         let diff = max_abs_diff(&want, &got);
         assert!(diff < 1e-5, "stale transformed kernel: max |diff| {diff}");
@@ -439,11 +486,11 @@ mod tests {
         .expect("x");
         let first = Tensor::<3>::random([cout, cin, 5], Distribution::Uniform(-0.3, 0.3), &device);
         let w = Param::from_tensor(first);
-        let before = conv1d_f45(&w, &x, [cin, b, l], &device).expect("first");
+        let before = conv1d_f45(&w, &x, [cin, b, l]).expect("first");
         let id = w.id;
         let w = w.map(|t| t.mul_scalar(2.0).add_scalar(0.1));
         assert_eq!(w.id, id);
-        let got = conv1d_f45(&w, &x, [cin, b, l], &device).expect("after the update");
+        let got = conv1d_f45(&w, &x, [cin, b, l]).expect("after the update");
         let want = direct(w.val(), &x, [cin, b, l], &device);
         let diff = max_abs_diff(&want, &got);
         assert!(diff < 1e-5, "stale transformed kernel: max |diff| {diff}");
@@ -457,9 +504,9 @@ mod tests {
     fn f45_refuses_lengths_it_cannot_tile() {
         let device = Device::default();
         let w = Param::from_tensor(Tensor::<3>::zeros([2, 3, 5], &device));
-        let err = conv1d_f45(&w, &[0.0; 3 * 6], [3, 1, 6], &device).expect_err("length 6");
+        let err = conv1d_f45(&w, &[0.0; 3 * 6], [3, 1, 6]).expect_err("length 6");
         assert!(err.to_string().contains("[3, 1, 6]"), "{err}");
-        assert!(conv1d_f45(&w, &[0.0; 5], [3, 1, 4], &device).is_err());
+        assert!(conv1d_f45(&w, &[0.0; 5], [3, 1, 4]).is_err());
         assert!(!applies(5, 1, 2, 6, 6, 100));
         assert!(!applies(3, 1, 1, 16, 16, 100));
         assert!(applies(5, 1, 2, 16, 16, 4));
