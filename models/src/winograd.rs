@@ -115,13 +115,15 @@ fn transformed(weight: &Param<Tensor<3>>) -> Result<Arc<Vec<f32>>, ModelError> {
     Ok(u)
 }
 
-/// Per-thread buffers for `V` and `M`, reused from call to call: both are written whole before
+/// Per-thread buffers for `V`, `M` and the input's phases, reused from call to call: both are written whole before
 /// they are read, so they are never cleared, and they only grow (to the largest convolution
 /// the thread has run: `8 x channels x tiles` values each).
 #[derive(Default)]
 struct Scratch {
     v: Vec<f32>,
     m: Vec<f32>,
+    /// The input's four phases, [`InputTransform`]'s intermediate.
+    own: Vec<f32>,
 }
 
 thread_local! {
@@ -157,9 +159,11 @@ pub(crate) fn conv1d_f45(
     let u = transformed(weight)?;
     let run = |scratch: &mut Scratch| -> Result<Vec<f32>, ModelError> {
         let v = take(&mut scratch.v, POINTS * cin * tiles);
+        let own = take(&mut scratch.own, TILE * cin * tiles);
         simd(InputTransform {
             x,
             v: &mut *v,
+            own,
             cin,
             l,
             tiles,
@@ -250,6 +254,8 @@ struct InputTransform<'a> {
     x: &'a [f32],
     /// `[8, cin, tiles]`, written whole.
     v: &'a mut [f32],
+    /// `[4, cin, tiles]` of scratch, written whole before it is read.
+    own: &'a mut [f32],
     cin: usize,
     l: usize,
     tiles: usize,
@@ -280,6 +286,7 @@ impl HostLoop for InputTransform<'_> {
         let InputTransform {
             x,
             v,
+            own,
             cin,
             l,
             tiles,
@@ -292,16 +299,15 @@ impl HostLoop for InputTransform<'_> {
             return;
         }
         // The input's four phases: `own[q][t]` is position `4t + q`.
-        let mut own = vec![0f32; TILE * n];
         {
-            let [o0, o1, o2, o3] = planes(&mut own, n).map(|p| &mut p[..n]);
+            let [o0, o1, o2, o3] = planes(own, n).map(|p| &mut p[..n]);
             let x = &x[..TILE * n];
             for t in 0..n {
                 let q = &x[TILE * t..TILE * t + TILE];
                 (o0[t], o1[t], o2[t], o3[t]) = (q[0], q[1], q[2], q[3]);
             }
         }
-        let [p0, p1, p2, p3] = planes_ref(&own, n).map(|p| &p[..n]);
+        let [p0, p1, p2, p3] = planes_ref(own, n).map(|p| &p[..n]);
         // Tile `t`'s inputs are positions `4t - 2 .. 4t + 6`: phases 2 and 3 of the tile
         // before, its own four, phases 0 and 1 of the tile after, the neighbours masked to
         // zero across a batch row's ends (`Same` padding). They are read shifted in place.
