@@ -42,6 +42,28 @@ use crate::nn::to_vec;
 const TILE: usize = 4;
 /// Transformed values per tile, `m + r - 1`.
 const POINTS: usize = 8;
+/// Transformed values of a lone tile ([`Form::Lone`]).
+const LONE_POINTS: usize = 7;
+
+/// The two transform sets. A batch row of length 4 is one tile whose neighbours are all
+/// padding: its 4 outputs are a 4 x 4 Toeplitz product with the kernel, which takes 7
+/// multiplications instead of F(4, 5)'s 8.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+enum Form {
+    /// F(4, 5): tiles of 4 with 2 neighbours on either side, 8 points.
+    F45,
+    /// Rows of exactly one tile (length 4): 7 points.
+    Lone,
+}
+
+impl Form {
+    fn points(self) -> usize {
+        match self {
+            Form::F45 => POINTS,
+            Form::Lone => LONE_POINTS,
+        }
+    }
+}
 
 /// Whether a stride-1, `Same`-padded kernel-5 convolution over `[cin, batch, length]` should
 /// run as F(4, 5): the length a multiple of 4 and at least [`MIN_COLUMNS`] positions in the
@@ -65,10 +87,10 @@ pub(crate) const MIN_COLUMNS: usize = 64;
 /// so its buffer stays alive (its address cannot be handed to another tensor) and is shared
 /// (flex writes to a tensor's storage only through copy-on-write, `Arc::make_mut`, or where it
 /// is uniquely owned, so a write through any other handle copies it first).
-static TRANSFORMED: Mutex<Option<HashMap<ParamId, Cached>>> = Mutex::new(None);
+static TRANSFORMED: Mutex<Option<HashMap<(ParamId, Form), Cached>>> = Mutex::new(None);
 
-/// One cache entry: the kernel's storage as it was transformed, and `U = G g` (`[8, cout,
-/// cin]`, row-major), shared with the plans that use it.
+/// One cache entry: the kernel's storage as it was transformed, and `U = G g` (`[points,
+/// cout, cin]`, row-major), shared with the plans that use it.
 struct Cached {
     source: FlexTensor,
     transformed: Arc<Vec<f32>>,
@@ -82,11 +104,17 @@ fn same_storage(a: &FlexTensor, b: &FlexTensor) -> bool {
     Arc::ptr_eq(&a.data_arc(), &b.data_arc()) && a.layout() == b.layout() && a.dtype() == b.dtype()
 }
 
-/// `U = G g` of a conv's kernel, `[8, cout, cin]` row-major, from the cache when the parameter
-/// still holds the storage it was made from (a cached kernel is shared, not copied).
-fn transformed(weight: &Param<Tensor<3>>) -> Result<Arc<Vec<f32>>, ModelError> {
+/// `U = G g` of a conv's kernel in `form`, `[points, cout, cin]` row-major, from the cache when
+/// the parameter still holds the storage it was made from (a cached kernel is shared, not
+/// copied).
+fn transformed(weight: &Param<Tensor<3>>, form: Form) -> Result<Arc<Vec<f32>>, ModelError> {
     let w = weight.val();
-    let make = |w: &[f32]| Arc::new(simd(WeightTransform { w }));
+    let make = |w: &[f32]| {
+        Arc::new(match form {
+            Form::F45 => simd(WeightTransform { w }),
+            Form::Lone => simd(LoneWeightTransform { w }),
+        })
+    };
     // Flex tensors are read in place; other backends copy the kernel out and skip the cache.
     let Ok(flex) = w.clone().try_into_primitive::<Flex>() else {
         return Ok(make(&to_vec(w)?));
@@ -94,7 +122,8 @@ fn transformed(weight: &Param<Tensor<3>>) -> Result<Arc<Vec<f32>>, ModelError> {
     // A poisoned lock is used as it is: entries are only ever read through `same_storage`,
     // so a panic elsewhere while it was held leaves at worst a missing entry.
     let cache = || TRANSFORMED.lock().unwrap_or_else(PoisonError::into_inner);
-    if let Some(found) = cache().as_ref().and_then(|m| m.get(&weight.id))
+    let key = (weight.id, form);
+    if let Some(found) = cache().as_ref().and_then(|m| m.get(&key))
         && same_storage(&found.source, &flex)
     {
         return Ok(Arc::clone(&found.transformed));
@@ -111,7 +140,7 @@ fn transformed(weight: &Param<Tensor<3>>) -> Result<Arc<Vec<f32>>, ModelError> {
         source: flex,
         transformed: Arc::clone(&u),
     };
-    map.insert(weight.id, entry);
+    map.insert(key, entry);
     Ok(u)
 }
 
@@ -156,20 +185,27 @@ pub(crate) fn conv1d_f45(
     if cout * tiles * cin == 0 {
         return Ok(vec![0.0; cout * b * l]);
     }
-    let u = transformed(weight)?;
+    let form = if l == TILE { Form::Lone } else { Form::F45 };
+    let points = form.points();
+    let u = transformed(weight, form)?;
     let run = |scratch: &mut Scratch| -> Result<Vec<f32>, ModelError> {
-        let v = take(&mut scratch.v, POINTS * cin * tiles);
-        let own = take(&mut scratch.own, TILE * cin * tiles);
-        simd(InputTransform {
-            x,
-            v: &mut *v,
-            own,
-            cin,
-            l,
-            tiles,
-        });
-        let m = take(&mut scratch.m, POINTS * cout * tiles);
-        // The eight independent products M[ξ] = U[ξ] V[ξ].
+        let v = take(&mut scratch.v, points * cin * tiles);
+        match form {
+            Form::F45 => {
+                let own = take(&mut scratch.own, TILE * cin * tiles);
+                simd(InputTransform {
+                    x,
+                    v: &mut *v,
+                    own,
+                    cin,
+                    l,
+                    tiles,
+                });
+            }
+            Form::Lone => simd(LoneInputTransform { x, v: &mut *v }),
+        }
+        let m = take(&mut scratch.m, points * cout * tiles);
+        // The independent products M[ξ] = U[ξ] V[ξ], one per point.
         let planes = u
             .chunks_exact(cout * cin)
             .zip(v.chunks_exact(cin * tiles))
@@ -177,7 +213,10 @@ pub(crate) fn conv1d_f45(
         for ((uk, vk), mk) in planes {
             matmul_into(mk, uk, vk, [cout, cin, tiles])?;
         }
-        Ok(simd(OutputTransform { m, cout, tiles }))
+        Ok(match form {
+            Form::F45 => simd(OutputTransform { m, cout, tiles }),
+            Form::Lone => simd(LoneOutputTransform { m, n: cout * tiles }),
+        })
     };
     // The buffers are borrowed only inside this call, which never re-enters itself; should one
     // be borrowed anyway, fresh buffers do the same work.
@@ -393,6 +432,106 @@ impl HostLoop for OutputTransform<'_> {
     }
 }
 
+/// The lone-tile transforms, for rows of length 4 ([`Form::Lone`]). The 4 outputs of a row are
+/// the transpose of Toom-Cook's 4 x 4 polynomial product at the 7 points 0, ±1, ±2 and ±1/2:
+/// with `E` the points' Vandermonde matrix for degree 3 and `V` the one for degree 6,
+/// `reverse(y) = Eᵀ [(E x) ⊙ (V⁻ᵀ [0, g, 0])]`, so `Bᵀ = E`, `G` is `V⁻ᵀ` without its first
+/// and last column, and `Aᵀ` is `Eᵀ` with its rows reversed. `scripts/perf/winograd_matrices.py`
+/// derives them and measures the f32 form within 1.9e-6 of exact over 64 input channels and
+/// 3.8e-6 over 512, where the direct form's errors are 3.0e-7 and 1.5e-6.
+///
+/// `U = G g` for every (out, in) pair of a `[cout, cin, 5]` kernel: `[7, cout, cin]`.
+struct LoneWeightTransform<'a> {
+    w: &'a [f32],
+}
+
+impl HostLoop for LoneWeightTransform<'_> {
+    type Output = Vec<f32>;
+    #[inline(always)]
+    fn run(self) -> Vec<f32> {
+        let pairs = self.w.len() / 5;
+        let mut u = vec![0f32; LONE_POINTS * pairs];
+        let [u0, u1, u2, u3, u4, u5, u6] = planes(&mut u, pairs).map(|p| &mut p[..pairs]);
+        for (p, t) in self.w.chunks_exact(5).take(pairs).enumerate() {
+            let (a0, a1, a2, a3, a4) = (t[0], t[1], t[2], t[3], t[4]);
+            // G's rows, paired where they differ in the sign of the even terms:
+            // 21/4 (0 -1 0 1 0); (-2/9 -2/9 17/18 17/18 -2/9) and its even terms negated;
+            // (1 1/2 -5 -5/2 4) / 180 likewise; (256 512 -320 -640 64) / 180 likewise.
+            let (e1, o1) = ((a2 * 4.25 - (a0 + a4)) * (1.0 / 4.5), (a3 * 4.25 - a1) * (1.0 / 4.5));
+            let (e3, o3) = (
+                (a0 - a2 * 5.0 + a4 * 4.0) * (1.0 / 180.0),
+                (a1 * 0.5 - a3 * 2.5) * (1.0 / 180.0),
+            );
+            let (e5, o5) = (
+                (a0 * 256.0 - a2 * 320.0 + a4 * 64.0) * (1.0 / 180.0),
+                (a1 * 512.0 - a3 * 640.0) * (1.0 / 180.0),
+            );
+            u0[p] = (a3 - a1) * 5.25;
+            u1[p] = e1 + o1;
+            u2[p] = o1 - e1;
+            u3[p] = e3 + o3;
+            u4[p] = o3 - e3;
+            u5[p] = e5 + o5;
+            u6[p] = o5 - e5;
+        }
+        u
+    }
+}
+
+/// `V = Bᵀ x` for rows of 4 positions, `x` `[cin, b, 4]`: `[7, cin, b]` (a row is a tile).
+struct LoneInputTransform<'a> {
+    x: &'a [f32],
+    /// `[7, cin, b]`, written whole.
+    v: &'a mut [f32],
+}
+
+impl HostLoop for LoneInputTransform<'_> {
+    type Output = ();
+    #[inline(always)]
+    fn run(self) {
+        let n = self.x.len() / TILE;
+        let [v0, v1, v2, v3, v4, v5, v6] = planes(self.v, n).map(|p| &mut p[..n]);
+        for (t, q) in self.x.chunks_exact(TILE).take(n).enumerate() {
+            let (x0, x1, x2, x3) = (q[0], q[1], q[2], q[3]);
+            // The points' powers: even terms x0 + p² x2, odd terms p x1 + p³ x3.
+            let (e1, o1) = (x0 + x2, x1 + x3);
+            let (e3, o3) = (x0 + x2 * 4.0, x1 * 2.0 + x3 * 8.0);
+            let (e5, o5) = (x0 + x2 * 0.25, x1 * 0.5 + x3 * 0.125);
+            v0[t] = x0;
+            (v1[t], v2[t]) = (e1 + o1, e1 - o1);
+            (v3[t], v4[t]) = (e3 + o3, e3 - o3);
+            (v5[t], v6[t]) = (e5 + o5, e5 - o5);
+        }
+    }
+}
+
+/// `y = Aᵀ M` for the lone tiles, `M` `[7, n]` (`n` = out channels x rows): `[n, 4]`.
+struct LoneOutputTransform<'a> {
+    m: &'a [f32],
+    n: usize,
+}
+
+impl HostLoop for LoneOutputTransform<'_> {
+    type Output = Vec<f32>;
+    #[inline(always)]
+    fn run(self) -> Vec<f32> {
+        let n = self.n;
+        let [m0, m1, m2, m3, m4, m5, m6] = planes_ref(self.m, n).map(|p| &p[..n]);
+        let mut y = vec![0f32; TILE * n];
+        for (t, q) in y.chunks_exact_mut(TILE).enumerate() {
+            let (s12, d12) = (m1[t] + m2[t], m1[t] - m2[t]);
+            let (s34, d34) = (m3[t] + m4[t], m3[t] - m4[t]);
+            let (s56, d56) = (m5[t] + m6[t], m5[t] - m6[t]);
+            // Eᵀ's rows from the last: the points' cubes, squares, first powers, ones.
+            q[0] = d12 + d34 * 8.0 + d56 * 0.125;
+            q[1] = s12 + s34 * 4.0 + s56 * 0.25;
+            q[2] = d12 + d34 * 2.0 + d56 * 0.5;
+            q[3] = m0[t] + s12 + s34 + s56;
+        }
+        y
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use burn::tensor::{Device, Distribution, Tensor};
@@ -431,6 +570,9 @@ mod tests {
             (64, 64, 2, 16),
             (14, 16, 5, 32),
             (5, 7, 3, 12),
+            // Rows of one tile (the lone form), up to the paper preset's widest.
+            (256, 256, 32, 4),
+            (512, 128, 8, 4),
         ] {
             let x: Vec<f32> = to_vec(Tensor::<3>::random(
                 [cin, b, l],
