@@ -457,7 +457,10 @@ impl HostLoop for LoneWeightTransform<'_> {
             // G's rows, paired where they differ in the sign of the even terms:
             // 21/4 (0 -1 0 1 0); (-2/9 -2/9 17/18 17/18 -2/9) and its even terms negated;
             // (1 1/2 -5 -5/2 4) / 180 likewise; (256 512 -320 -640 64) / 180 likewise.
-            let (e1, o1) = ((a2 * 4.25 - (a0 + a4)) * (1.0 / 4.5), (a3 * 4.25 - a1) * (1.0 / 4.5));
+            let (e1, o1) = (
+                (a2 * 4.25 - (a0 + a4)) * (1.0 / 4.5),
+                (a3 * 4.25 - a1) * (1.0 / 4.5),
+            );
             let (e3, o3) = (
                 (a0 - a2 * 5.0 + a4 * 4.0) * (1.0 / 180.0),
                 (a1 * 0.5 - a3 * 2.5) * (1.0 / 180.0),
