@@ -18,6 +18,11 @@
 //! the kernel tensor it was made from: it is used while the parameter still holds that very
 //! storage, a check of two pointers (training gives a parameter new storage under the same id).
 //!
+//! A row of exactly 4 positions is a single tile whose neighbours are all padding; it takes a
+//! 7-point form instead ([`Form::Lone`], the transpose of Toom-Cook's 4 x 4 polynomial
+//! product), which cut a batch-32 plan by 10% (paper) and 14% (cpu) on top of F(4, 5)
+//! (`scripts/perf/ab-batch.sh`, minimum over 5 alternated rounds).
+//!
 //! Only [`crate::kernels::conv_block_host`] uses it, and only where [`applies`] says yes: a
 //! guided plan of one request on the `cpu` preset (2 rows of at most 16 positions) is computed
 //! exactly as before, while the `paper` preset's first level (2 x 32) and every larger batch
@@ -438,7 +443,7 @@ impl HostLoop for OutputTransform<'_> {
 /// `reverse(y) = Eᵀ [(E x) ⊙ (V⁻ᵀ [0, g, 0])]`, so `Bᵀ = E`, `G` is `V⁻ᵀ` without its first
 /// and last column, and `Aᵀ` is `Eᵀ` with its rows reversed. `scripts/perf/winograd_matrices.py`
 /// derives them and measures the f32 form within 1.9e-6 of exact over 64 input channels and
-/// 3.8e-6 over 512, where the direct form's errors are 3.0e-7 and 1.5e-6.
+/// 3.9e-6 over 512, where the direct form's errors are 3.8e-7 and 1.5e-6.
 ///
 /// `U = G g` for every (out, in) pair of a `[cout, cin, 5]` kernel: `[7, cout, cin]`.
 struct LoneWeightTransform<'a> {
