@@ -20,8 +20,8 @@
 //!
 //! A row of exactly 4 positions is a single tile whose neighbours are all padding; it takes a
 //! 7-point form instead ([`Form::Lone`], the transpose of Toom-Cook's 4 x 4 polynomial
-//! product), which cut a batch-32 plan by 10% (paper) and 14% (cpu) on top of F(4, 5)
-//! (`scripts/perf/ab-batch.sh`, minimum over 5 alternated rounds).
+//! product), which cut a batch-32 plan's time by 10% (paper) and 9% (cpu) on top of F(4, 5)
+//! (`scripts/perf/ab-batch.sh`, minimum over 5 alternated rounds; `docs/perf/s12/ab_lone_*.txt`).
 //!
 //! Only [`crate::kernels::conv_block_host`] uses it, and only where [`applies`] says yes: a
 //! guided plan of one request on the `cpu` preset (2 rows of at most 16 positions) is computed
