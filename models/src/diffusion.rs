@@ -611,10 +611,10 @@ const SPLIT_MIN_ROWS: usize = 2;
 /// burn flex runs the small per-step tensor ops of one batch on one core; the parts put the
 /// second core to work on large batches (docs/service.md), with one hand-off per plan.
 /// A row's plan is the same in any batch up to float rounding. It is bitwise its lone plan
-/// while the batch stays on the lone plan's kernels; rows move by up to 5e-5 once a larger
-/// batch switches a convolution to Winograd's form (`crate::winograd`, from 64 positions per
-/// level) or gemm's blocking changes (about 7M multiply-adds per matmul). The committed default
-/// model (halfcheetah, cpu preset) is bitwise at 8 requests and moves by 4.7e-5 at 32
+/// while the batch stays on the lone plan's kernels; rows move by up to 1e-4 once a larger
+/// batch switches a convolution to one of Winograd's forms (`crate::winograd`, from 64
+/// positions per level) or a matmul's blocking changes with its size. The committed default
+/// model (halfcheetah, cpu preset) is bitwise at 8 requests and moves by 9.3e-5 at 32
 /// (`models/examples/batch_scaling.rs --check-rows` measures it).
 #[allow(clippy::too_many_arguments)]
 fn reverse(
