@@ -101,7 +101,8 @@ struct Cached {
     transformed: Arc<Vec<f32>>,
 }
 
-/// Most cached kernels; past this the cache starts over (a U-Net has a few dozen).
+/// Most cached kernels of live models; past this the cache starts over (a U-Net has a few
+/// dozen).
 const MAX_CACHED: usize = 1024;
 
 /// Whether two flex tensors are views of the same live storage with the same layout.
@@ -138,6 +139,10 @@ fn transformed(weight: &Param<Tensor<3>>, form: Form) -> Result<Arc<Vec<f32>>, M
     };
     let mut cache = cache();
     let map = cache.get_or_insert_with(HashMap::new);
+    // An entry whose kernel storage nobody but the cache holds belongs to a dropped model (or
+    // to values training has replaced): it can never match again, so it goes, and the cache
+    // holds only live models' kernels. This runs on misses only.
+    map.retain(|_, e| !e.source.is_unique());
     if map.len() >= MAX_CACHED {
         map.clear();
     }
@@ -654,6 +659,33 @@ mod tests {
             max_abs_diff(&before, &got) > 0.1,
             "the update changed nothing"
         );
+    }
+
+    /// Whether the cache holds an entry for `id` in either form.
+    fn cached(id: ParamId) -> bool {
+        let cache = TRANSFORMED.lock().unwrap_or_else(PoisonError::into_inner);
+        cache
+            .as_ref()
+            .is_some_and(|m| m.contains_key(&(id, Form::F45)) || m.contains_key(&(id, Form::Lone)))
+    }
+
+    #[test]
+    fn a_dropped_models_kernels_leave_the_cache() {
+        let device = Device::default();
+        let (cin, cout, b, l) = (4, 4, 8, 8);
+        let x = vec![0.5f32; cin * b * l];
+        let kernel =
+            || Tensor::<3>::random([cout, cin, 5], Distribution::Uniform(-0.3, 0.3), &device);
+        let first = Param::from_tensor(kernel());
+        conv1d_f45(&first, &x, [cin, b, l]).expect("first");
+        let id = first.id;
+        assert!(cached(id));
+        drop(first);
+        // The next miss sweeps the entry whose storage only the cache still held.
+        let second = Param::from_tensor(kernel());
+        conv1d_f45(&second, &x, [cin, b, l]).expect("second");
+        assert!(!cached(id), "a dropped parameter's kernel stayed cached");
+        assert!(cached(second.id));
     }
 
     #[test]
