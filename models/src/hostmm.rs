@@ -113,25 +113,30 @@ mod tests {
         out
     }
 
+    /// Deterministic `[m, k]` and `[k, n]` operands with varied values.
+    fn operands([m, k, n]: [usize; 3]) -> (Vec<f32>, Vec<f32>) {
+        let lhs = (0..m * k).map(|i| ((i * 7 % 13) as f32 - 6.0) / 8.0);
+        let rhs = (0..k * n).map(|i| ((i * 5 % 11) as f32 - 5.0) / 4.0);
+        (lhs.collect(), rhs.collect())
+    }
+
+    fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
+        a.iter()
+            .zip(b)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0f32, f32::max)
+    }
+
     #[test]
     fn matches_the_triple_loop() {
         for dims in [[1, 1, 1], [3, 5, 7], [32, 160, 48], [70, 9, 130], [2, 0, 3]] {
-            let [m, k, n] = dims;
-            let lhs: Vec<f32> = (0..m * k)
-                .map(|i| ((i * 7 % 13) as f32 - 6.0) / 8.0)
-                .collect();
-            let rhs: Vec<f32> = (0..k * n)
-                .map(|i| ((i * 5 % 11) as f32 - 5.0) / 4.0)
-                .collect();
+            let [m, _, n] = dims;
+            let (lhs, rhs) = operands(dims);
             // Stale values in `dst` must not leak into the product.
             let mut dst = vec![f32::NAN; m * n];
             matmul_into(&mut dst, &lhs, &rhs, dims).expect("matmul");
             let want = naive(&lhs, &rhs, dims);
-            let diff = want
-                .iter()
-                .zip(&dst)
-                .map(|(a, b)| (a - b).abs())
-                .fold(0f32, f32::max);
+            let diff = max_abs_diff(&want, &dst);
             assert!(diff < 1e-4, "{dims:?}: max |diff| {diff}");
         }
     }
@@ -139,22 +144,13 @@ mod tests {
     #[test]
     fn a_transposed_lhs_matches_the_triple_loop() {
         let [m, k, n] = [40, 24, 19];
-        let lhs: Vec<f32> = (0..m * k)
-            .map(|i| ((i * 7 % 13) as f32 - 6.0) / 8.0)
-            .collect();
-        let rhs: Vec<f32> = (0..k * n)
-            .map(|i| ((i * 5 % 11) as f32 - 5.0) / 4.0)
-            .collect();
+        let (lhs, rhs) = operands([m, k, n]);
         // `lhs` stored as `[k, m]`.
         let stored: Vec<f32> = (0..k * m).map(|t| lhs[(t % m) * k + t / m]).collect();
         let mut dst = vec![f32::NAN; m * n];
         matmul_lhs_t_into(&mut dst, &stored, &rhs, [m, k, n]).expect("matmul");
         let want = naive(&lhs, &rhs, [m, k, n]);
-        let diff = want
-            .iter()
-            .zip(&dst)
-            .map(|(a, b)| (a - b).abs())
-            .fold(0f32, f32::max);
+        let diff = max_abs_diff(&want, &dst);
         assert!(diff < 1e-4, "max |diff| {diff}");
     }
 

@@ -574,6 +574,17 @@ mod tests {
             .fold(0f32, f32::max)
     }
 
+    /// A `[cin, b, l]` input of standard normal values, on the host.
+    fn random_input([cin, b, l]: [usize; 3], device: &Device) -> Vec<f32> {
+        let normal = Distribution::Normal(0.0, 1.0);
+        to_vec(Tensor::<3>::random([cin, b, l], normal, device)).expect("x")
+    }
+
+    /// A `[cout, cin, 5]` kernel of values uniform in ±0.3.
+    fn random_kernel(cout: usize, cin: usize, device: &Device) -> Tensor<3> {
+        Tensor::<3>::random([cout, cin, 5], Distribution::Uniform(-0.3, 0.3), device)
+    }
+
     #[test]
     fn f45_matches_the_direct_convolution() {
         let device = Device::default();
@@ -587,12 +598,7 @@ mod tests {
             (256, 256, 32, 4),
             (512, 128, 8, 4),
         ] {
-            let x: Vec<f32> = to_vec(Tensor::<3>::random(
-                [cin, b, l],
-                Distribution::Normal(0.0, 1.0),
-                &device,
-            ))
-            .expect("x");
+            let x = random_input([cin, b, l], &device);
             let bound = 1.0 / ((cin * 5) as f64).sqrt();
             let w = Tensor::<3>::random(
                 [cout, cin, 5],
@@ -615,16 +621,11 @@ mod tests {
         // Training keeps a parameter's id while its values change: the cache must notice.
         let device = Device::default();
         let (cin, cout, b, l) = (8, 8, 4, 16);
-        let x = to_vec(Tensor::<3>::random(
-            [cin, b, l],
-            Distribution::Normal(0.0, 1.0),
-            &device,
-        ))
-        .expect("x");
-        let first = Tensor::<3>::random([cout, cin, 5], Distribution::Uniform(-0.3, 0.3), &device);
+        let x = random_input([cin, b, l], &device);
+        let first = random_kernel(cout, cin, &device);
         let w = Param::from_tensor(first);
         conv1d_f45(&w, &x, [cin, b, l]).expect("first");
-        let second = Tensor::<3>::random([cout, cin, 5], Distribution::Uniform(-0.3, 0.3), &device);
+        let second = random_kernel(cout, cin, &device);
         let w2 = Param::initialized(w.id, second.clone());
         let got = conv1d_f45(&w2, &x, [cin, b, l]).expect("second");
         let want = direct(second, &x, [cin, b, l], &device);
@@ -639,13 +640,8 @@ mod tests {
         // stale entry no longer matches.
         let device = Device::default();
         let (cin, cout, b, l) = (6, 4, 4, 16);
-        let x = to_vec(Tensor::<3>::random(
-            [cin, b, l],
-            Distribution::Normal(0.0, 1.0),
-            &device,
-        ))
-        .expect("x");
-        let first = Tensor::<3>::random([cout, cin, 5], Distribution::Uniform(-0.3, 0.3), &device);
+        let x = random_input([cin, b, l], &device);
+        let first = random_kernel(cout, cin, &device);
         let w = Param::from_tensor(first);
         let before = conv1d_f45(&w, &x, [cin, b, l]).expect("first");
         let id = w.id;
@@ -674,8 +670,7 @@ mod tests {
         let device = Device::default();
         let (cin, cout, b, l) = (4, 4, 8, 8);
         let x = vec![0.5f32; cin * b * l];
-        let kernel =
-            || Tensor::<3>::random([cout, cin, 5], Distribution::Uniform(-0.3, 0.3), &device);
+        let kernel = || random_kernel(cout, cin, &device);
         let first = Param::from_tensor(kernel());
         conv1d_f45(&first, &x, [cin, b, l]).expect("first");
         let id = first.id;
