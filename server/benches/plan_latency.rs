@@ -50,6 +50,28 @@ fn percentile(sorted: &[Duration], p: f64) -> Duration {
     sorted[idx.min(sorted.len() - 1)]
 }
 
+/// The batches behind per-plan batch sizes, as `size x count` from the largest: a batch of `b`
+/// requests answered `b` plans that each report `b` (a batch cut off by the window's end shows
+/// as a fraction).
+fn batch_histogram(sizes: &[usize]) -> String {
+    let mut counts = std::collections::BTreeMap::<usize, usize>::new();
+    for &b in sizes {
+        *counts.entry(b).or_default() += 1;
+    }
+    counts
+        .iter()
+        .rev()
+        .map(|(&b, &n)| {
+            if n % b.max(1) == 0 {
+                format!("{b}x{}", n / b.max(1))
+            } else {
+                format!("{b}x{:.1}", n as f64 / b.max(1) as f64)
+            }
+        })
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
 fn ms(d: Duration) -> f64 {
     d.as_secs_f64() * 1e3
 }
@@ -239,25 +261,25 @@ fn main() -> anyhow::Result<()> {
                 let mut cl = pb::planner_client::PlannerClient::connect(url.clone()).await?;
                 tasks.push(tokio::spawn(async move {
                     let mut out = Vec::new();
-                    let mut batch_sum = 0u64;
+                    let mut sizes = Vec::new();
                     let mut i = k * 100_000;
                     while Instant::now() < deadline {
                         let t = Instant::now();
                         let r = cl.plan(grpc_request(obs_dim, i)).await?.into_inner();
                         out.push(t.elapsed());
-                        batch_sum += u64::from(r.batch_size);
+                        sizes.push(r.batch_size as usize);
                         i += 1;
                     }
-                    Ok::<_, tonic::Status>((out, batch_sum))
+                    Ok::<_, tonic::Status>((out, sizes))
                 }));
             }
             let t0 = Instant::now();
             let mut all = Vec::new();
-            let mut batch_sum = 0;
+            let mut sizes = Vec::new();
             for t in tasks {
                 let (l, b) = t.await??;
                 all.extend(l);
-                batch_sum += b;
+                sizes.extend(b);
             }
             let elapsed = t0.elapsed().max(window);
             let thr = all.len() as f64 / elapsed.as_secs_f64();
@@ -271,10 +293,13 @@ fn main() -> anyhow::Result<()> {
             println!(
                 "{c:>7}  {thr:>8.1}  {:>8.2}  {ceiling:>24}  {:>10.2}  {:>7.2}  {:>7.2}",
                 thr / base_thr,
-                batch_sum as f64 / all.len().max(1) as f64,
+                sizes.iter().sum::<usize>() as f64 / sizes.len().max(1) as f64,
                 ms(percentile(&all, 0.5)),
                 ms(percentile(&all, 0.99))
             );
+            if c > 1 {
+                println!("         batches: {}", batch_histogram(&sizes));
+            }
         }
         server.shutdown().await?;
         Ok::<_, anyhow::Error>((p50, thr1))

@@ -71,11 +71,13 @@ pub struct Args {
     #[arg(long, env = "OFFDYN_MAX_WAIT_US", default_value_t = 0)]
     pub max_wait_us: u64,
 
-    /// How long (microseconds) a batch smaller than the one before it may wait for more
-    /// requests, up to that size. Under steady load (closed-loop controllers) the callers
-    /// answered by one batch re-send within a fraction of a millisecond, and the wait lets the
-    /// next batch take them instead of running half full; a lone caller (previous batch 1)
-    /// never waits. 0 = off.
+    /// How long (microseconds) a batch may wait for the callers expected back: those queued
+    /// when it began plus those the batch before it answered. Under steady load (closed-loop
+    /// controllers) the callers answered by one batch re-send within a fraction of a
+    /// millisecond, and the wait lets the next batch take them instead of running half full,
+    /// or split in two for good; a lone caller (previous batch 1, nothing queued) never waits.
+    /// Costs up to this much latency per batch when the expected callers do not come (callers
+    /// that pace their requests). 0 = off.
     #[arg(long, env = "OFFDYN_FILL_WAIT_US", default_value_t = 2000)]
     pub fill_wait_us: u64,
 
@@ -195,8 +197,8 @@ pub struct BatchConfig {
     pub max_batch: usize,
     /// How long a batch waits for more requests after its first (zero = no timer).
     pub max_wait: Duration,
-    /// How long a batch smaller than the previous one waits for more, up to the previous size
-    /// (zero = never).
+    /// How long a batch waits for the callers expected back, up to the number queued when it
+    /// began plus the previous batch's size (zero = never).
     pub fill_wait: Duration,
     /// How long the model thread polls its queue after a batch before it sleeps (zero = sleep
     /// at once).

@@ -4,7 +4,8 @@
 //! [`PlanError::Overloaded`]), gets its own oneshot, and is appended to the queue. The model
 //! thread blocks for the first entry, then packs whatever else queued meanwhile (optionally
 //! waiting up to `max_wait` for more, and up to `fill_wait` while the batch is smaller than the
-//! one before it) up to `max_batch` entries; entries whose caller has gone
+//! callers expected back: those queued when it began plus the batch before it) up to
+//! `max_batch` entries; entries whose caller has gone
 //! or whose deadline passed are dropped and counted before inference. The batch runs as one
 //! `plan_batch_warm` call; requests with different overrides (steps, guidance, sampler, warm
 //! start) share the call and the model groups them internally (`offdyn_models::sampler`), so
@@ -320,24 +321,41 @@ fn panic_message(panic: &Box<dyn std::any::Any + Send>) -> String {
         .unwrap_or_else(|| "unknown panic payload".into())
 }
 
-/// Block for one entry, then take what else is queued, up to `batch.max_batch`: waiting up to
-/// `batch.max_wait` from the first entry for more, and, while the batch is smaller than
-/// `previous` (the size of the batch before it), up to `batch.fill_wait`. `None` once every
-/// sender is gone and the queue is empty.
+/// Take what is queued, or block for one entry, then take more, up to `batch.max_batch`:
+/// waiting up to `batch.max_wait` from the first entry for more, and, while the batch is
+/// smaller than the callers expected back, up to `batch.fill_wait`. `None` once every sender
+/// is gone and the queue is empty.
+///
+/// The callers expected back are those already queued when the batch began (they came while
+/// the model was busy) plus the `previous` batch's (they were answered a moment ago, and a
+/// closed-loop caller re-sends within a round trip). Counting the queued ones too lets a
+/// split load merge again: with 32 callers in batches of 11 and 21, the 21-batch's callers are
+/// waited for on top of the 11 that queued meanwhile, and the next batch takes all 32, where
+/// waiting up to `previous` alone would keep them split for good.
 fn collect_batch<T>(
     rx: &mpsc::Receiver<T>,
     batch: &BatchConfig,
     previous: usize,
 ) -> Option<Vec<T>> {
-    let first = match spin_recv(rx, batch.idle_spin) {
-        Some(first) => first,
-        None => rx.recv().ok()?,
-    };
+    let mut entries = Vec::new();
+    while entries.len() < batch.max_batch {
+        match rx.try_recv() {
+            Ok(e) => entries.push(e),
+            Err(_) => break,
+        }
+    }
+    let queued = entries.len();
+    if entries.is_empty() {
+        let first = match spin_recv(rx, batch.idle_spin) {
+            Some(first) => first,
+            None => rx.recv().ok()?,
+        };
+        entries.push(first);
+    }
     let start = Instant::now();
     let wait_until = start + batch.max_wait;
     let fill_until = start + batch.fill_wait;
-    let fill_to = previous.min(batch.max_batch);
-    let mut entries = vec![first];
+    let fill_to = (queued + previous).min(batch.max_batch);
     while entries.len() < batch.max_batch {
         match rx.try_recv() {
             Ok(e) => entries.push(e),
@@ -596,14 +614,31 @@ mod tests {
         assert!(t.elapsed() < Duration::from_secs(5), "{:?}", t.elapsed());
     }
 
+    /// Sends `items` from another thread, each `gap` after the one before.
+    fn send_later(
+        tx: &mpsc::Sender<i32>,
+        items: std::ops::Range<i32>,
+        gap: Duration,
+    ) -> JoinHandle<()> {
+        let tx = tx.clone();
+        std::thread::spawn(move || {
+            for i in items {
+                std::thread::sleep(gap);
+                tx.send(i).unwrap();
+            }
+        })
+    }
+
     #[test]
     fn a_lone_caller_never_waits_to_fill() {
         let (tx, rx) = mpsc::channel();
-        tx.send(1).unwrap();
+        // The caller answered last sends again after the batch began: previous batch 1 and
+        // nothing queued, so the 10 s fill wait does not apply.
+        let sender = send_later(&tx, 1..2, Duration::from_millis(20));
         let t = Instant::now();
-        // Previous batch 1: the 10 s fill wait does not apply.
         assert_eq!(collect_batch(&rx, &config(0, 10_000), 1), Some(vec![1]));
         assert!(t.elapsed() < Duration::from_secs(5), "{:?}", t.elapsed());
+        sender.join().unwrap();
         // What is queued is taken whole, with no wait, up to max_batch.
         for i in 0..10 {
             tx.send(i).unwrap();
@@ -621,15 +656,9 @@ mod tests {
     #[test]
     fn a_smaller_batch_waits_for_the_previous_size_then_stops_waiting() {
         let (tx, rx) = mpsc::channel();
-        tx.send(0).unwrap();
-        let late = tx.clone();
-        let sender = std::thread::spawn(move || {
-            for i in 1..3 {
-                std::thread::sleep(Duration::from_millis(50));
-                late.send(i).unwrap();
-            }
-        });
-        // Previous batch 3: waits (up to 10 s) until the two late entries arrived, no longer.
+        // Previous batch 3, nothing queued: the first entry is waited for as always, then the
+        // batch waits (up to 10 s) until the other two arrived, no longer.
+        let sender = send_later(&tx, 0..3, Duration::from_millis(50));
         let t = Instant::now();
         assert_eq!(
             collect_batch(&rx, &config(0, 10_000), 3),
@@ -644,5 +673,33 @@ mod tests {
         assert!(t.elapsed() >= Duration::from_millis(100));
         drop(tx);
         assert_eq!(collect_batch(&rx, &config(0, 100), 3), None);
+    }
+
+    #[test]
+    fn a_split_load_merges_into_one_batch() {
+        let (tx, rx) = mpsc::channel();
+        // Two callers queued while the model ran a batch of two others: all four are expected
+        // back, and the batch waits (up to 10 s) for the two just answered.
+        tx.send(0).unwrap();
+        tx.send(1).unwrap();
+        let sender = send_later(&tx, 2..4, Duration::from_millis(30));
+        let t = Instant::now();
+        assert_eq!(
+            collect_batch(&rx, &config(0, 10_000), 2),
+            Some(vec![0, 1, 2, 3])
+        );
+        assert!(t.elapsed() < Duration::from_secs(5), "{:?}", t.elapsed());
+        sender.join().unwrap();
+        // The wait never reaches past max_batch (8): eight queued after a batch of eight are
+        // taken at once.
+        for i in 0..8 {
+            tx.send(i).unwrap();
+        }
+        let t = Instant::now();
+        assert_eq!(
+            collect_batch(&rx, &config(0, 10_000), 8).map(|v| v.len()),
+            Some(8)
+        );
+        assert!(t.elapsed() < Duration::from_secs(5), "{:?}", t.elapsed());
     }
 }
