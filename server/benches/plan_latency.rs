@@ -6,6 +6,9 @@
 //! OFFDYN_BENCH_BUNDLE=models/bundles/default cargo bench -p offdyn-server --bench plan_latency
 //! ```
 //!
+//! `OFFDYN_BENCH_ROUNDS` (default 1) repeats the concurrent-clients table in alternating rounds
+//! and prints each client count's gain within each round (min / median / max).
+//!
 //! `OFFDYN_BENCH_MAX_BATCH`, `OFFDYN_BENCH_MAX_WAIT_US`, `OFFDYN_BENCH_FILL_WAIT_US`,
 //! `OFFDYN_BENCH_IDLE_SPIN_US` and `OFFDYN_BENCH_REPLY_SPIN_US` set the server's batching
 //! (defaults: the server's).
@@ -120,6 +123,7 @@ fn main() -> anyhow::Result<()> {
         .filter_map(|s| s.trim().parse().ok())
         .collect();
     let window = Duration::from_secs_f64(secs);
+    let rounds: usize = env_or("OFFDYN_BENCH_ROUNDS", 1).max(1);
 
     let tmp = tempfile::tempdir()?;
     let dir = match std::env::var_os("OFFDYN_BENCH_BUNDLE") {
@@ -250,55 +254,76 @@ fn main() -> anyhow::Result<()> {
             svc_us - total_us
         );
 
-        let mut base = None;
+        // Rounds alternate the client counts, so that a shared machine's drift between two
+        // windows shows as spread in the per-round gains rather than as a biased gain.
         println!(
-            "clients  plans/s   gain(x1)  bare gain(batch=clients)  mean batch  p50 ms   p99 ms"
+            "round  clients  plans/s   gain(x1)  bare gain(batch=clients)  mean batch  p50 ms   p99 ms"
         );
-        for &c in &clients {
-            let mut tasks = Vec::new();
-            let deadline = Instant::now() + window;
-            for k in 0..c {
-                let mut cl = pb::planner_client::PlannerClient::connect(url.clone()).await?;
-                tasks.push(tokio::spawn(async move {
-                    let mut out = Vec::new();
-                    let mut sizes = Vec::new();
-                    let mut i = k * 100_000;
-                    while Instant::now() < deadline {
-                        let t = Instant::now();
-                        let r = cl.plan(grpc_request(obs_dim, i)).await?.into_inner();
-                        out.push(t.elapsed());
-                        sizes.push(r.batch_size as usize);
-                        i += 1;
-                    }
-                    Ok::<_, tonic::Status>((out, sizes))
-                }));
+        let mut gains: Vec<(usize, Vec<f64>)> = clients.iter().map(|&c| (c, Vec::new())).collect();
+        for round in 1..=rounds {
+            let mut base = None;
+            for (ci, &c) in clients.iter().enumerate() {
+                // Every client connects first, so that the window starts with all of them.
+                let mut channels = Vec::with_capacity(c);
+                for _ in 0..c {
+                    channels.push(pb::planner_client::PlannerClient::connect(url.clone()).await?);
+                }
+                let mut tasks = Vec::new();
+                let deadline = Instant::now() + window;
+                for (k, mut cl) in channels.into_iter().enumerate() {
+                    tasks.push(tokio::spawn(async move {
+                        let mut out = Vec::new();
+                        let mut sizes = Vec::new();
+                        let mut i = k * 100_000;
+                        while Instant::now() < deadline {
+                            let t = Instant::now();
+                            let r = cl.plan(grpc_request(obs_dim, i)).await?.into_inner();
+                            out.push(t.elapsed());
+                            sizes.push(r.batch_size as usize);
+                            i += 1;
+                        }
+                        Ok::<_, tonic::Status>((out, sizes))
+                    }));
+                }
+                let t0 = Instant::now();
+                let mut all = Vec::new();
+                let mut sizes = Vec::new();
+                for t in tasks {
+                    let (l, b) = t.await??;
+                    all.extend(l);
+                    sizes.extend(b);
+                }
+                let elapsed = t0.elapsed().max(window);
+                let thr = all.len() as f64 / elapsed.as_secs_f64();
+                let base_thr = *base.get_or_insert(thr);
+                gains[ci].1.push(thr / base_thr);
+                all.sort();
+                let ceiling = ceilings
+                    .iter()
+                    .find(|(b, _)| *b == c)
+                    .map(|(_, t)| format!("{:.2}", t / bare_thr1_before))
+                    .unwrap_or_else(|| "1.00".into());
+                println!(
+                    "{round:>5}  {c:>7}  {thr:>8.1}  {:>8.2}  {ceiling:>24}  {:>10.2}  {:>7.2}  {:>7.2}",
+                    thr / base_thr,
+                    sizes.iter().sum::<usize>() as f64 / sizes.len().max(1) as f64,
+                    ms(percentile(&all, 0.5)),
+                    ms(percentile(&all, 0.99))
+                );
+                if c > 1 {
+                    println!("                  batches: {}", batch_histogram(&sizes));
+                }
             }
-            let t0 = Instant::now();
-            let mut all = Vec::new();
-            let mut sizes = Vec::new();
-            for t in tasks {
-                let (l, b) = t.await??;
-                all.extend(l);
-                sizes.extend(b);
-            }
-            let elapsed = t0.elapsed().max(window);
-            let thr = all.len() as f64 / elapsed.as_secs_f64();
-            let base_thr = *base.get_or_insert(thr);
-            all.sort();
-            let ceiling = ceilings
-                .iter()
-                .find(|(b, _)| *b == c)
-                .map(|(_, t)| format!("{:.2}", t / bare_thr1_before))
-                .unwrap_or_else(|| "1.00".into());
-            println!(
-                "{c:>7}  {thr:>8.1}  {:>8.2}  {ceiling:>24}  {:>10.2}  {:>7.2}  {:>7.2}",
-                thr / base_thr,
-                sizes.iter().sum::<usize>() as f64 / sizes.len().max(1) as f64,
-                ms(percentile(&all, 0.5)),
-                ms(percentile(&all, 0.99))
-            );
-            if c > 1 {
-                println!("         batches: {}", batch_histogram(&sizes));
+        }
+        if rounds > 1 {
+            for (c, g) in gains.iter_mut().skip(1) {
+                g.sort_by(f64::total_cmp);
+                println!(
+                    "gain at {c} clients over 1, within each of {rounds} rounds: min {:.2} / median {:.2} / max {:.2}",
+                    g[0],
+                    g[g.len() / 2],
+                    g[g.len() - 1]
+                );
             }
         }
         server.shutdown().await?;
