@@ -268,10 +268,15 @@ fn main() -> anyhow::Result<()> {
                 for _ in 0..c {
                     channels.push(pb::planner_client::PlannerClient::connect(url.clone()).await?);
                 }
+                // ... and they start together, at a barrier, so that the first batch is not a
+                // lone request sent while the others were still being spawned.
+                let start = std::sync::Arc::new(tokio::sync::Barrier::new(c));
                 let mut tasks = Vec::new();
                 let deadline = Instant::now() + window;
                 for (k, mut cl) in channels.into_iter().enumerate() {
+                    let start = std::sync::Arc::clone(&start);
                     tasks.push(tokio::spawn(async move {
+                        start.wait().await;
                         let mut out = Vec::new();
                         let mut sizes = Vec::new();
                         let mut i = k * 100_000;
