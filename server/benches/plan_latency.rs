@@ -109,6 +109,53 @@ fn grpc_request(obs_dim: usize, i: usize) -> pb::PlanRequest {
     }
 }
 
+/// One window of `c` concurrent closed-loop clients (own channel each) against the server at
+/// `url`: every plan's latency, the batch size each plan reports, and the time from the start to
+/// the last answer (at least the window).
+async fn clients_window(
+    url: &str,
+    c: usize,
+    window: Duration,
+    obs_dim: usize,
+) -> anyhow::Result<(Vec<Duration>, Vec<usize>, Duration)> {
+    // Every client connects first, so that the window starts with all of them, and they start
+    // together at a barrier, so that the first batch is not a lone request sent while the
+    // others were still being spawned.
+    let mut channels = Vec::with_capacity(c);
+    for _ in 0..c {
+        channels.push(pb::planner_client::PlannerClient::connect(url.to_string()).await?);
+    }
+    let start = std::sync::Arc::new(tokio::sync::Barrier::new(c));
+    let deadline = Instant::now() + window;
+    let mut tasks = Vec::new();
+    for (k, mut cl) in channels.into_iter().enumerate() {
+        let start = std::sync::Arc::clone(&start);
+        tasks.push(tokio::spawn(async move {
+            start.wait().await;
+            let mut out = Vec::new();
+            let mut sizes = Vec::new();
+            let mut i = k * 100_000;
+            while Instant::now() < deadline {
+                let t = Instant::now();
+                let r = cl.plan(grpc_request(obs_dim, i)).await?.into_inner();
+                out.push(t.elapsed());
+                sizes.push(r.batch_size as usize);
+                i += 1;
+            }
+            Ok::<_, tonic::Status>((out, sizes))
+        }));
+    }
+    let t0 = Instant::now();
+    let mut all = Vec::new();
+    let mut sizes = Vec::new();
+    for t in tasks {
+        let (l, b) = t.await??;
+        all.extend(l);
+        sizes.extend(b);
+    }
+    Ok((all, sizes, t0.elapsed().max(window)))
+}
+
 fn main() -> anyhow::Result<()> {
     // `cargo bench` passes `--bench`; nothing else to parse.
     let preset = match std::env::var("OFFDYN_BENCH_PRESET").as_deref() {
@@ -263,42 +310,7 @@ fn main() -> anyhow::Result<()> {
         for round in 1..=rounds {
             let mut base = None;
             for (ci, &c) in clients.iter().enumerate() {
-                // Every client connects first, so that the window starts with all of them.
-                let mut channels = Vec::with_capacity(c);
-                for _ in 0..c {
-                    channels.push(pb::planner_client::PlannerClient::connect(url.clone()).await?);
-                }
-                // ... and they start together, at a barrier, so that the first batch is not a
-                // lone request sent while the others were still being spawned.
-                let start = std::sync::Arc::new(tokio::sync::Barrier::new(c));
-                let mut tasks = Vec::new();
-                let deadline = Instant::now() + window;
-                for (k, mut cl) in channels.into_iter().enumerate() {
-                    let start = std::sync::Arc::clone(&start);
-                    tasks.push(tokio::spawn(async move {
-                        start.wait().await;
-                        let mut out = Vec::new();
-                        let mut sizes = Vec::new();
-                        let mut i = k * 100_000;
-                        while Instant::now() < deadline {
-                            let t = Instant::now();
-                            let r = cl.plan(grpc_request(obs_dim, i)).await?.into_inner();
-                            out.push(t.elapsed());
-                            sizes.push(r.batch_size as usize);
-                            i += 1;
-                        }
-                        Ok::<_, tonic::Status>((out, sizes))
-                    }));
-                }
-                let t0 = Instant::now();
-                let mut all = Vec::new();
-                let mut sizes = Vec::new();
-                for t in tasks {
-                    let (l, b) = t.await??;
-                    all.extend(l);
-                    sizes.extend(b);
-                }
-                let elapsed = t0.elapsed().max(window);
+                let (mut all, sizes, elapsed) = clients_window(&url, c, window, obs_dim).await?;
                 let thr = all.len() as f64 / elapsed.as_secs_f64();
                 let base_thr = *base.get_or_insert(thr);
                 gains[ci].1.push(thr / base_thr);

@@ -2,7 +2,8 @@
 //!
 //! A request takes a permit from the model's semaphore (none left: rejected at once with
 //! [`PlanError::Overloaded`]), gets its own oneshot, and is appended to the queue. The model
-//! thread blocks for the first entry, then packs whatever else queued meanwhile (optionally
+//! thread takes what queued while it was busy (or blocks for the first entry), then packs more
+//! (optionally
 //! waiting up to `max_wait` for more, and up to `fill_wait` while the batch is smaller than the
 //! callers expected back: those queued when it began plus the batch before it) up to
 //! `max_batch` entries; entries whose caller has gone
@@ -337,13 +338,7 @@ fn collect_batch<T>(
     batch: &BatchConfig,
     previous: usize,
 ) -> Option<Vec<T>> {
-    let mut entries = Vec::new();
-    while entries.len() < batch.max_batch {
-        match rx.try_recv() {
-            Ok(e) => entries.push(e),
-            Err(_) => break,
-        }
-    }
+    let mut entries: Vec<T> = rx.try_iter().take(batch.max_batch).collect();
     let queued = entries.len();
     if entries.is_empty() {
         let first = match spin_recv(rx, batch.idle_spin) {
