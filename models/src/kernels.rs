@@ -621,29 +621,51 @@ pub fn conv_transpose1d_fused_cm(
     x: Tensor<3>,
 ) -> Result<Tensor<3>, ModelError> {
     let [cin, b, l] = x.dims();
-    let [_, cout, k] = conv.weight.dims();
-    let p = conv.padding;
     if !transpose_covered(conv, cin) {
         return Ok(conv_transpose1d_cm(conv, x));
     }
     let device = x.device();
+    let cout = conv.weight.dims()[1];
+    let out = conv_transpose1d_host(conv, &to_vec(x)?, [cin, b, l])?.ok_or_else(|| {
+        ModelError::Config(format!("transposed conv {cin}->{cout} has no host form"))
+    })?;
+    Ok(tensor3(out, [cout, b, 2 * l], &device))
+}
+
+/// [`conv_transpose1d_fused_cm`] on host data: `x` `[in, batch, length]` row-major to `[out,
+/// batch, 2 length]`, or `None` for a shape it does not cover (burn's layer computes those).
+pub(crate) fn conv_transpose1d_host(
+    conv: &ConvTranspose1d,
+    x: &[f32],
+    [cin, b, l]: [usize; 3],
+) -> Result<Option<Vec<f32>>, ModelError> {
+    let [_, cout, k] = conv.weight.dims();
+    let p = conv.padding;
+    if !transpose_covered(conv, cin) {
+        return Ok(None);
+    }
+    if x.len() != cin * b * l {
+        return Err(ModelError::Config(format!(
+            "transposed conv input of {} values where [{cin}, {b}, {l}] needs {}",
+            x.len(),
+            cin * b * l
+        )));
+    }
     // The kernel `[in, out, K]` is the matrix `[in, out * K]`, read in place and used
     // transposed: `taps = Wᵀ x`, `[out * K, batch * length]`.
-    let xv = to_vec(x)?;
     let mut taps = vec![0f32; cout * k * b * l];
     let dims = [cout * k, cin, b * l];
     crate::nn::with_values(conv.weight.val(), |w| {
-        crate::hostmm::matmul_lhs_t_into(&mut taps, w, &xv, dims)
+        crate::hostmm::matmul_lhs_t_into(&mut taps, w, x, dims)
     })??;
     let bias = conv.bias.as_ref().map(|p| to_vec(p.val())).transpose()?;
-    let out = simd(TransposeTaps {
+    Ok(Some(simd(TransposeTaps {
         taps: &taps,
         bias: bias.as_deref(),
         dims: [cout, b, l],
         k,
         p,
-    });
-    Ok(tensor3(out, [cout, b, 2 * l], &device))
+    })))
 }
 
 /// The host pass of [`conv_transpose1d_fused_cm`]: `taps` `[out * K, batch * length]` (the

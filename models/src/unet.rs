@@ -12,8 +12,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::ModelError;
 use crate::kernels::{
-    Kernels, conv_block_fused_cm, conv_block_host, conv_transpose1d_cm, conv_transpose1d_fused_cm,
-    conv1d_cm, conv1d_fused_cm, conv1d_host, group_norm_cm,
+    Kernels, conv_block_host, conv_transpose1d_cm, conv_transpose1d_host, conv1d_cm, conv1d_host,
+    group_norm_cm,
 };
 use crate::nn::{mish, sinusoidal_embedding, tensor3, to_vec};
 
@@ -260,18 +260,21 @@ impl ResidualBlock {
         h + skip
     }
 
-    /// [`ResidualBlock::forward_cm`] with [`conv_block_fused_cm`] (inference only). The input
-    /// is read to the host once; the first block's output and the skip path stay host vectors
-    /// into the second block ([`crate::kernels::conv_block_host`]).
-    fn forward_fused(&self, x: Tensor<3>, mish_emb: Tensor<2>) -> Result<Tensor<3>, ModelError> {
-        let device = x.device();
-        let [cin, b, l] = x.dims();
+    /// [`ResidualBlock::forward_cm`] on host data (inference only, [`Kernels::Fused`]): `x` is
+    /// `[cin, batch, length]` row-major, `mish_emb` as there; returns `[cout, batch, length]`.
+    /// The first block's output and the skip path stay host vectors into the second block
+    /// ([`crate::kernels::conv_block_host`]).
+    fn forward_host(
+        &self,
+        xv: &[f32],
+        [cin, b, l]: [usize; 3],
+        mish_emb: &Tensor<2>,
+    ) -> Result<Vec<f32>, ModelError> {
         let cout = self.block1.conv.weight.dims()[0];
-        let e = to_vec(self.emb.forward(mish_emb).transpose())?;
-        let xv = to_vec(x)?;
+        let e = to_vec(self.emb.forward(mish_emb.clone()).transpose())?;
         // The 1x1 skip convolution on the host copy too.
         let skip = match &self.skip {
-            Some(c) => Some(conv1d_host(c, &xv, [cin, b, l])?.ok_or_else(|| {
+            Some(c) => Some(conv1d_host(c, xv, [cin, b, l])?.ok_or_else(|| {
                 ModelError::Config(format!("skip conv {cin}->{cout} has no host form"))
             })?),
             None => None,
@@ -279,21 +282,20 @@ impl ResidualBlock {
         let h = conv_block_host(
             &self.block0.conv,
             &self.block0.norm,
-            &xv,
+            xv,
             [cin, b, l],
             Some(&e),
             None,
         )?;
-        let skip = skip.as_deref().unwrap_or(&xv);
-        let out = conv_block_host(
+        let skip = skip.as_deref().unwrap_or(xv);
+        conv_block_host(
             &self.block1.conv,
             &self.block1.norm,
             &h,
             [cout, b, l],
             None,
             Some(skip),
-        )?;
-        Ok(tensor3(out, [cout, b, l], &device))
+        )
     }
 }
 
@@ -475,31 +477,73 @@ impl TemporalUnet {
         out.permute([1, 2, 0])
     }
 
-    /// [`TemporalUnet::body_cm`] with the conv blocks fused ([`Kernels::Fused`]).
+    /// [`TemporalUnet::body_cm`] with the conv blocks fused ([`Kernels::Fused`]), on host
+    /// vectors from the input to the output: the activations are read back from a tensor
+    /// once, not at every layer, and the skip concatenation is an append (channels are the
+    /// outer dimension). A layer without a host form is an error, and the caller falls back
+    /// to [`TemporalUnet::body_cm`].
     fn body_fused(&self, x: Tensor<3>, emb: Tensor<2>) -> Result<Tensor<3>, ModelError> {
+        let device = x.device();
         let memb = mish(emb);
-        let mut h = x.permute([2, 0, 1]);
+        let [b, horizon, c] = x.dims();
+        let no_host = |what: &str, cin: usize, l: usize| {
+            ModelError::Config(format!(
+                "{what} on {cin} channels of length {l} has no host form"
+            ))
+        };
+        let mut h = to_vec(x.permute([2, 0, 1]))?;
+        let (mut ch, mut l) = (c, horizon);
         let mut skips = Vec::with_capacity(self.downs.len());
         for level in &self.downs {
-            h = level.res0.forward_fused(h, memb.clone())?;
-            h = level.res1.forward_fused(h, memb.clone())?;
-            skips.push(h.clone());
+            for res in [&level.res0, &level.res1] {
+                h = res.forward_host(&h, [ch, b, l], &memb)?;
+                ch = res.block1.conv.weight.dims()[0];
+            }
             if let Some(down) = &level.down {
-                h = conv1d_fused_cm(down, h)?;
+                let y = conv1d_host(down, &h, [ch, b, l])?
+                    .ok_or_else(|| no_host("down conv", ch, l))?;
+                skips.push((std::mem::replace(&mut h, y), ch));
+                l = h.len() / (ch * b).max(1);
+            } else {
+                // The last level's output is both its skip and the middle's input: it moves
+                // to the skips, and the first middle block reads it there.
+                skips.push((std::mem::take(&mut h), ch));
             }
         }
-        h = self.mid0.forward_fused(h, memb.clone())?;
-        h = self.mid1.forward_fused(h, memb.clone())?;
+        let kept = self.downs.last().is_some_and(|level| level.down.is_none());
+        for (i, res) in [&self.mid0, &self.mid1].into_iter().enumerate() {
+            let input = match skips.last() {
+                Some((s, _)) if i == 0 && kept => s.as_slice(),
+                _ => h.as_slice(),
+            };
+            h = res.forward_host(input, [ch, b, l], &memb)?;
+            ch = res.block1.conv.weight.dims()[0];
+        }
         for level in &self.ups {
-            let skip = skips.pop().unwrap_or_else(|| h.clone());
-            h = Tensor::cat(vec![h, skip], 0);
-            h = level.res0.forward_fused(h, memb.clone())?;
-            h = level.res1.forward_fused(h, memb.clone())?;
-            h = conv_transpose1d_fused_cm(&level.up, h)?;
+            // Tensor::cat([h, skip], channels): the skip's channels after h's.
+            if let Some((skip, sc)) = skips.pop() {
+                h.extend_from_slice(&skip);
+                ch += sc;
+            } else {
+                h.extend_from_within(..);
+                ch *= 2;
+            }
+            for res in [&level.res0, &level.res1] {
+                h = res.forward_host(&h, [ch, b, l], &memb)?;
+                ch = res.block1.conv.weight.dims()[0];
+            }
+            h = conv_transpose1d_host(&level.up, &h, [ch, b, l])?
+                .ok_or_else(|| no_host("transposed conv", ch, l))?;
+            ch = level.up.weight.dims()[1];
+            l *= 2;
         }
         let fb = &self.final_block;
-        let h = conv_block_fused_cm(&fb.conv, &fb.norm, h, None, None)?;
-        Ok(conv1d_fused_cm(&self.final_conv, h)?.permute([1, 2, 0]))
+        let h = conv_block_host(&fb.conv, &fb.norm, &h, [ch, b, l], None, None)?;
+        let ch = fb.conv.weight.dims()[0];
+        let out = conv1d_host(&self.final_conv, &h, [ch, b, l])?
+            .ok_or_else(|| no_host("final conv", ch, l))?;
+        let cout = self.final_conv.weight.dims()[0];
+        Ok(tensor3(out, [cout, b, l], &device).permute([1, 2, 0]))
     }
 }
 
