@@ -8,7 +8,7 @@
 #
 # Usage: scripts/perf/issue8.sh [perf args...]   e.g. scripts/perf/issue8.sh --iters 15
 #   PERF_THREADS (default 2) sizes both burn's rayon pool and PyTorch's; BENCH_SECS (default
-#   3) is the server bench's window per point; BENCH_ROUNDS (default 3) its alternating rounds
+#   3) is the server bench's window per point; BENCH_ROUNDS (default 5) its alternating rounds
 #   of 1 and 32 clients, whose per-round gains it prints (min / median / max).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -22,7 +22,7 @@ for preset in cpu paper; do
   echo
   echo '```'
   OFFDYN_BENCH_PRESET=$preset OFFDYN_BENCH_SECS=${BENCH_SECS:-3} OFFDYN_BENCH_CLIENTS=1,32 \
-    OFFDYN_BENCH_ROUNDS=${BENCH_ROUNDS:-3} \
+    OFFDYN_BENCH_ROUNDS=${BENCH_ROUNDS:-5} \
     cargo bench -q -p offdyn-server --bench plan_latency 2>/dev/null
   echo '```'
 done
