@@ -402,6 +402,8 @@ pub fn guided_sample(
     // The unconditional denoiser: every context dropped.
     let ctx = Tensor::<2>::zeros([rows, N_CONTEXTS], device);
     let keep = Tensor::<2>::zeros([rows, N_CONTEXTS], device);
+    // The context half of the embedding is the same at every step: computed once per plan.
+    let ctx_emb = unet.context_embedding(ctx, keep);
     for i in (0..sched.steps.len()).rev() {
         let k = sched.steps[i];
         let (c0, ct, logvar) = sched.posterior(i);
@@ -422,7 +424,7 @@ pub fn guided_sample(
                 );
             }
         }
-        let out = unet.forward(x.clone(), &vec![k; rows], ctx.clone(), keep.clone());
+        let out = unet.forward_cached(x.clone(), &vec![k; rows], &ctx_emb)?;
         let coef = (c0, ct, (0.5 * logvar).exp());
         x = reverse_step(cfg, sched.alphas_cumprod[i], x, out, coef, i > 0, rngs, &s0);
     }

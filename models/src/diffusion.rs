@@ -699,6 +699,8 @@ fn reverse_rows(
         )
     };
 
+    // The context half of the embedding is the same at every step: computed once per plan.
+    let ctx = model.context_embedding(context, keep);
     for i in (0..sched.steps.len()).rev() {
         let k = sched.steps[i];
         let input = if guided {
@@ -706,7 +708,7 @@ fn reverse_rows(
         } else {
             x.clone()
         };
-        let out = model.forward(input, &vec![k; nrows], context.clone(), keep.clone());
+        let out = model.forward_cached(input, &vec![k; nrows], &ctx)?;
         let out = if guided {
             let cond = out.clone().narrow(0, 0, rows);
             let uncond = out.narrow(0, rows, rows);

@@ -340,6 +340,14 @@ pub struct UpLevel {
     up: ConvTranspose1d,
 }
 
+/// The context half of the U-Net's embedding for one batch ([`TemporalUnet::context_embedding`]):
+/// per context, its MLP's output masked by `keep` and the null embedding masked by `1 - keep`.
+#[derive(Debug, Clone)]
+pub struct ContextEmbedding {
+    terms: Vec<(Tensor<2>, Tensor<2>)>,
+    batch: usize,
+}
+
 /// The temporal U-Net denoiser `eps_theta(x_k, k, y)`.
 #[derive(Module, Debug)]
 pub struct TemporalUnet {
@@ -385,6 +393,11 @@ impl TemporalUnet {
         keep: Tensor<2>,
     ) -> Tensor<3> {
         let emb = self.embedding(&x.device(), steps, context, keep);
+        self.body(kernels, x, emb)
+    }
+
+    /// The convolutional body after the embedding, with `kernels`' layers.
+    fn body(&self, kernels: Kernels, x: Tensor<3>, emb: Tensor<2>) -> Tensor<3> {
         match kernels {
             Kernels::Burn => self.body_burn(x, emb),
             Kernels::Unfold => self.body_cm(x, emb),
@@ -410,19 +423,64 @@ impl TemporalUnet {
         context: Tensor<2>,
         keep: Tensor<2>,
     ) -> Tensor<2> {
-        let [batch, _] = context.dims();
+        self.embedding_with(device, steps, &self.context_embedding(context, keep))
+    }
+
+    /// The step embedding plus `ctx`'s terms, added in the order [`TemporalUnet::embedding`]
+    /// has always added them (so a cached context gives the same bits as a fresh one).
+    fn embedding_with(
+        &self,
+        device: &Device,
+        steps: &[usize],
+        ctx: &ContextEmbedding,
+    ) -> Tensor<2> {
         let t = sinusoidal_embedding(steps, self.dim, device);
-        let t = self.time_out.forward(mish(self.time_in.forward(t)));
-        let null = self.ctx_null.val();
-        let mut emb = t;
-        for i in 0..N_CONTEXTS {
-            let c = context.clone().narrow(1, i, 1);
-            let m = keep.clone().narrow(1, i, 1);
-            let e = self.ctx_out[i].forward(mish(self.ctx_in[i].forward(c)));
-            let n = null.clone().narrow(0, i, 1).expand([batch, self.dim]);
-            emb = emb + e * m.clone() + n * (m.neg() + 1.0);
+        let mut emb = self.time_out.forward(mish(self.time_in.forward(t)));
+        for (given, dropped) in &ctx.terms {
+            emb = emb + given.clone() + dropped.clone();
         }
         emb
+    }
+
+    /// The context half of the embedding for `context` `[batch, 3]` and `keep` `[batch, 3]`
+    /// (as in [`TemporalUnet::forward`]): each context through its MLP where kept, the learned
+    /// null embedding where dropped. It does not depend on the diffusion step, so a sampler
+    /// computes it once per plan and passes it to [`TemporalUnet::forward_cached`] at every
+    /// step.
+    pub fn context_embedding(&self, context: Tensor<2>, keep: Tensor<2>) -> ContextEmbedding {
+        let [batch, _] = context.dims();
+        let null = self.ctx_null.val();
+        let terms = (0..N_CONTEXTS)
+            .map(|i| {
+                let c = context.clone().narrow(1, i, 1);
+                let m = keep.clone().narrow(1, i, 1);
+                let e = self.ctx_out[i].forward(mish(self.ctx_in[i].forward(c)));
+                let n = null.clone().narrow(0, i, 1).expand([batch, self.dim]);
+                (e * m.clone(), n * (m.neg() + 1.0))
+            })
+            .collect();
+        ContextEmbedding { terms, batch }
+    }
+
+    /// [`TemporalUnet::forward`] with the context half of the embedding computed beforehand
+    /// ([`TemporalUnet::context_embedding`]); the result is bitwise the same. A context
+    /// embedding made for another batch size is an error.
+    pub fn forward_cached(
+        &self,
+        x: Tensor<3>,
+        steps: &[usize],
+        ctx: &ContextEmbedding,
+    ) -> Result<Tensor<3>, ModelError> {
+        let batch = x.dims()[0];
+        if ctx.batch != batch || steps.len() != batch {
+            return Err(ModelError::Request(format!(
+                "denoiser input of {batch} rows with {} steps and a context embedding of {} rows",
+                steps.len(),
+                ctx.batch
+            )));
+        }
+        let emb = self.embedding_with(&x.device(), steps, ctx);
+        Ok(self.body(Kernels::default(), x, emb))
     }
 
     /// The convolutional body with burn's layers, `[batch, channels, length]` inside.
@@ -594,5 +652,55 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn a_cached_context_embedding_gives_the_same_bits_and_checks_its_batch() {
+        let device = Device::flex();
+        device.seed(5);
+        let (obs, act, b) = (11, 3, 4);
+        let unet = Preset::Tiny.unet("hopper", obs + act).init(&device);
+        let h = Preset::Tiny.horizon("hopper");
+        let x = Tensor::<3>::random([b, h, obs + act], Distribution::Normal(0.0, 1.0), &device);
+        let ctx = Tensor::<2>::random([b, N_CONTEXTS], Distribution::Default, &device);
+        // Rows with every context, some, and none (the unconditional half of a guided plan).
+        let keep = Tensor::<2>::from_floats(
+            [
+                [1.0, 1.0, 1.0],
+                [1.0, 0.0, 1.0],
+                [0.0, 1.0, 0.0],
+                [0.0, 0.0, 0.0],
+            ],
+            &device,
+        );
+        let cached = unet.context_embedding(ctx.clone(), keep.clone());
+        for step in [0, 3, 7] {
+            let steps = vec![step; b];
+            let want =
+                crate::nn::to_vec(unet.forward(x.clone(), &steps, ctx.clone(), keep.clone()))
+                    .expect("fresh");
+            let got = crate::nn::to_vec(
+                unet.forward_cached(x.clone(), &steps, &cached)
+                    .expect("cached"),
+            )
+            .expect("cached values");
+            let same = want
+                .iter()
+                .zip(&got)
+                .all(|(a, b)| a.to_bits() == b.to_bits());
+            assert!(
+                same && want.len() == got.len(),
+                "step {step}: cached context differs"
+            );
+        }
+        let three = x.clone().narrow(0, 0, 3);
+        let err = unet
+            .forward_cached(three, &[0; 3], &cached)
+            .expect_err("a 4-row context for 3 rows");
+        assert!(err.to_string().contains("3 rows"), "{err}");
+        let err = unet
+            .forward_cached(x, &[0; 2], &cached)
+            .expect_err("2 steps for 4 rows");
+        assert!(err.to_string().contains("2 steps"), "{err}");
     }
 }
