@@ -21,6 +21,7 @@
 //! under autodiff too. Shapes the fast path does not cover (groups, dilation, `Same` padding,
 //! other strides) fall back to burn's layer.
 
+use burn::module::Param;
 use burn::nn::conv::{Conv1d, ConvTranspose1d};
 use burn::nn::{GroupNorm, PaddingConfig1d};
 use burn::tensor::{Slice, Tensor};
@@ -1012,24 +1013,37 @@ pub(crate) fn conv_block_host(
         crate::nn::with_values(w, |w| matmul_into(&mut v, w, &cols, dims))??;
         v
     };
-    let host = |t: Option<Tensor<1>>| -> Result<Option<Vec<f32>>, ModelError> {
-        t.map(to_vec).transpose()
-    };
-    let bias = host(conv.bias.as_ref().map(|p| p.val()))?;
-    let gamma = host(norm.gamma.as_ref().map(|p| p.val()))?;
-    let beta = host(norm.beta.as_ref().map(|p| p.val()))?;
-    simd(NormMish {
-        v: &mut v,
-        dims: [cout, b, lo],
-        groups: g,
-        epsilon: norm.epsilon,
-        bias: bias.as_deref(),
-        gamma: gamma.as_deref(),
-        beta: beta.as_deref(),
-        add,
-        residual,
-    });
+    // Bias, gamma and beta read in place (no copy of the parameters per call).
+    with_param(conv.bias.as_ref(), |bias| {
+        with_param(norm.gamma.as_ref(), |gamma| {
+            with_param(norm.beta.as_ref(), |beta| {
+                simd(NormMish {
+                    v: &mut v,
+                    dims: [cout, b, lo],
+                    groups: g,
+                    epsilon: norm.epsilon,
+                    bias,
+                    gamma,
+                    beta,
+                    add,
+                    residual,
+                })
+            })
+        })
+    })???;
     Ok(v)
+}
+
+/// `f` applied to an optional parameter's values, read in place where they are a flex
+/// tensor's ([`crate::nn::with_values`]); `None` when there is no parameter.
+fn with_param<R>(
+    p: Option<&Param<Tensor<1>>>,
+    f: impl FnOnce(Option<&[f32]>) -> R,
+) -> Result<R, ModelError> {
+    match p {
+        Some(p) => crate::nn::with_values(p.val(), |v| f(Some(v))),
+        None => Ok(f(None)),
+    }
 }
 
 #[cfg(test)]
