@@ -550,6 +550,18 @@ impl HostLoop for Unfold<'_> {
     }
 }
 
+/// `x` holds exactly `[cin, b, l]` values, else an error naming `what`.
+fn check_input(what: &str, x: &[f32], [cin, b, l]: [usize; 3]) -> Result<(), ModelError> {
+    if x.len() == cin * b * l {
+        return Ok(());
+    }
+    Err(ModelError::Config(format!(
+        "{what} input of {} values where [{cin}, {b}, {l}] needs {}",
+        x.len(),
+        cin * b * l
+    )))
+}
+
 /// A covered convolution of host data for inference: `x` `[in, batch, length]` row-major to
 /// `[out, batch, lo]` with the bias, as the host unfold (none for a 1x1 kernel) and one matmul
 /// into the output. `None` for the shapes [`covered_padding`] leaves to burn's layer.
@@ -561,13 +573,7 @@ pub(crate) fn conv1d_host(
     let Some((pl, pr, lo)) = covered_padding(conv, cin, l) else {
         return Ok(None);
     };
-    if x.len() != cin * b * l {
-        return Err(ModelError::Config(format!(
-            "conv input of {} values where [{cin}, {b}, {l}] needs {}",
-            x.len(),
-            cin * b * l
-        )));
-    }
+    check_input("conv", x, [cin, b, l])?;
     let w = conv.weight.val();
     let [cout, _, k] = w.dims();
     let s = conv.stride;
@@ -627,10 +633,12 @@ pub fn conv_transpose1d_fused_cm(
     }
     let device = x.device();
     let cout = conv.weight.dims()[1];
-    let out = conv_transpose1d_host(conv, &to_vec(x)?, [cin, b, l])?.ok_or_else(|| {
-        ModelError::Config(format!("transposed conv {cin}->{cout} has no host form"))
-    })?;
-    Ok(tensor3(out, [cout, b, 2 * l], &device))
+    match conv_transpose1d_host(conv, &to_vec(x)?, [cin, b, l])? {
+        Some(out) => Ok(tensor3(out, [cout, b, 2 * l], &device)),
+        None => Err(ModelError::Config(format!(
+            "transposed conv {cin}->{cout} has no host form"
+        ))),
+    }
 }
 
 /// [`conv_transpose1d_fused_cm`] on host data: `x` `[in, batch, length]` row-major to `[out,
@@ -645,13 +653,7 @@ pub(crate) fn conv_transpose1d_host(
     if !transpose_covered(conv, cin) {
         return Ok(None);
     }
-    if x.len() != cin * b * l {
-        return Err(ModelError::Config(format!(
-            "transposed conv input of {} values where [{cin}, {b}, {l}] needs {}",
-            x.len(),
-            cin * b * l
-        )));
-    }
+    check_input("transposed conv", x, [cin, b, l])?;
     // The kernel `[in, out, K]` is the matrix `[in, out * K]`, read in place and used
     // transposed: `taps = Wᵀ x`, `[out * K, batch * length]`.
     let mut taps = vec![0f32; cout * k * b * l];

@@ -3,11 +3,10 @@
 //! A request takes a permit from the model's semaphore (none left: rejected at once with
 //! [`PlanError::Overloaded`]), gets its own oneshot, and is appended to the queue. The model
 //! thread takes what queued while it was busy (or blocks for the first entry), then packs more
-//! (optionally
-//! waiting up to `max_wait` for more, and up to `fill_wait` while the batch is smaller than the
-//! callers expected back: those queued when it began plus the batch before it) up to
-//! `max_batch` entries; entries whose caller has gone
-//! or whose deadline passed are dropped and counted before inference. The batch runs as one
+//! (optionally waiting up to `max_wait` for more, and up to `fill_wait` while the batch is
+//! smaller than the callers expected back: those queued when it began plus the batch before
+//! it) up to `max_batch` entries; entries whose caller has gone or whose deadline passed are
+//! dropped and counted before inference. The batch runs as one
 //! `plan_batch_warm` call; requests with different overrides (steps, guidance, sampler, warm
 //! start) share the call and the model groups them internally (`offdyn_models::sampler`), so
 //! nothing is sequenced here and one batch may mix options.
