@@ -11,12 +11,17 @@
 #      hashes, steps, seed, revision), the training summary and the measured score.
 # Takes about 10-15 minutes on 2 cores. Knobs: OFFDYN_BIN (directory of offdyn, offdyn-server
 # and offdyn-client; default: build them into target/release), DATA_DIR (runs/datasets),
-# RUN_DIR (runs/default/halfcheetah-total-mass-cpu; must not exist unless RESUME=1).
+# RUN_DIR (runs/default/halfcheetah-total-mass-cpu; must not exist unless RESUME=1),
+# DENOISER_STEPS (45000).
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$root"
 
 env_name="halfcheetah-total-mass"
+# The default model's budget: the cpu preset's recipe with 3x its denoiser updates (45,000,
+# about 7.5 CPU-minutes). In the recipe A/B (docs/recipe.md) 45,000 updates scored 54.2 against
+# 43.5 at 15,000 on this setting, same seed.
+denoiser_steps="${DENOISER_STEPS:-45000}"
 data="${DATA_DIR:-runs/datasets}"
 run="${RUN_DIR:-runs/default/$env_name-cpu}"
 bundle="models/bundles/default"
@@ -43,7 +48,7 @@ step() { echo "default-bundle: $*" >&2; pipeline+=("$*"); "$@"; }
 step "$bin/offdyn" collect --source halfcheetah --data-dir "$data"
 step "$bin/offdyn" collect --target "$env_name" --data-dir "$data"
 step "$bin/offdyn" train --env "$env_name" --source "$source_data" --target "$target_data" \
-  --run-dir "$run" --preset cpu
+  --run-dir "$run" --preset cpu --denoiser-steps "$denoiser_steps"
 
 port="$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])')"
 mport="$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])')"
@@ -61,12 +66,22 @@ done
 step "$bin/offdyn-client" eval --server "http://127.0.0.1:$port" --model default --env "$env_name" \
   --episodes 10 --seeds 0,1,2 --concurrency 16 --out "$eval_dir" --overwrite --no-progress
 kill -TERM "$server_pid"; wait "$server_pid" || true; trap - EXIT
+# The target data's own score: the normalized score of its complete episodes.
+step "$bin/offdyn" datasets --data-dir "$data" >"$run/datasets.md"
 
 # Stage the new bundle beside the old one, then swap it in with renames.
 stage="$bundle.new"; rm -rf "$stage"; cp -r "$run/bundle" "$stage"
-python3 - "$stage" "$run" "$eval_dir" "${pipeline[@]}" <<'EOF'
+python3 - "$stage" "$run" "$eval_dir" "$env_name" "${pipeline[@]}" <<'EOF'
 import json, sys
-stage, run, eval_dir, *pipeline = sys.argv[1:]
+stage, run, eval_dir, env_name, *pipeline = sys.argv[1:]
+target_data = None
+for line in open(f"{run}/datasets.md"):
+    cells = [c.strip() for c in line.strip().strip("|").split("|")]
+    if cells and cells[0] == f"{env_name}-target.hdf5":
+        target_data = float(cells[7])
+if target_data is None:
+    sys.exit(f"default-bundle: no {env_name}-target.hdf5 row in {run}/datasets.md")
+measured = json.load(open(f"{eval_dir}/summary.json"))
 manifest = json.load(open(f"{stage}/manifest.json"))
 provenance = {
     "about": "Provenance of the embedded default model (models/bundles/default): trained by "
@@ -76,13 +91,19 @@ provenance = {
     "pipeline": pipeline,
     "training": manifest["provenance"],
     "training_summary": json.load(open(f"{run}/summary.json")),
-    "measured_score": json.load(open(f"{eval_dir}/summary.json")),
+    "measured_score": measured,
+    "evaluation": {
+        "normalized_mean": measured["normalized_score"]["mean"],
+        "normalized_std": measured["normalized_score"]["std"],
+        "episodes": measured["normalized_score"]["n"],
+        "target_data": target_data,
+    },
 }
 with open(f"{stage}/provenance.json", "w") as f:
     json.dump(provenance, f, indent=1)
     f.write("\n")
 s = provenance["measured_score"]["normalized_score"]
-print(f"default-bundle: measured {s['mean']:.2f} +- {s['std']:.2f} normalized over {s['n']} episodes", file=sys.stderr)
+print(f"default-bundle: measured {s['mean']:.2f} +- {s['std']:.2f} normalized over {s['n']} episodes (target data {target_data:.1f})", file=sys.stderr)
 EOF
 rm -rf "$bundle.old"
 [[ -d "$bundle" ]] && mv "$bundle" "$bundle.old"

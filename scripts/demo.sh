@@ -6,7 +6,7 @@
 #   3. start offdyn-server on the default bundle (loopback, a free port),
 #   4. run a short closed-loop evaluation on the bundle's target env through the service,
 #   5. print the score and where the logs are, then stop the server (SIGTERM, drained).
-# Environment knobs: DEMO_EPISODES (default 4), DEMO_SEEDS (0), DEMO_MAX_STEPS (1000),
+# Environment knobs: DEMO_EPISODES (default 10), DEMO_SEEDS (0), DEMO_MAX_STEPS (1000),
 # DEMO_CONCURRENCY (4), DEMO_OUT (runs/demo-<time>).
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -45,12 +45,33 @@ done
 
 echo "demo: evaluating on $env_name through the service" >&2
 target/release/offdyn-client eval --server "http://127.0.0.1:$port" --model default \
-  --env "$env_name" --episodes "${DEMO_EPISODES:-4}" --seeds "${DEMO_SEEDS:-0}" \
+  --env "$env_name" --episodes "${DEMO_EPISODES:-10}" --seeds "${DEMO_SEEDS:-0}" \
   --concurrency "${DEMO_CONCURRENCY:-4}" --max-steps "${DEMO_MAX_STEPS:-1000}" \
   --out "$out/eval" --overwrite
 
 cleanup
 trap - EXIT
+# The score beside the two references it should beat: the target data's own score (from the
+# bundle's provenance.json) and the best baseline on the same setting (docs/results/table1.json).
+python3 - "$out/eval/summary.json" "$bundle/provenance.json" docs/results/table1.json "$env_name" <<'PY'
+import json, math, os, sys
+summary, provenance, table, env = sys.argv[1:]
+s = json.load(open(summary))["normalized_score"]
+sem = s["std"] / math.sqrt(max(s["n"], 1))
+line = f"demo: normalized score {s['mean']:.1f} +- {sem:.1f} (standard error) over {s['n']} episodes"
+ev = json.load(open(provenance)).get("evaluation", {})
+if ev.get("target_data") is not None:
+    line += f"; target data {ev['target_data']:.1f}"
+if ev.get("normalized_mean") is not None:
+    line += f"; this bundle over {ev['episodes']} episodes at its provenance: {ev['normalized_mean']:.1f}"
+if os.path.exists(table):
+    methods = json.load(open(table))["settings"].get(env, {}).get("methods", {})
+    base = {m: v for m, v in methods.items() if m != "ours"}
+    if base:
+        m, v = max(base.items(), key=lambda kv: kv[1]["mean"])
+        line += f"; best baseline {m} {v['mean']:.1f} ({v['seeds']} seeds, {table})"
+print(line, file=sys.stderr)
+PY
 echo "demo: summary      $out/eval/summary.json"
 echo "demo: episodes     $out/eval/episodes.jsonl"
 echo "demo: server log   $out/server.log"

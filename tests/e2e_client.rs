@@ -334,6 +334,32 @@ fn eval_runs_two_episodes_and_writes_the_summary() {
     }
     // The two episodes start from different seeded states.
     assert_ne!(episodes[0]["reset_seed"], episodes[1]["reset_seed"]);
+    // The summary's statistics are those of the episodes it summarizes (population std).
+    for (key, field) in [
+        ("return", "return"),
+        ("normalized_score", "normalized_score"),
+        ("length", "length"),
+    ] {
+        let xs: Vec<f64> = episodes
+            .iter()
+            .map(|e| e[field].as_f64().expect("episode value"))
+            .collect();
+        let mean = xs.iter().sum::<f64>() / xs.len() as f64;
+        let std = (xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / xs.len() as f64).sqrt();
+        let min = xs.iter().copied().fold(f64::INFINITY, f64::min);
+        let max = xs.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        for (stat, want) in [("mean", mean), ("std", std), ("min", min), ("max", max)] {
+            let got = s[key][stat].as_f64().expect("summary value");
+            assert!(
+                (got - want).abs() <= 1e-9 * want.abs().max(1.0),
+                "{key}.{stat}: {got} vs {want}"
+            );
+        }
+    }
+    let seed_mean = s["per_seed"][0]["normalized_score"]["mean"]
+        .as_f64()
+        .expect("seed mean");
+    assert!((seed_mean - s["normalized_score"]["mean"].as_f64().expect("mean")).abs() < 1e-9);
 }
 
 #[test]

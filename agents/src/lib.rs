@@ -7,6 +7,7 @@
 //! service's `Planner` trait.
 #![deny(missing_docs)]
 
+pub mod bc;
 pub mod bcq;
 pub mod collect;
 pub mod cql;

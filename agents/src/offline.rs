@@ -1,4 +1,4 @@
-//! Offline training of the model-free baselines (CQL, BCQ) in the modes of Table 1, with a run
+//! Offline training of the model-free baselines (CQL, BCQ, behaviour cloning) in the modes of Table 1, with a run
 //! directory that makes it resumable, and the exported policy the planning service can load.
 //!
 //! # Modes
@@ -7,6 +7,8 @@
 //!   10,000) on target, continuing the same networks and optimizers.
 //! - [`Mode::Joint`]: DARA's classifiers are fitted first, then `updates` updates on source ∪
 //!   target with DARA-corrected source rewards; each batch holds `target_fraction` target rows.
+//! - [`Mode::Union`]: `updates` updates on source ∪ target as they are, batches mixed as in
+//!   joint mode (behaviour cloning on both datasets).
 //!
 //! # Run directory
 //! - `config.json`: the [`OfflineConfig`]; `data.json`: fingerprints of the datasets.
@@ -32,6 +34,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::SeedableRng;
 use serde::{Deserialize, Serialize};
 
+use crate::bc::{Bc, BcConfig, BcPolicyNet};
 use crate::bcq::{Bcq, BcqActingNets, BcqConfig};
 use crate::cql::{Cql, CqlConfig};
 use crate::dara::{CorrectionStats, DaraConfig, DomainClassifiers, train_classifiers};
@@ -52,6 +55,8 @@ pub enum Algo {
     Cql,
     /// Batch-Constrained Q-learning.
     Bcq,
+    /// Behaviour cloning (a deterministic MLP regressed onto the data's actions).
+    Bc,
 }
 
 impl Algo {
@@ -60,6 +65,7 @@ impl Algo {
         match self {
             Algo::Cql => "cql",
             Algo::Bcq => "bcq",
+            Algo::Bc => "bc",
         }
     }
 }
@@ -76,6 +82,9 @@ pub enum Mode {
     Finetune,
     /// Source ∪ target with DARA-corrected source rewards.
     Joint,
+    /// Source ∪ target as they are (no reward correction), each batch holding
+    /// `target_fraction` target rows.
+    Union,
 }
 
 /// Settings of one offline run.
@@ -108,6 +117,9 @@ pub struct OfflineConfig {
     /// BCQ hyperparameters (used when `algo` is `bcq`).
     #[serde(default)]
     pub bcq: BcqConfig,
+    /// Behaviour-cloning hyperparameters (used when `algo` is `bc`).
+    #[serde(default)]
+    pub bc: BcConfig,
     /// DARA settings (used in [`Mode::Joint`]).
     #[serde(default)]
     pub dara: DaraConfig,
@@ -130,6 +142,7 @@ impl OfflineConfig {
             checkpoint_every: 50_000,
             cql: CqlConfig::default(),
             bcq: BcqConfig::default(),
+            bc: BcConfig::default(),
             dara: DaraConfig {
                 steps: 100_000,
                 ..DaraConfig::default()
@@ -146,6 +159,7 @@ impl OfflineConfig {
         let (updates, finetune_updates) = match algo {
             Algo::Cql => (5_000, 1_000),
             Algo::Bcq => (10_000, 2_000),
+            Algo::Bc => (20_000, 2_000),
         };
         Self {
             updates,
@@ -166,9 +180,12 @@ impl OfflineConfig {
         match self.algo {
             Algo::Cql => self.cql.validate()?,
             Algo::Bcq => self.bcq.validate()?,
+            Algo::Bc => self.bc.validate()?,
         }
         if self.mode == Mode::Joint {
             self.dara.validate()?;
+        }
+        if matches!(self.mode, Mode::Joint | Mode::Union) {
             if !(self.target_fraction > 0.0 && self.target_fraction < 1.0) {
                 return bad(
                     "target_fraction",
@@ -203,6 +220,7 @@ impl OfflineConfig {
         match self.algo {
             Algo::Cql => self.cql.batch_size,
             Algo::Bcq => self.bcq.batch_size,
+            Algo::Bc => self.bc.batch_size,
         }
     }
 
@@ -224,6 +242,7 @@ impl OfflineConfig {
                 ("finetune", PhaseData::Target, self.finetune_updates),
             ],
             Mode::Joint => vec![("joint", PhaseData::Mixed, self.updates)],
+            Mode::Union => vec![("union", PhaseData::Mixed, self.updates)],
         }
     }
 }
@@ -259,7 +278,8 @@ pub enum OfflineLog {
         step: u64,
         /// Updates done in the run.
         total: u64,
-        /// The last update's metrics ([`crate::cql::CqlMetrics`] or [`crate::bcq::BcqMetrics`]).
+        /// The last update's metrics ([`crate::cql::CqlMetrics`], [`crate::bcq::BcqMetrics`] or
+        /// [`crate::bc::BcMetrics`]).
         metrics: serde_json::Value,
         /// Updates per wall-clock second since the previous record.
         updates_per_s: f64,
@@ -346,6 +366,7 @@ pub struct OfflineSummary {
 enum Learner {
     Cql(Box<Cql>),
     Bcq(Box<Bcq>),
+    Bc(Box<Bc>),
 }
 
 impl Learner {
@@ -353,18 +374,21 @@ impl Learner {
         Ok(match cfg.algo {
             Algo::Cql => Learner::Cql(Box::new(Cql::new(cfg.cql.clone(), o, a, cfg.seed)?)),
             Algo::Bcq => Learner::Bcq(Box::new(Bcq::new(cfg.bcq.clone(), o, a, cfg.seed)?)),
+            Algo::Bc => Learner::Bc(Box::new(Bc::new(cfg.bc.clone(), o, a, cfg.seed)?)),
         })
     }
     fn load(algo: Algo, dir: &Path) -> Result<Self> {
         Ok(match algo {
             Algo::Cql => Learner::Cql(Box::new(Cql::load(dir)?)),
             Algo::Bcq => Learner::Bcq(Box::new(Bcq::load(dir)?)),
+            Algo::Bc => Learner::Bc(Box::new(Bc::load(dir)?)),
         })
     }
     fn update(&mut self, batch: &Batch, rng: &mut ChaCha8Rng) -> serde_json::Value {
         let v = match self {
             Learner::Cql(l) => serde_json::to_value(l.update(batch, rng)),
             Learner::Bcq(l) => serde_json::to_value(l.update(batch, rng)),
+            Learner::Bc(l) => serde_json::to_value(l.update(batch)),
         };
         v.unwrap_or(serde_json::Value::Null)
     }
@@ -372,6 +396,7 @@ impl Learner {
         match self {
             Learner::Cql(l) => l.save(dir),
             Learner::Bcq(l) => l.save(dir),
+            Learner::Bc(l) => l.save(dir),
         }
     }
 }
@@ -404,6 +429,9 @@ pub struct PolicyManifest {
     pub cql: Option<CqlConfig>,
     /// Network shapes and acting settings (BCQ).
     pub bcq: Option<BcqConfig>,
+    /// Network shape (BC); absent in policies written before BC existed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub bc: Option<BcConfig>,
     /// Gradient updates behind the weights.
     pub updates: u64,
     /// Provenance: the run config, dataset fingerprints, phase.
@@ -413,9 +441,10 @@ pub struct PolicyManifest {
 enum PolicyNets {
     Cql(Actor),
     Bcq(Box<BcqActingNets>),
+    Bc(BcPolicyNet),
 }
 
-/// A trained CQL or BCQ policy on the plain CPU device: one action per state (a one-step
+/// A trained CQL, BCQ or BC policy on the plain CPU device: one action per state (a one-step
 /// planner, horizon 1).
 pub struct OfflinePolicy {
     manifest: PolicyManifest,
@@ -434,7 +463,7 @@ impl std::fmt::Debug for OfflinePolicy {
 
 impl OfflinePolicy {
     /// Loads a policy directory written by [`train_offline`] (`policy.json` plus `actor.bpk`
-    /// for CQL or `bcq.bpk` for BCQ), checking the manifest against the weights.
+    /// for CQL, `bcq.bpk` for BCQ or `bc.bpk` for BC), checking the manifest against the weights.
     pub fn load(dir: &Path) -> Result<Self> {
         let mp = dir.join("policy.json");
         let manifest: PolicyManifest = read_json(&mp)?;
@@ -476,6 +505,15 @@ impl OfflinePolicy {
                 let fresh = Bcq::new(c.clone(), o, a, 0)?.acting_nets();
                 PolicyNets::Bcq(Box::new(load_module(fresh, &dir.join("bcq.bpk"))?))
             }
+            Algo::Bc => {
+                let c = manifest
+                    .bc
+                    .as_ref()
+                    .ok_or_else(|| bad("algo bc without a `bc` section".into()))?;
+                c.validate()?;
+                let fresh = BcPolicyNet::new(c, o, a, &device);
+                PolicyNets::Bc(load_module(fresh, &dir.join("bc.bpk"))?)
+            }
         };
         Ok(Self {
             manifest,
@@ -498,7 +536,7 @@ impl OfflinePolicy {
     }
 
     /// Actions for `n` raw (unnormalized) states, row-major `n * obs_dim` in,
-    /// `n * act_dim` out. CQL acts with `tanh(mean)`; BCQ ranks `candidates` (default: the
+    /// `n * act_dim` out. CQL acts with `tanh(mean)`, BC with its network's output; BCQ ranks `candidates` (default: the
     /// config's `act_candidates`) perturbed VAE samples by Q1, drawing latents from `seed`.
     pub fn act(&self, states: &[f32], candidates: Option<usize>, seed: u64) -> Result<Vec<f32>> {
         let o = self.obs_dim();
@@ -537,6 +575,11 @@ impl OfflinePolicy {
                 .into_data()
                 .iter::<f32>()
                 .collect(),
+            PolicyNets::Bc(net) => net
+                .forward(tensor2(s, n, o, &self.device))
+                .into_data()
+                .iter::<f32>()
+                .collect(),
             PolicyNets::Bcq(nets) => {
                 let c = self
                     .manifest
@@ -570,14 +613,18 @@ fn export_policy(
         std::fs::remove_dir_all(&tmp).map_err(|e| AgentError::io(&tmp, e))?;
     }
     std::fs::create_dir_all(&tmp).map_err(|e| AgentError::io(&tmp, e))?;
-    let (o, a, cql, bcq) = match learner {
+    let (o, a, cql, bcq, bc) = match learner {
         Learner::Cql(l) => {
             save_module(&l.acting_actor(), &tmp.join("actor.bpk"))?;
-            (l.obs_dim(), l.act_dim(), Some(l.config.clone()), None)
+            (l.obs_dim(), l.act_dim(), Some(l.config.clone()), None, None)
         }
         Learner::Bcq(l) => {
             save_module(&l.acting_nets(), &tmp.join("bcq.bpk"))?;
-            (l.obs_dim(), l.act_dim(), None, Some(l.config.clone()))
+            (l.obs_dim(), l.act_dim(), None, Some(l.config.clone()), None)
+        }
+        Learner::Bc(l) => {
+            save_module(&l.acting_net(), &tmp.join("bc.bpk"))?;
+            (l.obs_dim(), l.act_dim(), None, None, Some(l.config.clone()))
         }
     };
     let manifest = PolicyManifest {
@@ -590,6 +637,7 @@ fn export_policy(
         obs_norm: obs_norm.clone(),
         cql,
         bcq,
+        bc,
         updates,
         provenance: serde_json::json!({
             "phase": phase,

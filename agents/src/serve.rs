@@ -40,6 +40,7 @@ fn mode_name(mode: Mode) -> &'static str {
         Mode::Target => "target",
         Mode::Finetune => "finetune",
         Mode::Joint => "joint",
+        Mode::Union => "union",
     }
 }
 
@@ -67,6 +68,10 @@ impl PolicyPlanner {
                 "updates": m.updates,
                 "training": m.provenance,
             }),
+            state_bounds: m
+                .obs_norm
+                .as_ref()
+                .map(offdyn_models::StateBounds::of_normalizer),
         };
         Self {
             policy,
@@ -107,8 +112,8 @@ impl Planner for PolicyPlanner {
         }
         let act_err = |e: crate::AgentError| ModelError::Request(e.to_string());
         let actions: Vec<Vec<f32>> = match self.policy.manifest().algo {
-            // CQL acts deterministically (tanh of the mean): one batched call.
-            Algo::Cql => {
+            // CQL (tanh of the mean) and BC act deterministically: one batched call.
+            Algo::Cql | Algo::Bc => {
                 let states: Vec<f32> = requests.iter().flat_map(|r| r.state.clone()).collect();
                 let flat = self.policy.act(&states, None, 0).map_err(act_err)?;
                 flat.chunks_exact(self.info.act_dim.max(1))

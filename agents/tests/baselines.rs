@@ -533,3 +533,89 @@ fn target_mode_ignores_the_empty_source() {
     let s = train_offline(dir.path(), &cfg, &Dataset::new(O, A), &tgt, None).unwrap();
     assert!(s.complete && s.updates == 6);
 }
+
+#[test]
+fn bc_learns_the_behaviour_and_resumes_to_the_same_policy() {
+    let src = dataset(64, 1.0, 20);
+    let tgt = dataset(64, -1.0, 21);
+    let mut cfg = tiny_offline(Algo::Bc, Mode::Target);
+    cfg.updates = 300;
+    cfg.checkpoint_every = 100;
+    cfg.log_every = 50;
+    cfg.bc.hidden = vec![32, 32];
+    cfg.bc.batch_size = 32;
+    let whole = tempfile::tempdir().unwrap();
+    let s = train_offline(whole.path(), &cfg, &Dataset::new(O, A), &tgt, None).unwrap();
+    assert!(s.complete && s.updates == 300);
+    // The loss falls well below that of predicting the mean action.
+    let log = read_offline_log(&whole.path().join("log.jsonl")).unwrap();
+    let losses: Vec<f64> = log
+        .iter()
+        .filter_map(|r| match r {
+            OfflineLog::Update { metrics, .. } => metrics.get("loss").and_then(|v| v.as_f64()),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(losses.len(), 6);
+    let policy = OfflinePolicy::load(&whole.path().join("policy")).unwrap();
+    let acts = policy.act(&tgt.observations, None, 0).unwrap();
+    let mse: f64 = acts
+        .iter()
+        .zip(&tgt.actions)
+        .map(|(p, a)| f64::from(p - a).powi(2))
+        .sum::<f64>()
+        / acts.len() as f64;
+    let mean_a: Vec<f64> = (0..A)
+        .map(|k| {
+            tgt.actions
+                .iter()
+                .skip(k)
+                .step_by(A)
+                .map(|&v| f64::from(v))
+                .sum::<f64>()
+                / tgt.len() as f64
+        })
+        .collect();
+    let var: f64 = tgt
+        .actions
+        .iter()
+        .enumerate()
+        .map(|(i, &v)| (f64::from(v) - mean_a[i % A]).powi(2))
+        .sum::<f64>()
+        / tgt.actions.len() as f64;
+    assert!(
+        mse < 0.2 * var,
+        "BC mse {mse} against action variance {var}"
+    );
+    assert!(losses.last().unwrap() < &losses[0], "{losses:?}");
+    // Deterministic: the seed argument changes nothing.
+    assert_eq!(acts, policy.act(&tgt.observations, None, 7).unwrap());
+
+    // Interrupted twice, then finished: the same weights as the uninterrupted run.
+    let parts = tempfile::tempdir().unwrap();
+    let first = train_offline(parts.path(), &cfg, &Dataset::new(O, A), &tgt, Some(120)).unwrap();
+    assert!(!first.complete);
+    let rest = train_offline(parts.path(), &cfg, &Dataset::new(O, A), &tgt, None).unwrap();
+    assert!(rest.complete && rest.updates == 300);
+    let resumed = OfflinePolicy::load(&parts.path().join("policy")).unwrap();
+    assert_eq!(acts, resumed.act(&tgt.observations, None, 0).unwrap());
+
+    // Union mode trains on both datasets with mixed batches and no DARA classifiers.
+    let union = tiny_offline(Algo::Bc, Mode::Union);
+    let dir = tempfile::tempdir().unwrap();
+    let s = train_offline(dir.path(), &union, &src, &tgt, None).unwrap();
+    assert!(s.complete && s.updates == 6);
+    assert!(!dir.path().join("dara").exists());
+    let log = read_offline_log(&dir.path().join("log.jsonl")).unwrap();
+    assert!(
+        log.iter()
+            .any(|r| matches!(r, OfflineLog::PhaseDone { phase, .. } if phase == "union"))
+    );
+    // A bad BC config is refused with the field's name.
+    let mut bad = tiny_offline(Algo::Bc, Mode::Target);
+    bad.bc.lr = 0.0;
+    let err = train_offline(dir.path(), &bad, &src, &tgt, None)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("bc.lr"), "{err}");
+}

@@ -205,7 +205,7 @@ pub fn run_datasets(a: DatasetsArgs) -> anyhow::Result<()> {
     hdf5_files(&a.data_dir, &mut files)?;
     files.sort();
     println!(
-        "| dataset | env | kind | transitions | episodes | return mean | return std | normalized | policies |"
+        "| dataset | env | kind | transitions | complete episodes | return mean | return std | normalized | policies |"
     );
     println!("|---|---|---|---:|---:|---:|---:|---:|---|");
     for f in files {
@@ -213,7 +213,7 @@ pub fn run_datasets(a: DatasetsArgs) -> anyhow::Result<()> {
         let s = summary(&ds);
         let kind = env_of(&ds.metadata, &f);
         let norm = kind.map_or("-".into(), |k| {
-            format!("{:.1}", normalized_score(k, s.return_mean))
+            format!("{:.1}", normalized_score(k, s.complete_return_mean))
         });
         let policies: Vec<String> = ds
             .metadata
@@ -235,9 +235,9 @@ pub fn run_datasets(a: DatasetsArgs) -> anyhow::Result<()> {
                 .and_then(|v| v.as_str())
                 .unwrap_or("-"),
             s.transitions,
-            s.episodes,
-            s.return_mean,
-            s.return_std,
+            s.complete_episodes,
+            s.complete_return_mean,
+            s.complete_return_std,
             norm,
             if policies.is_empty() {
                 "-".into()

@@ -99,6 +99,13 @@ pub enum Method {
     /// Value-guided Diffuser, source pre-training then target fine-tuning.
     #[serde(rename = "diffuser-ft")]
     DiffuserFt,
+    /// Behaviour cloning on the target data (a reference row: it imitates the policy that
+    /// collected the target data).
+    #[serde(rename = "bc-target")]
+    BcTarget,
+    /// Behaviour cloning on source ∪ target (batches half target, as the planner's).
+    #[serde(rename = "bc-all")]
+    BcAll,
 }
 
 /// What trains a method.
@@ -128,6 +135,8 @@ impl Method {
             Method::DiffuserSource => "diffuser-source",
             Method::DiffuserTarget => "diffuser-target",
             Method::DiffuserFt => "diffuser-ft",
+            Method::BcTarget => "bc-target",
+            Method::BcAll => "bc-all",
         }
     }
 
@@ -146,6 +155,8 @@ impl Method {
             Method::DiffuserSource => Trainer::Diffuser(DiffuserMode::Source),
             Method::DiffuserTarget => Trainer::Diffuser(DiffuserMode::Target),
             Method::DiffuserFt => Trainer::Diffuser(DiffuserMode::Finetune),
+            Method::BcTarget => Trainer::Offline(Algo::Bc, Mode::Target),
+            Method::BcAll => Trainer::Offline(Algo::Bc, Mode::Union),
         }
     }
 }
@@ -214,7 +225,7 @@ impl BudgetName {
                 max_steps: 5,
                 extra_guidance: Vec::new(),
             },
-            // 3 seeds x 4 = 12 episodes, chosen from the eval cost measured in the real run
+            // Eval cost, measured when the count was 3 seeds x 4 = 12 episodes in the real run
             // directories (runs/experiments/cpu-main, 42 runs at 3 x 2 = 6 episodes, release
             // binary, CPU-s from each summary's `compute`): BCQ, the dearest model-free
             // baseline, spends 2.9-3.0 eval CPU-s per 1000-step halfcheetah episode (it ranks
@@ -226,9 +237,12 @@ impl BudgetName {
             // value-guided Diffuser is the exception: 11-15 CPU-s per episode against 54-79
             // CPU-s of training (runs/h2, revision 7c8ffff), already more than its training
             // at 6 episodes. The report's Protocol section prints these costs from the runs.
+            // 30 episodes (3 seeds x 10): a 12-episode cell carried about +-4 points of
+            // standard error (episode std about 15), too coarse to rank the methods; at 30
+            // the method's evaluation is still well under its training CPU.
             BudgetName::Cpu => EvalSpec {
                 seeds: vec![0, 1, 2],
-                episodes_per_seed: 4,
+                episodes_per_seed: 10,
                 // As when the costs above were measured.
                 concurrency: 6,
                 max_steps: offdyn_envs::MAX_EPISODE_STEPS,
@@ -276,28 +290,9 @@ impl BudgetName {
             run_dir.to_path_buf(),
             preset,
         );
+        // The cpu budget is the cpu preset's recipe as it stands (TrainConfig::new).
         cfg.context_set = context_set;
         cfg.seed = seed;
-        if self == BudgetName::Cpu {
-            // The cpu preset's networks with fewer denoiser updates (a CPU run of the whole
-            // grid must fit in hours), a larger learning rate and no EMA: Diffuser's EMA
-            // (0.995 every 10 updates) is sized for 1M updates and at 5k still shipped weights
-            // thousands of updates old (docs/method-diagnostics.md measures each change).
-            let steps = if setting.starts_with("hopper") {
-                CPU_DENOISER_STEPS_HOPPER
-            } else {
-                CPU_DENOISER_STEPS
-            };
-            cfg.denoiser.steps = steps;
-            cfg.denoiser.lr = CPU_DENOISER_LR;
-            // Decay 0: every EMA update (each 10 updates, the last at the final one) copies
-            // the weights, so the bundle holds the final weights.
-            cfg.denoiser.ema_decay = 0.0;
-            cfg.denoiser.ema_start = 0;
-            cfg.classifier.steps = CPU_CONTEXT_STEPS;
-            cfg.inverse.steps = CPU_CONTEXT_STEPS;
-            cfg.checkpoint_every = 500;
-        }
         cfg
     }
 
@@ -348,6 +343,7 @@ impl BudgetName {
                 let (updates, finetune) = match algo {
                     Algo::Cql => CPU_CQL_UPDATES,
                     Algo::Bcq => CPU_BCQ_UPDATES,
+                    Algo::Bc => CPU_BC_UPDATES,
                 };
                 c.updates = updates;
                 c.finetune_updates = finetune;
@@ -376,18 +372,13 @@ impl BudgetName {
 // 19 updates/s on one dataset and 10-13 in joint batches; DARA's classifiers 2,000 steps in
 // 7.6 s. So one run trains for about 2-4 minutes, plus its evaluation.
 
-/// `cpu` budget: denoiser updates (halfcheetah, walker2d; horizon 4, about 30 ms each).
-pub const CPU_DENOISER_STEPS: usize = 15_000;
-/// `cpu` budget: denoiser updates on hopper (horizon 16, about 2.3x slower per update).
-pub const CPU_DENOISER_STEPS_HOPPER: usize = 8_000;
-/// `cpu` budget: denoiser learning rate (Diffuser's 2e-4 is tuned for 1M updates).
-pub const CPU_DENOISER_LR: f64 = 1e-3;
-/// `cpu` budget: classifier and inverse-model updates each.
-pub const CPU_CONTEXT_STEPS: usize = 3_000;
 /// `cpu` budget: CQL updates (pre-training or joint, fine-tuning).
 pub const CPU_CQL_UPDATES: (u64, u64) = (400, 100);
 /// `cpu` budget: BCQ updates (pre-training or joint, fine-tuning).
 pub const CPU_BCQ_UPDATES: (u64, u64) = (2_000, 500);
+/// `cpu` budget: behaviour-cloning updates (batch 256; about 1 ms each, so the budget is
+/// set by convergence of the loss, not by time).
+pub const CPU_BC_UPDATES: (u64, u64) = (20_000, 0);
 /// `cpu` budget: DARA classifier steps.
 pub const CPU_DARA_STEPS: u64 = 2_000;
 /// `cpu` budget of the value-guided Diffuser: denoiser and value-model (pre-)training

@@ -19,6 +19,10 @@ use crate::util::{command_line, git_revision};
 
 mod discussion;
 
+/// Behaviour cloning, the reference every method should at least match: Table 1's first
+/// columns here (not in the paper), and baselines like the others.
+pub const REFERENCE_METHODS: [Method; 2] = [Method::BcTarget, Method::BcAll];
+
 /// Table 1's columns, in the paper's order.
 pub const TABLE1_METHODS: [Method; 8] = [
     Method::DiffuserSource,
@@ -146,6 +150,8 @@ pub fn scan(root: &Path) -> anyhow::Result<Vec<FoundRun>> {
 struct Cell {
     /// Per run: mean normalized score, std over its evaluation seeds.
     runs: Vec<(f64, f64)>,
+    /// Per run: std over its episodes and the number of episodes.
+    episodes: Vec<(f64, usize)>,
 }
 
 impl Cell {
@@ -158,6 +164,26 @@ impl Cell {
             [one] => one.1,
             many => std_dev(&many.iter().map(|r| r.0).collect::<Vec<_>>()).unwrap_or(0.0),
         }
+    }
+    /// Standard error of the cell's mean: the std over training seeds / sqrt(seeds) with
+    /// several seeds, the std over episodes / sqrt(episodes) with one.
+    fn sem(&self) -> f64 {
+        match (self.runs.as_slice(), self.episodes.as_slice()) {
+            ([_], [(sd, n)]) => sd / (*n.max(&1) as f64).sqrt(),
+            (many, _) => self.std() / (many.len().max(1) as f64).sqrt(),
+        }
+    }
+    /// Episodes per run (the smallest, when runs differ).
+    fn episodes_per_run(&self) -> usize {
+        self.episodes.iter().map(|e| e.1).min().unwrap_or(0)
+    }
+    fn push(
+        &mut self,
+        score: &offdyn_client::stats::Summary,
+        over_seeds: &offdyn_client::stats::Summary,
+    ) {
+        self.runs.push((score.mean, over_seeds.std));
+        self.episodes.push((score.std, score.n));
     }
     fn render(&self) -> Option<String> {
         let m = self.mean()?;
@@ -217,6 +243,60 @@ fn has_data(datasets_dir: &Path, setting: &str) -> bool {
     })
 }
 
+/// The D4RL-normalized score of the complete episodes of `setting`'s target dataset under
+/// `datasets_dir` (None when the file is missing or unreadable).
+fn target_data_score(datasets_dir: &Path, setting: &str) -> Option<f64> {
+    let kind = offdyn_envs::variant(setting).ok()?.kind;
+    let ds = offdyn_data::read_hdf5(&datasets_dir.join(format!("{setting}-target.hdf5"))).ok()?;
+    let s = offdyn_data::summary(&ds);
+    (s.complete_episodes > 0).then(|| offdyn_envs::normalized_score(kind, s.complete_return_mean))
+}
+
+/// `table1.json`: every Table 1 cell in machine-readable form (see `docs/results.md`).
+fn table1_json(
+    budgets: &[&str],
+    settings: &[&str],
+    target_data: &BTreeMap<String, f64>,
+    cells: &BTreeMap<(String, Method), Cell>,
+) -> serde_json::Value {
+    let mut out = serde_json::Map::new();
+    for s in settings {
+        let mut methods = serde_json::Map::new();
+        for m in REFERENCE_METHODS.iter().chain(&TABLE1_METHODS) {
+            if let Some(c) = cells.get(&(s.to_string(), *m))
+                && let Some(mean) = c.mean()
+            {
+                methods.insert(
+                    m.name().to_string(),
+                    serde_json::json!({
+                        "mean": mean,
+                        "std": c.std(),
+                        "sem": c.sem(),
+                        "seeds": c.runs.len(),
+                        "episodes": c.episodes_per_run(),
+                    }),
+                );
+            }
+        }
+        out.insert(
+            s.to_string(),
+            serde_json::json!({
+                "target_data": target_data.get(*s),
+                "methods": methods,
+            }),
+        );
+    }
+    serde_json::json!({
+        "budget": {
+            "names": budgets,
+            "about": "The training budget of every run is in its summary's `compute` and in \
+                      the page's Protocol section; std is over training seeds (over \
+                      evaluation seeds with one), sem is the standard error of the mean.",
+        },
+        "settings": out,
+    })
+}
+
 /// Builds the page into `out` (and its PNGs beside it); returns the page.
 pub fn build(
     runs_dir: &Path,
@@ -246,20 +326,12 @@ pub fn build(
             cells
                 .entry((s.key.setting.clone(), s.key.method))
                 .or_default()
-                .runs
-                .push((
-                    s.normalized_score.mean,
-                    s.normalized_score_over_eval_seeds.std,
-                ));
+                .push(&s.normalized_score, &s.normalized_score_over_eval_seeds);
             if let Some(g) = s.at_guidance(W0) {
                 cells_w0
                     .entry((s.key.setting.clone(), s.key.method))
                     .or_default()
-                    .runs
-                    .push((
-                        g.normalized_score.mean,
-                        g.normalized_score_over_eval_seeds.std,
-                    ));
+                    .push(&g.normalized_score, &g.normalized_score_over_eval_seeds);
             }
             if let Some(w) = configured_guidance(r) {
                 configured_w.entry(s.key.method).or_default().push(w);
@@ -492,13 +564,17 @@ pub fn build(
                 } else {
                     String::new()
                 },
-                if c.mode == offdyn_agents::offline::Mode::Joint {
-                    format!(
+                match c.mode {
+                    offdyn_agents::offline::Mode::Joint => format!(
                         " on source ∪ target (target fraction {}), DARA classifiers {} steps",
                         c.target_fraction, c.dara.steps
-                    )
-                } else {
-                    String::new()
+                    ),
+                    offdyn_agents::offline::Mode::Union => format!(
+                        " on source ∪ target (target fraction {})",
+                        c.target_fraction
+                    ),
+                    offdyn_agents::offline::Mode::Target => " on target".to_string(),
+                    _ => String::new(),
                 }
             ),
         };
@@ -534,22 +610,37 @@ pub fn build(
         )?;
     }
     // Columns: (label, method, at w = 0).
-    let mut columns: Vec<(String, Method, bool)> = TABLE1_METHODS
+    let mut columns: Vec<(String, Method, bool)> = REFERENCE_METHODS
         .iter()
+        .chain(&TABLE1_METHODS)
         .map(|&m| (m.to_string(), m, false))
         .collect();
     if ours_w0 {
         columns.push(("ours uncond. (w=0)".into(), Method::Ours, true));
     }
-    write!(w, "| setting |")?;
+    writeln!(
+        w,
+        "Column `target data` is the normalized score of the target dataset's complete \
+         episodes: the behaviour policy's own score in the target dynamics (read from the \
+         dataset under `{}`). Each cell's standard error is in `table1.json` beside this page.\n",
+        datasets_dir.display()
+    )?;
+    let target_data: BTreeMap<String, f64> = settings
+        .iter()
+        .filter_map(|s| target_data_score(datasets_dir, s).map(|v| (s.to_string(), v)))
+        .collect();
+    write!(w, "| setting | target data |")?;
     for (label, _, _) in &columns {
         write!(w, " {label} |")?;
     }
     writeln!(w)?;
-    writeln!(w, "|---|{}", "---|".repeat(columns.len()))?;
+    writeln!(w, "|---|---|{}", "---|".repeat(columns.len()))?;
     let mut col_means: BTreeMap<(Method, bool), Vec<f64>> = BTreeMap::new();
     for s in &settings {
-        write!(w, "| {s} |")?;
+        match target_data.get(*s) {
+            Some(v) => write!(w, "| {s} | {v:.1} |")?,
+            None => write!(w, "| {s} | no data |")?,
+        }
         for &(_, m, w0) in &columns {
             let cell = if w0 { &cells_w0 } else { &cells }.get(&(s.to_string(), m));
             let text = match cell.and_then(Cell::render) {
@@ -566,7 +657,20 @@ pub fn build(
         }
         writeln!(w)?;
     }
-    write!(w, "| **average** |")?;
+    write!(
+        w,
+        "| **average** | {} |",
+        if target_data.is_empty() {
+            "no data".to_string()
+        } else {
+            format!(
+                "{:.1} ({}/{} settings)",
+                mean(&target_data.values().copied().collect::<Vec<_>>()).unwrap_or(0.0),
+                target_data.len(),
+                settings.len()
+            )
+        }
+    )?;
     for &(_, m, w0) in &columns {
         match col_means.get(&(m, w0)) {
             Some(v) if !v.is_empty() => write!(
@@ -580,6 +684,19 @@ pub fn build(
         }
     }
     writeln!(w, "\n")?;
+    let budget_names: Vec<&str> = runs
+        .iter()
+        .map(|r| r.run.spec.budget.name())
+        .collect::<std::collections::BTreeSet<_>>()
+        .into_iter()
+        .collect();
+    let json = table1_json(&budget_names, &settings, &target_data, &cells);
+    let json_path = fig_dir.join("table1.json");
+    let text = serde_json::to_string_pretty(&json)? + "\n";
+    let tmp = json_path.with_extension("json.tmp");
+    std::fs::write(&tmp, text).with_context(|| format!("cannot write {}", tmp.display()))?;
+    std::fs::rename(&tmp, &json_path)
+        .with_context(|| format!("cannot write {}", json_path.display()))?;
 
     // Comparison with the paper's claim, computed.
     writeln!(w, "### Against the paper's claim\n")?;
@@ -589,8 +706,9 @@ pub fn build(
          beating every baseline in every setting. Here, over the settings where the method and \
          at least one baseline finished:\n"
     )?;
-    let baselines: Vec<Method> = TABLE1_METHODS
+    let baselines: Vec<Method> = REFERENCE_METHODS
         .iter()
+        .chain(&TABLE1_METHODS)
         .copied()
         .filter(|&m| m != Method::Ours)
         .collect();
@@ -644,6 +762,23 @@ pub fn build(
                 }
             )?;
         }
+    }
+    let against_data: Vec<(f64, f64)> = settings
+        .iter()
+        .filter_map(|s| {
+            let o = cells
+                .get(&(s.to_string(), Method::Ours))
+                .and_then(Cell::mean)?;
+            Some((o, *target_data.get(*s)?))
+        })
+        .collect();
+    if !against_data.is_empty() {
+        writeln!(
+            w,
+            "\nOurs is at or above the target data's own score in {} of {} settings with both.",
+            against_data.iter().filter(|(o, t)| o >= t).count(),
+            against_data.len()
+        )?;
     }
     if compared == 0 {
         writeln!(w, "- no setting has both yet.")?;

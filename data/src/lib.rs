@@ -22,7 +22,7 @@ pub use error::{DataError, Result};
 pub use hdf5io::{METADATA_ATTR, read_hdf5, read_hdf5_expect, write_hdf5};
 pub use normalize::{Normalizer, NormalizerKind};
 pub use sampler::{StratifiedBatch, StratifiedSampler};
-pub use summary::{DatasetSummary, summary};
+pub use summary::{DatasetSummary, TIME_LIMIT, complete_episode_returns, summary};
 pub use window::{
     ReturnScale, Window, WindowIndex, window_index, window_index_with, window_returns,
 };

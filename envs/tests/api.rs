@@ -346,26 +346,51 @@ fn hopper_terminates_when_it_falls_and_is_paid_on_that_step() {
     let mut env = Env::new(model("hopper"));
     env.reset(0);
     let mut steps = 0;
+    // Hopper-v4: dt = frame_skip 4 x timestep 0.002; control cost 1e-3 * sum(a^2) = 3e-3.
+    let dt = 4.0 * 0.002;
     loop {
+        let x_before = env.qpos()[0];
         let r = env.step(&[1.0, -1.0, 1.0]).unwrap();
+        let x_velocity = (env.qpos()[0] - x_before) / dt;
         steps += 1;
+        // reward = x velocity + healthy reward 1.0 - control cost, on every step.
+        let healthy_reward = r.reward - x_velocity + 3e-3;
         if r.terminated {
-            // healthy reward 1.0 is paid on the terminating step too (v4).
-            let x_vel_plus_one = r.reward + 1e-3 * 3.0;
-            assert!(x_vel_plus_one.is_finite());
+            // The healthy reward is paid on the terminating step too (v4 with
+            // terminate_when_unhealthy), although the robot is no longer healthy.
             assert!(!env.is_healthy());
+            assert!(
+                (healthy_reward - 1.0).abs() < 1e-9,
+                "terminating step paid a healthy reward of {healthy_reward}"
+            );
             break;
         }
+        assert!(
+            (healthy_reward - 1.0).abs() < 1e-9,
+            "step {steps}: {healthy_reward}"
+        );
         assert!(steps < 1000, "hopper never fell");
     }
 }
 
 #[test]
 fn normalized_score_uses_d4rl_constants() {
+    // D4RL's REF_MIN_SCORE / REF_MAX_SCORE of the v2 locomotion datasets (d4rl/infos.py),
+    // pinned: a wrong constant would move every score in every table.
+    let pinned = [
+        (EnvKind::Hopper, -20.272305, 3234.3),
+        (EnvKind::HalfCheetah, -280.178953, 12135.0),
+        (EnvKind::Walker2d, 1.629008, 4592.3),
+    ];
+    for (kind, lo, hi) in pinned {
+        assert_eq!(reference_returns(kind), (lo, hi), "{kind:?}");
+    }
+    assert_eq!(EnvKind::ALL.len(), pinned.len());
     for kind in EnvKind::ALL {
         let (lo, hi) = reference_returns(kind);
         assert!(normalized_score(kind, lo).abs() < 1e-12);
         assert!((normalized_score(kind, hi) - 100.0).abs() < 1e-9);
+        assert!((normalized_score(kind, (lo + hi) / 2.0) - 50.0).abs() < 1e-9);
     }
     assert!((normalized_score(EnvKind::Hopper, 3234.3) - 100.0).abs() < 1e-9);
     assert!((normalized_score(EnvKind::HalfCheetah, -280.178953)).abs() < 1e-12);

@@ -208,6 +208,9 @@ impl Manifest {
             preset: self.preset.name().to_string(),
             context_set: self.context_set.name().to_string(),
             provenance: self.provenance.clone(),
+            state_bounds: Some(crate::planner::StateBounds::of_normalizer(
+                &self.obs_normalizer,
+            )),
         }
     }
 }

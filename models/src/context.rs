@@ -138,8 +138,12 @@ pub struct ContextStats {
     pub return_gamma: f32,
     /// Smallest raw discounted window return (maps to 0).
     pub return_min: f32,
-    /// Largest raw discounted window return (maps to 1).
+    /// Largest raw discounted window return of the windows named by `return_reference` (maps
+    /// to 1; larger returns are clamped to 1).
     pub return_max: f32,
+    /// Which windows `return_max` was taken over (bundles written before this field: joint).
+    #[serde(default)]
+    pub return_reference: ReturnReference,
 }
 
 impl ContextStats {
@@ -156,6 +160,7 @@ impl ContextStats {
             return_gamma: 0.99,
             return_min: 0.0,
             return_max: 1.0,
+            return_reference: ReturnReference::Joint,
         }
     }
 
@@ -196,6 +201,20 @@ impl ContextStats {
             *v = minmax(*v, *lo, *hi);
         }
     }
+}
+
+/// What `return = 1` means: the scale of the return context (min-max, clamped to [0, 1]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ReturnReference {
+    /// 1 is the best window return over source ∪ target (in most settings a source window,
+    /// which no target window reaches).
+    #[default]
+    Joint,
+    /// 1 is the best target window return; better source windows are clamped to 1. So the
+    /// target context `[1, 1, 0]` asks for the best return seen in the target-domain data,
+    /// as the service's API documents it.
+    Target,
 }
 
 /// Default epsilon of Eq. 4.

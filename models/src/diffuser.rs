@@ -269,6 +269,9 @@ impl DiffuserManifest {
                 "guide": self.guide,
                 "training": self.provenance,
             }),
+            state_bounds: Some(crate::planner::StateBounds::of_normalizer(
+                &self.obs_normalizer,
+            )),
         }
     }
 }

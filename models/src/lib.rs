@@ -35,7 +35,8 @@ pub use context::ContextSet;
 pub use diffusion::{Sampler, SamplerKind};
 pub use kernels::Kernels;
 pub use planner::{
-    ModelInfo, Plan, PlanOptions, PlanRequest, Planner, PlannerKind, TARGET_CONTEXT, WarmStart,
+    ModelInfo, Plan, PlanOptions, PlanRequest, Planner, PlannerKind, STATE_LIMIT_STD, StateBounds,
+    TARGET_CONTEXT, WarmStart,
 };
 pub use preset::Preset;
 pub use sampler::DiffusionPlanner;

@@ -20,6 +20,47 @@ pub enum PlannerKind {
     Policy,
 }
 
+/// How far from its training data a request's state may lie, in standard deviations of the
+/// model's state normalizer: each component must be within `shift ± STATE_LIMIT_STD * scale`.
+/// Training states lie within about 10 of them; a state 1e38 away would overflow the
+/// network's arithmetic into a non-finite plan.
+pub const STATE_LIMIT_STD: f32 = 100.0;
+
+/// The per-component range of states a model accepts (see [`STATE_LIMIT_STD`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StateBounds {
+    /// Smallest accepted value of each component.
+    pub low: Vec<f32>,
+    /// Largest accepted value of each component.
+    pub high: Vec<f32>,
+}
+
+impl StateBounds {
+    /// `shift ± STATE_LIMIT_STD * |scale|` of a state normalizer.
+    pub fn of_normalizer(n: &Normalizer) -> Self {
+        let (low, high) = n
+            .shift
+            .iter()
+            .zip(&n.scale)
+            .map(|(s, c)| {
+                let r = STATE_LIMIT_STD * c.abs();
+                (s - r, s + r)
+            })
+            .unzip();
+        Self { low, high }
+    }
+
+    /// The first component of `state` outside the bounds, as `(index, value, low, high)`.
+    pub fn violation(&self, state: &[f32]) -> Option<(usize, f32, f32, f32)> {
+        state
+            .iter()
+            .zip(self.low.iter().zip(&self.high))
+            .enumerate()
+            .find(|&(_, (&v, (&lo, &hi)))| !(lo..=hi).contains(&v))
+            .map(|(i, (&v, (&lo, &hi)))| (i, v, lo, hi))
+    }
+}
+
 /// Static description of a loaded model, for `ListModels`/`GetModel` and validation.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ModelInfo {
@@ -47,6 +88,8 @@ pub struct ModelInfo {
     pub context_set: String,
     /// Free-form provenance (the bundle manifest's provenance object).
     pub provenance: serde_json::Value,
+    /// States the model accepts (from its state normalizer; `None`: any finite state).
+    pub state_bounds: Option<StateBounds>,
 }
 
 /// One plan request, already validated for shape by the caller.

@@ -92,6 +92,10 @@ pub struct DenoiserStageConfig {
     pub context_dropout: f32,
     /// Discount of the return context (Decision Diffuser: 0.99).
     pub return_gamma: f32,
+    /// Which windows' best return the return context's 1 stands for (configs written before
+    /// this field existed: `joint`).
+    #[serde(default)]
+    pub return_reference: crate::context::ReturnReference,
 }
 
 /// Everything one run of Algorithm 1 needs.
@@ -135,9 +139,18 @@ pub struct TrainConfig {
     pub checkpoint_every: usize,
 }
 
+/// `cpu` preset: denoiser updates (halfcheetah, walker2d; horizon 4 and 16).
+pub const CPU_DENOISER_STEPS: usize = 15_000;
+/// `cpu` preset: denoiser updates on hopper (horizon 16, about 2.3x slower per update than
+/// halfcheetah's).
+pub const CPU_DENOISER_STEPS_HOPPER: usize = 8_000;
+/// `cpu` preset: classifier and inverse-model updates each.
+pub const CPU_CONTEXT_STEPS: usize = 3_000;
+
 impl TrainConfig {
-    /// Defaults of `preset` (paper: Diffuser's and the paper's numbers; cpu: sized for this
-    /// machine; tiny: for tests).
+    /// Defaults of `preset` (paper: Diffuser's and the paper's numbers; cpu: the recipe
+    /// measured on this machine, [`CPU_DENOISER_STEPS`] updates at lr 1e-3 with no EMA and
+    /// the return context scaled to the target data; tiny: for tests).
     pub fn new(
         env: &str,
         source: PathBuf,
@@ -145,9 +158,11 @@ impl TrainConfig {
         run_dir: PathBuf,
         preset: Preset,
     ) -> Self {
+        let hopper = env.to_ascii_lowercase().starts_with("hopper");
         let (cls_steps, den_steps, batch, log_every, ckpt) = match preset {
             Preset::Tiny => (40, 30, 8, 5, 10),
-            Preset::Cpu => (5_000, 20_000, 32, 100, 1_000),
+            Preset::Cpu if hopper => (CPU_CONTEXT_STEPS, CPU_DENOISER_STEPS_HOPPER, 32, 100, 500),
+            Preset::Cpu => (CPU_CONTEXT_STEPS, CPU_DENOISER_STEPS, 32, 100, 500),
             Preset::Paper => (200_000, 1_000_000, 32, 1_000, 10_000),
         };
         let mlp = MlpStageConfig {
@@ -173,17 +188,26 @@ impl TrainConfig {
             denoiser: DenoiserStageConfig {
                 steps: den_steps,
                 batch_size: batch,
-                lr: if preset == Preset::Tiny { 1e-3 } else { 2e-4 },
+                // Diffuser's lr 2e-4 and EMA (0.995 every 10 updates) are sized for 1M updates;
+                // at the cpu budget the EMA shipped weights thousands of updates old and the
+                // smaller lr had not converged (docs/method-diagnostics.md). Decay 0: every EMA
+                // update copies the weights, so the bundle holds the final ones.
+                lr: if preset == Preset::Paper { 2e-4 } else { 1e-3 },
                 grad_clip_norm: Some(1.0),
-                ema_decay: 0.995,
-                ema_start: if preset == Preset::Paper {
-                    2_000
-                } else {
-                    den_steps / 10
+                ema_decay: match preset {
+                    Preset::Paper => 0.995,
+                    Preset::Cpu => 0.0,
+                    Preset::Tiny => 0.995,
+                },
+                ema_start: match preset {
+                    Preset::Paper => 2_000,
+                    Preset::Cpu => 0,
+                    Preset::Tiny => den_steps / 10,
                 },
                 ema_every: 10,
                 context_dropout: 0.5,
                 return_gamma: 0.99,
+                return_reference: crate::context::ReturnReference::Target,
             },
             log_every,
             checkpoint_every: ckpt,
@@ -914,19 +938,27 @@ pub fn compute_contexts(
         .max(1e-6);
     stats.kappa = kappa;
 
-    // Returns: each dataset's window returns back to raw units, then one joint [0, 1] scale.
+    // Returns: each dataset's window returns back to raw units, then one [0, 1] scale whose
+    // top is the best window over source ∪ target or over target alone (`context::ReturnReference`).
     let gamma = cfg.denoiser.return_gamma;
     let (rs, ss) = window_returns(&source.data, &source.windows, gamma);
     let (rt, st) = window_returns(&target.data, &target.windows, gamma);
     let raw_s: Vec<f32> = rs.iter().map(|&r| ss.unscale(r)).collect();
     let raw_t: Vec<f32> = rt.iter().map(|&r| st.unscale(r)).collect();
-    let (rmin, rmax) = raw_s
+    let (rmin, joint_max) = raw_s
         .iter()
         .chain(&raw_t)
         .fold((f32::INFINITY, f32::NEG_INFINITY), |(l, h), &v| {
             (l.min(v), h.max(v))
         });
+    let rmax = match cfg.denoiser.return_reference {
+        crate::context::ReturnReference::Joint => joint_max,
+        crate::context::ReturnReference::Target => {
+            raw_t.iter().fold(f32::NEG_INFINITY, |h, &v| h.max(v))
+        }
+    };
     stats.return_gamma = gamma;
+    stats.return_reference = cfg.denoiser.return_reference;
     stats.return_min = rmin;
     stats.return_max = rmax;
     let scale = |r: f32| crate::context::minmax(r, rmin, rmax);

@@ -172,3 +172,67 @@ fn paused_run_resumes_from_its_checkpoints() {
         .max();
     assert_eq!(last_step, Some(20));
 }
+
+/// The return context's scale: `joint` puts 1 at the best window over source ∪ target, `target`
+/// at the best target window (source windows above it are clamped to 1), so that `[1, 1, 0]`
+/// asks for a return the target data has.
+#[test]
+fn the_return_reference_sets_where_return_one_lies() {
+    let src = dataset(4, 12, 0.3, 1, "hopper");
+    let mut tgt = dataset(2, 12, 0.1, 2, "hopper");
+    // Target rewards well below every source reward: no target window reaches the source's best.
+    for r in &mut tgt.rewards {
+        *r -= 10.0;
+    }
+    let run = |reference: &str| -> (serde_json::Value, serde_json::Value) {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let mut c = config(&tmp.path().join("run"));
+        c.denoiser.steps = 2;
+        c.classifier.steps = 2;
+        c.inverse.steps = 2;
+        c.denoiser.return_reference =
+            serde_json::from_value(serde_json::json!(reference)).expect("reference");
+        let bundle = run_algorithm1_on(
+            &c,
+            src.clone(),
+            tgt.clone(),
+            serde_json::Value::Null,
+            opts(None),
+        )
+        .expect("train");
+        let manifest: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(bundle.join("manifest.json")).expect("manifest"),
+        )
+        .expect("json");
+        let summary: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(tmp.path().join("run").join("summary.json")).expect("summary"),
+        )
+        .expect("json");
+        (
+            manifest["context_models"]["stats"].clone(),
+            summary["context_ranges"].clone(),
+        )
+    };
+    let (joint, joint_ranges) = run("joint");
+    let (target, target_ranges) = run("target");
+    assert_eq!(joint["return_reference"], "joint");
+    assert_eq!(target["return_reference"], "target");
+    assert_eq!(joint["return_min"], target["return_min"]);
+    let (jmax, tmax) = (
+        joint["return_max"].as_f64().expect("max"),
+        target["return_max"].as_f64().expect("max"),
+    );
+    assert!(
+        tmax < jmax,
+        "target reference {tmax} must lie below the joint one {jmax}"
+    );
+    // Quantiles [min, 10%, 50%, 90%, max] of the return context per dataset.
+    let top = |r: &serde_json::Value, set: &str| r[set]["return"][4].as_f64().expect("q");
+    assert!(top(&joint_ranges, "target") < 0.99, "{joint_ranges}");
+    assert_eq!(top(&joint_ranges, "source"), 1.0);
+    assert_eq!(top(&target_ranges, "target"), 1.0, "{target_ranges}");
+    assert_eq!(top(&target_ranges, "source"), 1.0);
+    // Source windows above the best target window are clamped, not extrapolated.
+    let median = |r: &serde_json::Value| r["source"]["return"][2].as_f64().expect("q");
+    assert_eq!(median(&target_ranges), 1.0, "{target_ranges}");
+}

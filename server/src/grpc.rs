@@ -382,6 +382,14 @@ fn to_model_info(info: &ModelInfo, limits: &Limits, max_batch: usize) -> pb::Mod
         provenance_json: info.provenance.to_string(),
         max_candidates: limits.max_candidates as u32,
         max_batch: max_batch as u32,
+        state_low: info
+            .state_bounds
+            .as_ref()
+            .map_or_else(Vec::new, |b| b.low.clone()),
+        state_high: info
+            .state_bounds
+            .as_ref()
+            .map_or_else(Vec::new, |b| b.high.clone()),
     }
 }
 

@@ -310,6 +310,19 @@ fn check_shape(plan: &Plan, info: &ModelInfo) -> Result<(), String> {
             "plan has (action, states, actions) lengths {got:?}, manifest implies {want:?}"
         ));
     }
+    // Never answer OK with a non-finite value: a controller would send it to its motors.
+    for (field, values) in [
+        ("action", &plan.action),
+        ("planned_states", &plan.states),
+        ("planned_actions", &plan.actions),
+    ] {
+        if let Some((i, v)) = values.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+            return Err(format!(
+                "the model produced a non-finite plan ({field}[{i}] is {v}); nothing was \
+                 answered from it"
+            ));
+        }
+    }
     Ok(())
 }
 

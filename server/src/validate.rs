@@ -88,6 +88,18 @@ pub fn validate(request: &PlanRequest, info: &ModelInfo, limits: &Limits) -> Res
             "state[{i}] is {v}; every state value must be finite"
         ));
     }
+    if let Some((i, v, lo, hi)) = info
+        .state_bounds
+        .as_ref()
+        .and_then(|b| b.violation(&request.state))
+    {
+        return bad(format!(
+            "state[{i}] is {v}; model `{}` accepts state[{i}] within [{lo}, {hi}] (its training \
+             data's mean ± {} standard deviations)",
+            info.name,
+            offdyn_models::STATE_LIMIT_STD
+        ));
+    }
     for (name, v) in CONTEXT_NAMES.iter().zip(request.context) {
         if !v.is_finite() || v.abs() > CONTEXT_LIMIT {
             return bad(format!(
@@ -142,6 +154,10 @@ mod tests {
             preset: "tiny".into(),
             context_set: "r+ds+id".into(),
             provenance: serde_json::Value::Null,
+            state_bounds: Some(offdyn_models::StateBounds {
+                low: vec![-10.0; 3],
+                high: vec![10.0; 3],
+            }),
         }
     }
 
@@ -173,6 +189,9 @@ mod tests {
             (|r| r.state.push(1.0), "state has 4 values"),
             (|r| r.state[1] = f32::NAN, "state[1] is NaN"),
             (|r| r.state[2] = f32::INFINITY, "state[2] is inf"),
+            // Finite but far outside the training data: would overflow into a NaN plan.
+            (|r| r.state[0] = 1e38, "accepts state[0] within [-10, 10]"),
+            (|r| r.state[1] = -10.5, "accepts state[1] within [-10, 10]"),
             (|r| r.context[0] = 2.0, "context.return is 2"),
             (|r| r.context[1] = f32::NAN, "context.dynamics_score"),
             (|r| r.context[2] = -1.6, "context.inverse_context"),

@@ -36,6 +36,8 @@ struct Fixture {
     reference: pb::PlanResponse,
     max_steps: u32,
     horizon: usize,
+    /// The model's accepted state range (GetModel's state_low / state_high).
+    state_bounds: (Vec<f32>, Vec<f32>),
     _server: RunningServer,
     _tmp: tempfile::TempDir,
 }
@@ -80,6 +82,7 @@ fn fixture() -> &'static Fixture {
             reference,
             max_steps: info.max_steps,
             horizon: info.horizon as usize,
+            state_bounds: (info.state_low.clone(), info.state_high.clone()),
             _server: server,
             _tmp: tmp,
         }
@@ -106,8 +109,18 @@ fn check_reference(f: &Fixture, got: Result<pb::PlanResponse, tonic::Status>) {
     );
 }
 
-/// A plan of the right shapes for the test model.
+/// A plan of the right shapes for the test model, every value finite.
 fn check_well_formed(f: &Fixture, p: &pb::PlanResponse) {
+    for (field, v) in [
+        ("action", &p.action),
+        ("planned_states", &p.planned_states),
+        ("planned_actions", &p.planned_actions),
+    ] {
+        assert!(
+            v.iter().all(|x| x.is_finite()),
+            "an OK plan has a non-finite {field}: {v:?}"
+        );
+    }
     assert_eq!(p.model, MODEL);
     assert_eq!(p.action.len(), ACT_DIM);
     assert_eq!(p.planned_states.len(), f.horizon * OBS_DIM);
@@ -121,7 +134,7 @@ fn check_well_formed(f: &Fixture, p: &pb::PlanResponse) {
 
 /// Whether the server must accept `r` (the rules of `offdyn_server::validate` and the model
 /// lookup, restated independently).
-fn is_valid(r: &pb::PlanRequest, max_steps: u32) -> bool {
+fn is_valid(r: &pb::PlanRequest, max_steps: u32, bounds: &(Vec<f32>, Vec<f32>)) -> bool {
     let in_ctx = |v: f32| v.is_finite() && v.abs() <= 1.5;
     let ctx_ok = r.context.as_ref().is_none_or(|c| {
         in_ctx(c.r#return) && in_ctx(c.dynamics_score) && in_ctx(c.inverse_context)
@@ -130,6 +143,10 @@ fn is_valid(r: &pb::PlanRequest, max_steps: u32) -> bool {
     r.model == MODEL
         && r.state.len() == OBS_DIM
         && r.state.iter().all(|v| v.is_finite())
+        && r.state
+            .iter()
+            .zip(bounds.0.iter().zip(&bounds.1))
+            .all(|(v, (lo, hi))| lo <= v && v <= hi)
         && ctx_ok
         && o.guidance_weight
             .is_none_or(|w| w.is_finite() && (0.0..=100.0).contains(&w))
@@ -143,9 +160,13 @@ fn any_f32() -> impl Strategy<Value = f32> {
     prop::num::f32::ANY
 }
 
-/// Mostly plausible values, sometimes anything.
+/// Mostly plausible values, sometimes huge finite ones, sometimes anything.
 fn value() -> impl Strategy<Value = f32> {
-    prop_oneof![4 => -5.0f32..5.0, 1 => any_f32()]
+    prop_oneof![
+        4 => -5.0f32..5.0,
+        1 => prop_oneof![Just(1e38f32), Just(-3e38f32), Just(f32::MAX), 1e6f32..1e30],
+        1 => any_f32(),
+    ]
 }
 
 fn state() -> impl Strategy<Value = Vec<f32>> {
@@ -276,7 +297,7 @@ proptest! {
     #[test]
     fn arbitrary_requests_get_a_status_or_a_plan_and_never_disturb_others(r in plan_request()) {
         let f = fixture();
-        let valid = is_valid(&r, f.max_steps);
+        let valid = is_valid(&r, f.max_steps, &f.state_bounds);
         let (got, reference) = f.runtime.block_on(async {
             let mut a = pb::planner_client::PlannerClient::new(f.channel.clone());
             let mut b = a.clone();
@@ -323,7 +344,7 @@ proptest! {
             ),
             (None, Ok(_)) => prop_assert!(false, "undecodable body answered with a plan"),
             (Some(r), Ok(bytes)) => {
-                prop_assert!(is_valid(r, f.max_steps), "invalid request answered with a plan");
+                prop_assert!(is_valid(r, f.max_steps, &f.state_bounds), "invalid request answered with a plan");
                 let plan = pb::PlanResponse::decode(bytes.as_slice());
                 prop_assert!(plan.is_ok(), "reply is not a PlanResponse: {plan:?}");
                 if let Ok(plan) = plan {
@@ -331,7 +352,7 @@ proptest! {
                 }
             }
             (Some(r), Err(s)) => {
-                prop_assert!(!is_valid(r, f.max_steps), "valid request refused: {s:?}");
+                prop_assert!(!is_valid(r, f.max_steps, &f.state_bounds), "valid request refused: {s:?}");
                 prop_assert!(
                     matches!(s.code(), Code::InvalidArgument | Code::NotFound),
                     "unexpected status {s:?}"

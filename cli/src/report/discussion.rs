@@ -585,6 +585,7 @@ mod tests {
     fn cell(v: f64, sd: f64) -> Cell {
         Cell {
             runs: vec![(v, sd)],
+            episodes: vec![(sd, 12)],
         }
     }
 

@@ -1,0 +1,39 @@
+#!/usr/bin/env bash
+# Copy the run summaries the report and the recipe table read (never checkpoints or weights)
+# from the run directories into docs/results/runs/, so both can be regenerated on a fresh clone
+# and no finished run is lost with a machine:
+#   - experiment runs (offdyn experiment): run.json, summary.json, train/summary.json and the
+#     evaluation's episodes.jsonl, from runs/experiments/<grid>/ to docs/results/runs/<grid>/;
+#   - recipe A/B cells (scripts/recipe/ab.sh): config.json, train/summary.json and each
+#     eval-*/{summary.json,episodes.jsonl}, from runs/recipe/ to docs/results/runs/recipe/.
+#   scripts/results/archive.sh [GRID...]   (default: headline)
+set -euo pipefail
+root="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
+cd "$root"
+dest=docs/results/runs
+grids=("$@"); ((${#grids[@]})) || grids=(headline)
+copy() { mkdir -p "$(dirname "$2")"; cp "$1" "$2"; }
+for g in "${grids[@]}"; do
+  src="runs/experiments/$g"
+  [[ -d "$src" ]] || { echo "archive: $src is missing" >&2; continue; }
+  for run in "$src"/*/; do
+    name="$(basename "$run")"
+    [[ -f "$run/summary.json" ]] || continue
+    for f in run.json summary.json train/summary.json; do
+      [[ -f "$run/$f" ]] && copy "$run/$f" "$dest/$g/$name/$f"
+    done
+    find "$run" -maxdepth 2 -name episodes.jsonl -path "*eval*" | while read -r e; do
+      copy "$e" "$dest/$g/$name/${e#"$run"}"
+    done
+  done
+done
+if [[ -d runs/recipe ]]; then
+  find runs/recipe -path "*/eval-*/summary.json" | while read -r s; do
+    cell="$(dirname "$(dirname "$s")")"; rel="${cell#runs/recipe/}"
+    copy "$s" "$dest/recipe/$rel/$(basename "$(dirname "$s")")/summary.json"
+    copy "$(dirname "$s")/episodes.jsonl" "$dest/recipe/$rel/$(basename "$(dirname "$s")")/episodes.jsonl"
+    [[ -f "$cell/config.json" ]] && copy "$cell/config.json" "$dest/recipe/$rel/config.json"
+    [[ -f "$cell/train/summary.json" ]] && copy "$cell/train/summary.json" "$dest/recipe/$rel/train/summary.json"
+  done
+fi
+echo "archive: $(find "$dest" -type f | wc -l) files under $dest ($(du -sh "$dest" | cut -f1))" >&2
