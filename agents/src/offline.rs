@@ -185,14 +185,14 @@ impl OfflineConfig {
         if self.mode == Mode::Joint {
             self.dara.validate()?;
         }
-        if matches!(self.mode, Mode::Joint | Mode::Union) {
-            if !(self.target_fraction > 0.0 && self.target_fraction < 1.0) {
-                return bad(
-                    "target_fraction",
-                    self.target_fraction.to_string(),
-                    "in (0, 1)",
-                );
-            }
+        if matches!(self.mode, Mode::Joint | Mode::Union)
+            && !(self.target_fraction > 0.0 && self.target_fraction < 1.0)
+        {
+            return bad(
+                "target_fraction",
+                self.target_fraction.to_string(),
+                "in (0, 1)",
+            );
         }
         if self.updates == 0 {
             return bad("updates", "0".into(), "at least 1");

@@ -37,7 +37,9 @@ enum Command {
     EvalPolicy(sac_cmds::EvalArgs),
     /// Collect offline datasets with the committed behaviour policies.
     Collect(data_cmds::CollectArgs),
-    /// Print a table of every dataset under a data directory.
+    /// Print a table of every dataset under a data directory: returns and the normalized score
+    /// over its complete episodes (ended by a fall or the time limit), the behaviour policy's
+    /// own score; the run a dataset's size cut off is left out.
     Datasets(data_cmds::DatasetsArgs),
     /// Train the conditional diffusion planner of one setting (Algorithm 1), resumable.
     Train(train_cmds::TrainArgs),

@@ -247,7 +247,7 @@ fn has_data(datasets_dir: &Path, setting: &str) -> bool {
 /// `datasets_dir` (None when the file is missing or unreadable).
 fn target_data_score(datasets_dir: &Path, setting: &str) -> Option<f64> {
     let kind = offdyn_envs::variant(setting).ok()?.kind;
-    let ds = offdyn_data::read_hdf5(&datasets_dir.join(format!("{setting}-target.hdf5"))).ok()?;
+    let ds = offdyn_data::read_hdf5(datasets_dir.join(format!("{setting}-target.hdf5"))).ok()?;
     let s = offdyn_data::summary(&ds);
     (s.complete_episodes > 0).then(|| offdyn_envs::normalized_score(kind, s.complete_return_mean))
 }
