@@ -1397,7 +1397,7 @@ mod tests {
         let page = build(&runs, &out, &[], tmp.path()).unwrap();
         let header = page
             .lines()
-            .find(|l| l.starts_with("| setting | diffuser"))
+            .find(|l| l.starts_with("| setting | target data | bc-target |"))
             .unwrap();
         assert!(
             header.ends_with("| ours | ours uncond. (w=0) |"),
