@@ -169,13 +169,16 @@ impl Dataset {
     pub fn episode_returns(&self) -> Vec<f64> {
         self.episodes()
             .iter()
-            .map(|e| {
-                self.rewards[e.start..e.end()]
-                    .iter()
-                    .map(|&r| f64::from(r))
-                    .sum()
-            })
+            .map(|e| self.episode_return(e))
             .collect()
+    }
+
+    /// Undiscounted return (sum of rewards, accumulated in f64) of episode `e`.
+    pub fn episode_return(&self, e: &Episode) -> f64 {
+        self.rewards[e.start..e.end()]
+            .iter()
+            .map(|&r| f64::from(r))
+            .sum()
     }
 
     /// Checks the invariants every other function relies on: positive dimensions, every array

@@ -66,12 +66,7 @@ pub fn complete_episode_returns(ds: &Dataset) -> Vec<f64> {
             let last = e.end() - 1;
             ds.terminals[last] || (ds.timeouts[last] && e.len == TIME_LIMIT)
         })
-        .map(|e| {
-            ds.rewards[e.start..e.end()]
-                .iter()
-                .map(|&r| f64::from(r))
-                .sum()
-        })
+        .map(|e| ds.episode_return(e))
         .collect()
 }
 
