@@ -38,3 +38,12 @@ target="${CARGO_TARGET_DIR:-$root/target}"
 export OFFDYN_SERVER_BIN="$target/$dir/offdyn-server"
 export OFFDYN_CLIENT_BIN="$target/$dir/offdyn-client"
 cargo test --workspace --locked "$@"
+
+# The Python client (clients/python): built from proto/ into a virtual environment, its pytest
+# suite run against the server binary built above (a real server on loopback, Gymnasium's
+# HalfCheetah-v4 with MuJoCo from PyPI).
+venv="$root/.venv-client"
+[[ -x "$venv/bin/python" ]] || python3 -m venv "$venv"
+"$venv/bin/pip" install --quiet --disable-pip-version-check "./clients/python[gym,test]"
+"$venv/bin/pip" install --quiet --disable-pip-version-check --force-reinstall --no-deps ./clients/python
+OFFDYN_REQUIRE_GYM=1 "$venv/bin/python" -m pytest -q -p no:cacheprovider -W ignore::DeprecationWarning clients/python/tests

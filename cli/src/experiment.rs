@@ -210,8 +210,9 @@ pub struct EvalSpec {
 }
 
 /// Guidance weights the conditional planner (the method and its ablations) is evaluated at
-/// next to its configured w: w = 0, plain unconditional sampling, which scored clearly better
-/// than w = 0.9 at the cpu budget (docs/method-diagnostics.md, sections 3 and 5).
+/// next to its configured w: w = 0, plain unconditional sampling, the measure of what the
+/// conditioning adds (docs/recipe.md: within about one standard error of w = 0.9 on the
+/// headline settings).
 pub const EXTRA_GUIDANCE: [f32; 1] = [0.0];
 
 impl BudgetName {
@@ -417,6 +418,12 @@ pub struct Grid {
     pub about: String,
     /// Budget of every run.
     pub budget: BudgetName,
+    /// Multiplier of the budget's training updates (the denoiser's, the offline baselines'
+    /// pre-training and fine-tuning, the value-guided Diffuser's), e.g. 0.25 or 3: one point of
+    /// a learning curve per grid. The classifier, inverse model and DARA keep the budget's
+    /// counts. Absent: 1.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scale: Option<f64>,
     /// Where the datasets are (relative to the working directory).
     #[serde(default = "default_datasets_dir")]
     pub datasets_dir: PathBuf,
@@ -466,6 +473,11 @@ impl Grid {
                 "name {:?}: use letters, digits, '-', '_', '.' (it names a directory)",
                 self.name
             );
+        }
+        if let Some(x) = self.scale
+            && !(x.is_finite() && x > 0.0)
+        {
+            bail!("scale must be a positive number, got {x}");
         }
         if self.blocks.is_empty() {
             bail!("blocks: give at least one block");
@@ -757,16 +769,7 @@ pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> anyhow::Result<
     serde_json::from_str(&text).with_context(|| format!("{}: invalid", path.display()))
 }
 
-/// CPU seconds (user + system) of this process so far, from `/proc/self/stat` (Linux;
-/// `USER_HZ` is 100 on every Linux architecture offdyn runs on). `None` elsewhere.
-pub fn process_cpu_seconds() -> Option<f64> {
-    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
-    let after = stat.rsplit_once(')')?.1;
-    let f: Vec<&str> = after.split_whitespace().collect();
-    let utime: f64 = f.get(11)?.parse().ok()?;
-    let stime: f64 = f.get(12)?.parse().ok()?;
-    Some((utime + stime) / 100.0)
-}
+pub use offdyn_models::train::process_cpu_seconds;
 
 // ---------------------------------------------------------------------------------------------
 // Status.
@@ -928,6 +931,10 @@ fn resolve(grid: &Grid, key: &RunKey, dir: &Path) -> Result<RunSpec, RunError> {
                     .offline_config(algo, mode, &key.setting, key.seed),
             )),
         };
+    let train = match grid.scale {
+        Some(x) => scale_updates(train, x),
+        None => train,
+    };
     Ok(RunSpec {
         grid: grid.name.clone(),
         key: key.clone(),
@@ -937,6 +944,37 @@ fn resolve(grid: &Grid, key: &RunKey, dir: &Path) -> Result<RunSpec, RunError> {
         train,
         eval: grid.budget.eval_for(key.method),
     })
+}
+
+/// `n` training updates times `x`, at least 1 (of a positive count).
+fn scaled<T: TryFrom<u64> + Into<u64> + Copy>(n: T, x: f64) -> T {
+    let v: u64 = n.into();
+    if v == 0 {
+        return n;
+    }
+    T::try_from(((v as f64 * x).round() as u64).max(1)).unwrap_or(n)
+}
+
+/// The grid's `scale` applied to a run's training updates ([`Grid::scale`]).
+fn scale_updates(train: TrainSpec, x: f64) -> TrainSpec {
+    match train {
+        TrainSpec::Diffusion(mut c) => {
+            c.denoiser.steps = scaled(c.denoiser.steps as u64, x) as usize;
+            TrainSpec::Diffusion(c)
+        }
+        TrainSpec::Offline(mut c) => {
+            c.updates = scaled(c.updates, x);
+            c.finetune_updates = scaled(c.finetune_updates, x);
+            TrainSpec::Offline(c)
+        }
+        TrainSpec::Diffuser(mut c) => {
+            c.denoiser.steps = scaled(c.denoiser.steps as u64, x) as usize;
+            c.denoiser.finetune_steps = scaled(c.denoiser.finetune_steps as u64, x) as usize;
+            c.value.steps = scaled(c.value.steps as u64, x) as usize;
+            c.value.finetune_steps = scaled(c.value.finetune_steps as u64, x) as usize;
+            TrainSpec::Diffuser(c)
+        }
+    }
 }
 
 /// Runs (or resumes, or skips when finished) run `index` of `grid` in `runs_dir`. A run
@@ -1420,6 +1458,7 @@ mod tests {
             name: "tiny".into(),
             about: String::new(),
             budget: BudgetName::Tiny,
+            scale: None,
             datasets_dir: data,
             blocks: vec![
                 Block {
@@ -1460,6 +1499,48 @@ mod tests {
         assert!(bad.is_err());
         let m: Method = serde_json::from_str("\"r+ds+id\"").unwrap();
         assert_eq!(m, Method::Ours);
+    }
+
+    /// A grid's `scale` multiplies every trained method's updates (not the context models'),
+    /// and a scale that is not a positive number is refused.
+    #[test]
+    fn a_scaled_grid_multiplies_the_training_updates() {
+        let tmp = tempfile::tempdir().unwrap();
+        let mut g = tiny_grid(tmp.path());
+        g.budget = BudgetName::Cpu;
+        g.blocks.truncate(1);
+        let keys = g.runs().unwrap();
+        let specs = |g: &Grid| -> Vec<RunSpec> {
+            keys.iter()
+                .map(|k| resolve(g, k, &tmp.path().join(k.dir_name())).unwrap())
+                .collect()
+        };
+        let base = specs(&g);
+        g.scale = Some(2.5);
+        let scaled = specs(&g);
+        for (b, s) in base.iter().zip(&scaled) {
+            match (&b.train, &s.train) {
+                (TrainSpec::Offline(b), TrainSpec::Offline(s)) => {
+                    assert_eq!(s.updates, b.updates * 5 / 2);
+                    assert_eq!(s.finetune_updates, b.finetune_updates * 5 / 2);
+                    assert_eq!(s.dara.steps, b.dara.steps);
+                }
+                (TrainSpec::Diffusion(b), TrainSpec::Diffusion(s)) => {
+                    assert_eq!(s.denoiser.steps, b.denoiser.steps * 5 / 2);
+                    assert_eq!(s.classifier.steps, b.classifier.steps);
+                }
+                (TrainSpec::Diffuser(b), TrainSpec::Diffuser(s)) => {
+                    assert_eq!(s.denoiser.steps, b.denoiser.steps * 5 / 2);
+                    assert_eq!(s.value.steps, b.value.steps * 5 / 2);
+                }
+                other => panic!("trainer changed: {other:?}"),
+            }
+        }
+        for x in [0.0, -1.0, f64::NAN] {
+            g.scale = Some(x);
+            let e = format!("{:#}", g.runs().unwrap_err());
+            assert!(e.contains("scale"), "{e}");
+        }
     }
 
     /// A run directory held by another writer is `running`, and a second writer is refused

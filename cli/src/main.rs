@@ -5,6 +5,7 @@
 //! prints what it returned. Add a subcommand as a variant of [`Command`] plus a `run_*`
 //! function in its own module.
 
+mod curves;
 mod data_cmds;
 mod diffuser_cmd;
 mod experiment;
@@ -49,6 +50,9 @@ enum Command {
     Experiment(experiment::ExperimentArgs),
     /// Build docs/results.md (Table 1, Figure 2, Figure 3, compute) from run directories.
     Report(report::ReportArgs),
+    /// Draw learning curves (normalized score against training CPU-seconds) from snapshot
+    /// curves and the runs of scaled grids.
+    Curves(curves::CurvesArgs),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -68,5 +72,6 @@ fn main() -> anyhow::Result<()> {
         Command::TrainDiffuser(a) => diffuser_cmd::run(a),
         Command::Experiment(a) => experiment::run(a),
         Command::Report(a) => report::run(a),
+        Command::Curves(a) => curves::run(a),
     }
 }

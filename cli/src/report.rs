@@ -165,12 +165,12 @@ impl Cell {
             many => std_dev(&many.iter().map(|r| r.0).collect::<Vec<_>>()).unwrap_or(0.0),
         }
     }
-    /// Standard error of the cell's mean: the std over training seeds / sqrt(seeds) with
-    /// several seeds, the std over episodes / sqrt(episodes) with one.
+    /// Standard error of the cell's mean: over training seeds with several seeds, over the
+    /// run's episodes with one (`stats::sem_from_std`: the sample std over sqrt(n)).
     fn sem(&self) -> f64 {
         match (self.runs.as_slice(), self.episodes.as_slice()) {
-            ([_], [(sd, n)]) => sd / (*n.max(&1) as f64).sqrt(),
-            (many, _) => self.std() / (many.len().max(1) as f64).sqrt(),
+            ([_], [(sd, n)]) => offdyn_client::stats::sem_from_std(*sd, *n),
+            (many, _) => offdyn_client::stats::sem_from_std(self.std(), many.len()),
         }
     }
     /// Episodes per run (the smallest, when runs differ).
@@ -604,9 +604,9 @@ pub fn build(
              summaries); column `ours uncond. (w=0)` evaluates the same bundles with the same seeds and \
              episodes at w = 0, which is plain unconditional sampling: the context `[1, 1, 0]` is \
              ignored, so this column measures the network trained by Algorithm 1 without its \
-             conditioning, not the method (the diagnostics in docs/method-diagnostics.md found \
-             w = 0 better on their bundles at the cpu budget). Runs evaluated before w = 0 was \
-             added have no value in it.\n"
+             conditioning, not the method (the recipe's A/B in docs/recipe.md puts w = 0 \
+             within about one standard error of w = 0.9 on the headline settings). Runs \
+             evaluated before w = 0 was added have no value in it.\n"
         )?;
     }
     // Columns: (label, method, at w = 0).

@@ -18,6 +18,22 @@ pub fn std_dev(xs: &[f64]) -> Option<f64> {
     Some(var.sqrt())
 }
 
+/// Standard error of the mean of a sample whose population standard deviation (divided by
+/// `n`, [`std_dev`]) is `std`: the sample standard deviation (divided by `n - 1`) over
+/// `sqrt(n)`, i.e. `std / sqrt(n - 1)`; 0 for fewer than two values.
+pub fn sem_from_std(std: f64, n: usize) -> f64 {
+    if n < 2 {
+        0.0
+    } else {
+        std / ((n - 1) as f64).sqrt()
+    }
+}
+
+/// Standard error of the mean of `xs` ([`sem_from_std`]); `None` for an empty slice.
+pub fn sem(xs: &[f64]) -> Option<f64> {
+    Some(sem_from_std(std_dev(xs)?, xs.len()))
+}
+
 /// The `q`-th percentile (`q` in `[0, 100]`) of `sorted` (ascending), interpolating linearly
 /// between the two nearest ranks (numpy's default `linear` method); `None` if empty.
 pub fn percentile(sorted: &[f64], q: f64) -> Option<f64> {

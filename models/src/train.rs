@@ -96,6 +96,11 @@ pub struct DenoiserStageConfig {
     /// this field existed: `joint`).
     #[serde(default)]
     pub return_reference: crate::context::ReturnReference,
+    /// Updates after which a bundle of the weights so far is written to
+    /// `snapshots/<updates>/bundle` (with `snapshot.json`: the process's CPU-seconds then),
+    /// strictly increasing and below `steps`: the points of a learning curve from one run.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub snapshots: Vec<usize>,
 }
 
 /// Everything one run of Algorithm 1 needs.
@@ -208,6 +213,7 @@ impl TrainConfig {
                 context_dropout: 0.5,
                 return_gamma: 0.99,
                 return_reference: crate::context::ReturnReference::Target,
+                snapshots: Vec::new(),
             },
             log_every,
             checkpoint_every: ckpt,
@@ -284,6 +290,18 @@ impl TrainConfig {
         }
         if d.ema_every == 0 {
             return bad("denoiser.ema_every must be positive".into());
+        }
+        if let Some(w) = d.snapshots.windows(2).find(|w| w[0] >= w[1]) {
+            return bad(format!(
+                "denoiser.snapshots must be strictly increasing, got {} then {}",
+                w[0], w[1]
+            ));
+        }
+        if let Some(&k) = d.snapshots.iter().find(|&&k| k == 0 || k >= d.steps) {
+            return bad(format!(
+                "denoiser.snapshots must lie in 1..{} (below denoiser.steps; the final bundle is the last point), got {k}",
+                d.steps
+            ));
         }
         if !(0.0..=1.0).contains(&d.return_gamma) {
             return bad(format!(
@@ -1064,7 +1082,9 @@ pub struct DenoiserResult {
 }
 
 /// Algorithm 1, lines 7-16: train the conditional denoiser on stratified 1:1 batches with
-/// context dropout, Adam, gradient clipping and EMA. Resumable.
+/// context dropout, Adam, gradient clipping and EMA. Resumable. After each update count of
+/// `denoiser.snapshots` that this process reaches, `on_snapshot` gets the count and the
+/// weights the bundle would hold then (the EMA).
 #[allow(clippy::too_many_arguments)]
 pub fn train_denoiser(
     run: &RunDir,
@@ -1074,6 +1094,7 @@ pub fn train_denoiser(
     target: &Prepared,
     contexts: &WindowContexts,
     plain: &Device,
+    on_snapshot: &mut dyn FnMut(usize, TemporalUnet) -> Result<(), ModelError>,
 ) -> Result<DenoiserResult, ModelError> {
     let stage = "denoiser";
     let d = &cfg.denoiser;
@@ -1178,6 +1199,14 @@ pub fn train_denoiser(
         model = optim.step(d.lr, model, grads);
         ema.track(&model, done, d.ema_start, d.ema_every);
         bar.inc(1);
+        if d.snapshots.contains(&done) {
+            let mut snap = ema.clone();
+            if done < d.ema_start {
+                // As at the end of a run this long: before the EMA starts, the weights.
+                snap.reset(collect_params(&model));
+            }
+            on_snapshot(done, ema_module(&snap)?)?;
+        }
         if done.is_multiple_of(cfg.checkpoint_every) && done < d.steps {
             let ema_file = ("ema.bpk", record_to_bytes(ema_module(&ema)?)?);
             save_progress(run, stage, done, &model, &optim, vec![ema_file])?;
@@ -1204,6 +1233,17 @@ pub fn train_denoiser(
         final_loss: losses.mean(),
         first_loss: losses.first,
     })
+}
+
+/// CPU seconds (user + system) of this process so far, from `/proc/self/stat` (Linux;
+/// `USER_HZ` is 100 on every Linux architecture offdyn runs on). `None` elsewhere.
+pub fn process_cpu_seconds() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    let after = stat.rsplit_once(')')?.1;
+    let f: Vec<&str> = after.split_whitespace().collect();
+    let utime: f64 = f.get(11)?.parse().ok()?;
+    let stime: f64 = f.get(12)?.parse().ok()?;
+    Some((utime + stime) / 100.0)
 }
 
 /// `git rev-parse HEAD`, or `"unknown"`.
@@ -1479,16 +1519,43 @@ pub fn run_algorithm1_on(
     manifest.provenance = provenance;
     manifest.validate()?;
 
-    let res = train_denoiser(&run, cfg, &manifest, &source, &target, &contexts, &plain)?;
-    let bundle = run.path.join("bundle");
-    write_bundle(
-        &bundle,
-        &PlannerParts {
-            manifest,
-            unet: res.ema,
-            context: models,
-        },
+    let mut parts = PlannerParts {
+        manifest: manifest.clone(),
+        unet: manifest.unet.init(&plain),
+        context: models,
+    };
+    let resumed_at = read_state(&run, "denoiser")?.map_or(0, |s| s.step);
+    let mut write_snapshot = |step: usize, unet: TemporalUnet| -> Result<(), ModelError> {
+        // CPU first: writing the snapshot is not training.
+        let cpu_s = process_cpu_seconds();
+        let dir = run.path.join("snapshots").join(step.to_string());
+        parts.unet = unet;
+        write_bundle(&dir.join("bundle"), &parts)?;
+        write_json_atomic(
+            &dir.join("snapshot.json"),
+            &serde_json::json!({
+                "stage": "denoiser",
+                "updates": step,
+                "process_cpu_s": cpu_s,
+                "resumed_at": resumed_at,
+                "git_revision": revision,
+            }),
+        )
+    };
+    let res = train_denoiser(
+        &run,
+        cfg,
+        &manifest,
+        &source,
+        &target,
+        &contexts,
+        &plain,
+        &mut write_snapshot,
     )?;
+    let train_cpu_s = process_cpu_seconds();
+    let bundle = run.path.join("bundle");
+    parts.unet = res.ema;
+    write_bundle(&bundle, &parts)?;
     let generation = generation_check(&bundle, &target, cfg.seed, &plain)?;
     run.log(serde_json::json!({"stage": "eval", "generation": generation}))?;
     let summary = serde_json::json!({
@@ -1498,6 +1565,8 @@ pub fn run_algorithm1_on(
         "context_ranges": context_ranges(&contexts),
         "denoiser_first_loss": res.first_loss,
         "denoiser_final_loss": res.final_loss,
+        "process_cpu_s": train_cpu_s,
+        "resumed_at": resumed_at,
         "bundle": bundle.display().to_string(),
         "git_revision": revision,
     });

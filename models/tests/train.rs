@@ -236,3 +236,70 @@ fn the_return_reference_sets_where_return_one_lies() {
     let median = |r: &serde_json::Value| r["source"]["return"][2].as_f64().expect("q");
     assert_eq!(median(&target_ranges), 1.0, "{target_ranges}");
 }
+
+/// A snapshot after `k` updates of a longer run holds the weights a run of `k` updates ships:
+/// the points of a learning curve read from one run are the runs of those lengths.
+#[test]
+fn a_snapshot_holds_the_bundle_of_a_run_that_long() {
+    use offdyn_models::bundle::load_parts;
+    use offdyn_models::params::collect_params;
+
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let src = dataset(4, 16, 0.3, 1, "hopper");
+    let tgt = dataset(2, 16, 0.1, 2, "hopper");
+    let mut long = config(&tmp.path().join("long"));
+    long.classifier.steps = 10;
+    long.inverse.steps = 10;
+    long.denoiser.steps = 12;
+    long.denoiser.ema_start = 2;
+    long.denoiser.ema_every = 1;
+    long.denoiser.snapshots = vec![1, 6];
+    long.checkpoint_every = 4;
+    let mut short = long.clone();
+    short.run_dir = tmp.path().join("short");
+    short.denoiser.steps = 6;
+    short.denoiser.snapshots.clear();
+    let train = |c: &TrainConfig| {
+        run_algorithm1_on(
+            c,
+            src.clone(),
+            tgt.clone(),
+            serde_json::Value::Null,
+            opts(None),
+        )
+        .expect("train")
+    };
+    let long_bundle = train(&long);
+    let short_bundle = train(&short);
+    let device = Default::default();
+    let weights =
+        |dir: &std::path::Path| collect_params(&load_parts(dir, &device).expect("load").unet);
+    let snap = long.run_dir.join("snapshots").join("6");
+    assert_eq!(weights(&snap.join("bundle")), weights(&short_bundle));
+    assert_ne!(
+        weights(&snap.join("bundle")),
+        weights(&long_bundle),
+        "training went on after the snapshot"
+    );
+    let meta: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(snap.join("snapshot.json")).expect("snapshot.json"),
+    )
+    .expect("json");
+    assert_eq!(meta["updates"], 6);
+    assert_eq!(meta["resumed_at"], 0);
+    assert!(meta["process_cpu_s"].as_f64().is_some_and(|s| s > 0.0));
+    // Before the EMA starts a snapshot holds the weights, as a run that short ships them.
+    assert!(
+        long.run_dir
+            .join("snapshots/1/bundle/manifest.json")
+            .exists()
+    );
+
+    // Snapshots out of order or past the run are refused before training.
+    let mut bad = long.clone();
+    bad.run_dir = tmp.path().join("bad");
+    bad.denoiser.snapshots = vec![6, 6];
+    assert!(config_error(&bad).contains("strictly increasing"));
+    bad.denoiser.snapshots = vec![12];
+    assert!(config_error(&bad).contains("below denoiser.steps"));
+}
