@@ -9,6 +9,15 @@ use offdyn_models::{ModelError, PlanRequest, Preset, TARGET_CONTEXT, load_planne
 mod common;
 use common::{ACT, dataset, opts};
 
+/// burn's flex backend seeds one generator per process (`Device::seed`), so two trainings
+/// running at once in one process draw from each other's stream: the tests that compare
+/// trained weights take this lock, and every test here trains, so all do.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 fn config(dir: &std::path::Path) -> TrainConfig {
     TrainConfig::new(
         "hopper-foot-friction",
@@ -30,6 +39,7 @@ fn config_error(cfg: &TrainConfig) -> String {
 
 #[test]
 fn bad_configs_are_refused_before_training() {
+    let _serial = serial();
     let tmp = tempfile::tempdir().expect("tempdir");
     let mut c = config(tmp.path());
     c.horizon = Some(0);
@@ -67,6 +77,7 @@ fn bad_configs_are_refused_before_training() {
 
 #[test]
 fn tiny_run_reduces_loss_writes_a_bundle_and_resumes() {
+    let _serial = serial();
     let tmp = tempfile::tempdir().expect("tempdir");
     let run = tmp.path().join("run");
     let mut c = config(&run);
@@ -113,7 +124,17 @@ fn tiny_run_reduces_loss_writes_a_bundle_and_resumes() {
         .expect("plan");
     assert_eq!(plan[0].action.len(), ACT);
 
-    // Rerun on the finished run directory: every stage loads from its checkpoint.
+    // Rerun on the finished run directory: every stage loads from its checkpoint, and the
+    // bundle it writes again holds the same weights.
+    let device = Default::default();
+    let weights = |d: &std::path::Path| {
+        offdyn_models::params::collect_params(
+            &offdyn_models::bundle::load_parts(d, &device)
+                .expect("load")
+                .unet,
+        )
+    };
+    let before = weights(&bundle);
     let again = run_algorithm1_on(
         &c,
         src.clone(),
@@ -123,6 +144,11 @@ fn tiny_run_reduces_loss_writes_a_bundle_and_resumes() {
     )
     .expect("resume");
     assert_eq!(again, bundle);
+    assert_eq!(
+        weights(&again),
+        before,
+        "the finished run's weights, not retrained ones"
+    );
 
     // A different config in the same run directory is refused.
     let mut c2 = c.clone();
@@ -134,6 +160,7 @@ fn tiny_run_reduces_loss_writes_a_bundle_and_resumes() {
 
 #[test]
 fn paused_run_resumes_from_its_checkpoints() {
+    let _serial = serial();
     let tmp = tempfile::tempdir().expect("tempdir");
     let run = tmp.path().join("run");
     let mut c = config(&run);
@@ -160,9 +187,30 @@ fn paused_run_resumes_from_its_checkpoints() {
     assert!(ck.join("optim.bpk").exists() && ck.join("ema.bpk").exists());
     // Resume: 15 more denoiser steps, the context models are loaded, not retrained.
     let budget = opts(Some(15));
-    let bundle = run_algorithm1_on(&c, src, tgt, serde_json::Value::Null, budget)
-        .expect("resume to the end");
+    let bundle = run_algorithm1_on(
+        &c,
+        src.clone(),
+        tgt.clone(),
+        serde_json::Value::Null,
+        budget,
+    )
+    .expect("resume to the end");
     assert!(bundle.join("manifest.json").exists());
+    // The paused and resumed run ships the weights of the uninterrupted one.
+    let mut whole = c.clone();
+    whole.run_dir = tmp.path().join("whole");
+    let whole_bundle = run_algorithm1_on(&whole, src, tgt, serde_json::Value::Null, opts(None))
+        .expect("uninterrupted");
+    let device = Default::default();
+    let parts = |d: &std::path::Path| offdyn_models::bundle::load_parts(d, &device).expect("load");
+    let (a, b) = (parts(&bundle), parts(&whole_bundle));
+    use offdyn_models::params::collect_params;
+    assert_eq!(collect_params(&a.unet), collect_params(&b.unet), "denoiser");
+    assert_eq!(
+        collect_params(&a.context.classifier),
+        collect_params(&b.context.classifier),
+        "classifier"
+    );
     let metrics = std::fs::read_to_string(run.join("metrics.jsonl")).expect("metrics");
     let last_step = metrics
         .lines()
@@ -178,6 +226,7 @@ fn paused_run_resumes_from_its_checkpoints() {
 /// asks for a return the target data has.
 #[test]
 fn the_return_reference_sets_where_return_one_lies() {
+    let _serial = serial();
     let src = dataset(4, 12, 0.3, 1, "hopper");
     let mut tgt = dataset(2, 12, 0.1, 2, "hopper");
     // Target rewards well below every source reward: no target window reaches the source's best.
@@ -241,6 +290,7 @@ fn the_return_reference_sets_where_return_one_lies() {
 /// the points of a learning curve read from one run are the runs of those lengths.
 #[test]
 fn a_snapshot_holds_the_bundle_of_a_run_that_long() {
+    let _serial = serial();
     use offdyn_models::bundle::load_parts;
     use offdyn_models::params::collect_params;
 

@@ -117,7 +117,9 @@ pub struct Args {
     #[arg(long, env = "OFFDYN_MAX_CANDIDATES", default_value_t = 16)]
     pub max_candidates: usize,
 
-    /// Largest gRPC message (bytes) decoded or encoded.
+    /// Largest gRPC message (bytes) decoded or encoded. A request larger than this is answered
+    /// OUT_OF_RANGE ("decoded message length too large") before it is decoded or validated;
+    /// the default 4 MiB holds a state of about a million floats.
     #[arg(long, env = "OFFDYN_MAX_MESSAGE_BYTES", default_value_t = 4 * 1024 * 1024)]
     pub max_message_bytes: usize,
 

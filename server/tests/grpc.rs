@@ -42,6 +42,7 @@ async fn plan_has_the_right_shapes_and_is_deterministic_for_a_seed() {
         a.action
             .iter()
             .chain(&a.planned_states)
+            .chain(&a.planned_actions)
             .all(|v| v.is_finite())
     );
     let t = a.timings.expect("timings");
@@ -570,9 +571,40 @@ async fn start_refuses_missing_corrupt_and_mis_shaped_bundles() {
     )]))
     .await
     .err()
-    .expect("mis-shaped bundle refused")
-    .to_string();
-    assert!(err.contains("`s`"), "{err}");
+    .expect("mis-shaped bundle refused");
+    match &err {
+        offdyn_server::ServerError::Model { name, message, .. } => {
+            assert_eq!(name, "s");
+            assert!(message.contains("17") || message.contains("shape"), "{err}");
+        }
+        other => panic!("expected a model error, got {other:?}"),
+    }
+}
+
+/// The message-size limit is the server's `max_message_bytes`: a request larger than it is
+/// OUT_OF_RANGE (before it is decoded, so before validation), one below it is validated as
+/// usual, and the server goes on serving.
+#[tokio::test]
+async fn a_request_over_the_message_limit_is_out_of_range() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let mut cfg = config(tmp.path());
+    cfg.limits.max_message_bytes = 64 * 1024;
+    let (server, client) = start(cfg).await;
+    let mut client = client.max_encoding_message_size(64 << 20);
+
+    let mut big = request(1);
+    big.state = vec![0.5; 32 * 1024]; // 128 KiB of floats
+    let e = client.plan(big).await.expect_err("too large");
+    assert_eq!(e.code(), Code::OutOfRange, "{e:?}");
+    assert!(e.message().contains("limit"), "{}", e.message());
+
+    let mut under = request(1);
+    under.state = vec![0.5; 8 * 1024]; // 32 KiB: decoded, then refused for its length
+    let e = client.plan(under).await.expect_err("wrong length");
+    assert_eq!(e.code(), Code::InvalidArgument, "{e:?}");
+
+    client.plan(request(2)).await.expect("still serving");
+    server.shutdown().await.expect("clean shutdown");
 }
 
 fn with_overrides(seed: u64, edit: impl FnOnce(&mut pb::Overrides)) -> pb::PlanRequest {
