@@ -109,3 +109,6 @@ rm -rf "$bundle.old"
 [[ -d "$bundle" ]] && mv "$bundle" "$bundle.old"
 mv "$stage" "$bundle" && rm -rf "$bundle.old"
 echo "default-bundle: installed $bundle (provenance.json beside it)" >&2
+# The pinned plan of the committed bundle (models/tests/bundle.rs) follows the new weights.
+OFFDYN_BLESS=1 cargo test -q -p offdyn-models --test bundle committed_default >&2
+echo "default-bundle: models/tests/fixtures/default_plan.json rewritten for the new weights" >&2

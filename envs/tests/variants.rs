@@ -238,11 +238,18 @@ fn each_variant_changes_the_dynamics() {
     }
 }
 
+/// Each base name of the registry (`hopper`, `walker2d`, `halfcheetah`: the source side of
+/// every Table 1 setting) is the unedited model: the same compiled fields as a variant built
+/// with no edits, and the same 20-step rollout, bit for bit.
 #[test]
 fn source_variants_equal_the_base_models() {
     for kind in EnvKind::ALL {
         let named = EnvModel::new(&variant(kind.name()).unwrap()).unwrap();
         assert!(named.variant().is_source());
+        assert!(
+            named.variant().edits.is_empty(),
+            "{kind:?}: a source has no edits"
+        );
         assert_eq!(named.kind(), kind);
         assert_eq!(named.mj_model().nu() as usize, kind.act_dim());
         let (nq, nv) = (
@@ -250,5 +257,21 @@ fn source_variants_equal_the_base_models() {
             named.mj_model().nv() as usize,
         );
         assert_eq!(nq - 1 + nv, kind.obs_dim());
+        let base = EnvModel::new(&Variant::source(kind)).unwrap();
+        assert_eq!(
+            snapshot(&named),
+            snapshot(&base),
+            "{kind:?}: compiled fields"
+        );
+        let (mut a, mut b) = (Env::new(Arc::new(named)), Env::new(Arc::new(base)));
+        assert_eq!(a.reset(3), b.reset(3));
+        for t in 0..20 {
+            let act: Vec<f64> = (0..kind.act_dim())
+                .map(|i| ((t * 7 + i * 3) % 11) as f64 / 5.5 - 1.0)
+                .collect();
+            let (x, y) = (a.step(&act).unwrap(), b.step(&act).unwrap());
+            assert_eq!(x.obs, y.obs, "{kind:?}: step {t}");
+            assert_eq!(x.reward, y.reward, "{kind:?}: step {t}");
+        }
     }
 }

@@ -228,22 +228,87 @@ fn samplers_are_chosen_per_request_and_per_bundle() {
     assert_eq!(new.plan_batch(&req).expect("plan"), a);
 }
 
+/// The committed default bundle plans what it planned when it was committed: a seeded plan
+/// from a fixed state is pinned (`tests/fixtures/default_plan.json`, to 1e-3: the kernels
+/// differ between CPUs only in float rounding), so an untrained or retrained bundle of the
+/// same shape fails here; and its provenance carries the evaluation that measured it.
+/// `OFFDYN_BLESS=1` rewrites the fixture after the bundle is retrained on purpose.
 #[test]
 fn committed_default_bundle_still_loads_and_plans() {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("bundles/default");
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let dir = root.join("bundles/default");
     let mut planner = load_planner(&dir, "default").expect("default bundle loads");
     let info = planner.info().clone();
+    // A state near the training data: the normalizer's mean (the middle of the accepted range).
+    let bounds = info.state_bounds.clone().expect("state bounds");
+    let state: Vec<f32> = bounds
+        .low
+        .iter()
+        .zip(&bounds.high)
+        .map(|(l, h)| (l + h) / 2.0)
+        .collect();
     let req = PlanRequest {
-        state: vec![0.0; info.obs_dim],
+        state: state.clone(),
         context: TARGET_CONTEXT,
         guidance: None,
         steps: None,
         seed: Some(1),
         candidates: None,
     };
-    let plan = planner.plan_batch(&[req]).expect("plan");
-    assert_eq!(plan[0].action.len(), info.act_dim);
-    assert!(plan[0].actions.iter().all(|v| v.is_finite()));
+    let plan = planner.plan_batch(&[req]).expect("plan").remove(0);
+    assert_eq!(plan.action.len(), info.act_dim);
+    assert!(
+        plan.actions
+            .iter()
+            .chain(&plan.states)
+            .all(|v| v.is_finite())
+    );
+
+    let fixture = root.join("tests/fixtures/default_plan.json");
+    if std::env::var("OFFDYN_BLESS").as_deref() == Ok("1") {
+        let v = serde_json::json!({
+            "about": "A seeded plan of models/bundles/default (seed 1, target context, the \
+                      normalizer's mean as the state), written by OFFDYN_BLESS=1 cargo test -p \
+                      offdyn-models --test bundle committed_default",
+            "state": state,
+            "states": plan.states,
+            "actions": plan.actions,
+        });
+        fs::create_dir_all(fixture.parent().expect("parent")).expect("mkdir");
+        fs::write(&fixture, serde_json::to_string_pretty(&v).expect("json")).expect("write");
+    }
+    let golden: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(&fixture).expect("fixture")).expect("json");
+    let read = |k: &str| -> Vec<f32> {
+        golden[k]
+            .as_array()
+            .expect(k)
+            .iter()
+            .map(|v| v.as_f64().expect("number") as f32)
+            .collect()
+    };
+    assert_eq!(read("state"), state, "the fixture's state is this state");
+    for (k, got) in [("states", &plan.states), ("actions", &plan.actions)] {
+        let want = read(k);
+        assert_eq!(want.len(), got.len(), "{k}");
+        let diff = want
+            .iter()
+            .zip(got.iter())
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f32, f32::max);
+        assert!(diff < 1e-3, "{k} differ from the committed plan by {diff}");
+    }
+
+    // The measured score that the README and the demo quote.
+    let prov: serde_json::Value = serde_json::from_str(
+        &fs::read_to_string(dir.join("provenance.json")).expect("provenance.json"),
+    )
+    .expect("json");
+    let e = &prov["evaluation"];
+    assert!(e["episodes"].as_u64().is_some_and(|n| n >= 30), "{e}");
+    for k in ["normalized_mean", "normalized_std", "target_data"] {
+        assert!(e[k].as_f64().is_some_and(f64::is_finite), "{k}: {e}");
+    }
 }
 
 /// Bundles written at the same time from several threads with the same seed get the same

@@ -153,6 +153,11 @@ fn is_valid(r: &pb::PlanRequest, max_steps: u32, bounds: &(Vec<f32>, Vec<f32>)) 
         && o.denoising_steps
             .is_none_or(|s| (1..=max_steps).contains(&s))
         && o.candidates.is_none_or(|c| (1..=16).contains(&c))
+        && o.sampler.is_none_or(|k| (0..=2).contains(&k))
+        && o.ddim_eta
+            .is_none_or(|e| o.sampler == Some(2) && e.is_finite() && (0.0..=1.0).contains(&e))
+        && o.warm_start_steps.is_none()
+        && o.warm_start_shift.is_none()
 }
 
 /// Any f32, NaN and the infinities included.
@@ -189,16 +194,38 @@ fn overrides() -> impl Strategy<Value = Option<pb::Overrides>> {
     let guidance = prop::option::of(prop_oneof![3 => 0.0f32..5.0, 1 => any_f32()]);
     let steps = prop::option::of(prop_oneof![3 => 0u32..12, 1 => any::<u32>()]);
     let candidates = prop::option::of(prop_oneof![3 => 0u32..5, 1 => any::<u32>()]);
+    // Sampler: mostly the known values (0 unspecified, 1 DDPM, 2 DDIM), sometimes any i32.
+    let sampler = prop::option::of(prop_oneof![4 => 0i32..3, 1 => any::<i32>()]);
+    let eta = prop::option::of(prop_oneof![3 => 0.0f32..1.0, 1 => any_f32()]);
+    // Warm starts need PlanStream: a unary Plan asking for one is refused.
+    let warm = prop_oneof![
+        6 => Just((None, None)),
+        1 => (prop::option::of(0u32..12), prop::option::of(0u32..20)),
+    ];
     prop::option::of(
-        (guidance, steps, prop::option::of(any::<u64>()), candidates).prop_map(
-            |(guidance_weight, denoising_steps, seed, candidates)| pb::Overrides {
-                guidance_weight,
-                denoising_steps,
-                seed,
-                candidates,
-                ..Default::default()
-            },
-        ),
+        (
+            guidance,
+            steps,
+            prop::option::of(any::<u64>()),
+            candidates,
+            sampler,
+            eta,
+            warm,
+        )
+            .prop_map(
+                |(guidance_weight, denoising_steps, seed, candidates, sampler, ddim_eta, warm)| {
+                    pb::Overrides {
+                        guidance_weight,
+                        denoising_steps,
+                        seed,
+                        candidates,
+                        sampler,
+                        ddim_eta,
+                        warm_start_steps: warm.0,
+                        warm_start_shift: warm.1,
+                    }
+                },
+            ),
     )
 }
 
