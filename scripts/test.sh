@@ -37,6 +37,14 @@ target="${CARGO_TARGET_DIR:-$root/target}"
 [[ "$target" == /* ]] || target="$root/$target"   # the tests run in their package folders
 export OFFDYN_SERVER_BIN="$target/$dir/offdyn-server"
 export OFFDYN_CLIENT_BIN="$target/$dir/offdyn-client"
+# tests/deploy.rs renders the Kubernetes overlays with kubectl's kustomize (kubectl >= 1.21;
+# Debian's kubernetes-client 1.20 is too old for them). Without it that check is skipped, and
+# said so here, never passed silently.
+skipped=()
+if ! kubectl version --client >/dev/null 2>&1; then
+  export OFFDYN_ALLOW_NO_KUBECTL=1
+  skipped+=("tests/deploy.rs rendered_overlays_are_consistent: kubectl not installed")
+fi
 cargo test --workspace --locked "$@"
 
 # The Python client (clients/python): built from proto/ into a virtual environment, its pytest
@@ -47,3 +55,4 @@ venv="$root/.venv-client"
 "$venv/bin/pip" install --quiet --disable-pip-version-check "./clients/python[gym,test]"
 "$venv/bin/pip" install --quiet --disable-pip-version-check --force-reinstall --no-deps ./clients/python
 OFFDYN_REQUIRE_GYM=1 "$venv/bin/python" -m pytest -q -p no:cacheprovider -W ignore::DeprecationWarning clients/python/tests
+for s in "${skipped[@]}"; do echo "test: SKIPPED $s" >&2; done

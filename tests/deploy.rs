@@ -1802,7 +1802,7 @@ fn dockerignore_glob_matches_like_docker() {
     }
 }
 
-/// Renders every root with `kubectl kustomize` (when kubectl is installed) and checks the
+/// Renders every root with `kubectl kustomize` (kubectl required; see below) and checks the
 /// rendered objects: this covers what the small kustomize above only checks, the patches.
 #[test]
 fn rendered_overlays_are_consistent() {
@@ -1812,7 +1812,16 @@ fn rendered_overlays_are_consistent() {
         .arg("--client")
         .output();
     if !kubectl.is_ok_and(|o| o.status.success()) {
-        eprintln!("kubectl not on PATH: rendered check skipped (the raw checks still ran)");
+        // Never a silent pass: without kubectl this fails unless the caller opted out, and
+        // scripts/test.sh, which opts out when kubectl is missing, prints the skip.
+        assert!(
+            std::env::var("OFFDYN_ALLOW_NO_KUBECTL").as_deref() == Ok("1"),
+            "kubectl (>= 1.21, with its built-in kustomize) is not on PATH: install it, or set \
+             OFFDYN_ALLOW_NO_KUBECTL=1 to skip this check (scripts/test.sh reports the skip)"
+        );
+        eprintln!(
+            "SKIPPED: kubectl not on PATH (OFFDYN_ALLOW_NO_KUBECTL=1): rendered check not run"
+        );
         return;
     }
     let mut problems = Vec::new();

@@ -53,6 +53,7 @@ pub struct CurvesArgs {
 /// One point of one training seed.
 #[derive(Debug, Clone, PartialEq)]
 struct SeedPoint {
+    seed: u64,
     updates: u64,
     cpu_s: f64,
     score: f64,
@@ -87,6 +88,19 @@ struct Point {
 /// (setting, method) -> updates -> per-seed points.
 type Curves = BTreeMap<(String, String), BTreeMap<u64, Vec<SeedPoint>>>;
 
+/// Adds `p` unless its seed already has a point at its update count (the first source read
+/// wins: a snapshot and a grid run of the same config and seed are one training seed).
+fn add(curves: &mut Curves, setting: &str, method: &str, p: SeedPoint) {
+    let seeds = curves
+        .entry((setting.to_string(), method.to_string()))
+        .or_default()
+        .entry(p.updates)
+        .or_default();
+    if seeds.iter().all(|q| q.seed != p.seed) {
+        seeds.push(p);
+    }
+}
+
 fn read_snapshots(root: &Path, curves: &mut Curves) -> anyhow::Result<()> {
     let dirs = |d: &Path| -> anyhow::Result<Vec<PathBuf>> {
         let mut v: Vec<PathBuf> = std::fs::read_dir(d)
@@ -105,7 +119,13 @@ fn read_snapshots(root: &Path, curves: &mut Curves) -> anyhow::Result<()> {
                     continue;
                 }
                 let pf: PointsFile = read_json(&file)?;
-                let key = (name(&setting), name(&method));
+                let seed_name = name(&seed);
+                let Some(k) = seed_name
+                    .strip_prefix("seed")
+                    .and_then(|k| k.parse::<u64>().ok())
+                else {
+                    anyhow::bail!("{}: the directory must be named seed<k>", seed.display());
+                };
                 for p in pf.points {
                     let Some(cpu_s) = p.train_cpu_s else {
                         anyhow::bail!("{}: a point without train_cpu_s", file.display());
@@ -113,16 +133,17 @@ fn read_snapshots(root: &Path, curves: &mut Curves) -> anyhow::Result<()> {
                     if p.resumed_at > 0 {
                         tracing::warn!(file = %file.display(), updates = p.updates, "point of a resumed run: its CPU-seconds cover the last process only");
                     }
-                    curves
-                        .entry(key.clone())
-                        .or_default()
-                        .entry(p.updates)
-                        .or_default()
-                        .push(SeedPoint {
+                    add(
+                        curves,
+                        &name(&setting),
+                        &name(&method),
+                        SeedPoint {
+                            seed: k,
                             updates: p.updates,
                             cpu_s,
                             score: p.normalized_mean,
-                        });
+                        },
+                    );
                 }
             }
         }
@@ -148,16 +169,17 @@ fn read_grid_runs(dir: &Path, curves: &mut Curves) -> anyhow::Result<()> {
     for r in scan(dir)? {
         let Some(s) = &r.summary else { continue };
         let updates = spec_updates(&r.run.spec.train);
-        curves
-            .entry((s.key.setting.clone(), s.key.method.name().to_string()))
-            .or_default()
-            .entry(updates)
-            .or_default()
-            .push(SeedPoint {
+        add(
+            curves,
+            &s.key.setting,
+            s.key.method.name(),
+            SeedPoint {
+                seed: s.key.seed,
                 updates,
                 cpu_s: s.compute.train.cpu_s,
                 score: s.normalized_score.mean,
-            });
+            },
+        );
     }
     Ok(())
 }
@@ -391,11 +413,13 @@ mod tests {
             10,
             vec![
                 SeedPoint {
+                    seed: 0,
                     updates: 10,
                     cpu_s: 100.0,
                     score: 40.0,
                 },
                 SeedPoint {
+                    seed: 1,
                     updates: 10,
                     cpu_s: 110.0,
                     score: 60.0,
@@ -405,6 +429,7 @@ mod tests {
         m.insert(
             5,
             vec![SeedPoint {
+                seed: 0,
                 updates: 5,
                 cpu_s: 50.0,
                 score: 20.0,
@@ -476,5 +501,23 @@ mod tests {
         })
         .unwrap_err();
         assert!(format!("{e:#}").contains("seed2"), "{e:#}");
+
+        // One point per training seed: a second source of the same seed and count is dropped.
+        let mut c = Curves::new();
+        for score in [1.0, 2.0] {
+            add(
+                &mut c,
+                "s",
+                "m",
+                SeedPoint {
+                    seed: 0,
+                    updates: 4,
+                    cpu_s: 1.0,
+                    score,
+                },
+            );
+        }
+        assert_eq!(c[&("s".into(), "m".into())][&4].len(), 1);
+        assert_eq!(c[&("s".into(), "m".into())][&4][0].score, 1.0);
     }
 }

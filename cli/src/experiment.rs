@@ -236,7 +236,7 @@ impl BudgetName {
             // episodes at each of its two w's are about 17%; CQL 0.05-0.14 CPU-s per episode
             // (about 1%); hopper and walker2d episodes often end early at this budget. The
             // value-guided Diffuser is the exception: 11-15 CPU-s per episode against 54-79
-            // CPU-s of training (runs/h2, revision 7c8ffff), already more than its training
+            // CPU-s of training (a cpu-budget probe run at revision 7c8ffff), already more than its training
             // at 6 episodes. The report's Protocol section prints these costs from the runs.
             // 30 episodes (3 seeds x 10): a 12-episode cell carried about +-4 points of
             // standard error (episode std about 15), too coarse to rank the methods; at 30

@@ -4,7 +4,7 @@
 //!
 //! - [`group_norm_cm`]: GroupNorm with affine parameters on a channel-major
 //!   `[channels, batch, length]` input. Written with tensor ops under autodiff it was the
-//!   costliest layer of a paper-preset training step (docs/performance.md, session 7).
+//!   costliest layer of a paper-preset training step (docs/performance.md).
 //!
 //! - [`unfold`] and [`fold`]: a convolution's im2col and a transposed convolution's
 //!   overlap-add, each the other's adjoint, so each one's backward pass is the other's

@@ -87,7 +87,7 @@ pub struct Args {
     /// (tens of microseconds on a VM whose idle core has halted). Costs at most this much CPU
     /// per batch when no request follows. 0 (the default) = sleep at once: on a 2-vCPU
     /// machine the spin took the core the network threads needed and measured no faster
-    /// (docs/service.md, session 8); it is for machines with cores to spare.
+    /// (docs/service.md, the spin measurements); it is for machines with cores to spare.
     #[arg(long, env = "OFFDYN_IDLE_SPIN_US", default_value_t = 0)]
     pub idle_spin_us: u64,
 
