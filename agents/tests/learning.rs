@@ -77,3 +77,50 @@ fn behaviour_cloning_beats_the_zero_policy() {
         "bc {cloned:.1} does not beat the zero policy {zero:.1} by the margin (expert {teacher:.1})"
     );
 }
+
+/// Every committed behaviour policy still reaches the score its provenance records: its
+/// deterministic evaluation on the recorded seeds (`POLICY_EVAL_SEED`, as `pick-policies`
+/// evaluated it) returns the recorded returns, to 1e-6 relative.
+#[test]
+fn committed_policies_reach_their_recorded_scores() {
+    use std::sync::Arc;
+
+    use offdyn_agents::eval::evaluate;
+    use offdyn_agents::policy::POLICY_EVAL_SEED;
+    use offdyn_envs::EnvModel;
+
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    for name in [
+        "hopper-expert",
+        "hopper-medium",
+        "walker2d-expert",
+        "walker2d-medium",
+        "halfcheetah-expert",
+        "halfcheetah-medium",
+    ] {
+        let ckpt = root.join(format!("policies/{name}.ckpt"));
+        let policy = Policy::load(&ckpt).expect("policy");
+        let meta: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(root.join(format!("policies/{name}.json"))).expect("json"),
+        )
+        .expect("json");
+        let recorded: Vec<f64> = meta["eval"]["returns"]
+            .as_array()
+            .expect("returns")
+            .iter()
+            .map(|v| v.as_f64().expect("number"))
+            .collect();
+        let seeds: Vec<u64> = (0..recorded.len() as u64)
+            .map(|i| POLICY_EVAL_SEED + i)
+            .collect();
+        let model = Arc::new(EnvModel::new(&variant(&policy.provenance.env).unwrap()).unwrap());
+        let stats = evaluate(policy.actor(), &model, &seeds, 2).expect("evaluate");
+        assert_eq!(stats.returns.len(), recorded.len(), "{name}");
+        for (got, want) in stats.returns.iter().zip(&recorded) {
+            assert!(
+                (got - want).abs() <= 1e-6 * want.abs().max(1.0),
+                "{name}: return {got} where the provenance records {want}"
+            );
+        }
+    }
+}

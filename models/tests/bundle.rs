@@ -340,3 +340,47 @@ fn concurrent_untrained_bundles_with_one_seed_are_identical() {
         assert_eq!(plan(dir), first, "{} plans differently", dir.display());
     }
 }
+
+/// Conditioning moves plans the intended way: on the committed (trained) default bundle, plans
+/// sampled at the target context `[1, 1, 0]` score higher on Eq. 4's dynamics score, as the
+/// classifier judges their transitions, than plans sampled at the source context `[1, -1, 0]`
+/// from the same states and noise.
+#[test]
+fn the_target_context_plans_target_like_transitions() {
+    use offdyn_models::DiffusionPlanner;
+    use rand::{Rng, SeedableRng};
+
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("bundles/default");
+    let device = Default::default();
+    let parts = offdyn_models::bundle::load_parts(&dir, &device).expect("load");
+    let planner = DiffusionPlanner::new("default", parts, device);
+    let m = planner.manifest().clone();
+    let n = 64;
+    // Normalized first states near the data: small draws around the normalizer's mean.
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+    let state0: Vec<f32> = (0..n * m.obs_dim)
+        .map(|_| rng.random_range(-0.3f32..0.3))
+        .collect();
+    let seeds: Vec<u64> = (0..n as u64).collect();
+    let mean_score = |ctx: [f32; 3]| {
+        let s = planner
+            .sample_normalized(
+                &state0,
+                &vec![ctx; n],
+                &seeds,
+                m.guidance.steps,
+                m.guidance.weight,
+            )
+            .expect("sample");
+        let scores = planner
+            .trajectory_dynamics_scores(&s.trajectories, s.rows)
+            .expect("scores");
+        scores.iter().sum::<f32>() / scores.len() as f32
+    };
+    let (target, source) = (mean_score([1.0, 1.0, 0.0]), mean_score([1.0, -1.0, 0.0]));
+    eprintln!("mean dynamics score: target context {target:.4}, source context {source:.4}");
+    assert!(
+        target > source,
+        "target context {target} does not plan more target-like transitions than the source context {source}"
+    );
+}

@@ -5,7 +5,10 @@
 #   - experiment runs (offdyn experiment): run.json, summary.json, train/summary.json and the
 #     evaluation's episodes.jsonl, from runs/experiments/<grid>/ to docs/results/runs/<grid>/;
 #   - recipe A/B cells (scripts/recipe/ab.sh): config.json, train/summary.json and each
-#     eval-*/{summary.json,episodes.jsonl}, from runs/recipe/ to docs/results/runs/recipe/.
+#     eval-*/{summary.json,episodes.jsonl}, from runs/recipe/ to docs/results/runs/recipe/;
+#   - learning curves (scripts/curves/ours.sh): points.json, config.json, train/summary.json,
+#     each snapshot's snapshot.json and each eval-*/{summary.json,episodes.jsonl}, from
+#     runs/curves/ to docs/results/runs/curves/.
 #   scripts/results/archive.sh [GRID...]   (default: headline)
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
@@ -34,6 +37,20 @@ if [[ -d runs/recipe ]]; then
     copy "$(dirname "$s")/episodes.jsonl" "$dest/recipe/$rel/$(basename "$(dirname "$s")")/episodes.jsonl"
     [[ -f "$cell/config.json" ]] && copy "$cell/config.json" "$dest/recipe/$rel/config.json"
     [[ -f "$cell/train/summary.json" ]] && copy "$cell/train/summary.json" "$dest/recipe/$rel/train/summary.json"
+  done
+fi
+if [[ -d runs/curves ]]; then
+  find runs/curves -name points.json | while read -r p; do
+    cell="$(dirname "$p")"; rel="${cell#runs/curves/}"
+    for f in points.json config.json train/summary.json; do
+      [[ -f "$cell/$f" ]] && copy "$cell/$f" "$dest/curves/$rel/$f"
+    done
+    find "$cell/train/snapshots" -name snapshot.json | while read -r s; do
+      copy "$s" "$dest/curves/$rel/${s#"$cell/"}"
+    done
+    find "$cell" -maxdepth 2 -path "*/eval-*" \( -name summary.json -o -name episodes.jsonl \) | while read -r e; do
+      copy "$e" "$dest/curves/$rel/${e#"$cell/"}"
+    done
   done
 fi
 echo "archive: $(find "$dest" -type f | wc -l) files under $dest ($(du -sh "$dest" | cut -f1))" >&2
