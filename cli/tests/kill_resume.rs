@@ -124,4 +124,24 @@ fn training_killed_mid_run_resumes_to_the_uninterrupted_result() {
             "{stage} step {step} after resuming from step {resumed_from}"
         );
     }
+
+    // The bundles ship the same weights (decoded tensors, not file bytes): the denoiser's
+    // EMA and both context models.
+    let device = Default::default();
+    let parts = |run: &str| {
+        offdyn_models::bundle::load_parts(&dir.join(run).join("bundle"), &device).expect("bundle")
+    };
+    let (a, b) = (parts("a"), parts("b"));
+    use offdyn_models::params::collect_params;
+    assert_eq!(collect_params(&a.unet), collect_params(&b.unet), "denoiser");
+    assert_eq!(
+        collect_params(&a.context.classifier),
+        collect_params(&b.context.classifier),
+        "classifier"
+    );
+    assert_eq!(
+        collect_params(&a.context.inverse),
+        collect_params(&b.context.inverse),
+        "inverse model"
+    );
 }

@@ -14,7 +14,8 @@
 # snapshots then record `resumed_at` > 0 and their CPU-seconds cover only the last process).
 # Knobs: OFFDYN_BIN (default target/release), DATA_DIR (runs/datasets), UPDATES (60000 on
 # halfcheetah, 45000 otherwise), SNAPSHOTS (comma-separated, below UPDATES), EPISODES (10 per
-# eval seed), EVAL_SEEDS (0,1,2).
+# eval seed), EVAL_SEEDS (0,1,2), VARIANT (a JSON file of TrainConfig fields merged over the
+# preset's, e.g. experiments/recipe/ema999.json; the curve is then OUT/SETTING/ours-<name>/).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 [[ $# -eq 3 ]] || { sed -n 2,18p "$0" >&2; exit 2; }
@@ -32,16 +33,30 @@ target_data="$data/$setting-target.hdf5"
 for f in "$source_data" "$target_data"; do
   [[ -f "$f" ]] || { echo "curves: $f is missing (offdyn collect)" >&2; exit 1; }
 done
-cell="$out/$setting/ours/seed$seed"
+method=ours
+[[ -n "${VARIANT:-}" ]] && method="ours-$(basename "$VARIANT" .json)"
+cell="$out/$setting/$method/seed$seed"
 mkdir -p "$cell"
 
 if [[ ! -f "$cell/config.json" ]]; then
   "$bin/offdyn" train --env "$setting" --source "$source_data" --target "$target_data" \
     --run-dir "$cell/train" --preset cpu --seed "$seed" --print-config >"$cell/config.base.json"
-  python3 - "$cell/config.base.json" "$updates" "$snapshots" "$cell/config.json" <<'PY'
+  python3 - "$cell/config.base.json" "$updates" "$snapshots" "$cell/config.json" "${VARIANT:-}" <<'PY'
 import json, sys
-base, updates, snaps, dest = sys.argv[1:]
+base, updates, snaps, dest, variant = sys.argv[1:]
 cfg = json.load(open(base))
+def merge(dst, src):
+    for k, v in src.items():
+        if k == "about":
+            continue
+        if isinstance(v, dict) and isinstance(dst.get(k), dict):
+            merge(dst[k], v)
+        else:
+            if k not in dst and not isinstance(v, dict):
+                sys.exit(f"curves: {k} is not a TrainConfig field")
+            dst[k] = v
+if variant:
+    merge(cfg, json.load(open(variant)))
 cfg["denoiser"]["steps"] = int(updates)
 cfg["denoiser"]["snapshots"] = [int(s) for s in snaps.split(",") if s]
 json.dump(cfg, open(dest, "w"), indent=2)
