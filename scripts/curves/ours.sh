@@ -41,55 +41,28 @@ mkdir -p "$cell"
 if [[ ! -f "$cell/config.json" ]]; then
   "$bin/offdyn" train --env "$setting" --source "$source_data" --target "$target_data" \
     --run-dir "$cell/train" --preset cpu --seed "$seed" --print-config >"$cell/config.base.json"
-  python3 - "$cell/config.base.json" "$updates" "$snapshots" "$cell/config.json" "${VARIANT:-}" <<'PY'
-import json, sys
-base, updates, snaps, dest, variant = sys.argv[1:]
-cfg = json.load(open(base))
-def merge(dst, src):
-    for k, v in src.items():
-        if k == "about":
-            continue
-        if isinstance(v, dict) and isinstance(dst.get(k), dict):
-            merge(dst[k], v)
-        else:
-            if k not in dst and not isinstance(v, dict):
-                sys.exit(f"curves: {k} is not a TrainConfig field")
-            dst[k] = v
-if variant:
-    merge(cfg, json.load(open(variant)))
-cfg["denoiser"]["steps"] = int(updates)
-cfg["denoiser"]["snapshots"] = [int(s) for s in snaps.split(",") if s]
-json.dump(cfg, open(dest, "w"), indent=2)
-PY
+  overlay=(); [[ -n "${VARIANT:-}" ]] && overlay=("$VARIANT")
+  python3 scripts/lib/merge_config.py "$cell/config.base.json" "$cell/config.json" \
+    "${overlay[@]}" --steps "$updates" --snapshots "$snapshots"
 fi
 if [[ ! -f "$cell/train/summary.json" ]]; then
   "$bin/offdyn" train --config "$cell/config.json" >"$cell/train.log" 2>&1
   # The final point's CPU: the training process's own, as the runner measures it.
 fi
 
-port="$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])')"
-mport="$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])')"
-server_pid=""
-stop() { [[ -n "$server_pid" ]] && { kill -TERM "$server_pid" 2>/dev/null || true; wait "$server_pid" 2>/dev/null || true; }; server_pid=""; }
-trap stop EXIT
+source scripts/lib/serve.sh
+trap serve_stop EXIT
 points=()
 for s in ${snapshots//,/ }; do points+=("$s"); done
 points+=("$updates")
 for p in "${points[@]}"; do
   [[ -f "$cell/eval-$p/summary.json" ]] && continue
   if [[ "$p" == "$updates" ]]; then b="$cell/train/bundle"; else b="$cell/train/snapshots/$p/bundle"; fi
-  "$bin/offdyn-server" --model "m=$b" --listen "127.0.0.1:$port" \
-    --metrics-listen "127.0.0.1:$mport" --log warn >"$cell/server.log" 2>&1 &
-  server_pid=$!
-  for _ in $(seq 1 240); do
-    curl -fsS "http://127.0.0.1:$mport/ready" >/dev/null 2>&1 && break
-    kill -0 "$server_pid" 2>/dev/null || { echo "curves: server exited; see $cell/server.log" >&2; exit 1; }
-    sleep 0.5
-  done
-  "$bin/offdyn-client" eval --server "http://127.0.0.1:$port" --model m --env "$setting" \
+  serve_start "$bin" "$b" "$cell/server.log"
+  "$bin/offdyn-client" eval --server "$SERVE_ADDR" --model m --env "$setting" \
     --episodes "${EPISODES:-10}" --seeds "${EVAL_SEEDS:-0,1,2}" --concurrency 10 \
     --out "$cell/eval-$p" --overwrite --no-progress >"$cell/eval-$p.log" 2>&1
-  stop
+  serve_stop
 done
 python3 scripts/curves/points.py "$cell" "$updates" "${points[@]}"
 echo "curves: $cell done" >&2

@@ -44,27 +44,11 @@ samplers="${SAMPLERS:-ddpm ddim ddim-w0}"
 if [[ ! -f "$cell/config.json" ]]; then
   "$bin/offdyn" train --env "$setting" --source "$source_data" --target "$target_data" \
     --run-dir "$cell/train" --preset cpu --seed "$seed" --print-config >"$cell/config.base.json"
-  python3 - "$cell/config.base.json" experiments/recipe/base.json \
-    "experiments/recipe/$variant.json" "$setting" "$cell/config.json" <<'PY'
-import json, sys, os
-base, common, var, setting, dest = sys.argv[1:]
-cfg = json.load(open(base))
-def merge(dst, src):
-    for k, v in src.items():
-        if k == "about":
-            continue
-        if isinstance(v, dict) and isinstance(dst.get(k), dict):
-            merge(dst[k], v)
-        else:
-            if k not in dst and not isinstance(v, dict):
-                sys.exit(f"ab: {k} is not a TrainConfig field")
-            dst[k] = v
-merge(cfg, json.load(open(common)))
-cfg["denoiser"]["steps"] = 8000 if setting.startswith("hopper") else 15000
-if os.path.basename(var) != "base.json":
-    merge(cfg, json.load(open(var)))
-json.dump(cfg, open(dest, "w"), indent=2)
-PY
+  steps=15000; [[ "$setting" == hopper-* ]] && steps=8000
+  python3 scripts/lib/merge_config.py "$cell/config.base.json" "$cell/config.common.json" \
+    experiments/recipe/base.json --steps "$steps"
+  overlay=(); [[ "$variant" != base ]] && overlay=("experiments/recipe/$variant.json")
+  python3 scripts/lib/merge_config.py "$cell/config.common.json" "$cell/config.json" "${overlay[@]}"
 fi
 if [[ ! -f "$cell/train/summary.json" ]]; then
   # The training's CPU-seconds (user + system of the process), added up over resumed calls.
@@ -82,28 +66,16 @@ sys.exit(rc)
 PY
 fi
 
-port="$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])')"
-mport="$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])')"
-server_pid=""
-stop() { [[ -n "$server_pid" ]] && { kill -TERM "$server_pid" 2>/dev/null || true; wait "$server_pid" 2>/dev/null || true; }; server_pid=""; }
-trap stop EXIT
+source scripts/lib/serve.sh
+trap serve_stop EXIT
 for s in $samplers; do
   [[ -n "${sampler_flags[$s]+x}" ]] || { echo "ab: unknown sampler variant $s" >&2; exit 2; }
   [[ -f "$cell/eval-$s/summary.json" ]] && continue
-  if [[ -z "$server_pid" ]]; then
-    "$bin/offdyn-server" --model "m=$cell/train/bundle" --listen "127.0.0.1:$port" \
-      --metrics-listen "127.0.0.1:$mport" --log warn >"$cell/server.log" 2>&1 &
-    server_pid=$!
-    for _ in $(seq 1 240); do
-      curl -fsS "http://127.0.0.1:$mport/ready" >/dev/null 2>&1 && break
-      kill -0 "$server_pid" 2>/dev/null || { echo "ab: server exited; see $cell/server.log" >&2; exit 1; }
-      sleep 0.5
-    done
-  fi
+  [[ -n "$SERVE_PID" ]] || serve_start "$bin" "$cell/train/bundle" "$cell/server.log"
   # shellcheck disable=SC2086
-  "$bin/offdyn-client" eval --server "http://127.0.0.1:$port" --model m --env "$setting" \
+  "$bin/offdyn-client" eval --server "$SERVE_ADDR" --model m --env "$setting" \
     --episodes "${EPISODES:-10}" --seeds "${EVAL_SEEDS:-0,1,2}" --concurrency 10 \
     ${sampler_flags[$s]} --out "$cell/eval-$s" --overwrite --no-progress >"$cell/eval-$s.log" 2>&1
 done
-stop
+serve_stop
 echo "ab: $cell done" >&2

@@ -19,17 +19,10 @@ if [[ "${PROBE_INVERSE_ACTION:-0}" == 1 ]]; then
   sed -i 's/"context_set": "r+ds+id"/"context_set": "r+ds+ia"/' "$copy/manifest.json"
   b="$copy"
 fi
-port="$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])')"
-mport="$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])')"
 mkdir -p "$(dirname "$out")"
-"$bin/offdyn-server" --model "m=$b" --listen "127.0.0.1:$port" --metrics-listen "127.0.0.1:$mport" --log warn >"$out.server.log" 2>&1 &
-pid=$!
-trap 'kill -TERM $pid 2>/dev/null || true; wait $pid 2>/dev/null || true' EXIT
-for _ in $(seq 1 240); do
-  curl -fsS "http://127.0.0.1:$mport/ready" >/dev/null 2>&1 && break
-  kill -0 "$pid" 2>/dev/null || { echo "probe: server exited; see $out.server.log" >&2; exit 1; }
-  sleep 0.5
-done
-"$bin/offdyn-client" eval --server "http://127.0.0.1:$port" --model m --env "$setting" \
+source "$(dirname "$0")/../lib/serve.sh"
+trap serve_stop EXIT
+serve_start "$bin" "$b" "$out.server.log"
+"$bin/offdyn-client" eval --server "$SERVE_ADDR" --model m --env "$setting" \
   --episodes 10 --seeds 0,1,2 --concurrency 10 --out "$out" --overwrite --no-progress "$@" >"$out.log" 2>&1
 python3 -c "import json; s=json.load(open('$out/summary.json'))['normalized_score']; print('$out', round(s['mean'],1), '+-', round(s['std']/(s['n']-1)**0.5,1))"
