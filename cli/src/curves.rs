@@ -308,14 +308,7 @@ fn plot(
     methods: &[(String, Vec<Point>)],
     target_data: Option<f64>,
 ) -> anyhow::Result<()> {
-    let colors = [
-        RGBColor(0, 150, 60),
-        RGBColor(30, 90, 200),
-        RGBColor(255, 140, 0),
-        RGBColor(200, 30, 60),
-        RGBColor(120, 60, 180),
-        RGBColor(90, 90, 90),
-    ];
+    let colors = offdyn_client::plot::COLORS;
     let err = |e: String| anyhow::anyhow!("plot {}: {e}", path.display());
     let all = methods.iter().flat_map(|m| m.1.iter());
     let x_max = all.clone().map(|p| p.cpu_s).fold(60.0f64, f64::max) * 1.05;

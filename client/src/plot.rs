@@ -15,7 +15,8 @@ pub struct Line {
     pub points: Vec<(f64, f64, f64)>,
 }
 
-const COLORS: [RGBColor; 6] = [
+/// The series colours of every plot of the project, in order.
+pub const COLORS: [RGBColor; 6] = [
     RGBColor(230, 120, 20),
     RGBColor(40, 110, 200),
     RGBColor(40, 160, 60),
