@@ -144,18 +144,24 @@ pub struct TrainConfig {
     pub checkpoint_every: usize,
 }
 
-/// `cpu` preset: denoiser updates (halfcheetah, walker2d; horizon 4 and 16).
-pub const CPU_DENOISER_STEPS: usize = 15_000;
-/// `cpu` preset: denoiser updates on hopper (horizon 16, about 2.3x slower per update than
-/// halfcheetah's).
-pub const CPU_DENOISER_STEPS_HOPPER: usize = 8_000;
+/// `cpu` preset: denoiser updates, every env (from the learning curves, docs/recipe.md: about
+/// 5-9 CPU-minutes a run on one core here).
+pub const CPU_DENOISER_STEPS: usize = 30_000;
+/// `cpu` preset: the EMA's decay, applied every [`CPU_EMA_EVERY`] updates from
+/// [`CPU_EMA_START`]: a time constant of about 1,000 updates, a few percent of the run (an EMA
+/// sized to the run; without one the final weights swung from checkpoint to checkpoint).
+pub const CPU_EMA_DECAY: f32 = 0.99;
+/// `cpu` preset: updates between EMA updates.
+pub const CPU_EMA_EVERY: usize = 10;
+/// `cpu` preset: the first EMA update.
+pub const CPU_EMA_START: usize = 1_000;
 /// `cpu` preset: classifier and inverse-model updates each.
 pub const CPU_CONTEXT_STEPS: usize = 3_000;
 
 impl TrainConfig {
     /// Defaults of `preset` (paper: Diffuser's and the paper's numbers; cpu: the recipe
-    /// measured on this machine, [`CPU_DENOISER_STEPS`] updates at lr 1e-3 with no EMA and
-    /// the return context scaled to the target data; tiny: for tests).
+    /// measured on this machine, [`CPU_DENOISER_STEPS`] updates at lr 1e-3 with an EMA sized
+    /// to the run and the return context scaled to the target data; tiny: for tests).
     pub fn new(
         env: &str,
         source: PathBuf,
@@ -163,10 +169,8 @@ impl TrainConfig {
         run_dir: PathBuf,
         preset: Preset,
     ) -> Self {
-        let hopper = env.to_ascii_lowercase().starts_with("hopper");
         let (cls_steps, den_steps, batch, log_every, ckpt) = match preset {
             Preset::Tiny => (40, 30, 8, 5, 10),
-            Preset::Cpu if hopper => (CPU_CONTEXT_STEPS, CPU_DENOISER_STEPS_HOPPER, 32, 100, 500),
             Preset::Cpu => (CPU_CONTEXT_STEPS, CPU_DENOISER_STEPS, 32, 100, 500),
             Preset::Paper => (200_000, 1_000_000, 32, 1_000, 10_000),
         };
@@ -193,23 +197,30 @@ impl TrainConfig {
             denoiser: DenoiserStageConfig {
                 steps: den_steps,
                 batch_size: batch,
-                // Diffuser's lr 2e-4 and EMA (0.995 every 10 updates) are sized for 1M updates;
-                // at the cpu budget the EMA shipped weights thousands of updates old and the
-                // smaller lr had not converged (docs/method-diagnostics.md). Decay 0: every EMA
-                // update copies the weights, so the bundle holds the final ones.
+                // Diffuser's lr 2e-4 and EMA (0.995 every 10 updates, from update 2,000) are sized
+                // for 1M updates; at the cpu budget that EMA shipped weights thousands of updates
+                // old and the smaller lr had not converged (docs/method-diagnostics.md). The cpu
+                // preset's EMA has a time constant of about 1,000 updates instead: with none the
+                // final weights swung from checkpoint to checkpoint, and this one took the paired
+                // runs of docs/recipe.md from 42.8 to 78.5 (hopper) and 16.3 / 20.9 to 64.8 / 58.6
+                // (walker2d) at 30,000 updates.
                 lr: if preset == Preset::Paper { 2e-4 } else { 1e-3 },
                 grad_clip_norm: Some(1.0),
                 ema_decay: match preset {
                     Preset::Paper => 0.995,
-                    Preset::Cpu => 0.0,
+                    Preset::Cpu => CPU_EMA_DECAY,
                     Preset::Tiny => 0.995,
                 },
                 ema_start: match preset {
                     Preset::Paper => 2_000,
-                    Preset::Cpu => 0,
+                    Preset::Cpu => CPU_EMA_START,
                     Preset::Tiny => den_steps / 10,
                 },
-                ema_every: 10,
+                ema_every: if preset == Preset::Cpu {
+                    CPU_EMA_EVERY
+                } else {
+                    10
+                },
                 context_dropout: 0.5,
                 return_gamma: 0.99,
                 return_reference: crate::context::ReturnReference::Target,
