@@ -946,13 +946,13 @@ fn resolve(grid: &Grid, key: &RunKey, dir: &Path) -> Result<RunSpec, RunError> {
     })
 }
 
-/// `n` training updates times `x`, at least 1 (of a positive count).
-fn scaled<T: TryFrom<u64> + Into<u64> + Copy>(n: T, x: f64) -> T {
-    let v: u64 = n.into();
-    if v == 0 {
-        return n;
+/// `n` training updates times `x`, rounded, at least 1 (0 stays 0).
+fn scaled(n: u64, x: f64) -> u64 {
+    if n == 0 {
+        0
+    } else {
+        ((n as f64 * x).round() as u64).max(1)
     }
-    T::try_from(((v as f64 * x).round() as u64).max(1)).unwrap_or(n)
 }
 
 /// The grid's `scale` applied to a run's training updates ([`Grid::scale`]).

@@ -144,8 +144,8 @@ pub struct TrainConfig {
     pub checkpoint_every: usize,
 }
 
-/// `cpu` preset: denoiser updates, every env (from the learning curves, docs/recipe.md: about
-/// 5-9 CPU-minutes a run on one core here).
+/// `cpu` preset: denoiser updates, every env (from the learning curves, docs/recipe.md:
+/// 330-650 training CPU-s a run at this count in the curves, on one core here).
 pub const CPU_DENOISER_STEPS: usize = 30_000;
 /// `cpu` preset: the EMA's decay, applied every [`CPU_EMA_EVERY`] updates from
 /// [`CPU_EMA_START`]: a time constant of about 1,000 updates, a few percent of the run (an EMA
