@@ -571,6 +571,21 @@ pub struct RunSpec {
     pub eval: EvalSpec,
 }
 
+impl RunSpec {
+    /// Whether `self` and `other` train the same model: equal but for the evaluation protocol
+    /// and the run directory's location (an archived copy of a run is still that run).
+    pub fn same_training_as(&self, other: &RunSpec) -> bool {
+        let mut a = self.clone();
+        a.eval = other.eval.clone();
+        match (&mut a.train, &other.train) {
+            (TrainSpec::Diffusion(x), TrainSpec::Diffusion(y)) => x.run_dir = y.run_dir.clone(),
+            (TrainSpec::Diffuser(x), TrainSpec::Diffuser(y)) => x.run_dir = y.run_dir.clone(),
+            _ => {}
+        }
+        a == *other
+    }
+}
+
 /// Who started a run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Provenance {
@@ -848,12 +863,14 @@ pub fn status(grid: &Grid, key: &RunKey, runs_dir: &Path) -> anyhow::Result<Stat
     }
     if dir.join(SUMMARY_FILE).is_file() {
         let s: RunSummary = read_json(&dir.join(SUMMARY_FILE))?;
-        return Ok(if s.eval == grid.budget.eval_for(key.method) {
-            Status::Done(Box::new(s))
-        } else if same_training(grid, key, &dir)? {
-            Status::NeedsEval(Box::new(s))
-        } else {
+        // A run trained under another config than the grid's (a changed preset, say) is
+        // outdated even when its evaluation protocol is the current one.
+        return Ok(if !same_training(grid, key, &dir)? {
             Status::Outdated(Box::new(s))
+        } else if s.eval == grid.budget.eval_for(key.method) {
+            Status::Done(Box::new(s))
+        } else {
+            Status::NeedsEval(Box::new(s))
         });
     }
     if let Some(m) = missing_data(grid, key)? {
@@ -877,10 +894,7 @@ fn same_training(grid: &Grid, key: &RunKey, dir: &Path) -> anyhow::Result<bool> 
     }
     let old: RunFile = read_json(&path)?;
     let spec = resolve(grid, key, dir).map_err(|e| anyhow!("{e}"))?;
-    Ok(RunSpec {
-        eval: spec.eval.clone(),
-        ..old.spec
-    } == spec)
+    Ok(old.spec.same_training_as(&spec))
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -1001,15 +1015,15 @@ pub fn run_index(grid: &Grid, index: usize, runs_dir: &Path) -> Result<RunSummar
             return Ok(Ok(None));
         }
         let s: RunSummary = read_json(&dir.join(SUMMARY_FILE)).map_err(RunError::Failed)?;
-        if s.eval == spec.eval {
-            return Ok(Err(s));
-        }
         if !same_training(grid, key, &dir).map_err(RunError::Failed)? {
             return Err(RunError::Failed(anyhow!(
-                "{} was trained and evaluated under an earlier config than the grid's; it is \
-                 left as it is (move it away to rerun it)",
+                "{} was trained under an earlier config than the grid's; it is left as it is \
+                 (move it away to rerun it)",
                 dir.display()
             )));
+        }
+        if s.eval == spec.eval {
+            return Ok(Err(s));
         }
         Ok(Ok(Some(s)))
     };
@@ -1062,11 +1076,7 @@ fn execute(
     let run_file = if run_path.is_file() {
         let mut old: RunFile = read_json(&run_path)?;
         if old.spec != *spec {
-            let same_training = RunSpec {
-                eval: spec.eval.clone(),
-                ..old.spec.clone()
-            } == *spec;
-            if !same_training {
+            if !old.spec.same_training_as(spec) {
                 bail!(
                     "{} holds a different run (the grid or budget changed); move it away or \
                      use another --runs-dir",
@@ -1730,6 +1740,47 @@ mod tests {
             other => panic!("expected an error, got {other:?}"),
         }
         assert_eq!(snapshot(&dir1), before);
+
+        // The current protocol but another training config (a changed preset): outdated too,
+        // and left as it is; restoring the config makes it done again.
+        let dir0 = runs_dir.join(&names[0]);
+        let rf_bytes = std::fs::read(dir0.join(RUN_FILE)).unwrap();
+        let mut rf: serde_json::Value = serde_json::from_slice(&rf_bytes).unwrap();
+        rf["spec"]["train"]["config"]["updates"] = 999.into();
+        write_json_atomic(&dir0.join(RUN_FILE), &rf).unwrap();
+        assert!(matches!(
+            status(&grid, &keys[0], &runs_dir).unwrap(),
+            Status::Outdated(_)
+        ));
+        let before = snapshot(&dir0);
+        match run_index(&grid, 0, &runs_dir) {
+            Err(RunError::Failed(e)) => assert!(format!("{e}").contains("earlier config")),
+            other => panic!("expected an error, got {other:?}"),
+        }
+        assert_eq!(snapshot(&dir0), before);
+        std::fs::write(dir0.join(RUN_FILE), &rf_bytes).unwrap();
+        assert!(matches!(
+            status(&grid, &keys[0], &runs_dir).unwrap(),
+            Status::Done(_)
+        ));
+        // An archived copy of a finished run (another runs directory) is still that run.
+        let archive = tmp.path().join("archive");
+        std::fs::create_dir_all(&archive).unwrap();
+        for n in [&names[0], &names[2]] {
+            let ok = std::process::Command::new("cp")
+                .arg("-r")
+                .arg(runs_dir.join(n))
+                .arg(&archive)
+                .status()
+                .unwrap();
+            assert!(ok.success());
+        }
+        for i in [0, 2] {
+            assert!(matches!(
+                status(&grid, &keys[i], &archive).unwrap(),
+                Status::Done(_)
+            ));
+        }
 
         // The report renders what exists and marks the rest.
         let out = tmp.path().join("docs/results.md");
