@@ -111,9 +111,8 @@ impl ModelQueue {
         let thread = std::thread::Builder::new()
             .name(thread_name)
             .spawn(move || {
-                let loaded = catch_unwind(AssertUnwindSafe(|| {
-                    offdyn_agents::serve::load_servable(&dir_owned, &name_owned, backend)
-                }));
+                let loaded =
+                    catch_unwind(AssertUnwindSafe(|| load(&dir_owned, &name_owned, backend)));
                 let mut planner = match loaded {
                     Ok(Ok(p)) => p,
                     Ok(Err(e)) => {
@@ -275,6 +274,11 @@ impl Drop for ModelQueue {
     fn drop(&mut self) {
         self.close();
     }
+}
+
+/// The servable model in `dir` (a diffusion bundle, a value-guided Diffuser or a policy).
+fn load(dir: &Path, name: &str, backend: Backend) -> Result<Box<dyn Planner>, ModelError> {
+    offdyn_agents::serve::load_servable(dir, name, backend)
 }
 
 /// One plan at the target context from the zero state, with a fixed seed.
@@ -708,5 +712,141 @@ mod tests {
             Some(8)
         );
         assert!(t.elapsed() < Duration::from_secs(5), "{:?}", t.elapsed());
+    }
+
+    /// A real planner (the committed default bundle) that panics on a request whose first
+    /// state value is [`POISON`] and fails with an error on [`FAIL`]: a fault injected into
+    /// one request of a batch.
+    struct Faulty(Box<dyn Planner>);
+
+    const POISON: f32 = 12_345.0;
+    const FAIL: f32 = -12_345.0;
+
+    impl Planner for Faulty {
+        fn info(&self) -> &ModelInfo {
+            self.0.info()
+        }
+        fn plan_batch(&mut self, requests: &[PlanRequest]) -> Result<Vec<Plan>, ModelError> {
+            self.plan_batch_warm(requests, &[], &[])
+        }
+        fn plan_batch_warm(
+            &mut self,
+            requests: &[PlanRequest],
+            options: &[PlanOptions],
+            warm: &[Option<WarmStart>],
+        ) -> Result<Vec<Plan>, ModelError> {
+            if requests.iter().any(|r| r.state[0] == POISON) {
+                panic!("injected panic");
+            }
+            if requests.iter().any(|r| r.state[0] == FAIL) {
+                return Err(ModelError::Request("injected failure".into()));
+            }
+            self.0.plan_batch_warm(requests, options, warm)
+        }
+    }
+
+    fn default_bundle() -> std::path::PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/bundles/default")
+    }
+
+    fn request(first: f32, obs_dim: usize, seed: u64) -> PlanRequest {
+        let mut state = vec![0.1; obs_dim];
+        state[0] = first;
+        PlanRequest {
+            state,
+            context: TARGET_CONTEXT,
+            guidance: None,
+            steps: None,
+            seed: Some(seed),
+            candidates: None,
+        }
+    }
+
+    #[test]
+    fn a_panicking_or_failing_request_fails_alone_and_the_thread_keeps_serving() {
+        let metrics = Metrics::new().unwrap();
+        let planner = load(&default_bundle(), "m", Backend::default()).unwrap();
+        let obs_dim = planner.info().obs_dim;
+        // The reference: each good request planned alone by the real planner.
+        let mut reference = load(&default_bundle(), "m", Backend::default()).unwrap();
+        let (_tx, rx) = mpsc::channel::<Entry>();
+        let mut thread = ModelThread {
+            planner: Box::new(Faulty(planner)),
+            rx,
+            batch: config(0, 0),
+            metrics: metrics.clone(),
+            model: "m".into(),
+        };
+        let permits = Arc::new(Semaphore::new(16));
+        let firsts = [0.2, POISON, 0.3, FAIL, 0.4];
+        let mut replies = Vec::new();
+        let entries: Vec<Entry> = firsts
+            .iter()
+            .enumerate()
+            .map(|(i, &first)| {
+                let (reply, rx) = oneshot::channel();
+                replies.push(rx);
+                Entry {
+                    request: request(first, obs_dim, i as u64),
+                    options: PlanOptions::default(),
+                    warm: None,
+                    reply,
+                    enqueued: Instant::now(),
+                    deadline: None,
+                    _permit: permits.clone().try_acquire_owned().unwrap(),
+                }
+            })
+            .collect();
+        thread.run_batch(entries);
+        for (i, (mut rx, &first)) in replies.into_iter().zip(&firsts).enumerate() {
+            let reply = rx.try_recv().expect("every request is answered");
+            match first {
+                POISON => match reply {
+                    Err(PlanError::Internal(m)) => assert!(m.contains("injected panic"), "{m}"),
+                    other => panic!("request {i}: expected an internal error, got {other:?}"),
+                },
+                FAIL => match reply {
+                    Err(PlanError::Invalid(m)) => assert!(m.contains("injected failure"), "{m}"),
+                    other => {
+                        panic!("request {i}: expected an invalid-argument error, got {other:?}")
+                    }
+                },
+                _ => {
+                    let planned = reply.unwrap_or_else(|e| panic!("request {i}: {e:?}"));
+                    assert_eq!(planned.batch_size, 1, "retried one by one");
+                    let alone = reference
+                        .plan_batch(&[request(first, obs_dim, i as u64)])
+                        .unwrap();
+                    assert_eq!(
+                        planned.plan, alone[0],
+                        "request {i}: the plan it gets alone"
+                    );
+                }
+            }
+        }
+        // Every permit came back, the failures are counted by cause, and the thread serves on.
+        assert_eq!(permits.available_permits(), 16);
+        let failures = |cause: &str| {
+            metrics
+                .batch_failures
+                .with_label_values(&["m", cause])
+                .get()
+        };
+        // The batch panicked once, then the poisoned request alone panicked again.
+        assert_eq!(failures("panic"), 2);
+        assert_eq!(failures("error"), 1);
+        let (reply, mut rx) = oneshot::channel();
+        thread.run_batch(vec![Entry {
+            request: request(0.5, obs_dim, 9),
+            options: PlanOptions::default(),
+            warm: None,
+            reply,
+            enqueued: Instant::now(),
+            deadline: None,
+            _permit: permits.clone().try_acquire_owned().unwrap(),
+        }]);
+        let after = rx.try_recv().unwrap().expect("serves after a panic");
+        assert_eq!(after.batch_size, 1);
+        assert!(after.plan.action.iter().all(|v| v.is_finite()));
     }
 }
