@@ -63,18 +63,18 @@ fn train_resume_pick_and_collect_deterministically() {
 
     // Collect twice with the same seed: same bytes; another seed: different bytes.
     let v = variant("hopper").unwrap();
-    let cfg = |seed| CollectConfig {
+    let cfg = |seed, revision: &str| CollectConfig {
         seed,
         n_envs: 3,
         threads: 2,
-        revision: "test-rev".into(),
+        revision: revision.into(),
     };
-    let write = |seed: u64, name: &str| {
+    let write_at = |seed: u64, name: &str, revision: &str| {
         let (ds, stats) = collect(
             &v,
             &[(&medium, 150), (&expert, 150)],
             "source-medium-expert",
-            &cfg(seed),
+            &cfg(seed, revision),
         )
         .unwrap();
         assert_eq!(ds.len(), 300);
@@ -95,13 +95,27 @@ fn train_resume_pick_and_collect_deterministically() {
         let back = offdyn_data::read_hdf5(&p).unwrap();
         assert_eq!(back.observations, ds.observations);
         assert_eq!(back.metadata["env"], "hopper");
-        std::fs::read(&p).unwrap()
+        assert_eq!(back.content_sha256(), ds.content_sha256());
+        (std::fs::read(&p).unwrap(), ds.content_sha256())
     };
+    let write = |seed: u64, name: &str| write_at(seed, name, "test-rev");
     let a = write(11, "a.hdf5");
     let b = write(11, "b.hdf5");
     let c = write(12, "c.hdf5");
     assert_eq!(a, b, "same seed must give the same bytes");
-    assert_ne!(a, c, "a different seed must give different data");
+    assert_ne!(a.0, c.0, "a different seed must give different data");
+    assert_ne!(
+        a.1, c.1,
+        "a different seed must give a different content hash"
+    );
+    // Collected by another revision of the code: the file's bytes differ (the revision is in
+    // its metadata), the content hash a bundle's provenance records does not.
+    let d = write_at(11, "d.hdf5", "another-rev");
+    assert_ne!(a.0, d.0);
+    assert_eq!(
+        a.1, d.1,
+        "the content hash must not depend on the collector's revision"
+    );
 }
 
 #[test]

@@ -172,6 +172,11 @@ pub struct DatasetsArgs {
     /// Directory searched (recursively) for *.hdf5 files.
     #[arg(long, default_value = "runs/datasets")]
     data_dir: PathBuf,
+    /// Print each dataset's hashes instead: the content's (the decoded transitions, equal
+    /// across machines and HDF5 versions), the file's (its bytes) and the revision that
+    /// collected it, as recorded in a bundle's provenance.
+    #[arg(long)]
+    hashes: bool,
 }
 
 fn hdf5_files(dir: &Path, out: &mut Vec<PathBuf>) -> anyhow::Result<()> {
@@ -204,6 +209,25 @@ pub fn run_datasets(a: DatasetsArgs) -> anyhow::Result<()> {
     let mut files = Vec::new();
     hdf5_files(&a.data_dir, &mut files)?;
     files.sort();
+    if a.hashes {
+        println!("| dataset | content sha256 | file sha256 | collected at revision |");
+        println!("|---|---|---|---|");
+        for f in files {
+            let ds = read_hdf5(&f).with_context(|| format!("reading {}", f.display()))?;
+            let rel = f.strip_prefix(&a.data_dir).unwrap_or(&f);
+            println!(
+                "| {} | {} | {} | {} |",
+                rel.display(),
+                ds.content_sha256(),
+                offdyn_models::bundle::sha256_file(&f)?,
+                ds.metadata
+                    .get("revision")
+                    .and_then(|v| v.as_str())
+                    .unwrap_or("-")
+            );
+        }
+        return Ok(());
+    }
     println!(
         "| dataset | env | kind | transitions | complete episodes | return mean | return std | normalized | policies |"
     );

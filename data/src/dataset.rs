@@ -181,6 +181,38 @@ impl Dataset {
             .sum()
     }
 
+    /// SHA-256 (hex) of the dataset's content: the dimensions and the arrays as decoded (every
+    /// float's little-endian bits, every flag as one byte), in a fixed order, without the
+    /// metadata. Two files with equal transitions have equal content hashes whatever the HDF5
+    /// library, the write options or the metadata (the collector's revision, for one), which
+    /// change the file's bytes; one changed bit of one value changes it.
+    pub fn content_sha256(&self) -> String {
+        use sha2::{Digest, Sha256};
+        let mut h = Sha256::new();
+        h.update(b"offdyn-dataset-content-v1");
+        for n in [self.obs_dim, self.act_dim, self.len()] {
+            h.update((n as u64).to_le_bytes());
+        }
+        for (name, xs) in [
+            ("observations", &self.observations),
+            ("actions", &self.actions),
+            ("rewards", &self.rewards),
+            ("next_observations", &self.next_observations),
+        ] {
+            h.update(name.as_bytes());
+            h.update((xs.len() as u64).to_le_bytes());
+            for x in xs {
+                h.update(x.to_bits().to_le_bytes());
+            }
+        }
+        for (name, flags) in [("terminals", &self.terminals), ("timeouts", &self.timeouts)] {
+            h.update(name.as_bytes());
+            h.update((flags.len() as u64).to_le_bytes());
+            h.update(flags.iter().map(|&f| f as u8).collect::<Vec<u8>>());
+        }
+        h.finalize().iter().map(|b| format!("{b:02x}")).collect()
+    }
+
     /// Checks the invariants every other function relies on: positive dimensions, every array
     /// as long as `rewards` says, and every float finite. Errors name the field and, for a
     /// non-finite value, its row and column.

@@ -414,3 +414,52 @@ fn a_child_holding_an_inherited_descriptor_does_not_block_reading() {
     );
     assert_eq!(rewritten.expect("write and read again"), ds);
 }
+
+#[test]
+fn the_content_hash_follows_the_transitions_not_the_file_bytes() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let ds = own_dataset(40);
+    // Pinned: the hash is a function of the arrays alone, so it is the same on every machine
+    // and under every HDF5 library (this value fails if the encoding ever changes).
+    assert_eq!(
+        ds.content_sha256(),
+        "3bb59c98e56a743c0a7cf15b4b05a85590f5bc72b667294d4c2c7a989a367fe9",
+        "the content encoding changed; datasets' recorded content hashes would no longer match"
+    );
+    // The metadata (the collector's revision, say) changes the file's bytes, not the content.
+    let (a, b) = (dir.path().join("a.hdf5"), dir.path().join("b.hdf5"));
+    write_hdf5(&ds, &a).expect("write a");
+    let mut later = ds.clone();
+    later.metadata["revision"] = "0123abc".into();
+    write_hdf5(&later, &b).expect("write b");
+    assert_ne!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
+    let (ra, rb) = (read_hdf5(&a).unwrap(), read_hdf5(&b).unwrap());
+    assert_eq!(ra.content_sha256(), ds.content_sha256());
+    assert_eq!(rb.content_sha256(), ds.content_sha256());
+    // A file written by h5py (another HDF5 library, gzip level and layout) hashes as the same
+    // arrays written by us.
+    let theirs = read_hdf5(&fixture("d4rl_tiny.hdf5")).expect("fixture");
+    let ours = dir.path().join("ours.hdf5");
+    write_hdf5(&theirs, &ours).expect("rewrite");
+    assert_ne!(
+        std::fs::read(fixture("d4rl_tiny.hdf5")).unwrap(),
+        std::fs::read(&ours).unwrap()
+    );
+    assert_eq!(
+        read_hdf5(&ours).unwrap().content_sha256(),
+        theirs.content_sha256()
+    );
+    // One bit of one value, or one flag, changes it.
+    let mut bit = ds.clone();
+    bit.observations[17] = f32::from_bits(bit.observations[17].to_bits() ^ 1);
+    assert_ne!(bit.content_sha256(), ds.content_sha256());
+    let mut flag = ds.clone();
+    flag.timeouts[9] = !flag.timeouts[9];
+    assert_ne!(flag.content_sha256(), ds.content_sha256());
+    // Moving a value from one array to the next is a different dataset too.
+    let mut shifted = ds.clone();
+    let x = shifted.actions.pop().unwrap();
+    shifted.rewards.insert(0, x);
+    shifted.rewards.pop();
+    assert_ne!(shifted.content_sha256(), ds.content_sha256());
+}

@@ -1352,11 +1352,16 @@ pub(crate) fn fit_normalizers_over(
     Ok((on, an))
 }
 
-/// The provenance entry of the dataset `data` read from `path`: its path, SHA-256 and size.
+/// The provenance entry of the dataset `data` read from `path`: its path, the file's SHA-256,
+/// the content's ([`Dataset::content_sha256`]: equal for equal transitions across machines and
+/// HDF5 versions, where the file's bytes need not be), the revision that collected it (from
+/// its metadata, when recorded) and its size.
 pub(crate) fn dataset_entry(path: &Path, data: &Dataset) -> Result<serde_json::Value, ModelError> {
     Ok(serde_json::json!({
         "path": path.display().to_string(),
         "sha256": sha256_file(path)?,
+        "content_sha256": data.content_sha256(),
+        "collected_at_revision": data.metadata.get("revision").cloned().unwrap_or(serde_json::Value::Null),
         "transitions": data.len(),
     }))
 }
