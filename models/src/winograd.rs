@@ -22,7 +22,7 @@
 //! A row of exactly 4 positions is a single tile whose neighbours are all padding; it takes a
 //! 7-point form instead ([`Form::Lone`], the transpose of Toom-Cook's 4 x 4 polynomial
 //! product), which cut a batch-32 plan's time by 10% (paper) and 9% (cpu) on top of F(4, 5)
-//! (`scripts/perf/ab-batch.sh`, minimum over 5 alternated rounds; `docs/perf/s12/ab_lone_*.txt`).
+//! (`scripts/perf/ab-batch.sh`, minimum over 5 rounds; `docs/perf/943f4b2/ab_lone_*.txt`).
 //!
 //! Only [`crate::kernels::conv_block_host`] uses it, and only where [`applies`] says yes: a
 //! guided plan of one request on the `cpu` preset (2 rows of at most 16 positions) is computed
@@ -81,7 +81,7 @@ pub(crate) fn applies(k: usize, s: usize, pl: usize, l: usize, lo: usize, b: usi
 /// Fewest `batch * length` positions for [`applies`]. Chosen with
 /// `models/examples/batch_scaling.rs` on one thread (cpu preset, hopper): at 32 positions and
 /// batch 2 the direct form was 7% slower; at 64 batches 1 to 4 were unchanged and batch 8 was
-/// 16% faster (`docs/perf/s11/threshold_exploration.txt`).
+/// 16% faster (`docs/perf/4c2d916-dirty/threshold_exploration.txt`).
 pub(crate) const MIN_COLUMNS: usize = 64;
 
 /// Transformed kernels by parameter, each beside the flex tensor it was made from. A parameter
