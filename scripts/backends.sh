@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The backends other than flex (issue 8; docs/performance.md "Backends"): a build with
+# The backends other than flex (docs/performance.md "Backends"): a build with
 # `--features tch,wgpu`, its test against flex (models/tests/backends.rs: same plans for the
 # same seed, same loss and gradients), then the perf report with its "Backends" section.
 #

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Soak test of the planning service (issue 9; a command, not a CI test).
+# Soak test of the planning service (a command, not a CI test; docs/reliability.md).
 #
 # Starts one offdyn-server on the default bundle (loopback, a free port) and drives it with the
 # load client at SOAK_CONCURRENCY controllers (default 64) for SOAK_WINDOWS consecutive windows
@@ -14,7 +14,7 @@
 # and prints the summary as a Markdown table (pasted into docs/reliability.md by hand would be
 # typing numbers: the doc links the committed soak.json instead, see docs/reliability.md).
 #
-# Criteria (issue 9): no status other than OK, server RSS growth under 10% from the end of the
+# Criteria: no status other than OK, server RSS growth under 10% from the end of the
 # first window to the end, p99 stable (the largest window p99 within 2x the median window p99).
 #
 # Binaries: SOAK_BIN_DIR (default target/release) must hold offdyn-server and offdyn-client;

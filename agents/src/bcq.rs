@@ -24,7 +24,7 @@ use crate::replay::Batch;
 /// Clamp of the VAE encoder's log standard deviation (BCQ's code).
 const VAE_LOG_STD: (f64, f64) = (-4.0, 15.0);
 
-/// BCQ hyperparameters (REFERENCE.md section 7).
+/// BCQ hyperparameters (Fujimoto et al. 2019 and its code, sfujim/BCQ).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct BcqConfig {

@@ -18,7 +18,7 @@ use crate::nets::tensor2;
 use crate::replay::Batch;
 use crate::soft::{SoftConfig, SoftLearner, SoftState};
 
-/// CQL hyperparameters (REFERENCE.md section 7; CORL's defaults where the paper is silent).
+/// CQL hyperparameters (Kumar et al. 2020; CORL's defaults where the paper is silent).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct CqlConfig {

@@ -1,7 +1,7 @@
 //! DARA (Liu et al. 2022), offline dynamics-aware reward augmentation: two domain classifiers,
 //! `q_sas(target | s, a, s')` and `q_sa(target | s, a)` (labels source 0, target 1), give the
 //! log-ratio of target to source dynamics, and source rewards are corrected by it
-//! (REFERENCE.md section 6).
+//! (the DARA paper; `eta` 0.1 and the `delta_r` clip of 10 as in ODRL's re-implementation).
 //!
 //! The classifiers mirror the method's dynamics classifier (`offdyn-models` `context`, Eq. 6):
 //! a single logit trained with binary cross-entropy on balanced batches, half source and half

@@ -126,7 +126,7 @@ pub struct OfflineConfig {
 }
 
 impl OfflineConfig {
-    /// The paper preset: REFERENCE.md section 7 hyperparameters, 1M updates (the original
+    /// The paper preset: the CQL and BCQ papers' hyperparameters, 1M updates (the original
     /// repos' budget), 10,000 fine-tuning updates, DARA classifiers for 100,000 steps.
     pub fn paper(algo: Algo, mode: Mode, env: &str, seed: u64) -> Self {
         Self {

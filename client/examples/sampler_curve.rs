@@ -1,4 +1,4 @@
-//! Table and PNG of the sampler curve (issue 8): normalized score against planning speed.
+//! Table and PNG of the sampler curve: normalized score against planning speed.
 //!
 //! ```sh
 //! cargo run --release -p offdyn-client --example sampler_curve -- \

@@ -179,7 +179,8 @@ fn halfcheetah_long_episode_truncates_at_1000_like_gymnasium() {
     assert_eq!(env.elapsed_steps(), 1000);
 }
 
-/// REFERENCE.md section 2: `reset(seed=0)`, then one step with every action component 0.5.
+/// Gymnasium 1.4.0's v4 envs on mujoco 3.17.0 (`scripts/oracle/make_fixtures.py`): `reset(seed=0)`,
+/// then one step with every action component 0.5.
 #[test]
 fn reference_one_step_rewards() {
     let f = fixture();
@@ -190,7 +191,7 @@ fn reference_one_step_rewards() {
     ];
     for (kind, want) in expected {
         let rf = &f.reference[kind.name()];
-        assert_eq!(rf.reward, want, "fixture disagrees with REFERENCE.md");
+        assert_eq!(rf.reward, want, "fixture disagrees with Gymnasium's reference reward");
         let mut env = env_for(kind);
         env.reset_to(&rf.qpos, &rf.qvel).unwrap();
         let r = env.step(&vec![rf.action; kind.act_dim()]).unwrap();
@@ -199,6 +200,6 @@ fn reference_one_step_rewards() {
             "{kind}: {} vs {want}",
             r.reward
         );
-        eprintln!("{kind}: reward {:?} (REFERENCE.md {want:?})", r.reward);
+        eprintln!("{kind}: reward {:?} (Gymnasium {want:?})", r.reward);
     }
 }

@@ -5,7 +5,7 @@
 //! cargo run --release -p offdyn-models --example batch_scaling -- \
 //!     --bundle models/bundles/default --sizes 1,8,32,64 --secs 3
 //! RAYON_NUM_THREADS=1 cargo run --release -p offdyn-models --example batch_scaling -- ...
-//! # an untrained bundle of a preset at hopper's dimensions (the issue-8 shapes):
+//! # an untrained bundle of a preset at hopper's dimensions (the speed report's shapes):
 //! cargo run --release -p offdyn-models --example batch_scaling -- --untrained cpu --sizes 1,32
 //! ```
 //!

@@ -1,4 +1,4 @@
-//! Planner speed in one run (issue 8): plan latency p50/p99 at batch 1 for the `cpu` and
+//! Planner speed in one run: plan latency p50/p99 at batch 1 for the `cpu` and
 //! `paper` presets, one guided denoising pass at batch 1, 2 and 64 with burn's layers and with
 //! [`Kernels::Unfold`], training steps per second at batch 32, DDIM step counts against the
 //! DDPM plan, the PyTorch reference (scripts/perf/reference.py, run as a subprocess in the

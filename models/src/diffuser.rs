@@ -638,7 +638,7 @@ pub struct DiffuserTrainConfig {
 }
 
 impl DiffuserTrainConfig {
-    /// Defaults of `preset`: `paper` has Diffuser's hyperparameters (REFERENCE.md section 4:
+    /// Defaults of `preset`: `paper` has Diffuser's hyperparameters (its `config/locomotion.py`:
     /// batch 32, lr 2e-4, EMA 0.995 from step 2000 every 10, 1e6 denoiser updates; 2e5 value
     /// updates, 64 candidates) and the paper's 10,000 fine-tuning updates; `cpu` is sized for
     /// this machine; `tiny` for tests.

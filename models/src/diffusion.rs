@@ -262,7 +262,7 @@ impl Schedule {
 ///
 /// This is Decision Diffuser's form. The seed paper writes `(1 + w) eps_c + eps_0`, which read
 /// literally does not reduce to the conditional model at any w; we read it as a typo of this
-/// form (REFERENCE.md section 5). With x0 prediction the same combination is applied to the
+/// form (Ajay et al. 2023). With x0 prediction the same combination is applied to the
 /// predicted x0, which is equivalent because eps is affine in x0 at a fixed x_k.
 pub fn cfg_combine(cond: Tensor<3>, uncond: Tensor<3>, w: f32) -> Tensor<3> {
     uncond.clone() + (cond - uncond) * w

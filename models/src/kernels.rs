@@ -2,7 +2,7 @@
 //!
 //! burn's flex convolutions run a tiled im2col and one small gemm per batch row, and copy the
 //! weights into a transposed layout on every call; at the U-Net's sizes (horizon 4..32,
-//! 32..256 channels) that is several times slower than PyTorch (REFERENCE.md section 10).
+//! 32..256 channels) that is several times slower than the kernels here (docs/performance.md).
 //! Here the network works in the *channel-major* layout `[channels, batch, length]`, in which
 //! every convolution is one matmul over all rows at once and the weights are used in their
 //! stored layout (a free reshape):

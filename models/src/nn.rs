@@ -11,7 +11,7 @@ use crate::ModelError;
 
 /// Mish, `x * tanh(softplus(x))`, in the closed form `x * n / (n + 2)` with `n = e^x (e^x + 2)`.
 ///
-/// burn's built-in Mish is several times slower on the flex backend (REFERENCE.md section 10).
+/// burn's built-in Mish measured several times slower on the flex backend (docs/performance.md).
 /// The exponent is clamped at 20: beyond it `n / (n + 2)` is 1 to f32 precision, so
 /// `mish(x) = x` there and nothing overflows.
 pub fn mish<const D: usize>(x: Tensor<D>) -> Tensor<D> {

@@ -2,7 +2,7 @@
 //! trained (autodiff) module into a fresh inference module.
 //!
 //! Copies never clone a module: a lazily initialised module shares state with its clones
-//! (REFERENCE.md section 10), so the destination is always built fresh from its config and the
+//! (seen with burn 0.22.1), so the destination is always built fresh from its config and the
 //! values are written into it parameter by parameter, in the (deterministic) visiting order.
 
 use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};

@@ -27,7 +27,7 @@ pub enum Preset {
     Tiny,
     /// A small U-Net that trains to a useful model on this 2-core machine.
     Cpu,
-    /// Diffuser's defaults (REFERENCE.md section 4).
+    /// Diffuser's defaults (Janner et al. 2022, `config/locomotion.py`).
     Paper,
 }
 

@@ -1,4 +1,4 @@
-//! Diffuser's temporal U-Net (REFERENCE.md section 4) with a context embedding added to the
+//! Diffuser's temporal U-Net (Janner et al. 2022) with a context embedding added to the
 //! diffusion-step embedding.
 //!
 //! Input and output are trajectories `[batch, horizon, transition]` with the per-step layout

@@ -12,11 +12,11 @@ envs/tests/fixtures/gymnasium_v4.json, which envs/tests/oracle.rs replays:
 - `long`: one HalfCheetah episode to the 1000-step time limit with actions given by an exact
   formula (so they need not be stored): a[t][i] = float32(((7 t + 3 i) mod 11) / 5 - 1). It records
   every reward, observations every 50 steps, and the step flags.
-- `reference`: the REFERENCE.md check: state after reset(seed=0), and the reward of one step
+- `reference`: Gymnasium's reference check: state after reset(seed=0), and the reward of one step
   with every action component 0.5.
 
 Actions are float32, the dtype of Gymnasium's action spaces: the control cost is then
-computed in float32 (NumPy 2 promotion rules), which is what the REFERENCE.md values assume.
+computed in float32 (NumPy 2 promotion rules), which is what the `REFERENCE_REWARD` values assume.
 
 Usage (from the repo root):
   python3 -m venv .venv && .venv/bin/pip install "gymnasium==1.*" mujoco==3.17.0 imageio packaging
@@ -153,7 +153,7 @@ def main():
         nu = env.action_space.shape[0]
         _, reward, _, _, _ = env.step(np.full(nu, 0.5, dtype=np.float32))
         if reward != REFERENCE_REWARD[name]:
-            sys.exit(f"{gym_id}: one-step reward {reward!r} != REFERENCE.md {REFERENCE_REWARD[name]!r}")
+            sys.exit(f"{gym_id}: one-step reward {reward!r} != expected {REFERENCE_REWARD[name]!r}")
         fixture["reference"][name] = {"qpos": qpos, "qvel": qvel, "action": 0.5, "reward": float(reward)}
         n = sum(len(e["rewards"]) for e in fixture["episodes"][name])
         print(f"{gym_id}: {len(fixture['episodes'][name])} episodes, {n} steps")

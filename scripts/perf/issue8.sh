@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue 8's benchmark in one run: the planner speed report (plan latency p50/p99 at batch 1 for
+# The planner speed benchmark in one run: the speed report (plan latency p50/p99 at batch 1 for
 # the cpu and paper presets, training steps/s, ours over the PyTorch reference, the fraction
 # of the machine's peak; scripts/perf/run.sh), then the server's Plan bench for each preset at
 # 1 and 32 concurrent clients through a real server on loopback (throughput, the gain at 32,
@@ -12,7 +12,7 @@
 #   of 1 and 32 clients, whose per-round gains it prints (min / median / max).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
-echo "# Issue 8 benchmark ($(git rev-parse --short HEAD)$(git diff --quiet HEAD || echo +dirty), $(date -u +%Y-%m-%dT%H:%MZ))"
+echo "# Planner speed benchmark ($(git rev-parse --short HEAD)$(git diff --quiet HEAD || echo +dirty), $(date -u +%Y-%m-%dT%H:%MZ))"
 echo
 scripts/perf/run.sh "$@"
 cargo bench -p offdyn-server --bench plan_latency --no-run 2>/dev/null

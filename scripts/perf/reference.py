@@ -1,12 +1,12 @@
 #!/usr/bin/env python3
-"""PyTorch reference for offdyn's planner speed (issue 8).
+"""PyTorch reference for offdyn's planner speed (docs/performance.md).
 
-The same temporal U-Net as models/src/unet.rs (Diffuser's, REFERENCE.md section 4, plus the
-context embedding), the same shapes, the same guided DDPM plan (conditional and unconditional
-halves in one batch, first state inpainted, the preset's step count), and the same training
-step (x0 prediction, action weight 10, Adam). Prints one JSON object on stdout; the Rust
-`perf` example (models/examples/perf.rs) runs this script in the same run and prints the
-ratios.
+The same temporal U-Net as models/src/unet.rs (Diffuser's: Janner et al. 2022, repository
+jannerm/diffuser; plus the context embedding), the same shapes, the same guided DDPM plan
+(conditional and unconditional halves in one batch, first state inpainted, the preset's step
+count), and the same training step (x0 prediction, action weight 10, Adam). Prints one JSON
+object on stdout; the Rust `perf` example (models/examples/perf.rs) runs this script in the
+same run and prints the ratios.
 
 Usage: .venv/bin/python scripts/perf/reference.py [--threads 2] [--iters N] [--quick]
 """

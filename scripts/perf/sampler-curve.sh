@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Closed-loop score against planning speed for the samplers of issue 8 (DDPM, DDIM, warm
+# Closed-loop score against planning speed for the samplers (DDPM, DDIM, warm
 # starts, k actions per plan), on one trained bundle.
 #
 #   scripts/perf/sampler-curve.sh ENV BUNDLE_DIR [OUT_JSON]
@@ -61,7 +61,7 @@ done
 
 if [[ "${SPEED_ONLY:-0}" == 1 ]]; then
   # Timing pass: the closed-loop speed of every setting, SPEED_REPS rounds in rotated order,
-  # SPEED_STEPS steps of seed 0 x CONCURRENCY episodes each, with the lead's background jobs
+  # SPEED_STEPS steps of seed 0 x CONCURRENCY episodes each, with the machine's background jobs
   # paused (runs/bg-pause; resumed on exit). Writes speed.* into OUT_JSON's rows.
   REPS=${SPEED_REPS:-3}
   trap 'kill $SERVER 2>/dev/null || true; [[ -x runs/bg-resume ]] && runs/bg-resume' EXIT

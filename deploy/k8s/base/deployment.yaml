@@ -1,7 +1,7 @@
 # The planning service. Sizing (docs/deploy.md, "Resources"): the model thread runs burn's CPU
-# backend on 2 threads; REFERENCE.md section 10 measures one guided denoising pass of the paper's
-# U-Net at 10-16 ms for batch 2 on 2 threads, so a 20-step plan takes about 0.2-0.3 s of those 2
-# cores. Hence a 2-CPU request and no CPU limit (CFS throttling would stretch every plan).
+# backend on 2 threads; docs/performance.md measures a 20-step plan of the paper's U-Net at
+# 46.94 ms (p50, batch 1) on 2 threads of a 2-core machine, and batches of 32 use both cores.
+# Hence a 2-CPU request and no CPU limit (CFS throttling would stretch every plan).
 # No `replicas`: the HorizontalPodAutoscaler owns the count, and re-applying must not reset it.
 apiVersion: apps/v1
 kind: Deployment

@@ -55,8 +55,8 @@ spec:
           # Relative paths (and MuJoCo's log file) land on the shared volume, never on the
           # read-only root file system.
           workingDir: /runs
-          # Training uses burn's CPU backend on 2 threads (REFERENCE.md section 10 was measured
-          # so). Memory: two datasets and the models, an estimate, not measured.
+          # Training uses burn's CPU backend on 2 threads (docs/performance.md's training figures
+          # were measured so). Memory: two datasets and the models, an estimate, not measured.
           resources:
             requests:
               cpu: "2"
