@@ -3,7 +3,8 @@
 # pipeline, and write its provenance.json:
 #   1. collect the halfcheetah medium-expert source data and the halfcheetah-total-mass target
 #      data with the committed SAC policies in policies/ (`offdyn collect`),
-#   2. train the method on them with the cpu preset (`offdyn train`, Algorithm 1),
+#   2. train the method on them with the cpu preset and the default recipe (`offdyn train`,
+#      Algorithm 1),
 #   3. serve the new bundle (`offdyn-server`) and measure it through the service on its target
 #      env, 10 episodes x seeds 0,1,2 (`offdyn-client eval`),
 #   4. install the bundle into models/bundles/default (staged, then renamed) with
@@ -12,16 +13,17 @@
 # Takes about 10-15 minutes on 2 cores. Knobs: OFFDYN_BIN (directory of offdyn, offdyn-server
 # and offdyn-client; default: build them into target/release), DATA_DIR (runs/datasets),
 # RUN_DIR (runs/default/halfcheetah-total-mass-cpu; must not exist unless RESUME=1),
-# DENOISER_STEPS (45000).
+# RECIPE (experiments/recipe/default-model.json), DENOISER_STEPS (the recipe's).
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$root"
 
 env_name="halfcheetah-total-mass"
-# The default model's budget: the cpu preset's recipe with 3x its denoiser updates (45,000,
-# about 7.5 CPU-minutes). In the recipe A/B (docs/recipe.md) 45,000 updates scored 54.2 against
-# 43.5 at 15,000 on this setting, same seed.
-denoiser_steps="${DENOISER_STEPS:-45000}"
+# The default model's recipe: the cpu preset with the fields of RECIPE merged over it
+# (experiments/recipe/default-model.json: 45,000 denoiser updates, no EMA, as the committed
+# bundle was trained); DENOISER_STEPS overrides its update count.
+recipe="${RECIPE:-experiments/recipe/default-model.json}"
+denoiser_steps="${DENOISER_STEPS:-}"
 data="${DATA_DIR:-runs/datasets}"
 run="${RUN_DIR:-runs/default/$env_name-cpu}"
 bundle="models/bundles/default"
@@ -47,8 +49,12 @@ step() { echo "default-bundle: $*" >&2; pipeline+=("$*"); "$@"; }
 # Collecting is deterministic (same policies and seed, same bytes) and takes seconds.
 step "$bin/offdyn" collect --source halfcheetah --data-dir "$data"
 step "$bin/offdyn" collect --target "$env_name" --data-dir "$data"
-step "$bin/offdyn" train --env "$env_name" --source "$source_data" --target "$target_data" \
-  --run-dir "$run" --preset cpu --denoiser-steps "$denoiser_steps"
+mkdir -p "$run"
+"$bin/offdyn" train --env "$env_name" --source "$source_data" --target "$target_data" \
+  --run-dir "$run" --preset cpu --print-config >"$run/preset-config.json"
+python3 scripts/lib/merge_config.py "$run/preset-config.json" "$run/train-config.json" "$recipe" \
+  ${denoiser_steps:+--steps "$denoiser_steps"}
+step "$bin/offdyn" train --config "$run/train-config.json"
 
 port="$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])')"
 mport="$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])')"

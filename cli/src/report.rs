@@ -491,11 +491,9 @@ pub fn build(
         "\nThe `cpu` budget's episode count (`BudgetName::eval` in cli/src/experiment.rs, where \
          the measurement is written down) was chosen from this table as it stood under the \
          earlier, smaller protocol (its rows with fewer episodes per run): the largest count \
-         that keeps evaluation at about a quarter of a run's CPU or less for the method (both \
-         guidance weights) and the model-free baselines, of which BCQ, ranking many candidate \
-         actions per step, is the dearest. The value-guided Diffuser is the exception: its \
-         guided sampling cost more than its training already under the earlier protocol (in \
-         probe runs outside this grid), so its share here is high at any count."
+         that keeps evaluation a minor share of a run's CPU for the method (both guidance \
+         weights) and the model-free baselines; the table's last column gives the shares \
+         measured now. The value-guided Diffuser's guided sampling is dear at any count."
     )?;
     writeln!(
         w,
@@ -604,9 +602,8 @@ pub fn build(
              summaries); column `ours uncond. (w=0)` evaluates the same bundles with the same seeds and \
              episodes at w = 0, which is plain unconditional sampling: the context `[1, 1, 0]` is \
              ignored, so this column measures the network trained by Algorithm 1 without its \
-             conditioning, not the method (the recipe's A/B in docs/recipe.md puts w = 0 \
-             within about one standard error of w = 0.9 on the headline settings). Runs \
-             evaluated before w = 0 was added have no value in it.\n"
+             conditioning, not the method (docs/recipe.md compares the guidance weights). \
+             Runs evaluated before w = 0 was added have no value in it.\n"
         )?;
     }
     // Columns: (label, method, at w = 0).
@@ -712,7 +709,7 @@ pub fn build(
         .copied()
         .filter(|&m| m != Method::Ours)
         .collect();
-    let (mut wins, mut compared) = (0, 0);
+    let (mut wins, mut compared, mut resolved) = (0, 0, 0);
     let (mut wins_w0, mut compared_w0) = (0, 0);
     for s in &settings {
         let ours = cells
@@ -724,16 +721,21 @@ pub fn build(
         let best = baselines
             .iter()
             .filter_map(|&b| {
-                cells
-                    .get(&(s.to_string(), b))
-                    .and_then(Cell::mean)
-                    .map(|v| (v, b))
+                let c = cells.get(&(s.to_string(), b))?;
+                c.mean().map(|v| (v, b, c.sem()))
             })
             .max_by(|a, b| a.0.total_cmp(&b.0));
-        if let (Some(o), Some((bv, bm))) = (ours, best) {
+        if let (Some(o), Some((bv, bm, b_sem))) = (ours, best) {
             compared += 1;
             if o > bv {
                 wins += 1;
+            }
+            // Resolved: the gap is more than twice the combined standard error of the means.
+            let o_sem = cells
+                .get(&(s.to_string(), Method::Ours))
+                .map_or(0.0, Cell::sem);
+            if (o - bv).abs() > 2.0 * (o_sem * o_sem + b_sem * b_sem).sqrt() {
+                resolved += 1;
             }
             let at_w0 = match ours0 {
                 Some(o0) => {
@@ -785,10 +787,10 @@ pub fn build(
     } else {
         writeln!(
             w,
-            "\nOurs is above the best baseline in {wins} of {compared} compared settings. These \
-             runs use the budget(s) listed above, orders of magnitude below the paper's, and \
-             few evaluation episodes; differences of a few points are within the run-to-run \
-             noise of such short training."
+            "\nOurs is above the best baseline in {wins} of {compared} compared settings. In \
+             {resolved} of the {compared} the gap between the two is more than twice their \
+             combined standard error (the cells' sem); the others are not resolved by these \
+             runs. These runs use the budget(s) listed above, far below the paper's."
         )?;
         if compared_w0 > 0 {
             writeln!(
