@@ -326,7 +326,7 @@ impl BudgetName {
         if self == BudgetName::Cpu {
             let (den, val, ft_den, ft_val) = CPU_DIFFUSER_STEPS;
             cfg.denoiser.steps = den;
-            cfg.denoiser.ema_start = den / 10;
+            cfg.denoiser.ema_start = den / 4;
             cfg.value.steps = val;
             cfg.denoiser.finetune_steps = ft_den;
             cfg.value.finetune_steps = ft_val;
@@ -385,7 +385,9 @@ pub const CPU_DARA_STEPS: u64 = 2_000;
 /// `cpu` budget of the value-guided Diffuser: denoiser and value-model (pre-)training
 /// updates, then their target fine-tuning updates (`diffuser-ft` only).
 pub const CPU_DIFFUSER_STEPS: (usize, usize, usize, usize) = (4_000, 2_000, 1_000, 500);
-/// `cpu` budget of the value-guided Diffuser: candidate plans per decision (Diffuser: 64).
+/// `cpu` budget of the value-guided Diffuser: candidate plans per decision (Diffuser: 64; each
+/// candidate is a guided plan with a value-gradient pass per reverse step, so 64 would multiply
+/// the evaluation, already the dearest of the grid, about sixteenfold).
 pub const CPU_DIFFUSER_CANDIDATES: usize = 4;
 
 // ---------------------------------------------------------------------------------------------

@@ -191,7 +191,10 @@ fn reference_one_step_rewards() {
     ];
     for (kind, want) in expected {
         let rf = &f.reference[kind.name()];
-        assert_eq!(rf.reward, want, "fixture disagrees with Gymnasium's reference reward");
+        assert_eq!(
+            rf.reward, want,
+            "fixture disagrees with Gymnasium's reference reward"
+        );
         let mut env = env_for(kind);
         env.reset_to(&rf.qpos, &rf.qvel).unwrap();
         let r = env.step(&vec![rf.action; kind.act_dim()]).unwrap();

@@ -641,7 +641,8 @@ impl DiffuserTrainConfig {
     /// Defaults of `preset`: `paper` has Diffuser's hyperparameters (its `config/locomotion.py`:
     /// batch 32, lr 2e-4, EMA 0.995 from step 2000 every 10, 1e6 denoiser updates; 2e5 value
     /// updates, 64 candidates) and the paper's 10,000 fine-tuning updates; `cpu` is sized for
-    /// this machine; `tiny` for tests.
+    /// this machine; `tiny` for tests. Every preset takes Diffuser's guidance overrides for
+    /// `env` (hopper: scale 1e-4, t_stopgrad 4; halfcheetah: scale 1e-3, t_stopgrad 4).
     pub fn new(
         env: &str,
         mode: DiffuserMode,
@@ -656,11 +657,24 @@ impl DiffuserTrainConfig {
             Preset::Paper => (1_000_000, 200_000, 10_000, 10_000, 32, 64, 1_000, 10_000),
         };
         let lr = if preset == Preset::Tiny { 1e-3 } else { 2e-4 };
-        let ema_start = if preset == Preset::Paper {
-            2_000
+        // Paper: Diffuser's EMA (0.995 every 10 updates, a time constant of 2,000 updates,
+        // from update 2,000). Smaller runs: an EMA sized to the run (0.98 every 10 updates, a
+        // time constant of 500, from a quarter of the run), so the shipped weights are not an
+        // average reaching back over half of it.
+        let (ema_decay, ema_start) = if preset == Preset::Paper {
+            (0.995, 2_000)
         } else {
-            den / 10
+            (0.98, den / 4)
         };
+        let mut guide = GuideConfig::diffuser(preset.diffusion().n_steps, cands);
+        // Diffuser's per-dataset overrides of the guidance (`config/locomotion.py`, for the
+        // medium-expert datasets our source data follows): the gradient of a value model
+        // trained on raw returns is scaled down on hopper and halfcheetah.
+        match env.split('-').next() {
+            Some("hopper") => (guide.scale, guide.t_stopgrad) = (1e-4, 4),
+            Some("halfcheetah") => (guide.scale, guide.t_stopgrad) = (1e-3, 4),
+            _ => {}
+        }
         DiffuserTrainConfig {
             env: env.to_string(),
             mode,
@@ -676,7 +690,7 @@ impl DiffuserTrainConfig {
                 batch_size: batch,
                 lr,
                 grad_clip_norm: Some(1.0),
-                ema_decay: Some(0.995),
+                ema_decay: Some(ema_decay),
                 ema_start,
                 ema_every: 10,
             },
@@ -691,7 +705,7 @@ impl DiffuserTrainConfig {
                 ema_every: 1,
             },
             value_head_hidden: if preset == Preset::Tiny { 16 } else { 64 },
-            guide: GuideConfig::diffuser(preset.diffusion().n_steps, cands),
+            guide,
             log_every,
             checkpoint_every: ckpt,
         }
