@@ -391,15 +391,22 @@ pub fn write(
     writeln!(
         w,
         "Of {} checks, {agree} agree fully and {against} disagree or mostly disagree (the rest \
-         agree mostly, are mixed, or cannot be compared yet). Why the \
-         two differ is not settled by these runs; the measured differences of this setup from \
+         agree mostly, are mixed, or cannot be compared yet).",
+        claims.len()
+    )?;
+    if against == 0 {
+        return Ok(());
+    }
+    writeln!(
+        w,
+        "\nWhy the results here and the paper's differ is not settled by these runs; the known \
+         differences of this setup from \
          the paper's are: (1) budgets orders of magnitude smaller (the Protocol section above \
          lists the training steps of every run), (2) our own SAC-collected datasets instead of \
          D4RL's, 200,000 source transitions instead of about 2,000,000, and (3) evaluation over \
          the episode counts listed above instead of 900 per cell. \
          docs/method-diagnostics.md measures where the target context [1, 1, 0] lies relative \
-         to the contexts of the target windows the planner was trained on.",
-        claims.len()
+         to the contexts of the target windows the planner was trained on."
     )?;
     Ok(())
 }
