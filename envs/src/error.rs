@@ -4,7 +4,7 @@
 #[derive(Debug, thiserror::Error)]
 pub enum EnvError {
     /// An env or variant name that the registry does not know.
-    #[error("unknown environment or variant {name:?}; valid names: {}, or halfcheetah-mass-<kg>", valid.join(", "))]
+    #[error("unknown environment or variant {name:?}; valid names: {}, or the families halfcheetah-mass-<kg>, <env>-gravity-<scale>, <env>-friction-<scale>, <env>-mass-scale-<scale> (env: hopper, walker2d, halfcheetah), or a variant of a file given with --variants", valid.join(", "))]
     UnknownVariant {
         /// The name asked for.
         name: String,
@@ -48,6 +48,17 @@ pub enum EnvError {
         variant: String,
         /// MuJoCo's message.
         message: String,
+    },
+    /// A user's variants file that cannot be loaded.
+    #[error("variants file {}: {}{reason}", path.display(), variant.as_ref().map(|v| format!("variant {v:?}: ")).unwrap_or_default())]
+    VariantsFile {
+        /// The file.
+        path: std::path::PathBuf,
+        /// The variant at fault (its name, or its position when it has none); `None` for the
+        /// file as a whole.
+        variant: Option<String>,
+        /// What is wrong, naming the field.
+        reason: String,
     },
     /// The variant registry (`variants.json`) is malformed.
     #[error("variant registry variants.json is invalid: {0}")]

@@ -46,8 +46,8 @@ pub use kind::EnvKind;
 pub use model::{EnvModel, Obj};
 pub use score::{normalized_score, reference_returns};
 pub use variant::{
-    HALFCHEETAH_MASS_PREFIX, ParamEdit, Variant, VariantInfo, halfcheetah_mass, registry,
-    table1_names, variant, variant_names,
+    Family, HALFCHEETAH_MASS_PREFIX, MAX_VARIANT_NAME, ParamEdit, Registry, Variant, VariantInfo,
+    family_variant, halfcheetah_mass, registry, table1_names, variant, variant_in, variant_names,
 };
 pub use vec_env::VecEnv;
 

@@ -39,18 +39,28 @@ impl EnvModel {
             validate(v, &base, edit)?;
         }
 
-        let mut model = if v
-            .edits
-            .iter()
-            .any(|e| matches!(e, ParamEdit::GeomSize { .. }))
-        {
+        let mut model = if v.edits.iter().any(ParamEdit::recompiles) {
             let mut spec = MjSpec::from_xml_string(xml).map_err(|e| compile_err(e.to_string()))?;
             for edit in &v.edits {
-                if let ParamEdit::GeomSize { geom, index, value } = edit {
-                    let g = spec
-                        .geom_mut(geom)
-                        .ok_or_else(|| unknown(v, &base, Obj::Geom, geom))?;
-                    g.size_mut()[*index] = *value;
+                match edit {
+                    ParamEdit::GeomSize { geom, index, value } => {
+                        let g = spec
+                            .geom_mut(geom)
+                            .ok_or_else(|| unknown(v, &base, Obj::Geom, geom))?;
+                        g.size_mut()[*index] = *value;
+                    }
+                    ParamEdit::GeomSizeScale { scale, geoms } => {
+                        for name in size_scale_targets(v, &base, geoms.as_deref())? {
+                            let g = spec
+                                .geom_mut(&name)
+                                .ok_or_else(|| unknown(v, &base, Obj::Geom, &name))?;
+                            let (mut size, mut fromto) = (*g.size(), *g.fromto());
+                            scale_geom_size(&mut size, &mut fromto, *scale);
+                            *g.size_mut() = size;
+                            *g.fromto_mut() = fromto;
+                        }
+                    }
+                    _ => {}
                 }
             }
             spec.compile().map_err(|e| compile_err(e.to_string()))?
@@ -162,6 +172,15 @@ impl Obj {
             Obj::Actuator => m.nu(),
         };
         usize::try_from(n).unwrap_or(0)
+    }
+}
+
+/// `set` if given, else `x` times `scale` (validation guarantees exactly one).
+fn set_or_scale(x: f64, set: Option<f64>, scale: Option<f64>) -> f64 {
+    match (set, scale) {
+        (Some(v), _) => v,
+        (None, Some(s)) => x * s,
+        (None, None) => x,
     }
 }
 
@@ -283,7 +302,208 @@ fn validate(v: &Variant, m: &MjModel, edit: &ParamEdit) -> Result<(), EnvError> 
         ParamEdit::DisableActuator { actuator } => {
             lookup(v, m, Obj::Actuator, actuator).map(|_| ())
         }
+        ParamEdit::Gravity { scale, vector } => match (scale, vector) {
+            (Some(s), None) => non_negative("gravity.scale".into(), *s),
+            (None, Some(g)) => {
+                for (k, x) in g.iter().enumerate() {
+                    if !x.is_finite() {
+                        return Err(invalid(
+                            v,
+                            format!("gravity.vector[{k}]"),
+                            format!("{x}: must be finite"),
+                        ));
+                    }
+                }
+                Ok(())
+            }
+            _ => Err(invalid(
+                v,
+                "gravity".into(),
+                "give exactly one of `scale` (a factor on the model's gravity) and `vector` \
+                 ([x, y, z] in m/s^2)"
+                    .into(),
+            )),
+        },
+        ParamEdit::FrictionScale { scale, geoms } => {
+            non_negative("friction_scale.scale".into(), *scale)?;
+            targets(v, m, Obj::Geom, "friction_scale.geoms", geoms.as_deref()).map(|_| ())
+        }
+        ParamEdit::MassScale { scale, bodies } => {
+            positive("mass_scale.scale".into(), *scale)?;
+            let ids = targets(v, m, Obj::Body, "mass_scale.bodies", bodies.as_deref())?;
+            if bodies.is_some() && ids.contains(&0) {
+                return Err(invalid(
+                    v,
+                    "mass_scale.bodies".into(),
+                    "the world body has no mass".into(),
+                ));
+            }
+            Ok(())
+        }
+        ParamEdit::JointDamping { joints, set, scale }
+        | ParamEdit::JointArmature { joints, set, scale } => {
+            let kind = edit.kind_name();
+            match (set, scale) {
+                (Some(x), None) => non_negative(format!("{kind}.set"), *x)?,
+                (None, Some(x)) => non_negative(format!("{kind}.scale"), *x)?,
+                _ => {
+                    return Err(invalid(
+                        v,
+                        kind.into(),
+                        "give exactly one of `set` (a new value) and `scale` (a factor on \
+                         the model's value)"
+                            .into(),
+                    ));
+                }
+            }
+            targets(
+                v,
+                m,
+                Obj::Joint,
+                &format!("{kind}.joints"),
+                joints.as_deref(),
+            )
+            .map(|_| ())
+        }
+        ParamEdit::GearScale { scale, actuators } => {
+            if !scale.is_finite() {
+                return Err(invalid(
+                    v,
+                    "gear_scale.scale".into(),
+                    format!("{scale}: must be finite"),
+                ));
+            }
+            targets(
+                v,
+                m,
+                Obj::Actuator,
+                "gear_scale.actuators",
+                actuators.as_deref(),
+            )
+            .map(|_| ())
+        }
+        ParamEdit::GeomSizeScale { scale, geoms } => {
+            positive("geom_size_scale.scale".into(), *scale)?;
+            targets(v, m, Obj::Geom, "geom_size_scale.geoms", geoms.as_deref())?;
+            size_scale_targets(v, m, geoms.as_deref()).map(|_| ())
+        }
+        ParamEdit::JointRange { joint, low, high } => {
+            let j = lookup(v, m, Obj::Joint, joint)?;
+            let field = format!("joint_range[{joint}]");
+            match m.jnt_type()[j] {
+                MjtJoint::mjJNT_HINGE | MjtJoint::mjJNT_SLIDE => {}
+                other => {
+                    return Err(invalid(
+                        v,
+                        field,
+                        format!("{other:?}: only hinge and slide joints have a range"),
+                    ));
+                }
+            }
+            if low.is_finite() && high.is_finite() && low < high {
+                Ok(())
+            } else {
+                Err(invalid(
+                    v,
+                    field,
+                    format!("[{low}, {high}]: bounds must be finite with low < high"),
+                ))
+            }
+        }
     }
+}
+
+/// Ids of the objects an edit addresses: the named ones, or all of that kind when `names` is
+/// absent. An empty list, a repeated name or an unknown name is an error.
+fn targets(
+    v: &Variant,
+    m: &MjModel,
+    object: Obj,
+    field: &str,
+    names: Option<&[String]>,
+) -> Result<Vec<usize>, EnvError> {
+    let Some(names) = names else {
+        return Ok((0..object.count(m)).collect());
+    };
+    if names.is_empty() {
+        return Err(invalid(
+            v,
+            field.into(),
+            format!(
+                "an empty list; name at least one {}, or leave the field out for all",
+                object.label()
+            ),
+        ));
+    }
+    let mut ids = Vec::with_capacity(names.len());
+    for (k, name) in names.iter().enumerate() {
+        if names[..k].contains(name) {
+            return Err(invalid(
+                v,
+                field.into(),
+                format!("{name:?} is listed twice"),
+            ));
+        }
+        ids.push(lookup(v, m, object, name)?);
+    }
+    Ok(ids)
+}
+
+/// Names of the geoms a [`ParamEdit::GeomSizeScale`] resizes: the named ones, or every geom
+/// not on the world body.
+fn size_scale_targets(
+    v: &Variant,
+    m: &MjModel,
+    names: Option<&[String]>,
+) -> Result<Vec<String>, EnvError> {
+    if let Some(names) = names {
+        return Ok(names.to_vec());
+    }
+    let mut out = Vec::new();
+    for g in 0..Obj::Geom.count(m) {
+        if m.geom_bodyid()[g] == 0 {
+            continue;
+        }
+        match m.id_to_name(MjtObjBase::mjOBJ_GEOM, g) {
+            Some(name) if !name.is_empty() => out.push(name.to_string()),
+            _ => {
+                return Err(invalid(
+                    v,
+                    "geom_size_scale.geoms".into(),
+                    format!("geom #{g} has no name, so it cannot be resized; list the geoms"),
+                ));
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// Scale a spec geom's size entries by `s`; a set `fromto` segment is stretched about its
+/// midpoint by the same factor.
+fn scale_geom_size(size: &mut [f64; 3], fromto: &mut [f64; 6], s: f64) {
+    for x in size.iter_mut() {
+        *x *= s;
+    }
+    if fromto.iter().all(|x| x.is_finite()) {
+        for k in 0..3 {
+            let (a, b) = (fromto[k], fromto[k + 3]);
+            let c = (a + b) / 2.0;
+            let h = (b - a) / 2.0 * s;
+            fromto[k] = c - h;
+            fromto[k + 3] = c + h;
+        }
+    }
+}
+
+/// The degrees of freedom (`qvel` indices) of joint `j`.
+fn joint_dofs(m: &MjModel, j: usize) -> std::ops::Range<usize> {
+    let start = usize::try_from(m.jnt_dofadr()[j]).unwrap_or(0);
+    let n = match m.jnt_type()[j] {
+        MjtJoint::mjJNT_FREE => 6,
+        MjtJoint::mjJNT_BALL => 3,
+        _ => 1,
+    };
+    start..start + n
 }
 
 /// Apply one already-validated edit to the compiled model. Returns whether it was a runtime
@@ -293,6 +513,10 @@ fn apply(m: &mut MjModel, edit: &ParamEdit) -> Result<bool, EnvError> {
         m.name_to_id(o.mj(), name).ok_or_else(|| {
             EnvError::Mujoco(format!("{} {name:?} vanished after recompiling", o.label()))
         })
+    };
+    let ids = |m: &MjModel, o: Obj, names: Option<&[String]>| match names {
+        None => Ok((0..o.count(m)).collect::<Vec<_>>()),
+        Some(names) => names.iter().map(|n| id(m, o, n)).collect(),
     };
     match edit {
         ParamEdit::GeomSize { .. } => return Ok(false),
@@ -328,6 +552,60 @@ fn apply(m: &mut MjModel, edit: &ParamEdit) -> Result<bool, EnvError> {
         ParamEdit::DisableActuator { actuator } => {
             let a = id(m, Obj::Actuator, actuator)?;
             m.actuator_gear_mut()[a] = [0.0; 6];
+        }
+        ParamEdit::Gravity { scale, vector } => {
+            let g = &mut m.opt_mut().gravity;
+            match (scale, vector) {
+                (Some(s), _) => {
+                    for x in g.iter_mut() {
+                        *x *= *s;
+                    }
+                }
+                (None, Some(new)) => *g = *new,
+                (None, None) => {}
+            }
+        }
+        ParamEdit::FrictionScale { scale, geoms } => {
+            for g in ids(m, Obj::Geom, geoms.as_deref())? {
+                m.geom_friction_mut()[g][0] *= *scale;
+            }
+        }
+        ParamEdit::MassScale { scale, bodies } => {
+            for b in ids(m, Obj::Body, bodies.as_deref())? {
+                m.body_mass_mut()[b] *= *scale;
+                for x in &mut m.body_inertia_mut()[b] {
+                    *x *= *scale;
+                }
+            }
+        }
+        ParamEdit::JointDamping { joints, set, scale } => {
+            for j in ids(m, Obj::Joint, joints.as_deref())? {
+                for d in joint_dofs(m, j) {
+                    let x = &mut m.dof_damping_mut()[d];
+                    *x = set_or_scale(*x, *set, *scale);
+                }
+            }
+        }
+        ParamEdit::JointArmature { joints, set, scale } => {
+            for j in ids(m, Obj::Joint, joints.as_deref())? {
+                for d in joint_dofs(m, j) {
+                    let x = &mut m.dof_armature_mut()[d];
+                    *x = set_or_scale(*x, *set, *scale);
+                }
+            }
+        }
+        ParamEdit::GearScale { scale, actuators } => {
+            for a in ids(m, Obj::Actuator, actuators.as_deref())? {
+                for x in &mut m.actuator_gear_mut()[a] {
+                    *x *= *scale;
+                }
+            }
+        }
+        ParamEdit::GeomSizeScale { .. } => return Ok(false),
+        ParamEdit::JointRange { joint, low, high } => {
+            let j = id(m, Obj::Joint, joint)?;
+            m.jnt_range_mut()[j] = [*low, *high];
+            m.jnt_limited_mut()[j] = true;
         }
     }
     Ok(true)

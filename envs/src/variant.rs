@@ -5,6 +5,7 @@
 //! of an ambiguous table entry is written down there once, with its rationale, and
 //! `docs/variants.md` points to it. New shifts need no new code: a [`Variant`] is data.
 
+use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
 use serde::{Deserialize, Serialize};
@@ -13,6 +14,113 @@ use crate::{EnvError, EnvKind};
 
 /// Prefix of the continuous HalfCheetah total-mass family: `halfcheetah-mass-<kg>`.
 pub const HALFCHEETAH_MASS_PREFIX: &str = "halfcheetah-mass-";
+
+/// A parametric family of variants over every base env, named `<env>-<family>-<scale>`
+/// (e.g. `hopper-gravity-0.5`, `walker2d-friction-2`, `halfcheetah-mass-scale-1.5`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Family {
+    /// `<env>-gravity-<scale>`: gravity times `scale` (>= 0), [`ParamEdit::Gravity`].
+    Gravity,
+    /// `<env>-friction-<scale>`: sliding friction of every geom times `scale` (>= 0),
+    /// [`ParamEdit::FrictionScale`].
+    Friction,
+    /// `<env>-mass-scale-<scale>`: mass and inertia of every body times `scale` (> 0),
+    /// [`ParamEdit::MassScale`].
+    MassScale,
+}
+
+impl Family {
+    /// Every family, in the order names are matched (`mass-scale` before HalfCheetah's
+    /// `mass-<kg>`).
+    pub const ALL: [Family; 3] = [Family::MassScale, Family::Gravity, Family::Friction];
+
+    /// The part of the name between `<env>-` and the scale, with its trailing dash.
+    pub fn infix(self) -> &'static str {
+        match self {
+            Family::Gravity => "gravity-",
+            Family::Friction => "friction-",
+            Family::MassScale => "mass-scale-",
+        }
+    }
+
+    /// The edit at `scale`.
+    pub fn edit(self, scale: f64) -> ParamEdit {
+        match self {
+            Family::Gravity => ParamEdit::Gravity {
+                scale: Some(scale),
+                vector: None,
+            },
+            Family::Friction => ParamEdit::FrictionScale { scale, geoms: None },
+            Family::MassScale => ParamEdit::MassScale {
+                scale,
+                bodies: None,
+            },
+        }
+    }
+
+    fn allows(self, scale: f64) -> bool {
+        scale.is_finite()
+            && match self {
+                Family::MassScale => scale > 0.0,
+                Family::Gravity | Family::Friction => scale >= 0.0,
+            }
+    }
+}
+
+/// The variant `<env>-<family>-<scale>`: `kind` with the family's edit at `scale`.
+///
+/// # Errors
+/// [`EnvError::InvalidEdit`] for a scale the family does not allow (not finite; negative;
+/// zero for `mass-scale`).
+pub fn family_variant(kind: EnvKind, family: Family, scale: f64) -> Result<Variant, EnvError> {
+    let name = format!("{}-{}{scale}", kind.name(), family.infix());
+    if !family.allows(scale) {
+        let bound = if family == Family::MassScale {
+            "> 0"
+        } else {
+            ">= 0"
+        };
+        return Err(EnvError::InvalidEdit {
+            variant: name,
+            field: format!("{}scale", family.infix()),
+            reason: format!("{scale}: must be finite and {bound}"),
+        });
+    }
+    Ok(Variant {
+        name,
+        kind,
+        edits: vec![family.edit(scale)],
+    })
+}
+
+/// A family name's variant, if `name` has the shape `<env>-<family>-<rest>`.
+fn family_lookup(name: &str) -> Option<Result<Variant, EnvError>> {
+    for kind in EnvKind::ALL {
+        let Some(rest) = name
+            .strip_prefix(kind.name())
+            .and_then(|r| r.strip_prefix('-'))
+        else {
+            continue;
+        };
+        for family in Family::ALL {
+            if let Some(num) = rest.strip_prefix(family.infix()) {
+                return Some(match num.parse::<f64>() {
+                    Ok(scale) => family_variant(kind, family, scale),
+                    Err(_) => Err(EnvError::InvalidEdit {
+                        variant: name.to_string(),
+                        field: format!("{}scale", family.infix()),
+                        reason: format!(
+                            "{num:?} is not a number (expected e.g. {}-{}0.5)",
+                            kind.name(),
+                            family.infix()
+                        ),
+                    }),
+                });
+            }
+        }
+    }
+    None
+}
 
 /// One change to a MuJoCo model parameter, addressed by MuJoCo object name.
 ///
@@ -78,6 +186,122 @@ pub enum ParamEdit {
         /// MuJoCo actuator name.
         actuator: String,
     },
+    /// Change gravity (`opt.gravity`): either `scale` times the model's vector (-9.81 m/s^2
+    /// along z) or a full `vector`; exactly one of the two.
+    Gravity {
+        /// Factor on the model's gravity vector (finite, >= 0).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        scale: Option<f64>,
+        /// New gravity vector in m/s^2 (finite components).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        vector: Option<[f64; 3]>,
+    },
+    /// Multiply the sliding friction (`geom_friction[0]`) of the named geoms, or of every geom
+    /// (the floor included) when `geoms` is absent, by `scale`.
+    FrictionScale {
+        /// Factor (finite, >= 0).
+        scale: f64,
+        /// MuJoCo geom names; absent: all geoms.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        geoms: Option<Vec<String>>,
+    },
+    /// Multiply the mass and the inertia of the named bodies, or of every body when `bodies` is
+    /// absent, by `scale` (same shapes, new density).
+    MassScale {
+        /// Factor (finite, > 0).
+        scale: f64,
+        /// MuJoCo body names (not `world`); absent: all bodies.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        bodies: Option<Vec<String>>,
+    },
+    /// Set or scale the damping (`dof_damping`) of the named joints' degrees of freedom, or of
+    /// every joint's when `joints` is absent; exactly one of `set` and `scale`.
+    JointDamping {
+        /// MuJoCo joint names; absent: all joints.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        joints: Option<Vec<String>>,
+        /// New damping (finite, >= 0).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        set: Option<f64>,
+        /// Factor on the model's damping (finite, >= 0).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        scale: Option<f64>,
+    },
+    /// Set or scale the armature (`dof_armature`, rotor inertia added to the joint) of the named
+    /// joints, or of every joint when `joints` is absent; exactly one of `set` and `scale`.
+    JointArmature {
+        /// MuJoCo joint names; absent: all joints.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        joints: Option<Vec<String>>,
+        /// New armature (finite, >= 0).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        set: Option<f64>,
+        /// Factor on the model's armature (finite, >= 0).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        scale: Option<f64>,
+    },
+    /// Multiply the gear (`actuator_gear`, all six entries) of the named actuators, or of every
+    /// actuator when `actuators` is absent, by `scale`.
+    GearScale {
+        /// Factor (finite; 0 disables, negative reverses).
+        scale: f64,
+        /// MuJoCo actuator names; absent: all actuators.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        actuators: Option<Vec<String>>,
+    },
+    /// Multiply every size entry of the named geoms, or of every geom not on the world body
+    /// (the robot's, not the floor) when `geoms` is absent, by `scale`; a geom given by
+    /// `fromto` has its segment stretched about its midpoint by the same factor. Recompiles,
+    /// like [`ParamEdit::GeomSize`], so masses and inertias follow from the new volumes.
+    GeomSizeScale {
+        /// Factor (finite, > 0).
+        scale: f64,
+        /// MuJoCo geom names; absent: every geom of the robot.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        geoms: Option<Vec<String>>,
+    },
+    /// Set a hinge or slide joint's range (`jnt_range`, radians or metres) and make the joint
+    /// limited (`jnt_limited`): a kinematic shift.
+    JointRange {
+        /// MuJoCo joint name.
+        joint: String,
+        /// Lower limit.
+        low: f64,
+        /// Upper limit (> low).
+        high: f64,
+    },
+}
+
+impl ParamEdit {
+    /// The edit's kind as written in JSON (`edit` field), e.g. `friction_scale`.
+    pub fn kind_name(&self) -> &'static str {
+        match self {
+            ParamEdit::TotalMass { .. } => "total_mass",
+            ParamEdit::BodyMass { .. } => "body_mass",
+            ParamEdit::GeomFriction { .. } => "geom_friction",
+            ParamEdit::GeomSize { .. } => "geom_size",
+            ParamEdit::ActuatorGear { .. } => "actuator_gear",
+            ParamEdit::ActuatorCtrlRange { .. } => "actuator_ctrl_range",
+            ParamEdit::JointStiffness { .. } => "joint_stiffness",
+            ParamEdit::DisableActuator { .. } => "disable_actuator",
+            ParamEdit::Gravity { .. } => "gravity",
+            ParamEdit::FrictionScale { .. } => "friction_scale",
+            ParamEdit::MassScale { .. } => "mass_scale",
+            ParamEdit::JointDamping { .. } => "joint_damping",
+            ParamEdit::JointArmature { .. } => "joint_armature",
+            ParamEdit::GearScale { .. } => "gear_scale",
+            ParamEdit::GeomSizeScale { .. } => "geom_size_scale",
+            ParamEdit::JointRange { .. } => "joint_range",
+        }
+    }
+
+    /// Whether the edit goes through `MjSpec` and a recompile (geom sizes).
+    pub fn recompiles(&self) -> bool {
+        matches!(
+            self,
+            ParamEdit::GeomSize { .. } | ParamEdit::GeomSizeScale { .. }
+        )
+    }
 }
 
 /// A base environment plus the parameter edits that make its dynamics.
@@ -117,15 +341,20 @@ pub struct VariantInfo {
     pub name: String,
     /// Base environment.
     pub base: EnvKind,
-    /// Table 1 "Property" column (`source` for the unmodified envs).
+    /// Table 1 "Property" column (`source` for the unmodified envs); free text, optional in a
+    /// user's variants file.
+    #[serde(default)]
     pub property: String,
-    /// Table 1 "Source" column, as printed.
+    /// Table 1 "Source" column, as printed; optional in a user's file.
+    #[serde(default)]
     pub source: String,
-    /// Table 1 "Target" column, as printed.
+    /// Table 1 "Target" column, as printed; optional in a user's file.
+    #[serde(default)]
     pub target: String,
     /// The edits.
     pub edits: Vec<ParamEdit>,
-    /// How the table entry was read.
+    /// How the table entry was read; optional in a user's file.
+    #[serde(default)]
     pub rationale: String,
 }
 
@@ -193,16 +422,19 @@ pub fn table1_names() -> Vec<&'static str> {
         .unwrap_or_default()
 }
 
-/// Look up a variant by name: a registered name, a Gymnasium id such as `Hopper-v4` (source
-/// dynamics), or `halfcheetah-mass-<kg>`.
+/// Look up a built-in variant by name: a registered name, a Gymnasium id such as `Hopper-v4`
+/// (source dynamics), `halfcheetah-mass-<kg>`, or a [`Family`] name `<env>-<family>-<scale>`.
 ///
 /// # Errors
 /// [`EnvError::UnknownVariant`] listing every valid name; [`EnvError::InvalidEdit`] for a bad
-/// mass in `halfcheetah-mass-<kg>`.
+/// number in a family name.
 pub fn variant(name: &str) -> Result<Variant, EnvError> {
     let reg = registry()?;
     if let Some(info) = reg.iter().find(|v| v.name == name) {
         return Ok(info.variant());
+    }
+    if let Some(v) = family_lookup(name) {
+        return v;
     }
     if let Some(mass) = name.strip_prefix(HALFCHEETAH_MASS_PREFIX) {
         let m: f64 = mass.parse().map_err(|_| EnvError::InvalidEdit {
@@ -240,4 +472,162 @@ pub fn halfcheetah_mass(total_mass: f64) -> Result<Variant, EnvError> {
         kind: EnvKind::HalfCheetah,
         edits: vec![ParamEdit::TotalMass { mass: total_mass }],
     })
+}
+
+/// The longest variant name a variants file may define.
+pub const MAX_VARIANT_NAME: usize = 100;
+
+/// The built-in variants plus, optionally, those of one user's variants file.
+///
+/// A variants file has the schema of `envs/variants.json`: `{"about": "...", "variants":
+/// [{"name", "base", "edits", ...}]}` (`about`, `property`, `source`, `target` and `rationale`
+/// may be left out). It is validated completely when loaded: every entry parses, every name is
+/// new (no built-in name, no name a built-in family resolves, no repeats) and usable as a file
+/// name, and every variant compiles with its edits.
+#[derive(Clone, Debug, Default)]
+pub struct Registry {
+    file: Option<PathBuf>,
+    user: Vec<VariantInfo>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct UserFile {
+    #[serde(default)]
+    #[allow(dead_code)]
+    about: String,
+    variants: Vec<serde_json::Value>,
+}
+
+impl Registry {
+    /// The built-in variants only (what [`variant`] resolves).
+    pub fn builtin() -> Registry {
+        Registry::default()
+    }
+
+    /// The built-ins plus the variants of the file at `path`.
+    ///
+    /// # Errors
+    /// [`EnvError::VariantsFile`] naming the file, the variant (by name, or by position when
+    /// it has none) and the field: unreadable or malformed JSON, an unknown or missing field,
+    /// a name that clashes with a built-in or repeats, or an edit that does not apply to the
+    /// base model.
+    pub fn with_file(path: &Path) -> Result<Registry, EnvError> {
+        let file_err = |variant: Option<String>, reason: String| EnvError::VariantsFile {
+            path: path.to_path_buf(),
+            variant,
+            reason,
+        };
+        let text = std::fs::read_to_string(path).map_err(|e| file_err(None, e.to_string()))?;
+        let file: UserFile =
+            serde_json::from_str(&text).map_err(|e| file_err(None, e.to_string()))?;
+        if file.variants.is_empty() {
+            return Err(file_err(None, "`variants` is empty".into()));
+        }
+        let mut user: Vec<VariantInfo> = Vec::with_capacity(file.variants.len());
+        for (i, entry) in file.variants.into_iter().enumerate() {
+            let label = match entry.get("name").and_then(|n| n.as_str()) {
+                Some(n) => n.to_string(),
+                None => format!("#{i} (variants[{i}])"),
+            };
+            let info: VariantInfo = serde_json::from_value(entry)
+                .map_err(|e| file_err(Some(label.clone()), e.to_string()))?;
+            check_user_name(&info.name).map_err(|r| file_err(Some(label.clone()), r))?;
+            match variant(&info.name) {
+                Err(EnvError::UnknownVariant { .. }) => {}
+                _ => {
+                    return Err(file_err(
+                        Some(label),
+                        "name: clashes with a built-in variant or family name (see \
+                         docs/variants.md); choose another"
+                            .into(),
+                    ));
+                }
+            }
+            if user.iter().any(|u| u.name == info.name) {
+                return Err(file_err(
+                    Some(label),
+                    "name: defined twice in this file".into(),
+                ));
+            }
+            crate::EnvModel::new(&info.variant())
+                .map_err(|e| file_err(Some(label.clone()), e.to_string()))?;
+            user.push(info);
+        }
+        tracing::debug!(file = %path.display(), variants = user.len(), "loaded variants file");
+        Ok(Registry {
+            file: Some(path.to_path_buf()),
+            user,
+        })
+    }
+
+    /// [`Registry::with_file`] when `path` is given, else [`Registry::builtin`].
+    ///
+    /// # Errors
+    /// As [`Registry::with_file`].
+    pub fn open(path: Option<&Path>) -> Result<Registry, EnvError> {
+        match path {
+            Some(p) => Registry::with_file(p),
+            None => Ok(Registry::builtin()),
+        }
+    }
+
+    /// The variants file loaded, if any.
+    pub fn file(&self) -> Option<&Path> {
+        self.file.as_deref()
+    }
+
+    /// The variants of the user's file, in file order.
+    pub fn user_variants(&self) -> &[VariantInfo] {
+        &self.user
+    }
+
+    /// Every named variant: the built-ins, then the user's.
+    pub fn names(&self) -> Vec<String> {
+        variant_names()
+            .into_iter()
+            .map(str::to_string)
+            .chain(self.user.iter().map(|u| u.name.clone()))
+            .collect()
+    }
+
+    /// Look up `name`: a user variant, else as [`variant`].
+    ///
+    /// # Errors
+    /// As [`variant`]; [`EnvError::UnknownVariant`] lists the user's names too.
+    pub fn variant(&self, name: &str) -> Result<Variant, EnvError> {
+        if let Some(info) = self.user.iter().find(|u| u.name == name) {
+            return Ok(info.variant());
+        }
+        match variant(name) {
+            Err(EnvError::UnknownVariant { name, .. }) => Err(EnvError::UnknownVariant {
+                name,
+                valid: self.names(),
+            }),
+            other => other,
+        }
+    }
+}
+
+/// Look up `name` among the built-ins and, when `file` is given, the variants of that file.
+///
+/// # Errors
+/// As [`Registry::with_file`] and [`Registry::variant`].
+pub fn variant_in(name: &str, file: Option<&Path>) -> Result<Variant, EnvError> {
+    Registry::open(file)?.variant(name)
+}
+
+/// A user variant's name must be usable as a file name (datasets are named after it).
+fn check_user_name(name: &str) -> Result<(), String> {
+    let ok_chars = name
+        .chars()
+        .all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c));
+    if name.is_empty() || name.len() > MAX_VARIANT_NAME || !ok_chars || name.starts_with(['.', '-'])
+    {
+        return Err(format!(
+            "name {name:?}: use 1 to {MAX_VARIANT_NAME} letters, digits, '-', '_' or '.', \
+             not starting with '.' or '-'"
+        ));
+    }
+    Ok(())
 }
