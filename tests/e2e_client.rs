@@ -636,3 +636,56 @@ fn sweep_and_load_write_their_reports() {
     }
     assert!(String::from_utf8_lossy(&o.stdout).contains("p99"));
 }
+
+#[test]
+fn eval_runs_on_a_user_variant_from_a_variants_file_and_on_a_family() {
+    let server = Server::start();
+    let out = tempfile::tempdir().expect("tempdir");
+    let file = Path::new(env!("CARGO_MANIFEST_DIR")).join("../envs/examples/odrl-shifts.json");
+    let file = file.to_str().expect("utf-8 path");
+    let short = ["--episodes", "1", "--seeds", "0", "--max-steps", "20"];
+    // A variant of the user's file, through the service.
+    let run = out.path().join("user");
+    let mut extra = vec!["--variants", file];
+    extra.extend(short);
+    let o = client(&eval_args(
+        &server.url(),
+        "hop",
+        "hopper-odrl-gravity-0.5",
+        Some(&run),
+        &extra,
+    ));
+    assert!(o.status.success(), "{}", text(&o));
+    let s = read_json(&run.join("summary.json"));
+    assert_eq!(s["env"]["name"], "hopper-odrl-gravity-0.5");
+    assert_eq!(s["env"]["kind"], "hopper");
+    assert!(s["env"]["edits"].to_string().contains("gravity"), "{s}");
+    assert_eq!(s["episodes"]["completed"], 1);
+    // The same name without the file is unknown, and said so before any episode.
+    let o = client(&eval_args(
+        &server.url(),
+        "hop",
+        "hopper-odrl-gravity-0.5",
+        None,
+        &short,
+    ));
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("hopper-odrl-gravity-0.5"),
+        "{}",
+        text(&o)
+    );
+    // A parametric family needs no file.
+    let run = out.path().join("family");
+    let o = client(&eval_args(
+        &server.url(),
+        "hop",
+        "hopper-gravity-0.5",
+        Some(&run),
+        &short,
+    ));
+    assert!(o.status.success(), "{}", text(&o));
+    let s = read_json(&run.join("summary.json"));
+    assert_eq!(s["env"]["name"], "hopper-gravity-0.5");
+    assert_eq!(s["episodes"]["completed"], 1);
+}

@@ -7,7 +7,7 @@ use clap::Args;
 use offdyn_agents::collect::{CollectConfig, TARGET_TRANSITIONS, collect};
 use offdyn_agents::policy::Policy;
 use offdyn_data::{read_hdf5, summary, write_hdf5};
-use offdyn_envs::{EnvKind, Variant, normalized_score, table1_names, variant};
+use offdyn_envs::{EnvKind, Registry, Variant, normalized_score, table1_names, variant};
 
 use crate::util::git_revision;
 
@@ -22,10 +22,17 @@ pub struct CollectArgs {
     /// followed by expert rollouts (half each), written to <data-dir>/<env>-medium-expert.hdf5.
     #[arg(long)]
     source: Option<String>,
-    /// Target variant of Table 1 (e.g. hopper-foot-friction): transitions of the source-trained
-    /// expert in the shifted dynamics, written to <data-dir>/<variant>-target.hdf5.
+    /// Target variant (a Table 1 setting such as hopper-foot-friction, a family name such as
+    /// hopper-gravity-0.5, or a variant of the --variants file): transitions of the
+    /// source-trained expert in the shifted dynamics, written to
+    /// <data-dir>/<variant>-target.hdf5.
     #[arg(long)]
     target: Option<String>,
+    /// A variants file (JSON, the schema of envs/variants.json, docs/variants.md) whose
+    /// variants --target may name, on top of the built-in ones. Loaded and validated in full
+    /// before anything is collected or written.
+    #[arg(long, value_name = "FILE")]
+    variants: Option<PathBuf>,
     /// Every dataset of every Table 1 setting whose env has committed policies: the source
     /// medium-expert sets and all target sets.
     #[arg(long)]
@@ -123,17 +130,28 @@ fn collect_target(a: &CollectArgs, v: &Variant) -> anyhow::Result<PathBuf> {
 
 /// Runs `collect`.
 pub fn run_collect(a: CollectArgs) -> anyhow::Result<()> {
+    // Every name is resolved (and the variants file validated) before anything is written.
+    let registry = Registry::open(a.variants.as_deref())?;
+    let target = match &a.target {
+        Some(name) => {
+            let v = registry.variant(name)?;
+            if v.is_source() {
+                bail!("--target wants a shifted variant (see Table 1), got source env {name}");
+            }
+            Some(v)
+        }
+        None => None,
+    };
+    if let Some(env) = &a.source {
+        variant(env)?;
+    }
     std::fs::create_dir_all(&a.data_dir)
         .with_context(|| format!("creating {}", a.data_dir.display()))?;
     if let Some(env) = &a.source {
         collect_source(&a, env)?;
     }
-    if let Some(name) = &a.target {
-        let v = variant(name)?;
-        if v.is_source() {
-            bail!("--target wants a shifted variant (see Table 1), got source env {name}");
-        }
-        collect_target(&a, &v)?;
+    if let Some(v) = &target {
+        collect_target(&a, v)?;
     }
     if a.all {
         let have = |kind: EnvKind| {

@@ -51,6 +51,10 @@ pub struct EvalConfig {
     pub overrides: Overrides,
     /// Retries and backoff.
     pub retry: RetryPolicy,
+    /// A user's variants file (`envs/variants.json`'s schema) in which `env` may be defined;
+    /// only the built-in variants when `None`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub variants: Option<PathBuf>,
 }
 
 impl EvalConfig {
@@ -67,6 +71,7 @@ impl EvalConfig {
             context: None,
             overrides: Overrides::default(),
             retry: RetryPolicy::default(),
+            variants: None,
         }
     }
 
@@ -113,9 +118,16 @@ impl EvalConfig {
     }
 }
 
-/// The env variant named `name`, or a clear error listing the valid names.
+/// The built-in env variant named `name`, or a clear error listing the valid names.
 pub fn check_env(name: &str) -> Result<Variant, ClientError> {
-    offdyn_envs::variant(name).map_err(|e| ClientError::Env {
+    check_env_in(name, None)
+}
+
+/// The env variant named `name`, among the built-ins and the variants of the file `variants`
+/// when given (loaded and validated in full), or a clear error naming the file, the variant
+/// and the field.
+pub fn check_env_in(name: &str, variants: Option<&Path>) -> Result<Variant, ClientError> {
+    offdyn_envs::variant_in(name, variants).map_err(|e| ClientError::Env {
         env: name.to_string(),
         message: e.to_string(),
     })
@@ -160,7 +172,7 @@ pub struct Prepared {
 /// Check the env, ask the servers for the model and check their dims agree; compile the env.
 pub async fn prepare(pool: &Pool, config: &EvalConfig) -> Result<Prepared, ClientError> {
     config.validate()?;
-    let variant = check_env(&config.env)?;
+    let variant = check_env_in(&config.env, config.variants.as_deref())?;
     let model = pool.get_model(&config.model).await?;
     check_dims(&variant, &model)?;
     if config.overrides.warm_start_steps.is_some() && config.actions_per_plan >= model.horizon {

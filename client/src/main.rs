@@ -8,7 +8,7 @@ use anyhow::Context as _;
 use clap::{Args, Parser, Subcommand};
 use offdyn_client::bench::{self, run_bench};
 use offdyn_client::context::{Context, SweepSchedule};
-use offdyn_client::eval::{self, EvalConfig, check_env, prepare, run_eval};
+use offdyn_client::eval::{self, EvalConfig, check_env_in, prepare, run_eval};
 use offdyn_client::grpc::{ConnectOptions, Overrides, Pool, RetryPolicy, SamplerName};
 use offdyn_client::load::{self, LoadConfig, LoadMode, Stop, parse_duration, run_load};
 use offdyn_client::output::{unix_time, write_json_atomic};
@@ -199,6 +199,7 @@ impl EpisodeArgs {
                 attempts: self.retries,
                 ..RetryPolicy::default()
             },
+            variants: None,
         }
     }
 }
@@ -210,10 +211,14 @@ struct EvalArgs {
     /// Model name on the server (see ListModels).
     #[arg(long)]
     model: String,
-    /// Env variant, e.g. hopper-foot-friction, halfcheetah-mass-9 (its state and action
-    /// sizes must match the model's).
+    /// Env variant, e.g. hopper-foot-friction, halfcheetah-mass-9, hopper-gravity-0.5, or one
+    /// defined in the --variants file (its state and action sizes must match the model's).
     #[arg(long)]
     env: String,
+    /// A variants file (JSON, the schema of envs/variants.json, docs/variants.md) whose
+    /// variants --env may name, on top of the built-in ones.
+    #[arg(long, value_name = "FILE")]
+    variants: Option<PathBuf>,
     #[command(flatten)]
     episodes: EpisodeArgs,
     /// Context r,ds,ic sent with every plan (default: the server's target context 1,1,0).
@@ -311,6 +316,9 @@ struct BenchArgs {
     /// Env variant (default: the one the model was trained for).
     #[arg(long)]
     env: Option<String>,
+    /// A variants file (docs/variants.md) whose variants --env (or the model's env) may name.
+    #[arg(long, value_name = "FILE")]
+    variants: Option<PathBuf>,
     /// Concurrency levels; each runs that many episodes at once.
     #[arg(long, value_delimiter = ',', default_value = "1,8,32")]
     levels: Vec<usize>,
@@ -368,10 +376,11 @@ fn main() -> ExitCode {
 async fn run(command: Command) -> anyhow::Result<ExitCode> {
     match command {
         Command::Eval(a) => {
-            let config = a.episodes.config(&a.model, &a.env, a.context);
+            let mut config = a.episodes.config(&a.model, &a.env, a.context);
+            config.variants = a.variants.clone();
             config.validate()?;
-            // The env is checked before any connection is made.
-            check_env(&a.env)?;
+            // The env (and the variants file) is checked before any connection is made.
+            check_env_in(&a.env, a.variants.as_deref())?;
             let pool = Pool::connect(&a.server.options()).await?;
             let prepared = prepare(&pool, &config).await?;
             let out = a.out.unwrap_or_else(|| eval::default_out(&a.env, &a.model));
@@ -456,6 +465,7 @@ async fn run(command: Command) -> anyhow::Result<ExitCode> {
                 None => pool.get_model(&a.model).await?.env,
             };
             let mut config = EvalConfig::new(&a.model, &env);
+            config.variants = a.variants.clone();
             config.max_steps = a.max_steps;
             config.overrides = a.sampling.overrides();
             let prepared = prepare(&pool, &config).await?;
