@@ -5,7 +5,6 @@
 
 use std::path::Path;
 
-use burn::module::Module;
 use burn::optim::ModuleOptimizer;
 use burn::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -16,51 +15,9 @@ use crate::learner::{
     adam, adam_step, fresh, load_module, load_optim, save_module, save_optim, scalar,
 };
 use crate::nets::{Mlp, layer_sizes, tensor2};
+
 use crate::replay::Batch;
-
-/// Behaviour-cloning hyperparameters (the BC baseline of the D4RL and TD3+BC papers: two
-/// hidden layers of 256, Adam at 1e-3, batch 256).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct BcConfig {
-    /// Hidden widths of the policy network.
-    pub hidden: Vec<usize>,
-    /// Adam learning rate.
-    pub lr: f64,
-    /// Minibatch size.
-    pub batch_size: usize,
-}
-
-impl Default for BcConfig {
-    fn default() -> Self {
-        Self {
-            hidden: vec![256, 256],
-            lr: 1e-3,
-            batch_size: 256,
-        }
-    }
-}
-
-impl BcConfig {
-    /// Checks every field's range.
-    pub fn validate(&self) -> Result<()> {
-        let bad = |field, value: String, why| Err(AgentError::Config { field, value, why });
-        if self.hidden.is_empty() || self.hidden.contains(&0) {
-            return bad(
-                "bc.hidden",
-                format!("{:?}", self.hidden),
-                "non-empty, all > 0",
-            );
-        }
-        if !(self.lr > 0.0 && self.lr.is_finite()) {
-            return bad("bc.lr", self.lr.to_string(), "positive and finite");
-        }
-        if self.batch_size == 0 {
-            return bad("bc.batch_size", "0".into(), "at least 1");
-        }
-        Ok(())
-    }
-}
+pub use offdyn_planner::policy::{BcConfig, BcPolicyNet};
 
 /// Metrics of one update.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -81,34 +38,6 @@ pub struct BcState {
     pub act_dim: usize,
     /// Updates done.
     pub updates: u64,
-}
-
-/// The plain-device network BC acts with: `tanh(net(s))`.
-#[derive(Module, Debug)]
-pub struct BcPolicyNet {
-    /// `obs_dim -> hidden.. -> act_dim`, tanh applied to the output.
-    pub net: Mlp,
-}
-
-impl BcPolicyNet {
-    /// A fresh network (weights to be loaded).
-    pub fn new(config: &BcConfig, obs_dim: usize, act_dim: usize, device: &Device) -> Self {
-        use rand_chacha::ChaCha8Rng;
-        use rand_chacha::rand_core::SeedableRng;
-        let mut rng = ChaCha8Rng::seed_from_u64(0);
-        Self {
-            net: Mlp::new(
-                &layer_sizes(obs_dim, &config.hidden, act_dim),
-                &mut rng,
-                device,
-            ),
-        }
-    }
-
-    /// Actions `[batch, act_dim]` in (-1, 1) for normalized states `[batch, obs_dim]`.
-    pub fn forward(&self, obs: Tensor<2>) -> Tensor<2> {
-        self.net.forward(obs).tanh()
-    }
 }
 
 /// A behaviour-cloning learner.

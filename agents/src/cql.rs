@@ -12,124 +12,13 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::error::{AgentError, Result};
+use crate::error::Result;
 use crate::learner::{adam_step, normal_tensor, repeat_rows, scalar, td_target};
 use crate::nets::tensor2;
+
 use crate::replay::Batch;
 use crate::soft::{SoftConfig, SoftLearner, SoftState};
-
-/// CQL hyperparameters (REFERENCE.md section 7; CORL's defaults where the paper is silent).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct CqlConfig {
-    /// Hidden widths of the actor.
-    pub actor_hidden: Vec<usize>,
-    /// Hidden widths of each critic.
-    pub critic_hidden: Vec<usize>,
-    /// Discount factor.
-    pub gamma: f64,
-    /// Polyak coefficient of the target critics.
-    pub tau: f64,
-    /// Adam learning rate of the actor and the temperature.
-    pub actor_lr: f64,
-    /// Adam learning rate of the critics.
-    pub critic_lr: f64,
-    /// Minibatch size.
-    pub batch_size: usize,
-    /// Weight of the conservative penalty (the paper's alpha: 5 or 10).
-    pub cql_alpha: f64,
-    /// Sampled actions per state and per proposal (uniform, policy at `s`, policy at `s'`).
-    pub n_actions: usize,
-    /// Temperature of the log-sum-exp.
-    pub temperature: f64,
-    /// Initial entropy temperature.
-    pub init_alpha: f64,
-    /// Target entropy; `None` means `-act_dim`.
-    pub target_entropy: Option<f64>,
-}
-
-impl Default for CqlConfig {
-    fn default() -> Self {
-        Self {
-            actor_hidden: vec![256, 256, 256],
-            critic_hidden: vec![256, 256, 256],
-            gamma: 0.99,
-            tau: 0.005,
-            actor_lr: 1e-4,
-            critic_lr: 3e-4,
-            batch_size: 256,
-            cql_alpha: 10.0,
-            n_actions: 10,
-            temperature: 1.0,
-            init_alpha: 1.0,
-            target_entropy: None,
-        }
-    }
-}
-
-impl CqlConfig {
-    /// Checks every field's range.
-    pub fn validate(&self) -> Result<()> {
-        let bad = |field, value: String, why| Err(AgentError::Config { field, value, why });
-        for (field, h) in [
-            ("cql.actor_hidden", &self.actor_hidden),
-            ("cql.critic_hidden", &self.critic_hidden),
-        ] {
-            if h.is_empty() || h.contains(&0) {
-                return bad(field, format!("{h:?}"), "non-empty, all > 0");
-            }
-        }
-        if !(0.0..1.0).contains(&self.gamma) {
-            return bad("cql.gamma", self.gamma.to_string(), "in [0, 1)");
-        }
-        if !(self.tau > 0.0 && self.tau <= 1.0) {
-            return bad("cql.tau", self.tau.to_string(), "in (0, 1]");
-        }
-        for (field, lr) in [
-            ("cql.actor_lr", self.actor_lr),
-            ("cql.critic_lr", self.critic_lr),
-        ] {
-            if !(lr > 0.0 && lr.is_finite()) {
-                return bad(field, lr.to_string(), "positive and finite");
-            }
-        }
-        if self.batch_size == 0 {
-            return bad("cql.batch_size", "0".into(), "at least 1");
-        }
-        if !(self.cql_alpha >= 0.0 && self.cql_alpha.is_finite()) {
-            return bad(
-                "cql.cql_alpha",
-                self.cql_alpha.to_string(),
-                "non-negative and finite",
-            );
-        }
-        if self.n_actions == 0 {
-            return bad("cql.n_actions", "0".into(), "at least 1");
-        }
-        if !(self.temperature > 0.0 && self.temperature.is_finite()) {
-            return bad(
-                "cql.temperature",
-                self.temperature.to_string(),
-                "positive and finite",
-            );
-        }
-        if !(self.init_alpha > 0.0 && self.init_alpha.is_finite()) {
-            return bad(
-                "cql.init_alpha",
-                self.init_alpha.to_string(),
-                "positive and finite",
-            );
-        }
-        if self.target_entropy.is_some_and(|t| !t.is_finite()) {
-            return bad(
-                "cql.target_entropy",
-                format!("{:?}", self.target_entropy),
-                "finite",
-            );
-        }
-        Ok(())
-    }
-}
+pub use offdyn_planner::policy::CqlConfig;
 
 /// Losses and statistics of one CQL update.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -176,7 +65,7 @@ impl SoftConfig for CqlConfig {
     const NAME: &'static str = "Cql";
     const STATE_FILE: &'static str = "cql.json";
     fn check(&self) -> Result<()> {
-        self.validate()
+        Ok(self.validate()?)
     }
     fn actor_hidden(&self) -> &[usize] {
         &self.actor_hidden

@@ -384,7 +384,7 @@ pub fn train_classifiers(
             "DARA needs non-empty source and target datasets".into(),
         ));
     }
-    let data_err = |e: offdyn_data::DataError| AgentError::Data(e.to_string());
+    let data_err = |e: offdyn_data::NormalizerError| AgentError::Data(e.to_string());
     let mut all_obs = source.observations.clone();
     all_obs.extend_from_slice(&target.observations);
     all_obs.extend_from_slice(&source.next_observations);

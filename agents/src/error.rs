@@ -77,5 +77,17 @@ impl AgentError {
     }
 }
 
+impl From<offdyn_planner::policy::PolicyError> for AgentError {
+    fn from(e: offdyn_planner::policy::PolicyError) -> Self {
+        use offdyn_planner::policy::PolicyError as P;
+        match e {
+            P::Io { path, source } => Self::Io { path, source },
+            P::Checkpoint { path, why } => Self::Checkpoint { path, why },
+            P::Json { path, source } => Self::Json { path, source },
+            P::Config { field, value, why } => Self::Config { field, value, why },
+        }
+    }
+}
+
 /// This crate's result type.
 pub type Result<T, E = AgentError> = std::result::Result<T, E>;

@@ -9,7 +9,6 @@ use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::SeedableRng;
-use rand_distr::{Distribution, StandardNormal};
 
 use crate::error::{AgentError, Result};
 use crate::nets::tensor2;
@@ -82,38 +81,10 @@ pub(crate) fn save_module<M: Module + Clone>(m: &M, path: &Path) -> Result<()> {
 
 /// Loads a record written by [`save_module`] into `m`, checking that it fits.
 pub(crate) fn load_module<M: Module>(m: M, path: &Path) -> Result<M> {
-    if !path.is_file() {
-        return Err(AgentError::checkpoint(path, "no such file"));
-    }
-    let rec = burn::store::ModuleRecord::load(path)
-        .map_err(|e| AgentError::checkpoint(path, e.to_string()))?;
-    m.try_load_record(rec)
-        .map_err(|e| AgentError::checkpoint(path, format!("does not fit the network: {e}")))
+    Ok(offdyn_planner::policy::io::load_module(m, path)?)
 }
 
-/// Standard normal draws as a `[rows, cols]` tensor.
-pub(crate) fn normal_tensor(
-    rng: &mut ChaCha8Rng,
-    rows: usize,
-    cols: usize,
-    device: &Device,
-) -> Tensor<2> {
-    let v: Vec<f32> = (0..rows * cols)
-        .map(|_| StandardNormal.sample(rng))
-        .collect();
-    tensor2(v, rows, cols, device)
-}
-
-/// Each row of `data` (width `dim`) repeated `k` times in place: row `i * k + j` is row `i`.
-pub(crate) fn repeat_rows(data: &[f32], dim: usize, k: usize) -> Vec<f32> {
-    let mut out = Vec::with_capacity(data.len() * k);
-    for row in data.chunks_exact(dim.max(1)) {
-        for _ in 0..k {
-            out.extend_from_slice(row);
-        }
-    }
-    out
-}
+pub(crate) use offdyn_planner::policy::nets::{normal_tensor, repeat_rows};
 
 /// The single value of a one-element tensor.
 pub(crate) fn scalar(t: Tensor<1>) -> f64 {

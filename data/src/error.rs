@@ -120,3 +120,9 @@ pub enum DataError {
 
 /// Result alias for this crate.
 pub type Result<T, E = DataError> = std::result::Result<T, E>;
+
+impl From<offdyn_planner::normalize::NormalizerError> for DataError {
+    fn from(e: offdyn_planner::normalize::NormalizerError) -> Self {
+        Self::Invalid(e.0)
+    }
+}

@@ -5,14 +5,14 @@
 //! D4RL layout, also readable from real D4RL files), the in-memory [`Dataset`], and everything
 //! that turns it into diffusion training examples: [`Dataset::episodes`], padded horizon windows
 //! ([`window_index`], [`WindowIndex::gather`]), the normalized window returns R(tau)
-//! ([`window_returns`]), per-dimension [`Normalizer`]s, and the 1:1 source/target
+//! ([`window_returns`]), per-dimension [`Normalizer`]s (defined in `offdyn-planner`, which
+//! serving needs without HDF5, and re-exported here), and the 1:1 source/target
 //! [`StratifiedSampler`]. It never steps environments or trains models.
 #![deny(missing_docs)]
 
 mod dataset;
 mod error;
 mod hdf5io;
-mod normalize;
 mod sampler;
 mod summary;
 mod window;
@@ -20,7 +20,7 @@ mod window;
 pub use dataset::{Dataset, Episode};
 pub use error::{DataError, Result};
 pub use hdf5io::{METADATA_ATTR, read_hdf5, read_hdf5_expect, write_hdf5};
-pub use normalize::{Normalizer, NormalizerKind};
+pub use offdyn_planner::normalize::{Normalizer, NormalizerError, NormalizerKind};
 pub use sampler::{StratifiedBatch, StratifiedSampler};
 pub use summary::{DatasetSummary, TIME_LIMIT, complete_episode_returns, summary};
 pub use window::{

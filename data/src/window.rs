@@ -124,36 +124,7 @@ impl WindowIndex {
     }
 }
 
-/// The min-max scale that maps raw discounted window returns into `[0, 1]`:
-/// `scaled = (raw - min) / (max - min)`. Kept with a model so that a target return given at
-/// evaluation (e.g. 0.9) can be read back in reward units.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ReturnScale {
-    /// Discount used for the raw returns.
-    pub gamma: f32,
-    /// Smallest raw discounted window return in the dataset.
-    pub min: f32,
-    /// Largest raw discounted window return in the dataset.
-    pub max: f32,
-}
-
-impl ReturnScale {
-    /// Maps a raw return into the scaled space. When `max - min` is below `1e-8` (all windows
-    /// have the same return) every return scales to 0.5: the condition carries no information.
-    pub fn scale(&self, raw: f32) -> f32 {
-        let range = self.max - self.min;
-        if range < 1e-8 {
-            0.5
-        } else {
-            (raw - self.min) / range
-        }
-    }
-    /// Inverse of [`ReturnScale::scale`] (returns `min` when the range is degenerate).
-    pub fn unscale(&self, scaled: f32) -> f32 {
-        self.min + scaled * (self.max - self.min)
-    }
-}
+pub use offdyn_planner::normalize::ReturnScale;
 
 /// R(tau) for every window: the discounted return from the window's start to the end of its
 /// episode, `sum_{t=start}^{end-1} gamma^(t-start) r_t` (Decision Diffuser's return condition,

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """PyTorch reference for offdyn's planner speed (issue 8).
 
-The same temporal U-Net as models/src/unet.rs (Diffuser's, REFERENCE.md section 4, plus the
+The same temporal U-Net as planner/src/unet.rs (Diffuser's, REFERENCE.md section 4, plus the
 context embedding), the same shapes, the same guided DDPM plan (conditional and unconditional
 halves in one batch, first state inpainted, the preset's step count), and the same training
 step (x0 prediction, action weight 10, Adam). Prints one JSON object on stdout; the Rust
@@ -24,7 +24,7 @@ import torch.nn.functional as F
 
 N_CONTEXTS = 3
 
-# (dim, dim_mults, horizon, diffusion steps) per preset, hopper sizes (models/src/preset.rs).
+# (dim, dim_mults, horizon, diffusion steps) per preset, hopper sizes (planner/src/preset.rs).
 PRESETS = {
     "cpu": (16, [1, 2, 4], 16, 10),
     "paper": (32, [1, 2, 4, 8], 32, 20),

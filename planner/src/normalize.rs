@@ -1,4 +1,4 @@
-//! Per-dimension normalizers for states and actions.
+//! Per-dimension normalizers for states and actions, and the min-max scale of window returns.
 //!
 //! Two kinds: [`NormalizerKind::Gaussian`] (`(x - mean) / std`, the default, as in Diffuser's
 //! locomotion config) and [`NormalizerKind::MinMax`] (Diffuser's `LimitsNormalizer`: per-dim
@@ -6,7 +6,12 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::error::{DataError, Result};
+/// Bad input to fitting or a deserialized normalizer that does not hold together.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("invalid input: {0}")]
+pub struct NormalizerError(pub String);
+
+type Result<T, E = NormalizerError> = std::result::Result<T, E>;
 
 /// Which normalization a [`Normalizer`] applies.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -48,18 +53,18 @@ impl Normalizer {
     /// data is empty or not a whole number of rows, or holds a non-finite value.
     pub fn fit_kind(kind: NormalizerKind, data: &[f32], dim: usize) -> Result<Self> {
         if dim == 0 {
-            return Err(DataError::Invalid(
+            return Err(NormalizerError(
                 "normalizer dimension must be positive".into(),
             ));
         }
         if data.is_empty() || !data.len().is_multiple_of(dim) {
-            return Err(DataError::Invalid(format!(
+            return Err(NormalizerError(format!(
                 "normalizer data has {} values, not a positive multiple of dim {dim}",
                 data.len()
             )));
         }
         if let Some(k) = data.iter().position(|v| !v.is_finite()) {
-            return Err(DataError::Invalid(format!(
+            return Err(NormalizerError(format!(
                 "normalizer data holds non-finite value {} at row {}, column {}",
                 data[k],
                 k / dim,
@@ -144,7 +149,7 @@ impl Normalizer {
     /// Checks a deserialized normalizer: lengths equal `dim`, scales positive and finite.
     pub fn validate(&self) -> Result<()> {
         if self.dim == 0 || self.shift.len() != self.dim || self.scale.len() != self.dim {
-            return Err(DataError::Invalid(format!(
+            return Err(NormalizerError(format!(
                 "normalizer of dim {} has {} shifts and {} scales",
                 self.dim,
                 self.shift.len(),
@@ -157,12 +162,12 @@ impl Normalizer {
             .enumerate()
             .find(|(_, c)| !(c.is_finite() && **c > 0.0))
         {
-            return Err(DataError::Invalid(format!(
+            return Err(NormalizerError(format!(
                 "normalizer scale[{i}] = {c} is not positive and finite"
             )));
         }
         if let Some(i) = self.shift.iter().position(|s| !s.is_finite()) {
-            return Err(DataError::Invalid(format!(
+            return Err(NormalizerError(format!(
                 "normalizer shift[{i}] is not finite"
             )));
         }
@@ -175,5 +180,36 @@ impl Normalizer {
             "normalizer of dim {} given {len} values",
             self.dim
         );
+    }
+}
+
+/// The min-max scale that maps raw discounted window returns into `[0, 1]`:
+/// `scaled = (raw - min) / (max - min)`. Kept with a model so that a target return given at
+/// evaluation (e.g. 0.9) can be read back in reward units.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ReturnScale {
+    /// Discount used for the raw returns.
+    pub gamma: f32,
+    /// Smallest raw discounted window return in the dataset.
+    pub min: f32,
+    /// Largest raw discounted window return in the dataset.
+    pub max: f32,
+}
+
+impl ReturnScale {
+    /// Maps a raw return into the scaled space. When `max - min` is below `1e-8` (all windows
+    /// have the same return) every return scales to 0.5: the condition carries no information.
+    pub fn scale(&self, raw: f32) -> f32 {
+        let range = self.max - self.min;
+        if range < 1e-8 {
+            0.5
+        } else {
+            (raw - self.min) / range
+        }
+    }
+    /// Inverse of [`ReturnScale::scale`] (returns `min` when the range is degenerate).
+    pub fn unscale(&self, scaled: f32) -> f32 {
+        self.min + scaled * (self.max - self.min)
     }
 }

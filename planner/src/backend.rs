@@ -4,7 +4,7 @@
 //! - [`Backend::Flex`]: burn's pure-Rust CPU backend, always compiled in, and the default for
 //!   the server and for training (measured against the others in docs/performance.md
 //!   "Backends"). The kernels in [`crate::kernels`] and [`crate::autodiff_ops`] and the
-//!   data-parallel step in [`crate::parallel`] are written for it.
+//!   data-parallel training step (`offdyn_models::parallel`) are written for it.
 //! - [`Backend::Tch`]: LibTorch through burn-tch (cargo feature `tch`), on its CPU device, or
 //!   on CUDA device `n` as `tch-cuda:n`.
 //! - [`Backend::Wgpu`]: burn's CubeCL wgpu backend (cargo feature `wgpu`; Vulkan on Linux),

@@ -429,7 +429,7 @@ pub fn seeded_rngs(seeds: &[u64]) -> Vec<ChaCha8Rng> {
 }
 
 /// `rows * per_row` standard normal values times `scale`, row `i` drawn from `rngs[i]`.
-pub(crate) fn draw_noise(rngs: &mut [ChaCha8Rng], per_row: usize, scale: f32) -> Vec<f32> {
+pub fn draw_noise(rngs: &mut [ChaCha8Rng], per_row: usize, scale: f32) -> Vec<f32> {
     let mut v = Vec::with_capacity(rngs.len() * per_row);
     for rng in rngs.iter_mut() {
         for _ in 0..per_row {
@@ -563,7 +563,7 @@ fn check_spec(spec: &SampleSpec<'_>, rows: usize, obs_dim: usize) -> Result<usiz
 /// `x_prev = a x0 + b x (+ sd noise_scale z)` with `(a, b, sd) = coef`, `z` drawn from `rngs`
 /// row by row only when `noisy`, and the first state inpainted with `state0`.
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn reverse_step(
+pub fn reverse_step(
     cfg: &DiffusionConfig,
     abar: f64,
     x: Tensor<3>,

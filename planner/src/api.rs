@@ -2,7 +2,7 @@
 //!
 //! Domain types only; the server converts its prost types to and from these at its edge.
 
-use offdyn_data::Normalizer;
+use crate::normalize::Normalizer;
 use serde::{Deserialize, Serialize};
 
 /// The target context of the paper: `y = [return 1, dynamics score 1, inverse context 0]`.
@@ -197,12 +197,12 @@ pub trait Planner: Send {
 // Batch plumbing shared by the planners of this crate.
 
 /// Error `request {i}: {msg}`.
-pub(crate) fn request_err(i: usize, msg: String) -> crate::ModelError {
+pub fn request_err(i: usize, msg: String) -> crate::ModelError {
     crate::ModelError::Request(format!("request {i}: {msg}"))
 }
 
 /// Request `i`'s state has `obs_dim` finite values (`model` names the model in the error).
-pub(crate) fn check_state(
+pub fn check_state(
     i: usize,
     state: &[f32],
     obs_dim: usize,
@@ -224,7 +224,7 @@ pub(crate) fn check_state(
 }
 
 /// Request `i`'s `what` (steps, candidates) `value` is in `1..=max`.
-pub(crate) fn check_count(
+pub fn check_count(
     i: usize,
     what: &str,
     value: usize,
@@ -240,7 +240,7 @@ pub(crate) fn check_count(
 }
 
 /// Indices grouped by equal keys, the groups in order of first appearance.
-pub(crate) fn group_by<K: PartialEq>(keys: impl IntoIterator<Item = K>) -> Vec<(K, Vec<usize>)> {
+pub fn group_by<K: PartialEq>(keys: impl IntoIterator<Item = K>) -> Vec<(K, Vec<usize>)> {
     let mut groups: Vec<(K, Vec<usize>)> = Vec::new();
     for (i, key) in keys.into_iter().enumerate() {
         match groups.iter_mut().find(|(k, _)| *k == key) {
@@ -253,7 +253,7 @@ pub(crate) fn group_by<K: PartialEq>(keys: impl IntoIterator<Item = K>) -> Vec<(
 
 /// The sampling rows of one group of requests: one row per candidate.
 #[derive(Debug, Default)]
-pub(crate) struct CandidateRows {
+pub struct CandidateRows {
     /// Normalized first states, one per row.
     pub state0: Vec<f32>,
     /// The seed of each row.
@@ -291,7 +291,7 @@ impl CandidateRows {
 /// A plan in raw units from normalized `states` and `actions` (`act_dim` wide): unnormalized,
 /// with the first state exactly the request's `state` (inpainting holds it in normalized
 /// units; this undoes the round-off of normalize/unnormalize).
-pub(crate) fn finish_plan(
+pub fn finish_plan(
     mut states: Vec<f32>,
     mut actions: Vec<f32>,
     obs_n: &Normalizer,
@@ -312,7 +312,7 @@ pub(crate) fn finish_plan(
 }
 
 /// Every request's plan, or an error naming the first request left unplanned.
-pub(crate) fn collect_plans(plans: Vec<Option<Plan>>) -> Result<Vec<Plan>, crate::ModelError> {
+pub fn collect_plans(plans: Vec<Option<Plan>>) -> Result<Vec<Plan>, crate::ModelError> {
     plans
         .into_iter()
         .enumerate()

@@ -14,20 +14,20 @@
 use std::fs;
 use std::path::{Path, PathBuf};
 
+use crate::normalize::Normalizer;
 use burn::module::Module;
 use burn::store::ModuleRecord;
 use burn::tensor::{Bytes, Device};
-use offdyn_data::Normalizer;
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
 use crate::ModelError;
+use crate::api::{ModelInfo, Planner, PlannerKind};
 use crate::backend::Backend;
 use crate::context::{ContextModels, ContextSet, ContextStats, context_mlp_configs};
 use crate::diffusion::{DiffusionConfig, Sampler};
 use crate::nn::{Mlp, MlpConfig};
-use crate::planner::{ModelInfo, Planner, PlannerKind};
 use crate::preset::Preset;
 use crate::sampler::DiffusionPlanner;
 use crate::unet::{TemporalUnet, UnetConfig};
@@ -208,9 +208,7 @@ impl Manifest {
             preset: self.preset.name().to_string(),
             context_set: self.context_set.name().to_string(),
             provenance: self.provenance.clone(),
-            state_bounds: Some(crate::planner::StateBounds::of_normalizer(
-                &self.obs_normalizer,
-            )),
+            state_bounds: Some(crate::api::StateBounds::of_normalizer(&self.obs_normalizer)),
         }
     }
 }
@@ -226,7 +224,8 @@ pub struct PlannerParts {
     pub context: ContextModels,
 }
 
-pub(crate) fn bundle_err(path: &Path, message: impl Into<String>) -> ModelError {
+/// A [`ModelError::Bundle`] naming `path`.
+pub fn bundle_err(path: &Path, message: impl Into<String>) -> ModelError {
     ModelError::Bundle {
         path: path.display().to_string(),
         message: message.into(),
@@ -235,7 +234,7 @@ pub(crate) fn bundle_err(path: &Path, message: impl Into<String>) -> ModelError 
 
 /// The checks every bundle manifest starts with: the format version, the `kind` (`want`,
 /// described as `what` in the error), and positive dimensions.
-pub(crate) fn check_header(
+pub fn check_header(
     format_version: u32,
     kind: PlannerKind,
     want: PlannerKind,
@@ -261,7 +260,7 @@ pub(crate) fn check_header(
 }
 
 /// Both normalizers of a manifest are valid and as wide as the observations and actions.
-pub(crate) fn check_normalizers(
+pub fn check_normalizers(
     obs_normalizer: &Normalizer,
     act_normalizer: &Normalizer,
     obs_dim: usize,
@@ -280,7 +279,8 @@ pub(crate) fn check_normalizers(
     Ok(())
 }
 
-pub(crate) fn sha256_hex(bytes: &[u8]) -> String {
+/// The lowercase hex SHA-256 of `bytes`.
+pub fn sha256_hex(bytes: &[u8]) -> String {
     let digest = Sha256::digest(bytes);
     digest.iter().map(|b| format!("{b:02x}")).collect()
 }
@@ -291,7 +291,8 @@ pub fn sha256_file(path: &Path) -> Result<String, ModelError> {
     Ok(sha256_hex(&bytes))
 }
 
-pub(crate) fn record_bytes<M: Module>(module: M, path: &Path) -> Result<Vec<u8>, ModelError> {
+/// The burnpack bytes of `module`'s record (`path` names the file in errors).
+pub fn record_bytes<M: Module>(module: M, path: &Path) -> Result<Vec<u8>, ModelError> {
     let bytes = module
         .into_record()
         .into_bytes()
@@ -299,7 +300,9 @@ pub(crate) fn record_bytes<M: Module>(module: M, path: &Path) -> Result<Vec<u8>,
     Ok(bytes.to_vec())
 }
 
-pub(crate) fn weight_file(
+/// Writes `bytes` as `file` in `dir` and gives its [`WeightFile`] entry: name, hash and
+/// parameter count.
+pub fn weight_file(
     dir: &Path,
     file: &str,
     bytes: &[u8],
@@ -338,7 +341,7 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ModelError> {
 /// Write a bundle directory atomically: `write` fills a temporary sibling directory, which is
 /// then renamed to `dir` (an existing bundle at `dir` is replaced). A failed `write` leaves
 /// nothing behind.
-pub(crate) fn write_dir_atomic(
+pub fn write_dir_atomic(
     dir: &Path,
     write: impl FnOnce(&Path) -> Result<(), ModelError>,
 ) -> Result<(), ModelError> {
@@ -380,7 +383,7 @@ pub(crate) fn write_dir_atomic(
 }
 
 /// Write `manifest` as pretty JSON to [`MANIFEST_FILE`] in the bundle directory `dir`.
-pub(crate) fn write_manifest<T: Serialize>(dir: &Path, manifest: &T) -> Result<(), ModelError> {
+pub fn write_manifest<T: Serialize>(dir: &Path, manifest: &T) -> Result<(), ModelError> {
     let text = serde_json::to_string_pretty(manifest)
         .map_err(|e| bundle_err(dir, format!("cannot serialize manifest: {e}")))?;
     let mpath = dir.join(MANIFEST_FILE);
@@ -389,7 +392,7 @@ pub(crate) fn write_manifest<T: Serialize>(dir: &Path, manifest: &T) -> Result<(
 
 /// Read [`MANIFEST_FILE`] of the bundle at `dir` as a `T` (unknown fields refused by `T`) and
 /// check it with `validate`, naming the file in every error.
-pub(crate) fn read_manifest_with<T: DeserializeOwned>(
+pub fn read_manifest_with<T: DeserializeOwned>(
     dir: &Path,
     validate: impl FnOnce(&T) -> Result<(), ModelError>,
 ) -> Result<T, ModelError> {
@@ -435,11 +438,9 @@ pub fn read_manifest(dir: &Path) -> Result<Manifest, ModelError> {
     read_manifest_with(dir, Manifest::validate)
 }
 
-pub(crate) fn load_module<M: Module>(
-    dir: &Path,
-    w: &WeightFile,
-    fresh: M,
-) -> Result<M, ModelError> {
+/// Loads the weight file `w` of the bundle at `dir` into `fresh`, checking its hash and that it
+/// fits the network.
+pub fn load_module<M: Module>(dir: &Path, w: &WeightFile, fresh: M) -> Result<M, ModelError> {
     let path: PathBuf = dir.join(&w.file);
     let bytes = fs::read(&path)
         .map_err(|e| bundle_err(&path, format!("missing or unreadable weights: {e}")))?;
@@ -529,7 +530,7 @@ pub fn default_manifest(
     let hidden = preset.context_hidden();
     let (classifier, inverse) = context_mlp_configs(obs_dim, act_dim, &hidden);
     let identity = |dim: usize| Normalizer {
-        kind: offdyn_data::NormalizerKind::Gaussian,
+        kind: crate::normalize::NormalizerKind::Gaussian,
         dim,
         shift: vec![0.0; dim],
         scale: vec![1.0; dim],

@@ -9,15 +9,15 @@
 use burn::tensor::Device;
 
 use crate::ModelError;
+use crate::api::{
+    CandidateRows, ModelInfo, Plan, PlanOptions, PlanRequest, Planner, PlannerKind, WarmStart,
+    check_count, check_state, collect_plans, finish_plan, group_by, request_err,
+};
 use crate::bundle::{Manifest, PlannerParts};
 use crate::context::{ContextModels, dynamics_score};
 use crate::diffusion::{
     SampleSpec, Sampler, join_trajectory, sample, sample_warm, seeded_rngs, shift_plan,
     split_trajectory,
-};
-use crate::planner::{
-    CandidateRows, ModelInfo, Plan, PlanOptions, PlanRequest, Planner, PlannerKind, WarmStart,
-    check_count, check_state, collect_plans, finish_plan, group_by, request_err,
 };
 use crate::unet::{N_CONTEXTS, TemporalUnet};
 

@@ -1,0 +1,81 @@
+//! Inference for the planning service: everything a served model needs and nothing that trains
+//! one.
+//!
+//! Map: [`unet`] (the denoiser) and its layers ([`nn`]; [`kernels`]: the host loops and faster
+//! formulations on flex, [`autodiff_ops`]: their recorded autodiff forms, shared with
+//! training), [`diffusion`] (cosine schedule, inpainting, classifier-free guided DDPM and DDIM,
+//! warm starts), [`context`] (the context models and Eq. 4, Eq. 5), [`preset`] (model sizes),
+//! [`bundle`] (the on-disk model format and its loader), [`api`] (the [`Planner`] trait and its
+//! request, plan and model-info types), [`sampler`] (the [`DiffusionPlanner`]), [`diffuser`]
+//! and [`value`] (the value-guided Diffuser's planner), [`policy`] (offline CQL, BCQ and BC
+//! policies as served), [`serve`] ([`load_servable`]: any servable model directory),
+//! [`normalize`] (per-dimension normalizers). Backend: chosen at run time by `Device`
+//! ([`backend`]); burn flex, the pure-Rust CPU backend, by default.
+//!
+//! Training (Algorithm 1, the Diffuser trainer, the offline learners) lives in `offdyn-models`
+//! and `offdyn-agents`, which build on this crate and write what it loads.
+#![deny(missing_docs)]
+
+pub mod api;
+pub mod autodiff_ops;
+pub mod backend;
+pub mod bundle;
+pub mod context;
+pub mod diffuser;
+pub mod diffusion;
+mod hostmm;
+pub mod kernels;
+pub mod nn;
+pub mod normalize;
+pub mod policy;
+pub mod preset;
+pub mod sampler;
+pub mod serve;
+pub mod unet;
+pub mod value;
+mod winograd;
+
+pub use api::{
+    ModelInfo, Plan, PlanOptions, PlanRequest, Planner, PlannerKind, STATE_LIMIT_STD, StateBounds,
+    TARGET_CONTEXT, WarmStart,
+};
+pub use backend::{Backend, WgpuAdapter};
+pub use bundle::{Manifest, load_planner, load_planner_on, write_untrained_bundle};
+pub use context::ContextSet;
+pub use diffusion::{Sampler, SamplerKind};
+pub use kernels::Kernels;
+pub use normalize::{Normalizer, NormalizerKind};
+pub use preset::Preset;
+pub use sampler::DiffusionPlanner;
+pub use serve::load_servable;
+
+/// Errors of loading and running a model (and, through `offdyn-models`, of training one).
+#[derive(Debug, thiserror::Error)]
+pub enum ModelError {
+    /// A bundle or checkpoint could not be read or did not match its manifest.
+    #[error("bundle {path}: {message}")]
+    Bundle {
+        /// The file or directory involved.
+        path: String,
+        /// What was wrong.
+        message: String,
+    },
+    /// A configuration value was invalid.
+    #[error("invalid config: {0}")]
+    Config(String),
+    /// A request could not be served (shape or value out of range).
+    #[error("invalid request: {0}")]
+    Request(String),
+    /// Training stopped at its step budget (`offdyn_models::train::RunDir::step_budget`) after
+    /// writing a checkpoint; rerunning the same config resumes.
+    #[error("training paused in stage {stage} at step {step}; rerun the same config to resume")]
+    Paused {
+        /// The stage that was running.
+        stage: String,
+        /// Its last checkpointed step.
+        step: usize,
+    },
+    /// I/O failure.
+    #[error(transparent)]
+    Io(#[from] std::io::Error),
+}
