@@ -30,7 +30,7 @@
 
 use std::time::{Duration, Instant};
 
-use offdyn_models::{PlanRequest, Preset, TARGET_CONTEXT};
+use offdyn_planner::{PlanRequest, Preset, TARGET_CONTEXT};
 use offdyn_proto::planner::v1 as pb;
 use offdyn_server::{ModelSource, RunningServer, ServerConfig};
 
@@ -188,7 +188,7 @@ fn main() -> anyhow::Result<()> {
         }
         None => {
             let dir = tmp.path().join("bundle");
-            offdyn_models::bundle::write_untrained_bundle(
+            offdyn_planner::bundle::write_untrained_bundle(
                 &dir, "hopper", OBS_DIM, ACT_DIM, preset, 1,
             )?;
             println!(
@@ -384,7 +384,7 @@ async fn paired_latency(
     let (lat_tx, lat_rx) = std::sync::mpsc::channel::<anyhow::Result<Duration>>();
     let dir = dir.to_path_buf();
     let bare = std::thread::spawn(move || {
-        let mut planner = match offdyn_models::load_planner(&dir, "bench") {
+        let mut planner = match offdyn_planner::load_planner(&dir, "bench") {
             Ok(p) => p,
             Err(e) => return lat_tx.send(Err(e.into())).unwrap_or(()),
         };
@@ -490,7 +490,7 @@ fn bare_on_thread(
 ) -> anyhow::Result<Bare> {
     let (dir, sizes) = (dir.to_path_buf(), sizes.to_vec());
     let handle = std::thread::spawn(move || -> anyhow::Result<Bare> {
-        let mut planner = offdyn_models::load_planner(&dir, "bench")?;
+        let mut planner = offdyn_planner::load_planner(&dir, "bench")?;
         let info = planner.info().clone();
         let obs_dim = info.obs_dim;
         println!(

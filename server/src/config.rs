@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use clap::{Parser, ValueEnum};
-use offdyn_models::Backend;
+use offdyn_planner::Backend;
 use serde::Deserialize;
 
 use crate::error::ServerError;

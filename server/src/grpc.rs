@@ -6,7 +6,7 @@ use std::pin::Pin;
 use std::sync::Arc;
 use std::time::Instant;
 
-use offdyn_models::{
+use offdyn_planner::{
     ModelInfo, Plan, PlanOptions, PlanRequest, PlannerKind, Sampler, SamplerKind, TARGET_CONTEXT,
     WarmStart,
 };

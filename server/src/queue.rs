@@ -8,7 +8,7 @@
 //! it) up to `max_batch` entries; entries whose caller has gone or whose deadline passed are
 //! dropped and counted before inference. The batch runs as one
 //! `plan_batch_warm` call; requests with different overrides (steps, guidance, sampler, warm
-//! start) share the call and the model groups them internally (`offdyn_models::sampler`), so
+//! start) share the call and the model groups them internally (`offdyn_planner::sampler`), so
 //! nothing is sequenced here and one batch may mix options.
 //!
 //! A failing or panicking batch is retried one request at a time, so one bad request fails
@@ -21,8 +21,8 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use offdyn_models::Backend;
-use offdyn_models::{
+use offdyn_planner::Backend;
+use offdyn_planner::{
     ModelError, ModelInfo, Plan, PlanOptions, PlanRequest, Planner, TARGET_CONTEXT, WarmStart,
 };
 use tokio::sync::{OwnedSemaphorePermit, Semaphore, oneshot};
@@ -112,7 +112,7 @@ impl ModelQueue {
             .name(thread_name)
             .spawn(move || {
                 let loaded = catch_unwind(AssertUnwindSafe(|| {
-                    offdyn_agents::serve::load_servable(&dir_owned, &name_owned, backend)
+                    offdyn_planner::serve::load_servable(&dir_owned, &name_owned, backend)
                 }));
                 let mut planner = match loaded {
                     Ok(Ok(p)) => p,

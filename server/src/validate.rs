@@ -1,7 +1,7 @@
 //! Validation of a domain [`PlanRequest`] against the model it is addressed to and the
 //! server's limits. Runs before a request is queued, so a bad request never reaches a batch.
 
-use offdyn_models::{ModelInfo, PlanOptions, PlanRequest, PlannerKind};
+use offdyn_planner::{ModelInfo, PlanOptions, PlanRequest, PlannerKind};
 
 use crate::config::Limits;
 use crate::error::PlanError;
@@ -97,7 +97,7 @@ pub fn validate(request: &PlanRequest, info: &ModelInfo, limits: &Limits) -> Res
             "state[{i}] is {v}; model `{}` accepts state[{i}] within [{lo}, {hi}] (its training \
              data's mean ± {} standard deviations)",
             info.name,
-            offdyn_models::STATE_LIMIT_STD
+            offdyn_planner::STATE_LIMIT_STD
         ));
     }
     for (name, v) in CONTEXT_NAMES.iter().zip(request.context) {
@@ -137,7 +137,7 @@ pub fn validate(request: &PlanRequest, info: &ModelInfo, limits: &Limits) -> Res
 #[cfg(test)]
 mod tests {
     use super::*;
-    use offdyn_models::TARGET_CONTEXT;
+    use offdyn_planner::TARGET_CONTEXT;
     use std::time::Duration;
 
     fn info() -> ModelInfo {
@@ -154,7 +154,7 @@ mod tests {
             preset: "tiny".into(),
             context_set: "r+ds+id".into(),
             provenance: serde_json::Value::Null,
-            state_bounds: Some(offdyn_models::StateBounds {
+            state_bounds: Some(offdyn_planner::StateBounds {
                 low: vec![-10.0; 3],
                 high: vec![10.0; 3],
             }),
@@ -216,7 +216,7 @@ mod tests {
 
     #[test]
     fn bad_sampling_fields_are_named() {
-        use offdyn_models::Sampler;
+        use offdyn_planner::Sampler;
         let ddim = |eta| PlanOptions {
             sampler: Some(Sampler::ddim(eta)),
         };

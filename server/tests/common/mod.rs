@@ -6,7 +6,7 @@
 use std::net::SocketAddr;
 use std::path::Path;
 
-use offdyn_models::Preset;
+use offdyn_planner::Preset;
 use offdyn_proto::planner::v1 as pb;
 use offdyn_server::{ModelSource, RunningServer, ServerConfig};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
@@ -22,7 +22,7 @@ pub const MODEL: &str = "hopper-tiny";
 /// Write an untrained Tiny bundle for hopper under `root/name`.
 pub fn write_bundle(root: &Path, name: &str) -> std::path::PathBuf {
     let dir = root.join(name);
-    offdyn_models::bundle::write_untrained_bundle(
+    offdyn_planner::bundle::write_untrained_bundle(
         &dir,
         "hopper",
         OBS_DIM,
