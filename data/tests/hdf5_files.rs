@@ -438,7 +438,7 @@ fn the_content_hash_follows_the_transitions_not_the_file_bytes() {
     assert_eq!(rb.content_sha256(), ds.content_sha256());
     // A file written by h5py (another HDF5 library, gzip level and layout) hashes as the same
     // arrays written by us.
-    let theirs = read_hdf5(&fixture("d4rl_tiny.hdf5")).expect("fixture");
+    let theirs = read_hdf5(fixture("d4rl_tiny.hdf5")).expect("fixture");
     let ours = dir.path().join("ours.hdf5");
     write_hdf5(&theirs, &ours).expect("rewrite");
     assert_ne!(
