@@ -2,6 +2,8 @@
 //! `scripts/oracle/make_fixtures.py` into `fixtures/gymnasium_v4.json`) and match every
 //! observation and reward to 1e-9 and every termination / truncation flag exactly.
 
+mod common;
+use common::{TOL, assert_close};
 use std::sync::Arc;
 
 use offdyn_envs::{Env, EnvKind, EnvModel, Variant};
@@ -47,8 +49,6 @@ struct Long {
     truncated_at: Option<usize>,
 }
 
-const TOL: f64 = 1e-9;
-
 fn fixture() -> Fixture {
     let path = concat!(
         env!("CARGO_MANIFEST_DIR"),
@@ -63,20 +63,6 @@ fn fixture() -> Fixture {
 
 fn env_for(kind: EnvKind) -> Env {
     Env::new(Arc::new(EnvModel::new(&Variant::source(kind)).unwrap()))
-}
-
-fn assert_close(what: &str, got: &[f64], want: &[f64]) -> f64 {
-    assert_eq!(got.len(), want.len(), "{what}: length");
-    let mut worst = 0.0f64;
-    for (i, (g, w)) in got.iter().zip(want).enumerate() {
-        let d = (g - w).abs();
-        assert!(
-            d <= TOL,
-            "{what}[{i}]: offdyn {g} vs gymnasium {w} (diff {d:e})"
-        );
-        worst = worst.max(d);
-    }
-    worst
 }
 
 fn replay(kind: EnvKind) {

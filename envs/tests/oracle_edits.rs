@@ -3,14 +3,14 @@
 //! the variants of `envs/examples/odrl-shifts.json`), replayed here: the compiled fields the
 //! edits touch and every observation and reward to 1e-9, every flag exactly.
 
+mod common;
+use common::assert_close;
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
 use std::sync::Arc;
 
 use offdyn_envs::{Env, EnvKind, EnvModel, ParamEdit, Registry, Variant};
 use serde::Deserialize;
-
-const TOL: f64 = 1e-9;
 
 #[derive(Deserialize)]
 struct Fixture {
@@ -84,20 +84,6 @@ fn fields(m: &EnvModel) -> BTreeMap<String, Vec<f64>> {
     s
 }
 
-fn max_diff(what: &str, got: &[f64], want: &[f64]) -> f64 {
-    assert_eq!(got.len(), want.len(), "{what}: length");
-    let mut worst = 0.0f64;
-    for (i, (g, w)) in got.iter().zip(want).enumerate() {
-        let d = (g - w).abs();
-        assert!(
-            d <= TOL,
-            "{what}[{i}]: offdyn {g} vs gymnasium {w} (diff {d:e})"
-        );
-        worst = worst.max(d);
-    }
-    worst
-}
-
 #[test]
 fn every_edit_kind_matches_gymnasium_with_the_same_edit() {
     let f = fixture();
@@ -113,7 +99,7 @@ fn every_edit_kind_matches_gymnasium_with_the_same_edit() {
         let mut worst = 0.0f64;
         let ours = fields(&model);
         for (field, want) in &fv.model {
-            worst = worst.max(max_diff(
+            worst = worst.max(assert_close(
                 &format!("{}: {field}", fv.name),
                 &ours[field],
                 want,
@@ -125,8 +111,8 @@ fn every_edit_kind_matches_gymnasium_with_the_same_edit() {
             for t in 0..ep.actions.len() {
                 let what = format!("{} episode {e} step {t}", fv.name);
                 let r = env.step(&ep.actions[t]).unwrap();
-                worst = worst.max(max_diff(&format!("{what} obs"), &r.obs, &ep.obs[t]));
-                worst = worst.max(max_diff(
+                worst = worst.max(assert_close(&format!("{what} obs"), &r.obs, &ep.obs[t]));
+                worst = worst.max(assert_close(
                     &format!("{what} reward"),
                     &[r.reward],
                     &[ep.rewards[t]],
