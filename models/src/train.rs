@@ -78,8 +78,14 @@ pub struct DenoiserStageConfig {
     pub steps: usize,
     /// Batch size, even: half source, half target windows.
     pub batch_size: usize,
-    /// Adam learning rate (Diffuser: 2e-4).
+    /// Adam learning rate (Diffuser: 2e-4): the peak of `lr_schedule`.
     pub lr: f64,
+    /// How the learning rate moves over the run (Diffuser: constant).
+    #[serde(default)]
+    pub lr_schedule: LrSchedule,
+    /// Updates of linear warm-up from 0 to `lr` at the start of `lr_schedule` (0: none).
+    #[serde(default)]
+    pub lr_warmup: usize,
     /// Gradient clipping by global norm; `None` for none.
     pub grad_clip_norm: Option<f32>,
     /// EMA decay (Diffuser: 0.995).
@@ -101,6 +107,35 @@ pub struct DenoiserStageConfig {
     /// strictly increasing and below `steps`: the points of a learning curve from one run.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub snapshots: Vec<usize>,
+}
+
+/// The denoiser's learning-rate schedule.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LrSchedule {
+    /// `lr` throughout (after the warm-up).
+    #[default]
+    Constant,
+    /// Half a cosine from `lr` after the warm-up down to 0 at the last update.
+    Cosine,
+}
+
+impl DenoiserStageConfig {
+    /// The learning rate of update `step` (0-based) of `steps`: a function of the step alone,
+    /// so a resumed run continues on the same schedule.
+    pub fn lr_at(&self, step: usize) -> f64 {
+        if step < self.lr_warmup {
+            return self.lr * (step + 1) as f64 / self.lr_warmup as f64;
+        }
+        match self.lr_schedule {
+            LrSchedule::Constant => self.lr,
+            LrSchedule::Cosine => {
+                let span = self.steps.saturating_sub(self.lr_warmup).max(1) as f64;
+                let t = (step - self.lr_warmup) as f64 / span;
+                self.lr * 0.5 * (1.0 + (std::f64::consts::PI * t).cos())
+            }
+        }
+    }
 }
 
 /// Everything one run of Algorithm 1 needs.
@@ -205,6 +240,8 @@ impl TrainConfig {
                 // runs of docs/recipe.md from 42.8 to 78.5 (hopper) and 16.3 / 20.9 to 64.8 / 58.6
                 // (walker2d) at 30,000 updates.
                 lr: if preset == Preset::Paper { 2e-4 } else { 1e-3 },
+                lr_schedule: LrSchedule::Constant,
+                lr_warmup: 0,
                 grad_clip_norm: Some(1.0),
                 ema_decay: match preset {
                     Preset::Paper => 0.995,
@@ -286,6 +323,12 @@ impl TrainConfig {
         }
         if !(d.lr.is_finite() && d.lr > 0.0) {
             return bad(format!("denoiser.lr must be positive, got {}", d.lr));
+        }
+        if d.lr_warmup >= d.steps.max(1) && d.lr_warmup > 0 {
+            return bad(format!(
+                "denoiser.lr_warmup must be below denoiser.steps {}, got {}",
+                d.steps, d.lr_warmup
+            ));
         }
         if !(0.0..=1.0).contains(&d.context_dropout) {
             return bad(format!(
@@ -1207,7 +1250,7 @@ pub fn train_denoiser(
         if done.is_multiple_of(cfg.log_every) || done == d.steps {
             run.log_loss(&bar, stage, done, losses.mean())?;
         }
-        model = optim.step(d.lr, model, grads);
+        model = optim.step(d.lr_at(step), model, grads);
         ema.track(&model, done, d.ema_start, d.ema_every);
         bar.inc(1);
         if d.snapshots.contains(&done) {
@@ -1723,6 +1766,36 @@ fn step_rng(base: u64, step: usize) -> ChaCha8Rng {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_cosine_schedule_warms_up_peaks_and_decays_to_zero_and_constant_stays() {
+        let mut cfg =
+            TrainConfig::new("hopper", "s".into(), "t".into(), "r".into(), Preset::Cpu).denoiser;
+        cfg.steps = 1000;
+        assert_eq!(cfg.lr_at(0), cfg.lr);
+        assert_eq!(cfg.lr_at(999), cfg.lr);
+        cfg.lr_schedule = LrSchedule::Cosine;
+        cfg.lr_warmup = 100;
+        assert!((cfg.lr_at(0) - cfg.lr / 100.0).abs() < 1e-12);
+        assert!((cfg.lr_at(99) - cfg.lr).abs() < 1e-12);
+        assert!((cfg.lr_at(100) - cfg.lr).abs() < 1e-12);
+        assert!((cfg.lr_at(550) - cfg.lr / 2.0).abs() < 1e-12);
+        assert!(cfg.lr_at(999) < cfg.lr * 1e-4);
+        let lrs: Vec<f64> = (100..1000).map(|s| cfg.lr_at(s)).collect();
+        assert!(lrs.windows(2).all(|w| w[1] <= w[0]));
+        // Configs written before the schedule existed read as constant.
+        let mut old = serde_json::to_value(&cfg).unwrap();
+        let o = old.as_object_mut().unwrap();
+        o.remove("lr_schedule");
+        o.remove("lr_warmup");
+        let old: DenoiserStageConfig = serde_json::from_value(old).unwrap();
+        assert_eq!(old.lr_schedule, LrSchedule::Constant);
+        assert_eq!(old.lr_warmup, 0);
+        let json = serde_json::to_value(&cfg).unwrap();
+        assert_eq!(json["lr_schedule"], "cosine");
+        let back: DenoiserStageConfig = serde_json::from_value(json).unwrap();
+        assert_eq!(back, cfg);
+    }
 
     #[test]
     fn context_ranges_are_the_quantiles_of_each_entry_per_dataset() {

@@ -13,7 +13,7 @@
 # Resumable: a finished training or evaluation is skipped, an unfinished training resumes (its
 # snapshots then record `resumed_at` > 0 and their CPU-seconds cover only the last process).
 # Knobs: OFFDYN_BIN (default target/release), DATA_DIR (runs/datasets), UPDATES (60000 on
-# halfcheetah, 45000 otherwise), SNAPSHOTS (comma-separated, below UPDATES), EPISODES (10 per
+# halfcheetah, 45000 otherwise), SNAPSHOTS (comma-separated, below UPDATES; empty for none), EPISODES (10 per
 # eval seed), EVAL_SEEDS (0,1,2), VARIANT (a JSON file of TrainConfig fields merged over the
 # preset's, e.g. experiments/recipe/ema999.json; the curve is then OUT/SETTING/ours-<name>/).
 set -euo pipefail
@@ -24,9 +24,9 @@ bin="${OFFDYN_BIN:-target/release}"
 data="${DATA_DIR:-runs/datasets}"
 env_kind="${setting%%-*}"
 if [[ "$env_kind" == halfcheetah ]]; then
-  updates="${UPDATES:-60000}"; snapshots="${SNAPSHOTS:-5000,10000,15000,30000,45000}"
+  updates="${UPDATES:-60000}"; snapshots="${SNAPSHOTS-5000,10000,15000,30000,45000}"
 else
-  updates="${UPDATES:-45000}"; snapshots="${SNAPSHOTS:-4000,8000,15000,30000}"
+  updates="${UPDATES:-45000}"; snapshots="${SNAPSHOTS-4000,8000,15000,30000}"
 fi
 source_data="$data/$env_kind-medium-expert.hdf5"
 target_data="$data/$setting-target.hdf5"
