@@ -6,8 +6,9 @@
 #   3. start offdyn-server on the default bundle (loopback, a free port),
 #   4. run a short closed-loop evaluation on the bundle's target env through the service,
 #   5. print the score and where the logs are, then stop the server (SIGTERM, drained).
-# Environment knobs: DEMO_EPISODES (default 10), DEMO_SEEDS (0), DEMO_MAX_STEPS (1000),
-# DEMO_CONCURRENCY (4), DEMO_OUT (runs/demo-<time>).
+# Environment knobs: DEMO_EPISODES (per seed, default 10), DEMO_SEEDS (0,1,2: 30 episodes, the
+# provenance's protocol), DEMO_MAX_STEPS (1000), DEMO_CONCURRENCY (16), DEMO_OUT
+# (runs/demo-<time>).
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$root"
@@ -45,8 +46,8 @@ done
 
 echo "demo: evaluating on $env_name through the service" >&2
 target/release/offdyn-client eval --server "http://127.0.0.1:$port" --model default \
-  --env "$env_name" --episodes "${DEMO_EPISODES:-10}" --seeds "${DEMO_SEEDS:-0}" \
-  --concurrency "${DEMO_CONCURRENCY:-4}" --max-steps "${DEMO_MAX_STEPS:-1000}" \
+  --env "$env_name" --episodes "${DEMO_EPISODES:-10}" --seeds "${DEMO_SEEDS:-0,1,2}" \
+  --concurrency "${DEMO_CONCURRENCY:-16}" --max-steps "${DEMO_MAX_STEPS:-1000}" \
   --out "$out/eval" --overwrite
 
 cleanup
