@@ -9,7 +9,7 @@ use offdyn_agents::policy::Policy;
 use offdyn_data::{read_hdf5, summary, write_hdf5};
 use offdyn_envs::{EnvKind, Registry, Variant, normalized_score, table1_names, variant};
 
-use crate::util::git_revision;
+use offdyn_lab::provenance::git_revision;
 
 /// Transitions of the paper's source datasets (D4RL medium-expert, about 2M).
 const PAPER_SOURCE_SIZE: usize = 2_000_000;

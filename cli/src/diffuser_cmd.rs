@@ -157,7 +157,7 @@ pub fn run(a: TrainDiffuserArgs) -> anyhow::Result<()> {
         step_budget: a.step_budget,
         backend: a.backend,
     };
-    let _lock = crate::util::lock_run_dir(&cfg.run_dir)?;
+    let _lock = offdyn_lab::lock::lock_run_dir(&cfg.run_dir)?;
     let bundle = run_diffuser(&cfg, opts)
         .with_context(|| format!("training run {}", cfg.run_dir.display()))?;
     println!("bundle:  {}", bundle.display());

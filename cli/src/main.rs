@@ -11,9 +11,7 @@ mod diffuser_cmd;
 mod experiment;
 mod report;
 mod sac_cmds;
-mod sweep_cmd;
 mod train_cmds;
-mod util;
 
 use clap::{Parser, Subcommand};
 

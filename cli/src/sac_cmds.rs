@@ -11,7 +11,7 @@ use offdyn_agents::policy::{POLICY_EVAL_SEED, Policy, pick_policies};
 use offdyn_agents::train::{TrainConfig, train};
 use offdyn_envs::{EnvModel, variant};
 
-use crate::util::{command_line, git_revision};
+use offdyn_lab::provenance::{command_line, git_revision};
 
 /// Flags of `offdyn train-sac`.
 #[derive(Debug, Args)]
@@ -68,7 +68,7 @@ pub fn run_train(a: TrainSacArgs) -> anyhow::Result<()> {
         )?
         .progress_chars("=> "),
     );
-    let _lock = crate::util::lock_run_dir(&a.run_dir)?;
+    let _lock = offdyn_lab::lock::lock_run_dir(&a.run_dir)?;
     let summary = train(&a.run_dir, &config, &mut |p| {
         if p.step % 100 == 0 || p.step == p.total {
             bar.set_position(p.step);

@@ -153,7 +153,7 @@ pub fn run_train(a: TrainArgs) -> anyhow::Result<()> {
     }
     // A backend this build lacks is refused before anything is read or written.
     a.backend.device().context("--backend")?;
-    let _lock = crate::util::lock_run_dir(&cfg.run_dir)?;
+    let _lock = offdyn_lab::lock::lock_run_dir(&cfg.run_dir)?;
     let opts = RunOptions {
         backend: a.backend,
         ..RunOptions::default()

@@ -5,13 +5,13 @@
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 
-use super::{Cell, TABLE1_METHODS};
-use crate::experiment::Method;
+use super::cells::{Cell, TABLE1_METHODS, ablation_label};
+use crate::method::Method;
 
 /// The paper's Table 1 (normalized scores, 900 episodes), one row per setting, columns in
 /// [`TABLE1_METHODS`] order: Diffuser source, target, fine-tuned, CQL-FT, BCQ-FT, CQL+DARA,
 /// BCQ+DARA, the method.
-pub const PAPER_TABLE1: [(&str, [f64; 8]); 9] = [
+pub(crate) const PAPER_TABLE1: [(&str, [f64; 8]); 9] = [
     (
         "halfcheetah-total-mass",
         [30.2, 30.5, 32.6, 26.3, 28.7, 27.3, 19.8, 56.8],
@@ -51,7 +51,7 @@ pub const PAPER_TABLE1: [(&str, [f64; 8]); 9] = [
 ];
 
 /// The paper's score of `method` in `setting` (Table 1), if it is one of Table 1's columns.
-pub fn paper_score(setting: &str, method: Method) -> Option<f64> {
+pub(crate) fn paper_score(setting: &str, method: Method) -> Option<f64> {
     let col = TABLE1_METHODS.iter().position(|&m| m == method)?;
     PAPER_TABLE1
         .iter()
@@ -155,7 +155,7 @@ fn common_averages(
 }
 
 /// Write the discussion section.
-pub fn write(
+pub(crate) fn write(
     w: &mut String,
     settings: &[&str],
     cells: &Cells,
@@ -356,8 +356,8 @@ pub fn write(
             claims.push((
                 format!(
                     "Figure 2: {what} ({} > {})",
-                    super::ablation_label(better),
-                    super::ablation_label(worse)
+                    ablation_label(better),
+                    ablation_label(worse)
                 ),
                 t.verdict(),
                 t.describe(),
@@ -420,7 +420,7 @@ fn quantiles(ranges: &serde_json::Value, set: &str, entry: &str) -> Option<[f64;
 
 /// Write where the target context `[1, 1, 0]` lies among the contexts of the target windows the
 /// method was trained on (`context_ranges` of its runs' `train/summary.json`).
-pub fn write_context_ranges(
+pub(crate) fn write_context_ranges(
     w: &mut String,
     settings: &[&str],
     ranges: &BTreeMap<String, serde_json::Value>,
@@ -489,7 +489,10 @@ pub fn write_context_ranges(
 
 /// Write Figure 3's numbers: mean return per mass and model, and the paper's robustness claim
 /// (Section V-D: the model keeps its performance at interpolated masses 8..13) checked.
-pub fn write_sweep(w: &mut String, result: &offdyn_client::sweep::SweepResult) -> std::fmt::Result {
+pub(crate) fn write_sweep(
+    w: &mut String,
+    result: &offdyn_client::sweep::SweepResult,
+) -> std::fmt::Result {
     let labels: Vec<&str> = result
         .config
         .models

@@ -1,56 +1,62 @@
-//! `offdyn experiment sweep`: the paper's Figure 3 on finished grid runs. The method (`ours`)
-//! and CQL+FT (`cql-ft`) trained on halfcheetah-total-mass (source 14 kg, target 7 kg) are
-//! served together by one in-process server and evaluated by `offdyn_client::run_sweep` at
-//! every total mass 3..14 kg, with the method's context interpolated between the target and
-//! source contexts (the client's `SweepSchedule`). The value-guided Diffuser line of the paper
-//! is not drawn: that baseline is not implemented.
+//! Figure 3 on finished grid runs. The method (`ours`) and CQL+FT (`cql-ft`) trained on
+//! halfcheetah-total-mass (source 14 kg, target 7 kg) are served together by one in-process
+//! server and evaluated by `offdyn_client::run_sweep` at every total mass 3..14 kg, with the
+//! method's context interpolated between the target and source contexts (the client's
+//! `SweepSchedule`).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
-use anyhow::{Context as _, bail};
-use clap::Args;
 use offdyn_client::sweep::PAPER_MASSES;
 use offdyn_client::{
-    ConnectOptions, EvalConfig, Pool, SweepConfig, SweepModel, SweepSchedule, run_sweep,
+    ConnectOptions, EvalConfig, Pool, SweepConfig, SweepModel, SweepResult, SweepSchedule,
+    run_sweep,
 };
 use offdyn_server::{ModelSource, RunningServer, ServerConfig};
 
-use crate::experiment::{Method, RunKey, RunSummary, SUMMARY_FILE, read_json};
+use crate::error::{Context as _, LabError, Result, bail};
+use crate::grid::RunKey;
+use crate::method::Method;
+use crate::rundir::{RunSummary, SUMMARY_FILE, read_json};
 
 /// The setting of Figure 3.
 pub const SWEEP_SETTING: &str = "halfcheetah-total-mass";
 
-/// Flags of `offdyn experiment sweep`.
-#[derive(Debug, Args)]
-pub struct SweepArgs {
-    /// Directory of the grid's run directories (holding the finished
-    /// halfcheetah-total-mass runs of `ours` and `cql-ft`).
-    #[arg(long, value_name = "DIR")]
-    runs_dir: PathBuf,
+/// What to sweep and how long.
+#[derive(Debug, Clone)]
+pub struct SweepOptions {
+    /// Directory of the grid's run directories (holding the finished halfcheetah-total-mass
+    /// runs of `ours` and `cql-ft`).
+    pub runs_dir: PathBuf,
     /// Training seed of the runs to sweep.
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
+    pub seed: u64,
     /// Evaluation seeds at each mass.
-    #[arg(long, value_delimiter = ',', default_value = "0")]
-    eval_seeds: Vec<u64>,
+    pub eval_seeds: Vec<u64>,
     /// Episodes per evaluation seed at each mass.
-    #[arg(long, default_value_t = 2)]
-    episodes: usize,
-    /// Output directory [default: <runs-dir>/sweep-halfcheetah-total-mass-seed<k>].
-    #[arg(long, value_name = "DIR")]
-    out: Option<PathBuf>,
+    pub episodes: usize,
+    /// Output directory; `None`: `<runs-dir>/sweep-halfcheetah-total-mass-seed<k>`.
+    pub out: Option<PathBuf>,
 }
 
-/// Run `offdyn experiment sweep`.
-pub fn run(a: SweepArgs) -> anyhow::Result<()> {
+impl SweepOptions {
+    /// The output directory these options write to.
+    pub fn out_dir(&self) -> PathBuf {
+        self.out.clone().unwrap_or_else(|| {
+            self.runs_dir
+                .join(format!("sweep-{SWEEP_SETTING}-seed{}", self.seed))
+        })
+    }
+}
+
+/// The bundle each swept method's finished run serves.
+fn bundles(runs_dir: &Path, seed: u64) -> Result<Vec<(Method, PathBuf)>> {
     let mut models = Vec::new();
     for m in [Method::Ours, Method::CqlFt] {
         let key = RunKey {
             setting: SWEEP_SETTING.into(),
             method: m,
-            seed: a.seed,
+            seed,
         };
-        let dir = a.runs_dir.join(key.dir_name());
+        let dir = runs_dir.join(key.dir_name());
         let summary_path = dir.join(SUMMARY_FILE);
         if !summary_path.is_file() {
             bail!(
@@ -62,17 +68,20 @@ pub fn run(a: SweepArgs) -> anyhow::Result<()> {
         let s: RunSummary = read_json(&summary_path)?;
         models.push((m, dir.join(&s.bundle)));
     }
-    let out = a.out.clone().unwrap_or_else(|| {
-        a.runs_dir
-            .join(format!("sweep-{SWEEP_SETTING}-seed{}", a.seed))
-    });
+    Ok(models)
+}
+
+/// Sweeps the finished runs into [`SweepOptions::out_dir`] (`points.json`, `sweep.png`).
+pub fn sweep(a: &SweepOptions) -> Result<SweepResult> {
+    let models = bundles(&a.runs_dir, a.seed)?;
+    let out = a.out_dir();
     let masses = PAPER_MASSES.to_vec();
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
         .build()
         .context("cannot start the async runtime")?;
-    let result = rt.block_on(async {
+    rt.block_on(async {
         let mut cfg = ServerConfig::new(
             models
                 .iter()
@@ -105,18 +114,12 @@ pub fn run(a: SweepArgs) -> anyhow::Result<()> {
                 schedule: SweepSchedule::default(),
                 eval,
             };
-            anyhow::Ok(run_sweep(&pool, &config, &out, true, false).await?)
+            Ok::<_, LabError>(run_sweep(&pool, &config, &out, true, false).await?)
         }
         .await;
         let stopped = server.shutdown().await;
         let r = result.context("sweep")?;
         stopped.context("server shutdown")?;
-        anyhow::Ok(r)
-    })?;
-    println!(
-        "sweep: {} points into {} (points.json, sweep.png)",
-        result.points.len(),
-        out.display()
-    );
-    Ok(())
+        Ok(r)
+    })
 }

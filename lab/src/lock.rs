@@ -1,21 +1,6 @@
-//! Small helpers shared by subcommands.
+//! One writer per run directory: an OS file lock on `<run-dir>/.lock`.
 
-/// The revision the binary was built from when `OFFDYN_GIT_REVISION` says so (set it for long
-/// jobs: the checkout's HEAD moves while they run), else `git rev-parse HEAD` of the working
-/// directory, or `unknown` outside a repository.
-pub fn git_revision() -> String {
-    if let Ok(rev) = std::env::var("OFFDYN_GIT_REVISION")
-        && !rev.trim().is_empty()
-    {
-        return rev.trim().to_string();
-    }
-    offdyn_models::train::git_revision()
-}
-
-/// The command line as typed, for provenance.
-pub fn command_line() -> String {
-    std::env::args().collect::<Vec<_>>().join(" ")
-}
+use crate::error::{Context as _, Result, bail};
 
 /// The lock file of a run directory.
 const LOCK_FILE: &str = ".lock";
@@ -31,8 +16,7 @@ pub struct RunLock {
 /// the process that holds it. Every command that writes a run directory (`train-sac`, `train`,
 /// `train-diffuser`, each run of `experiment`) holds it for as long as it writes, so two
 /// processes never write one run directory at once.
-pub fn lock_run_dir(dir: &std::path::Path) -> anyhow::Result<RunLock> {
-    use anyhow::Context as _;
+pub fn lock_run_dir(dir: &std::path::Path) -> Result<RunLock> {
     use std::io::Write as _;
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let path = dir.join(LOCK_FILE);
@@ -48,7 +32,7 @@ pub fn lock_run_dir(dir: &std::path::Path) -> anyhow::Result<RunLock> {
         Err(std::fs::TryLockError::WouldBlock) => {
             let holder = std::fs::read_to_string(&path).unwrap_or_default();
             let holder = holder.trim();
-            anyhow::bail!(
+            bail!(
                 "{} is in use by another offdyn process ({}); wait for it to finish or use \
                  another run directory",
                 dir.display(),
