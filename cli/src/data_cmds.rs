@@ -1,18 +1,11 @@
-//! `collect` and `datasets`.
+//! `collect` and `datasets` (`offdyn_lab::datasets`).
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use anyhow::{Context, bail};
 use clap::Args;
-use offdyn_agents::collect::{CollectConfig, TARGET_TRANSITIONS, collect};
-use offdyn_agents::policy::Policy;
-use offdyn_data::{read_hdf5, summary, write_hdf5};
-use offdyn_envs::{EnvKind, Registry, Variant, normalized_score, table1_names, variant};
-
-use offdyn_lab::provenance::git_revision;
-
-/// Transitions of the paper's source datasets (D4RL medium-expert, about 2M).
-const PAPER_SOURCE_SIZE: usize = 2_000_000;
+use offdyn_envs::{Registry, variant};
+use offdyn_lab::datasets::{self, CollectOptions, Collected};
 
 /// Flags of `offdyn collect`.
 #[derive(Debug, Args)]
@@ -60,72 +53,32 @@ pub struct CollectArgs {
     threads: usize,
 }
 
-fn load_policy(dir: &Path, env: &str, level: &str) -> anyhow::Result<Policy> {
-    let p = dir.join(format!("{env}-{level}.ckpt"));
-    Policy::load(&p).with_context(|| format!("loading policy {}", p.display()))
-}
-
-fn cfg(a: &CollectArgs) -> CollectConfig {
-    CollectConfig {
-        seed: a.seed,
-        n_envs: a.n_envs,
-        threads: a.threads,
-        revision: git_revision(),
+fn print(c: &Collected) {
+    for s in &c.stats {
+        if c.source {
+            println!(
+                "{}: {} transitions, {} episodes, return {:.1} +- {:.1}, normalized {:.1}",
+                s.policy,
+                s.transitions,
+                s.episodes,
+                s.return_mean,
+                s.return_std,
+                s.normalized_score
+            );
+        } else {
+            println!(
+                "{} in {}: {} transitions, {} episodes, return {:.1} +- {:.1}, normalized {:.1}",
+                s.policy,
+                c.variant,
+                s.transitions,
+                s.episodes,
+                s.return_mean,
+                s.return_std,
+                s.normalized_score
+            );
+        }
     }
-}
-
-fn collect_source(a: &CollectArgs, env: &str) -> anyhow::Result<PathBuf> {
-    let v = variant(env)?;
-    if !v.is_source() {
-        bail!("--source wants a source env (hopper, walker2d, halfcheetah), got {env}");
-    }
-    let size = if a.paper_size {
-        PAPER_SOURCE_SIZE
-    } else {
-        a.size.unwrap_or(200_000)
-    };
-    let medium = load_policy(&a.policies_dir, env, "medium")?;
-    let expert = load_policy(&a.policies_dir, env, "expert")?;
-    let half = size / 2;
-    let (ds, stats) = collect(
-        &v,
-        &[(&medium, half), (&expert, size - half)],
-        "source-medium-expert",
-        &cfg(a),
-    )?;
-    let out = a.data_dir.join(format!("{env}-medium-expert.hdf5"));
-    write_hdf5(&ds, &out).with_context(|| format!("writing {}", out.display()))?;
-    for s in stats {
-        println!(
-            "{}: {} transitions, {} episodes, return {:.1} +- {:.1}, normalized {:.1}",
-            s.policy, s.transitions, s.episodes, s.return_mean, s.return_std, s.normalized_score
-        );
-    }
-    println!("wrote {}", out.display());
-    Ok(out)
-}
-
-fn collect_target(a: &CollectArgs, v: &Variant) -> anyhow::Result<PathBuf> {
-    let size = a.size.unwrap_or(TARGET_TRANSITIONS);
-    let env = v.kind.name();
-    let expert = load_policy(&a.policies_dir, env, "expert")?;
-    let (ds, stats) = collect(v, &[(&expert, size)], "target", &cfg(a))?;
-    let out = a.data_dir.join(format!("{}-target.hdf5", v.name));
-    write_hdf5(&ds, &out).with_context(|| format!("writing {}", out.display()))?;
-    for s in stats {
-        println!(
-            "{} in {}: {} transitions, {} episodes, return {:.1} +- {:.1}, normalized {:.1}",
-            s.policy,
-            v.name,
-            s.transitions,
-            s.episodes,
-            s.return_mean,
-            s.return_std,
-            s.normalized_score
-        );
-    }
-    println!("wrote {}", out.display());
-    Ok(out)
+    println!("wrote {}", c.path.display());
 }
 
 /// Runs `collect`.
@@ -147,39 +100,23 @@ pub fn run_collect(a: CollectArgs) -> anyhow::Result<()> {
     }
     std::fs::create_dir_all(&a.data_dir)
         .with_context(|| format!("creating {}", a.data_dir.display()))?;
+    let o = CollectOptions {
+        size: a.size,
+        paper_size: a.paper_size,
+        policies_dir: a.policies_dir,
+        data_dir: a.data_dir,
+        seed: a.seed,
+        n_envs: a.n_envs,
+        threads: a.threads,
+    };
     if let Some(env) = &a.source {
-        collect_source(&a, env)?;
+        print(&datasets::collect_source(&o, env)?);
     }
     if let Some(v) = &target {
-        collect_target(&a, v)?;
+        print(&datasets::collect_target(&o, v)?);
     }
     if a.all {
-        let have = |kind: EnvKind| {
-            ["medium", "expert"].iter().all(|l| {
-                a.policies_dir
-                    .join(format!("{}-{l}.ckpt", kind.name()))
-                    .is_file()
-            })
-        };
-        let mut done = 0;
-        for kind in EnvKind::ALL {
-            if have(kind) {
-                collect_source(&a, kind.name())?;
-                done += 1;
-            } else {
-                tracing::warn!(env = kind.name(), "no committed policies: skipped");
-            }
-        }
-        for name in table1_names() {
-            let v = variant(name)?;
-            if have(v.kind) {
-                collect_target(&a, &v)?;
-                done += 1;
-            }
-        }
-        if done == 0 {
-            bail!("no env has policies under {}", a.policies_dir.display());
-        }
+        datasets::collect_all(&o, &mut print)?;
     }
     Ok(())
 }
@@ -197,96 +134,8 @@ pub struct DatasetsArgs {
     hashes: bool,
 }
 
-fn hdf5_files(dir: &Path, out: &mut Vec<PathBuf>) -> anyhow::Result<()> {
-    for e in std::fs::read_dir(dir).with_context(|| format!("reading {}", dir.display()))? {
-        let p = e?.path();
-        if p.is_dir() {
-            hdf5_files(&p, out)?;
-        } else if p.extension().is_some_and(|x| x == "hdf5" || x == "h5") {
-            out.push(p);
-        }
-    }
-    Ok(())
-}
-
-/// The env of a dataset: its metadata's `env`, else the file name's prefix (D4RL names such as
-/// `hopper-medium-expert-v2.hdf5`).
-fn env_of(meta: &serde_json::Value, path: &Path) -> Option<EnvKind> {
-    let name = meta
-        .get("env")
-        .and_then(|v| v.as_str())
-        .map(str::to_string)
-        .or_else(|| path.file_name().map(|f| f.to_string_lossy().to_lowercase()))?;
-    EnvKind::ALL
-        .into_iter()
-        .find(|k| name.starts_with(k.name()))
-}
-
 /// Runs `datasets`: a Markdown table of every dataset.
 pub fn run_datasets(a: DatasetsArgs) -> anyhow::Result<()> {
-    let mut files = Vec::new();
-    hdf5_files(&a.data_dir, &mut files)?;
-    files.sort();
-    if a.hashes {
-        println!("| dataset | content sha256 | file sha256 | collected at revision |");
-        println!("|---|---|---|---|");
-        for f in files {
-            let ds = read_hdf5(&f).with_context(|| format!("reading {}", f.display()))?;
-            let rel = f.strip_prefix(&a.data_dir).unwrap_or(&f);
-            println!(
-                "| {} | {} | {} | {} |",
-                rel.display(),
-                ds.content_sha256(),
-                offdyn_models::bundle::sha256_file(&f)?,
-                ds.metadata
-                    .get("revision")
-                    .and_then(|v| v.as_str())
-                    .unwrap_or("-")
-            );
-        }
-        return Ok(());
-    }
-    println!(
-        "| dataset | env | kind | transitions | complete episodes | return mean | return std | normalized | policies |"
-    );
-    println!("|---|---|---|---:|---:|---:|---:|---:|---|");
-    for f in files {
-        let ds = read_hdf5(&f).with_context(|| format!("reading {}", f.display()))?;
-        let s = summary(&ds);
-        let kind = env_of(&ds.metadata, &f);
-        let norm = kind.map_or("-".into(), |k| {
-            format!("{:.1}", normalized_score(k, s.complete_return_mean))
-        });
-        let policies: Vec<String> = ds
-            .metadata
-            .get("segments")
-            .and_then(|v| v.as_array())
-            .map(|segs| {
-                segs.iter()
-                    .filter_map(|s| s.get("policy").and_then(|p| p.as_str()).map(String::from))
-                    .collect()
-            })
-            .unwrap_or_default();
-        let rel = f.strip_prefix(&a.data_dir).unwrap_or(&f);
-        println!(
-            "| {} | {} | {} | {} | {} | {:.1} | {:.1} | {} | {} |",
-            rel.display(),
-            kind.map_or("?", |k| k.name()),
-            ds.metadata
-                .get("kind")
-                .and_then(|v| v.as_str())
-                .unwrap_or("-"),
-            s.transitions,
-            s.complete_episodes,
-            s.complete_return_mean,
-            s.complete_return_std,
-            norm,
-            if policies.is_empty() {
-                "-".into()
-            } else {
-                policies.join(" + ")
-            }
-        );
-    }
+    print!("{}", datasets::table(&a.data_dir, a.hashes)?);
     Ok(())
 }

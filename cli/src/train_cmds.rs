@@ -73,9 +73,15 @@ pub struct TrainArgs {
     /// JSON TrainConfig file; when given, the other flags must be absent.
     #[arg(long, value_name = "FILE", conflicts_with_all = ["env", "source", "target", "preset", "context_set", "seed", "denoiser_steps", "context_steps"])]
     config: Option<PathBuf>,
-    /// Target env variant (e.g. halfcheetah-total-mass); must match the datasets' metadata.
+    /// Target env variant (e.g. halfcheetah-total-mass, or a variant of the --variants file);
+    /// must match the datasets' metadata.
     #[arg(long, required_unless_present = "config")]
     env: Option<String>,
+    /// A variants file (JSON, the schema of envs/variants.json, docs/variants.md) whose
+    /// variants the env may be, on top of the built-in ones. Loaded and validated in full, and
+    /// the env resolved in it, before anything is read or written.
+    #[arg(long, value_name = "FILE")]
+    variants: Option<PathBuf>,
     /// Source dataset (D4RL-layout HDF5).
     #[arg(long, value_name = "H5", required_unless_present = "config")]
     source: Option<PathBuf>,
@@ -147,6 +153,9 @@ fn resolve(a: &TrainArgs) -> anyhow::Result<TrainConfig> {
 /// Run `offdyn train`.
 pub fn run_train(a: TrainArgs) -> anyhow::Result<()> {
     let cfg = resolve(&a)?;
+    if let Some(file) = &a.variants {
+        offdyn_lab::variants::trainable_in(&cfg.env, file).context("--env")?;
+    }
     if a.print_config {
         println!("{}", serde_json::to_string_pretty(&cfg)?);
         return Ok(());

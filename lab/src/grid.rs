@@ -4,11 +4,13 @@
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 
+use offdyn_envs::Registry;
 use serde::{Deserialize, Serialize};
 
 use crate::budget::BudgetName;
 use crate::error::{Context as _, Result, bail};
 use crate::method::Method;
+use crate::variants::trainable;
 
 fn default_datasets_dir() -> PathBuf {
     PathBuf::from("runs/datasets")
@@ -18,7 +20,8 @@ fn default_datasets_dir() -> PathBuf {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Block {
-    /// Table 1 settings (names of `envs/variants.json`).
+    /// Table 1 settings (names of `envs/variants.json`), or variants of the grid's variants
+    /// file.
     pub settings: Vec<String>,
     /// Methods.
     pub methods: Vec<Method>,
@@ -46,6 +49,11 @@ pub struct Grid {
     /// Where the datasets are (relative to the working directory).
     #[serde(default = "default_datasets_dir")]
     pub datasets_dir: PathBuf,
+    /// A variants file (`envs/variants.json`'s schema, docs/variants.md) whose variants the
+    /// settings may name besides Table 1's, to train and evaluate in; in the file, relative to
+    /// the grid file ([`Grid::load`] resolves it). Absent: Table 1's settings only.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub variants: Option<PathBuf>,
     /// The cross products.
     pub blocks: Vec<Block>,
 }
@@ -73,8 +81,13 @@ impl Grid {
     pub fn load(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path)
             .with_context(|| format!("cannot read grid {}", path.display()))?;
-        let grid: Grid = serde_json::from_str(&text)
+        let mut grid: Grid = serde_json::from_str(&text)
             .with_context(|| format!("grid {}: invalid", path.display()))?;
+        if let Some(v) = &grid.variants
+            && v.is_relative()
+        {
+            grid.variants = Some(path.parent().unwrap_or(Path::new("")).join(v));
+        }
         grid.runs()
             .with_context(|| format!("grid {}", path.display()))?;
         Ok(grid)
@@ -102,13 +115,33 @@ impl Grid {
             bail!("blocks: give at least one block");
         }
         let valid = offdyn_envs::table1_names();
+        // The variants file is validated in full, named settings or not.
+        let registry = self.registry()?;
         let mut keyed = Vec::new();
         for (b, block) in self.blocks.iter().enumerate() {
             if block.settings.is_empty() || block.methods.is_empty() || block.seeds.is_empty() {
                 bail!("blocks[{b}]: settings, methods and seeds must each be non-empty");
             }
             for s in &block.settings {
-                if !valid.contains(&s.as_str()) {
+                if let Some(r) = &registry
+                    && r.user_variants().iter().any(|u| u.name == *s)
+                {
+                    trainable(r, s).with_context(|| format!("blocks[{b}].settings"))?;
+                } else if !valid.contains(&s.as_str()) {
+                    if let Some(f) = &self.variants {
+                        bail!(
+                            "blocks[{b}].settings: unknown setting {s:?}; the Table 1 settings are \
+                             {}, and the variants of {} are {}",
+                            valid.join(", "),
+                            f.display(),
+                            registry.as_ref().map_or_else(String::new, |r| r
+                                .user_variants()
+                                .iter()
+                                .map(|u| u.name.as_str())
+                                .collect::<Vec<_>>()
+                                .join(", "))
+                        );
+                    }
                     bail!(
                         "blocks[{b}].settings: unknown setting {s:?}; the Table 1 settings are {}",
                         valid.join(", ")
@@ -141,12 +174,24 @@ impl Grid {
 
     /// The source and target dataset paths of `setting`.
     pub fn datasets(&self, setting: &str) -> Result<(PathBuf, PathBuf)> {
-        let v = offdyn_envs::variant(setting)?;
+        let v = match (offdyn_envs::variant(setting), &self.variants) {
+            (Ok(v), _) => v,
+            (Err(_), Some(f)) => Registry::with_file(f)?.variant(setting)?,
+            (Err(e), None) => return Err(e.into()),
+        };
         Ok((
             self.datasets_dir
                 .join(format!("{}-medium-expert.hdf5", v.kind.name())),
             self.datasets_dir.join(format!("{setting}-target.hdf5")),
         ))
+    }
+
+    /// The registry of the grid's variants file, when it has one (validated in full).
+    pub fn registry(&self) -> Result<Option<Registry>> {
+        Ok(match &self.variants {
+            Some(f) => Some(Registry::with_file(f)?),
+            None => None,
+        })
     }
 
     /// The default run directory: `runs/experiments/<name>`.

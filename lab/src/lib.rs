@@ -49,6 +49,7 @@
 
 pub mod budget;
 pub mod curves;
+pub mod datasets;
 pub mod error;
 pub mod grid;
 pub mod lock;
@@ -60,6 +61,7 @@ pub mod rundir;
 pub mod scan;
 pub mod status;
 pub mod sweep;
+pub mod variants;
 
 mod spec;
 

@@ -43,14 +43,20 @@ pub struct RunSpec {
     pub train: TrainSpec,
     /// Evaluation.
     pub eval: EvalSpec,
+    /// The grid's variants file, where the setting is one of its variants: the client
+    /// evaluates in it. Absent for the built-in settings.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub variants: Option<PathBuf>,
 }
 
 impl RunSpec {
-    /// Whether `self` and `other` train the same model: equal but for the evaluation protocol
-    /// and the run directory's location (an archived copy of a run is still that run).
+    /// Whether `self` and `other` train the same model: equal but for the evaluation protocol,
+    /// the variants file's path and the run directory's location (an archived copy of a run
+    /// is still that run).
     pub fn same_training_as(&self, other: &RunSpec) -> bool {
         let mut a = self.clone();
         a.eval = other.eval.clone();
+        a.variants = other.variants.clone();
         match (&mut a.train, &other.train) {
             (TrainSpec::Diffusion(x), TrainSpec::Diffusion(y)) => x.run_dir = y.run_dir.clone(),
             (TrainSpec::Diffuser(x), TrainSpec::Diffuser(y)) => x.run_dir = y.run_dir.clone(),

@@ -45,6 +45,10 @@ pub(crate) fn resolve(grid: &Grid, key: &RunKey, dir: &Path) -> Result<RunSpec> 
         target,
         train,
         eval: grid.budget.eval_for(key.method),
+        variants: offdyn_envs::variant(&key.setting)
+            .is_err()
+            .then(|| grid.variants.clone())
+            .flatten(),
     })
 }
 

@@ -28,6 +28,7 @@ fn spec(setting: &str, method: Method, seed: u64) -> RunSpec {
             seed,
         ))),
         eval: budget.eval(),
+        variants: None,
     }
 }
 

@@ -44,6 +44,7 @@ pub fn evaluate(
                 ec.concurrency = spec.eval.concurrency;
                 ec.max_steps = spec.eval.max_steps;
                 ec.overrides.guidance = *guidance;
+                ec.variants = spec.variants.clone();
                 ec.validate()?;
                 let prepared = prepare(&pool, &ec).await?;
                 let s = run_eval(&pool, &prepared, &ec, out, true, false)

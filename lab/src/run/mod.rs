@@ -140,6 +140,7 @@ fn execute(
             // Only the evaluation protocol changed: the trained model stays valid.
             tracing::info!(run = %spec.key.dir_name(), "new evaluation protocol");
             old.spec.eval = spec.eval.clone();
+            old.spec.variants = spec.variants.clone();
             write_json_atomic(&run_path, &old)?;
         }
         tracing::info!(run = %spec.key.dir_name(), "resuming");

@@ -61,6 +61,7 @@ fn tiny_grid(root: &Path) -> Grid {
         budget: BudgetName::Tiny,
         scale: None,
         datasets_dir: data,
+        variants: None,
         blocks: vec![
             Block {
                 settings: vec!["hopper-leg-size".into()],
