@@ -21,6 +21,7 @@ use crate::error::{Context as _, Result, bail};
 use crate::provenance::{command_line, git_revision};
 use crate::rundir::{TrainSpec, read_json};
 use crate::scan::scan;
+use plot::Point;
 
 mod plot;
 #[cfg(test)]
@@ -62,17 +63,6 @@ struct PointEntry {
     #[serde(default)]
     resumed_at: u64,
     normalized_mean: f64,
-}
-
-/// A curve's point over training seeds.
-#[derive(Debug, Clone, serde::Serialize)]
-pub(crate) struct Point {
-    updates: u64,
-    pub(crate) cpu_s: f64,
-    pub(crate) mean: f64,
-    pub(crate) sem: f64,
-    seeds: usize,
-    per_seed: Vec<f64>,
 }
 
 /// (setting, method) -> updates -> per-seed points.

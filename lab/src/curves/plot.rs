@@ -4,8 +4,18 @@ use std::path::Path;
 
 use plotters::prelude::*;
 
-use super::Point;
 use crate::error::{Context as _, LabError, Result};
+
+/// A curve's point over training seeds.
+#[derive(Debug, Clone, serde::Serialize)]
+pub(crate) struct Point {
+    pub(crate) updates: u64,
+    pub(crate) cpu_s: f64,
+    pub(crate) mean: f64,
+    pub(crate) sem: f64,
+    pub(crate) seeds: usize,
+    pub(crate) per_seed: Vec<f64>,
+}
 
 /// One setting's curves as a PNG at `path`.
 pub(crate) fn plot(
