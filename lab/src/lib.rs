@@ -7,7 +7,9 @@
 //!   [`budget`]: the named budgets (training configs and evaluation protocols);
 //! - [`rundir`]: the run directory's files; [`run`]: running one run; [`status`]: where a run
 //!   stands; [`lock`]: one writer per run directory;
-//! - [`report`]: `docs/results.md`; [`curves`]: learning curves; [`sweep`]: Figure 3.
+//! - [`report`]: `docs/results.md`; [`curves`]: learning curves; [`sweep`]: Figure 3;
+//! - [`datasets`]: collecting the datasets and the table of a data directory; [`variants`]: a
+//!   user's variants file as grid settings and training envs.
 //!
 //! # Grid file (`experiments/<name>.json`)
 //! ```json
@@ -58,11 +60,11 @@ pub mod provenance;
 pub mod report;
 pub mod run;
 pub mod rundir;
-pub mod scan;
 pub mod status;
 pub mod sweep;
 pub mod variants;
 
+mod scan;
 mod spec;
 
 pub use budget::{BudgetName, EvalSpec};
