@@ -1,9 +1,10 @@
 //! The offdyn command line: the offline pipeline (collect, train, evaluate, report), and the
 //! experiment grids of the paper (`experiment`) with their results page (`report`).
 //!
-//! A thin layer of glue: every subcommand parses its flags, calls one library function and
-//! prints what it returned. Add a subcommand as a variant of [`Command`] plus a `run_*`
-//! function in its own module.
+//! Argument definitions and dispatch: every subcommand parses its flags, calls the library
+//! (`offdyn-lab` for the experiments, datasets, curves and report; `offdyn-agents` and
+//! `offdyn-models` for training) and prints what it returned. Add a subcommand as a variant of
+//! [`Command`] plus a `run_*` function in its own module.
 
 mod curves;
 mod data_cmds;
