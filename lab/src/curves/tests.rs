@@ -97,7 +97,7 @@ fn snapshot_curves_make_a_page_and_a_png() {
         out,
     })
     .unwrap_err();
-    assert!(format!("{e:#}").contains("seed2"), "{e:#}");
+    assert!(e.chain().contains("seed2"), "{}", e.chain());
 
     // One point per training seed: a second source of the same seed and count is dropped.
     let mut c = Curves::new();

@@ -103,7 +103,7 @@ pub fn run_index(grid: &Grid, index: usize, runs_dir: &Path) -> Result<RunSummar
         }
         Err(e) => {
             let file = RunErrorFile {
-                error: format!("{e:#}"),
+                error: e.chain(),
                 command: command_line(),
                 unix: unix_now(),
             };

@@ -91,7 +91,7 @@ fn grid_order_is_seed_first_and_bad_settings_are_named() {
     assert!(runs[..5].iter().all(|r| r.seed == 0));
     assert_eq!(runs[4].setting, "walker2d-foot-gear");
     g.blocks[1].settings = vec!["hopper-moon".into()];
-    let e = format!("{:#}", g.runs().unwrap_err());
+    let e = g.runs().unwrap_err().chain();
     assert!(
         e.contains("hopper-moon") && e.contains("hopper-leg-size"),
         "{e}"
@@ -140,7 +140,7 @@ fn a_scaled_grid_multiplies_the_training_updates() {
     }
     for x in [0.0, -1.0, f64::NAN] {
         g.scale = Some(x);
-        let e = format!("{:#}", g.runs().unwrap_err());
+        let e = g.runs().unwrap_err().chain();
         assert!(e.contains("scale"), "{e}");
     }
 }
@@ -161,8 +161,9 @@ fn a_locked_run_is_running_and_refused() {
         panic!("a second writer must be refused")
     };
     assert!(
-        format!("{e:#}").contains("in use by another offdyn process"),
-        "{e:#}"
+        e.chain().contains("in use by another offdyn process"),
+        "{}",
+        e.chain()
     );
     assert!(!dir.join(ERROR_FILE).exists());
     drop(lock);
@@ -170,6 +171,32 @@ fn a_locked_run_is_running_and_refused() {
         status(&grid, &keys[0], &runs_dir).unwrap(),
         Status::Pending
     ));
+}
+
+/// A failed run records its whole error chain (what was being done and why) in `error.json`,
+/// and its status says so.
+#[test]
+fn a_failed_run_records_the_error_chain() {
+    let tmp = tempfile::tempdir().unwrap();
+    let grid = tiny_grid(tmp.path());
+    let runs_dir = tmp.path().join("runs");
+    let target = grid.datasets_dir.join("hopper-leg-size-target.hdf5");
+    std::fs::write(&target, b"not hdf5").unwrap();
+    let Err(RunError::Failed(e)) = run_index(&grid, 0, &runs_dir) else {
+        panic!("a run on an unreadable dataset must fail")
+    };
+    let context = format!("target dataset {}", target.display());
+    assert_eq!(e.to_string(), context);
+    let chain = e.chain();
+    assert!(chain.starts_with(&format!("{context}: ")) && chain.len() > context.len() + 2);
+    let keys = grid.runs().unwrap();
+    let recorded: RunErrorFile =
+        read_json(&runs_dir.join(keys[0].dir_name()).join(ERROR_FILE)).unwrap();
+    assert_eq!(recorded.error, chain);
+    assert_eq!(
+        status(&grid, &keys[0], &runs_dir).unwrap(),
+        Status::Failed(chain)
+    );
 }
 
 /// Every kind of run on tiny real data: trained, served by the real server on loopback,
