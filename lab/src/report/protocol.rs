@@ -159,7 +159,7 @@ pub(crate) fn protocol(w: &mut String, runs: &[FoundRun]) -> Result<()> {
     }
     writeln!(
         w,
-        "\nThe `cpu` budget's episode count (`BudgetName::eval` in cli/src/experiment.rs, where \
+        "\nThe `cpu` budget's episode count (`BudgetName::eval` in lab/src/budget.rs, where \
          the measurement is written down) was chosen from this table as it stood under the \
          earlier, smaller protocol (its rows with fewer episodes per run): the largest count \
          that keeps evaluation a minor share of a run's CPU for the method (both guidance \
