@@ -6,7 +6,7 @@
 # and the model's own batch-32 gain as its ceiling). Untrained weights of hopper's sizes
 # throughout: speed does not depend on the weights.
 #
-# Usage: scripts/perf/issue8.sh [perf args...]   e.g. scripts/perf/issue8.sh --iters 15
+# Usage: scripts/perf/speed.sh [perf args...]   e.g. scripts/perf/speed.sh --iters 15
 #   PERF_THREADS (default 2) sizes both burn's rayon pool and PyTorch's; BENCH_SECS (default
 #   3) is the server bench's window per point; BENCH_ROUNDS (default 5) its alternating rounds
 #   of 1 and 32 clients, whose per-round gains it prints (min / median / max).
