@@ -155,7 +155,10 @@ pub trait Planner: Send {
     /// Static description of the model.
     fn info(&self) -> &ModelInfo;
     /// Plan for every request of a batch; `result[i]` answers `requests[i]`.
-    fn plan_batch(&mut self, requests: &[PlanRequest]) -> Result<Vec<Plan>, crate::ModelError>;
+    fn plan_batch(
+        &mut self,
+        requests: &[PlanRequest],
+    ) -> Result<Vec<Plan>, crate::error::ModelError>;
 
     /// [`Planner::plan_batch`] with per-request [`PlanOptions`]; `options` is empty (all
     /// defaults) or has one entry per request. Planners without sampler choices refuse
@@ -164,9 +167,9 @@ pub trait Planner: Send {
         &mut self,
         requests: &[PlanRequest],
         options: &[PlanOptions],
-    ) -> Result<Vec<Plan>, crate::ModelError> {
+    ) -> Result<Vec<Plan>, crate::error::ModelError> {
         if let Some(i) = options.iter().position(|o| *o != PlanOptions::default()) {
-            return Err(crate::ModelError::Request(format!(
+            return Err(crate::error::ModelError::Request(format!(
                 "request {i}: model `{}` takes no sampler options",
                 self.info().name
             )));
@@ -182,9 +185,9 @@ pub trait Planner: Send {
         requests: &[PlanRequest],
         options: &[PlanOptions],
         warm: &[Option<WarmStart>],
-    ) -> Result<Vec<Plan>, crate::ModelError> {
+    ) -> Result<Vec<Plan>, crate::error::ModelError> {
         if let Some(i) = warm.iter().position(Option::is_some) {
-            return Err(crate::ModelError::Request(format!(
+            return Err(crate::error::ModelError::Request(format!(
                 "request {i}: model `{}` takes no warm start",
                 self.info().name
             )));
@@ -197,8 +200,8 @@ pub trait Planner: Send {
 // Batch plumbing shared by the planners of this crate.
 
 /// Error `request {i}: {msg}`.
-pub fn request_err(i: usize, msg: String) -> crate::ModelError {
-    crate::ModelError::Request(format!("request {i}: {msg}"))
+pub fn request_err(i: usize, msg: String) -> crate::error::ModelError {
+    crate::error::ModelError::Request(format!("request {i}: {msg}"))
 }
 
 /// Request `i`'s state has `obs_dim` finite values (`model` names the model in the error).
@@ -207,7 +210,7 @@ pub fn check_state(
     state: &[f32],
     obs_dim: usize,
     model: &str,
-) -> Result<(), crate::ModelError> {
+) -> Result<(), crate::error::ModelError> {
     if state.len() != obs_dim {
         return Err(request_err(
             i,
@@ -229,7 +232,7 @@ pub fn check_count(
     what: &str,
     value: usize,
     max: usize,
-) -> Result<usize, crate::ModelError> {
+) -> Result<usize, crate::error::ModelError> {
     if value == 0 || value > max {
         return Err(request_err(
             i,
@@ -312,7 +315,7 @@ pub fn finish_plan(
 }
 
 /// Every request's plan, or an error naming the first request left unplanned.
-pub fn collect_plans(plans: Vec<Option<Plan>>) -> Result<Vec<Plan>, crate::ModelError> {
+pub fn collect_plans(plans: Vec<Option<Plan>>) -> Result<Vec<Plan>, crate::error::ModelError> {
     plans
         .into_iter()
         .enumerate()

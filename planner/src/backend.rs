@@ -23,7 +23,7 @@ use std::str::FromStr;
 use burn::tensor::Device;
 use serde::{Deserialize, Serialize};
 
-use crate::ModelError;
+use crate::error::ModelError;
 
 /// A burn backend and its device, as named on command lines and in configs (`flex`, `tch`,
 /// `tch-cuda:0`, `wgpu`, `wgpu:0`, `wgpu-cpu`).

@@ -22,14 +22,12 @@ use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
-use crate::ModelError;
-use crate::api::{ModelInfo, Planner, PlannerKind};
-use crate::backend::Backend;
+use crate::api::{ModelInfo, PlannerKind};
 use crate::context::{ContextModels, ContextSet, ContextStats, context_mlp_configs};
 use crate::diffusion::{DiffusionConfig, Sampler};
+use crate::error::ModelError;
 use crate::nn::{Mlp, MlpConfig};
 use crate::preset::Preset;
-use crate::sampler::DiffusionPlanner;
 use crate::unet::{TemporalUnet, UnetConfig};
 
 /// Manifest file name inside a bundle.
@@ -497,24 +495,6 @@ pub fn load_parts(dir: &Path, device: &Device) -> Result<PlannerParts, ModelErro
         unet,
         context,
     })
-}
-
-/// Load the bundle at `dir` as a planner exposed under `name`, on the CPU (flex) backend.
-/// Refuses missing or corrupt weights or manifest, and weights whose shapes disagree with the
-/// manifest, naming the file and what was wrong.
-pub fn load_planner(dir: &Path, name: &str) -> Result<Box<dyn Planner>, ModelError> {
-    load_planner_on(dir, name, Backend::Flex)
-}
-
-/// [`load_planner`] on `backend` (refused if this build lacks it).
-pub fn load_planner_on(
-    dir: &Path,
-    name: &str,
-    backend: Backend,
-) -> Result<Box<dyn Planner>, ModelError> {
-    let device = backend.device()?;
-    let parts = load_parts(dir, &device)?;
-    Ok(Box::new(DiffusionPlanner::new(name, parts, device)))
 }
 
 /// A manifest with default (untrained) statistics for `env`, `preset` and `context_set`.

@@ -20,7 +20,7 @@ use burn::tensor::activation::sigmoid;
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
-use crate::ModelError;
+use crate::error::ModelError;
 use crate::nn::{Mlp, MlpConfig, tensor2, to_vec};
 use crate::unet::N_CONTEXTS;
 

@@ -41,7 +41,6 @@ use burn::tensor::{Device, Tensor};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::ModelError;
 use crate::api::{
     CandidateRows, ModelInfo, Plan, PlanRequest, Planner, PlannerKind, check_count, check_state,
     collect_plans, finish_plan, group_by, request_err,
@@ -54,6 +53,7 @@ use crate::bundle::{
 use crate::diffusion::{
     DiffusionConfig, Schedule, draw_noise, inpaint, reverse_step, seeded_rngs, split_trajectory,
 };
+use crate::error::ModelError;
 use crate::nn::{tensor2, tensor3, to_vec};
 use crate::preset::Preset;
 use crate::unet::{N_CONTEXTS, TemporalUnet, UnetConfig};

@@ -10,7 +10,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 
-use crate::ModelError;
+use crate::error::ModelError;
 use crate::kernels::Kernels;
 use crate::nn::{tensor2, tensor3, to_vec};
 use crate::unet::{N_CONTEXTS, TemporalUnet};

@@ -12,7 +12,7 @@
 //! safe wrapper checks every length against the dimensions, so the pointers it passes cover
 //! exactly the slices it was given.
 
-use crate::ModelError;
+use crate::error::ModelError;
 
 /// `dst = lhs · rhs` for row-major, contiguous `lhs` `[m, k]`, `rhs` `[k, n]` and `dst`
 /// `[m, n]`, on the calling thread (the callers already split the batch across threads).

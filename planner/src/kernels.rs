@@ -27,7 +27,7 @@ use burn::nn::{GroupNorm, PaddingConfig1d};
 use burn::tensor::{Slice, Tensor};
 use serde::{Deserialize, Serialize};
 
-use crate::ModelError;
+use crate::error::ModelError;
 use crate::hostmm::matmul_into;
 use crate::nn::{tensor3, to_vec};
 

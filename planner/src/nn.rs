@@ -7,7 +7,7 @@ use burn::nn::{Linear, LinearConfig};
 use burn::tensor::{DType, Device, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 
-use crate::ModelError;
+use crate::error::ModelError;
 
 /// Mish, `x * tanh(softplus(x))`, in the closed form `x * n / (n + 2)` with `n = e^x (e^x + 2)`.
 ///

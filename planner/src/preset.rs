@@ -15,8 +15,8 @@ use std::str::FromStr;
 
 use serde::{Deserialize, Serialize};
 
-use crate::ModelError;
 use crate::diffusion::DiffusionConfig;
+use crate::error::ModelError;
 use crate::unet::UnetConfig;
 
 /// A model size preset.

@@ -6,19 +6,22 @@
 //! candidates by their dynamics score (Eq. 4) under the classifier and keep the best -> with
 //! `r+ds+ia`, replace the first action by the inverse model's `I_target(s_0, s_1)`.
 
+use std::path::Path;
+
 use burn::tensor::Device;
 
-use crate::ModelError;
 use crate::api::{
     CandidateRows, ModelInfo, Plan, PlanOptions, PlanRequest, Planner, PlannerKind, WarmStart,
     check_count, check_state, collect_plans, finish_plan, group_by, request_err,
 };
-use crate::bundle::{Manifest, PlannerParts};
+use crate::backend::Backend;
+use crate::bundle::{Manifest, PlannerParts, load_parts};
 use crate::context::{ContextModels, dynamics_score};
 use crate::diffusion::{
     SampleSpec, Sampler, join_trajectory, sample, sample_warm, seeded_rngs, shift_plan,
     split_trajectory,
 };
+use crate::error::ModelError;
 use crate::unet::{N_CONTEXTS, TemporalUnet};
 
 /// The conditional diffusion planner of the paper.
@@ -386,4 +389,22 @@ impl Planner for DiffusionPlanner {
         }
         collect_plans(plans)
     }
+}
+
+/// Load the bundle at `dir` as a planner exposed under `name`, on the CPU (flex) backend.
+/// Refuses missing or corrupt weights or manifest, and weights whose shapes disagree with the
+/// manifest, naming the file and what was wrong.
+pub fn load_planner(dir: &Path, name: &str) -> Result<Box<dyn Planner>, ModelError> {
+    load_planner_on(dir, name, Backend::Flex)
+}
+
+/// [`load_planner`] on `backend` (refused if this build lacks it).
+pub fn load_planner_on(
+    dir: &Path,
+    name: &str,
+    backend: Backend,
+) -> Result<Box<dyn Planner>, ModelError> {
+    let device = backend.device()?;
+    let parts = load_parts(dir, &device)?;
+    Ok(Box::new(DiffusionPlanner::new(name, parts, device)))
 }

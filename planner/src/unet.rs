@@ -10,7 +10,7 @@ use burn::nn::{GroupNorm, GroupNormConfig, Linear, LinearConfig, PaddingConfig1d
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
-use crate::ModelError;
+use crate::error::ModelError;
 use crate::kernels::{
     Kernels, conv_block_host, conv_transpose1d_cm, conv_transpose1d_host, conv1d_cm, conv1d_host,
     group_norm_cm,

@@ -14,8 +14,8 @@ use burn::nn::{Linear, LinearConfig};
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
-use crate::ModelError;
 use crate::diffusion::forward_process;
+use crate::error::ModelError;
 use crate::nn::{mish, sinusoidal_embedding};
 use crate::unet::{ResidualBlock, UnetConfig, down_level};
 

@@ -38,8 +38,8 @@ use burn::backend::flex::FlexTensor;
 use burn::module::{Param, ParamId};
 use burn::tensor::Tensor;
 
-use crate::ModelError;
 use crate::autodiff_ops::with_host;
+use crate::error::ModelError;
 use crate::hostmm::matmul_into;
 use crate::kernels::{HostLoop, shift_mask, simd};
 use crate::nn::to_vec;
