@@ -21,6 +21,8 @@ use rand_chacha::rand_core::SeedableRng;
 use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
 
+use offdyn_planner::policy::PolicyError;
+
 use crate::error::{AgentError, Result};
 use crate::io::{read_json, write_json};
 use crate::learner::{adam, adam_step, load_module, save_module, scalar};
@@ -63,7 +65,13 @@ impl Default for DaraConfig {
 impl DaraConfig {
     /// Checks every field's range.
     pub fn validate(&self) -> Result<()> {
-        let bad = |field, value: String, why| Err(AgentError::Config { field, value, why });
+        let bad = |field, value: String, why| {
+            Err(AgentError::Policy(PolicyError::Config {
+                field,
+                value,
+                why,
+            }))
+        };
         if self.hidden.is_empty() || self.hidden.contains(&0) {
             return bad(
                 "dara.hidden",
@@ -399,10 +407,12 @@ pub fn train_classifiers(
     let mut c = DomainClassifiers::new(o, a, &config.hidden, obs_norm, act_norm, seed, &device);
     let (mut opt_sas, mut opt_sa) = (adam(), adam());
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xDA7A_DA7A);
-    let noise = Normal::new(0.0f32, config.noise_std as f32).map_err(|e| AgentError::Config {
-        field: "dara.noise_std",
-        value: e.to_string(),
-        why: "a valid std",
+    let noise = Normal::new(0.0f32, config.noise_std as f32).map_err(|e| {
+        AgentError::Policy(PolicyError::Config {
+            field: "dara.noise_std",
+            value: e.to_string(),
+            why: "a valid std",
+        })
     })?;
     let b = config.batch_size;
     let half = b / 2;

@@ -2,48 +2,19 @@
 
 use std::path::{Path, PathBuf};
 
+pub use offdyn_planner::policy::PolicyError;
+
 /// Everything that can go wrong in training, checkpointing, acting and collecting.
 #[derive(Debug, thiserror::Error)]
 pub enum AgentError {
-    /// A file could not be read or written.
-    #[error("{path}: {source}")]
-    Io {
-        /// The file.
-        path: PathBuf,
-        /// The underlying error.
-        #[source]
-        source: std::io::Error,
-    },
+    /// The errors every learner shares with the served policies ([`PolicyError`]): I/O on a
+    /// named file, a malformed checkpoint, policy or provenance file, invalid JSON, and a
+    /// configuration value out of range.
+    #[error(transparent)]
+    Policy(#[from] PolicyError),
     /// An I/O error with no file attached (in-memory buffers).
     #[error(transparent)]
     Buffer(#[from] std::io::Error),
-    /// A checkpoint, policy or provenance file is malformed or does not fit.
-    #[error("checkpoint {path}: {why}")]
-    Checkpoint {
-        /// The file or directory.
-        path: PathBuf,
-        /// What is wrong.
-        why: String,
-    },
-    /// A JSON file could not be parsed.
-    #[error("{path}: invalid JSON: {source}")]
-    Json {
-        /// The file.
-        path: PathBuf,
-        /// The parse error.
-        #[source]
-        source: serde_json::Error,
-    },
-    /// A configuration value is out of range.
-    #[error("invalid config: {field} = {value}: {why}")]
-    Config {
-        /// The field name.
-        field: &'static str,
-        /// Its value, as given.
-        value: String,
-        /// The accepted range.
-        why: &'static str,
-    },
     /// The environment failed.
     #[error("environment: {0}")]
     Env(String),
@@ -63,29 +34,11 @@ pub enum AgentError {
 impl AgentError {
     /// An I/O error on `path`.
     pub fn io(path: &Path, source: std::io::Error) -> Self {
-        Self::Io {
-            path: path.to_path_buf(),
-            source,
-        }
+        PolicyError::io(path, source).into()
     }
     /// A malformed checkpoint at `path`.
     pub fn checkpoint(path: &Path, why: impl Into<String>) -> Self {
-        Self::Checkpoint {
-            path: path.to_path_buf(),
-            why: why.into(),
-        }
-    }
-}
-
-impl From<offdyn_planner::policy::PolicyError> for AgentError {
-    fn from(e: offdyn_planner::policy::PolicyError) -> Self {
-        use offdyn_planner::policy::PolicyError as P;
-        match e {
-            P::Io { path, source } => Self::Io { path, source },
-            P::Checkpoint { path, why } => Self::Checkpoint { path, why },
-            P::Json { path, source } => Self::Json { path, source },
-            P::Config { field, value, why } => Self::Config { field, value, why },
-        }
+        PolicyError::checkpoint(path, why).into()
     }
 }
 

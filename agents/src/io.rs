@@ -5,32 +5,23 @@ use std::path::Path;
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 
+use offdyn_planner::policy::PolicyError;
+
 use crate::error::{AgentError, Result};
 
 /// Writes `bytes` to `path` through a temporary file in the same directory, then renames it,
 /// so readers never see a partial file.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let dir = path.parent().filter(|p| !p.as_os_str().is_empty());
-    if let Some(dir) = dir {
-        std::fs::create_dir_all(dir).map_err(|e| AgentError::io(dir, e))?;
-    }
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "file".into());
-    let tmp = path.with_file_name(format!(".{name}.tmp.{}", std::process::id()));
-    std::fs::write(&tmp, bytes).map_err(|e| AgentError::io(&tmp, e))?;
-    std::fs::rename(&tmp, path).map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        AgentError::io(path, e)
-    })
+    offdyn_planner::io::write_atomic(path, bytes).map_err(|e| AgentError::io(path, e))
 }
 
 /// Serialises `value` as pretty JSON and writes it atomically.
 pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
-    let mut s = serde_json::to_string_pretty(value).map_err(|e| AgentError::Json {
-        path: path.to_path_buf(),
-        source: e,
+    let mut s = serde_json::to_string_pretty(value).map_err(|e| {
+        AgentError::Policy(PolicyError::Json {
+            path: path.to_path_buf(),
+            source: e,
+        })
     })?;
     s.push('\n');
     write_atomic(path, s.as_bytes())
@@ -39,8 +30,10 @@ pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
 /// Reads and parses a JSON file, naming the file in any error.
 pub fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T> {
     let text = std::fs::read_to_string(path).map_err(|e| AgentError::io(path, e))?;
-    serde_json::from_str(&text).map_err(|e| AgentError::Json {
-        path: path.to_path_buf(),
-        source: e,
+    serde_json::from_str(&text).map_err(|e| {
+        AgentError::Policy(PolicyError::Json {
+            path: path.to_path_buf(),
+            source: e,
+        })
     })
 }

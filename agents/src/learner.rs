@@ -10,6 +10,8 @@ use burn::prelude::*;
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::SeedableRng;
 
+use offdyn_planner::policy::PolicyError;
+
 use crate::error::{AgentError, Result};
 use crate::nets::tensor2;
 use crate::replay::Batch;
@@ -28,11 +30,11 @@ pub(crate) struct Fresh {
 /// Checks the dimensions of a new learner and gives its devices and weight RNG.
 pub(crate) fn fresh(obs_dim: usize, act_dim: usize, seed: u64) -> Result<Fresh> {
     if obs_dim == 0 || act_dim == 0 {
-        return Err(AgentError::Config {
+        return Err(AgentError::Policy(PolicyError::Config {
             field: "obs_dim/act_dim",
             value: format!("{obs_dim}/{act_dim}"),
             why: "both at least 1",
-        });
+        }));
     }
     let plain = Device::flex();
     let device = plain.clone().autodiff();

@@ -33,6 +33,8 @@ use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::SeedableRng;
 use serde::{Deserialize, Serialize};
 
+use offdyn_planner::policy::PolicyError;
+
 use crate::bc::{Bc, BcConfig};
 use crate::bcq::{Bcq, BcqConfig};
 use crate::cql::{Cql, CqlConfig};
@@ -136,7 +138,13 @@ impl OfflineConfig {
 
     /// Checks every field (and the chosen algorithm's and DARA's configs).
     pub fn validate(&self) -> Result<()> {
-        let bad = |field, value: String, why| Err(AgentError::Config { field, value, why });
+        let bad = |field, value: String, why| {
+            Err(AgentError::Policy(PolicyError::Config {
+                field,
+                value,
+                why,
+            }))
+        };
         match self.algo {
             Algo::Cql => self.cql.validate()?,
             Algo::Bcq => self.bcq.validate()?,
@@ -489,9 +497,11 @@ fn concat(mut x: Batch, y: Batch) -> Batch {
 }
 
 fn append_line(path: &Path, rec: &OfflineLog) -> Result<()> {
-    let mut line = serde_json::to_string(rec).map_err(|e| AgentError::Json {
-        path: path.to_path_buf(),
-        source: e,
+    let mut line = serde_json::to_string(rec).map_err(|e| {
+        AgentError::Policy(PolicyError::Json {
+            path: path.to_path_buf(),
+            source: e,
+        })
     })?;
     line.push('\n');
     let mut f = std::fs::OpenOptions::new()

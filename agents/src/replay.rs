@@ -7,6 +7,8 @@ use std::path::Path;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
+use offdyn_planner::policy::PolicyError;
+
 use crate::error::{AgentError, Result};
 use crate::io::write_atomic;
 
@@ -141,9 +143,11 @@ impl ReplayBuffer {
 
     /// Reads a buffer written by [`ReplayBuffer::save`], checking its dimensions.
     pub fn load(path: &Path, obs_dim: usize, act_dim: usize) -> Result<Self> {
-        let bad = |why: String| AgentError::Checkpoint {
-            path: path.to_path_buf(),
-            why,
+        let bad = |why: String| {
+            AgentError::Policy(PolicyError::Checkpoint {
+                path: path.to_path_buf(),
+                why,
+            })
         };
         let mut f = std::fs::File::open(path).map_err(|e| AgentError::io(path, e))?;
         let mut bytes = Vec::new();

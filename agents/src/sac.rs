@@ -5,6 +5,8 @@ use burn::module::Module;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
+use offdyn_planner::policy::PolicyError;
+
 use crate::error::{AgentError, Result};
 use crate::learner::{adam_step, normal_tensor, scalar, td_target};
 use crate::nets::tensor2;
@@ -57,7 +59,13 @@ impl Default for SacConfig {
 impl SacConfig {
     /// Checks every field's range.
     pub fn validate(&self) -> Result<()> {
-        let bad = |field, value: String, why| Err(AgentError::Config { field, value, why });
+        let bad = |field, value: String, why| {
+            Err(AgentError::Policy(PolicyError::Config {
+                field,
+                value,
+                why,
+            }))
+        };
         if self.hidden.is_empty() || self.hidden.contains(&0) {
             return bad("hidden", format!("{:?}", self.hidden), "non-empty, all > 0");
         }
@@ -94,45 +102,6 @@ impl SacConfig {
             return bad("updates_per_step", "0".into(), "at least 1");
         }
         Ok(())
-    }
-}
-
-/// Adam on one scalar (the log temperature), kept by hand so its state is plain numbers.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ScalarAdam {
-    /// First moment.
-    pub m: f64,
-    /// Second moment.
-    pub v: f64,
-    /// Steps taken.
-    pub t: u64,
-}
-
-impl ScalarAdam {
-    /// Fresh state.
-    pub fn new() -> Self {
-        Self {
-            m: 0.0,
-            v: 0.0,
-            t: 0,
-        }
-    }
-    /// One Adam step (beta1 0.9, beta2 0.999, eps 1e-8) on `x` with gradient `g`.
-    pub fn step(&mut self, x: f64, g: f64, lr: f64) -> f64 {
-        let (b1, b2, eps) = (0.9, 0.999, 1e-8);
-        self.t += 1;
-        self.m = b1 * self.m + (1.0 - b1) * g;
-        self.v = b2 * self.v + (1.0 - b2) * g * g;
-        let mh = self.m / (1.0 - b1.powi(self.t as i32));
-        let vh = self.v / (1.0 - b2.powi(self.t as i32));
-        x - lr * mh / (vh.sqrt() + eps)
-    }
-}
-
-impl Default for ScalarAdam {
-    fn default() -> Self {
-        Self::new()
     }
 }
 

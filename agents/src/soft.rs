@@ -17,7 +17,45 @@ use crate::learner::{
     adam, adam_step, fresh, load_module, load_optim, save_module, save_optim, scalar,
 };
 use crate::nets::{Actor, TwinCritic};
-use crate::sac::ScalarAdam;
+
+/// Adam on one scalar (the log temperature), kept by hand so its state is plain numbers.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScalarAdam {
+    /// First moment.
+    pub m: f64,
+    /// Second moment.
+    pub v: f64,
+    /// Steps taken.
+    pub t: u64,
+}
+
+impl ScalarAdam {
+    /// Fresh state.
+    pub fn new() -> Self {
+        Self {
+            m: 0.0,
+            v: 0.0,
+            t: 0,
+        }
+    }
+    /// One Adam step (beta1 0.9, beta2 0.999, eps 1e-8) on `x` with gradient `g`.
+    pub fn step(&mut self, x: f64, g: f64, lr: f64) -> f64 {
+        let (b1, b2, eps) = (0.9, 0.999, 1e-8);
+        self.t += 1;
+        self.m = b1 * self.m + (1.0 - b1) * g;
+        self.v = b2 * self.v + (1.0 - b2) * g * g;
+        let mh = self.m / (1.0 - b1.powi(self.t as i32));
+        let vh = self.v / (1.0 - b2.powi(self.t as i32));
+        x - lr * mh / (vh.sqrt() + eps)
+    }
+}
+
+impl Default for ScalarAdam {
+    fn default() -> Self {
+        Self::new()
+    }
+}
 
 /// What the shared learner needs from an algorithm's hyperparameters.
 pub trait SoftConfig: Clone + Serialize + DeserializeOwned {

@@ -34,6 +34,8 @@ use rand_chacha::rand_core::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
+use offdyn_planner::policy::PolicyError;
+
 use crate::error::{AgentError, Result};
 use crate::eval::{EvalStats, evaluate};
 use crate::io::{read_json, write_json};
@@ -87,11 +89,11 @@ impl TrainConfig {
     pub fn validate(&self) -> Result<()> {
         self.sac.validate()?;
         let bad = |field, value: u64| {
-            Err(AgentError::Config {
+            Err(AgentError::Policy(PolicyError::Config {
                 field,
                 value: value.to_string(),
                 why: "at least 1",
-            })
+            }))
         };
         if self.total_steps == 0 {
             return bad("total_steps", 0);
@@ -272,9 +274,11 @@ pub fn read_log(path: &Path) -> Result<Vec<LogRecord>> {
         .enumerate()
         .filter(|(_, l)| !l.trim().is_empty())
         .map(|(i, l)| {
-            serde_json::from_str(l).map_err(|e| AgentError::Checkpoint {
-                path: path.to_path_buf(),
-                why: format!("line {}: {e}", i + 1),
+            serde_json::from_str(l).map_err(|e| {
+                AgentError::Policy(PolicyError::Checkpoint {
+                    path: path.to_path_buf(),
+                    why: format!("line {}: {e}", i + 1),
+                })
             })
         })
         .collect()
@@ -367,9 +371,11 @@ pub fn train(
         .map_err(|e| AgentError::io(&run.log(), e))?;
     let log_path = run.log();
     let write_log = |log: &mut std::fs::File, rec: &LogRecord| -> Result<()> {
-        let mut line = serde_json::to_string(rec).map_err(|e| AgentError::Json {
-            path: log_path.clone(),
-            source: e,
+        let mut line = serde_json::to_string(rec).map_err(|e| {
+            AgentError::Policy(PolicyError::Json {
+                path: log_path.clone(),
+                source: e,
+            })
         })?;
         line.push('\n');
         log.write_all(line.as_bytes())
@@ -521,17 +527,12 @@ pub fn train(
 
 /// Saves a plain-device actor record to `path` through a temporary file.
 pub fn save_actor_atomic(actor: &crate::nets::Actor, path: &Path) -> Result<()> {
-    let tmp = path.with_extension("bpk.tmp");
-    if let Some(dir) = path.parent() {
-        std::fs::create_dir_all(dir).map_err(|e| AgentError::io(dir, e))?;
-    }
     let bytes = actor
         .clone()
         .into_record()
         .into_bytes()
         .map_err(|e| AgentError::checkpoint(path, e.to_string()))?;
-    std::fs::write(&tmp, &bytes[..]).map_err(|e| AgentError::io(&tmp, e))?;
-    std::fs::rename(&tmp, path).map_err(|e| AgentError::io(path, e))
+    crate::io::write_atomic(path, &bytes[..])
 }
 
 fn truncate_log(path: &Path, len: u64) -> Result<()> {

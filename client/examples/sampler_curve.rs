@@ -143,13 +143,11 @@ const COLORS: [RGBColor; 4] = [
 ];
 
 fn draw(path: &Path, curves: &[EnvCurve]) -> anyhow::Result<()> {
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let tmp = path.with_file_name(format!(".tmp-{name}"));
-    draw_to(&tmp, curves).map_err(|e| anyhow::anyhow!("drawing {}: {e}", path.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("renaming into {}", path.display()))
+    offdyn_models::io::write_atomic_with(
+        path,
+        |p, e| anyhow::Error::new(e).context(format!("writing {}", p.display())),
+        |tmp| draw_to(tmp, curves).map_err(|e| anyhow::anyhow!("drawing {}: {e}", path.display())),
+    )
 }
 
 fn draw_to(path: &Path, curves: &[EnvCurve]) -> Result<(), Box<dyn std::error::Error>> {

@@ -2,13 +2,12 @@
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 use serde::Serialize;
 
 use crate::ClientError;
 
-/// Write `value` as pretty JSON to `path` atomically (temp file in the same folder, then rename).
+/// Write `value` as pretty JSON to `path` atomically ([`write_atomic`]).
 pub fn write_json_atomic<T: Serialize>(path: &Path, value: &T) -> Result<(), ClientError> {
     let mut bytes = serde_json::to_vec_pretty(value)
         .map_err(|e| ClientError::io(path, std::io::Error::other(e)))?;
@@ -16,20 +15,10 @@ pub fn write_json_atomic<T: Serialize>(path: &Path, value: &T) -> Result<(), Cli
     write_atomic(path, &bytes)
 }
 
-/// Write `bytes` to `path` atomically (temp file in the same folder, then rename).
+/// Write `bytes` to `path` atomically (`offdyn_models::io::write_atomic`: a temporary file in
+/// the same folder, renamed into place).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ClientError> {
-    let tmp = temp_path(path);
-    std::fs::write(&tmp, bytes).map_err(|e| ClientError::io(&tmp, e))?;
-    std::fs::rename(&tmp, path).map_err(|e| ClientError::io(path, e))
-}
-
-/// `dir/.name.tmp` for `dir/name`.
-pub fn temp_path(path: &Path) -> PathBuf {
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    path.with_file_name(format!(".{name}.tmp"))
+    offdyn_models::io::write_atomic(path, bytes).map_err(|e| ClientError::io(path, e))
 }
 
 /// Create the run directory `dir`; refuse one that already holds a `marker` file (an earlier
@@ -75,32 +64,7 @@ impl JsonlWriter {
     }
 }
 
-/// The git revision of the working tree (`git rev-parse HEAD`, `-dirty` appended when there
-/// are uncommitted changes), or `OFFDYN_GIT_REVISION` when set (containers have no `.git`),
-/// or `unknown`.
-pub fn git_revision() -> String {
-    if let Ok(rev) = std::env::var("OFFDYN_GIT_REVISION")
-        && !rev.trim().is_empty()
-    {
-        return rev.trim().to_string();
-    }
-    let run = |args: &[&str]| {
-        Command::new("git")
-            .args(args)
-            .output()
-            .ok()
-            .filter(|o| o.status.success())
-            .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
-    };
-    match run(&["rev-parse", "HEAD"]) {
-        Some(rev) if !rev.is_empty() => {
-            let dirty = run(&["status", "--porcelain", "--untracked-files=no"])
-                .is_some_and(|s| !s.is_empty());
-            if dirty { format!("{rev}-dirty") } else { rev }
-        }
-        _ => "unknown".to_string(),
-    }
-}
+pub use offdyn_models::io::git_revision;
 
 /// Seconds since the Unix epoch (for run names and timestamps).
 pub fn unix_time() -> u64 {

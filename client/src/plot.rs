@@ -33,16 +33,16 @@ pub fn plot_sweep(
     lines: &[Line],
     shade: (f64, f64),
 ) -> Result<(), ClientError> {
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let tmp = path.with_file_name(format!(".tmp-{name}"));
-    draw(&tmp, title, lines, shade).map_err(|message| ClientError::Plot {
-        path: path.display().to_string(),
-        message,
-    })?;
-    std::fs::rename(&tmp, path).map_err(|e| ClientError::io(path, e))
+    offdyn_models::io::write_atomic_with(
+        path,
+        |p, e| ClientError::io(p, e),
+        |tmp| {
+            draw(tmp, title, lines, shade).map_err(|message| ClientError::Plot {
+                path: path.display().to_string(),
+                message,
+            })
+        },
+    )
 }
 
 fn draw(path: &Path, title: &str, lines: &[Line], shade: (f64, f64)) -> Result<(), String> {

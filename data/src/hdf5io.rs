@@ -10,8 +10,9 @@
 //! false), and D4RL's own `metadata/*` datasets (small ones are copied into the JSON metadata
 //! under `"d4rl_metadata"`). `infos/*` is ignored.
 //!
-//! Writing is atomic and deterministic: the file is written to `<path>.tmp`, synced and renamed
-//! over `path`; on any error the temporary file is removed and `path` is left as it was. Object
+//! Writing is atomic and deterministic: the file is written to a temporary file beside `path`,
+//! synced and renamed over it; on any error the temporary file is removed and `path` is left as
+//! it was. Object
 //! timestamps are disabled, so the same [`Dataset`] always gives the same bytes.
 //!
 //! Neither reading nor writing takes HDF5's advisory file lock (`flock`). Files are only ever
@@ -20,7 +21,7 @@
 //! for provenance, a spawned server) inherits the descriptor and holds the lock until it exits,
 //! and the next open fails with "unable to lock file, errno = 11".
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::str::FromStr;
 
 use hdf5::types::{FixedAscii, FixedUnicode, TypeDescriptor, VarLenAscii, VarLenUnicode};
@@ -53,8 +54,9 @@ fn h5err(path: &Path, field: &str) -> impl FnOnce(hdf5::Error) -> DataError {
 // ---------------------------------------------------------------------------------------------
 
 /// Writes `ds` to `path` in the D4RL layout (gzip), atomically: the dataset is validated first
-/// ([`Dataset::validate`]), then written to `<path>.tmp`, synced and renamed over `path`. On any
-/// error nothing is left at `<path>.tmp` and an existing file at `path` is untouched.
+/// ([`Dataset::validate`]), then written to a temporary file beside `path`
+/// (`offdyn_planner::io::write_atomic_with`), synced and renamed over `path`. On any error the
+/// temporary file is removed and an existing file at `path` is untouched.
 pub fn write_hdf5(ds: &Dataset, path: impl AsRef<Path>) -> Result<()> {
     let path = path.as_ref();
     ds.validate_at(path)?;
@@ -63,7 +65,6 @@ pub fn write_hdf5(ds: &Dataset, path: impl AsRef<Path>) -> Result<()> {
         field: METADATA_ATTR.into(),
         source,
     })?;
-    let tmp = tmp_path(path);
     // HDF5's own error for a missing directory is empty; say what is wrong instead.
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty())
         && !dir.is_dir()
@@ -77,34 +78,28 @@ pub fn write_hdf5(ds: &Dataset, path: impl AsRef<Path>) -> Result<()> {
             ),
         });
     }
-    let result = write_file(ds, &json, path, &tmp).and_then(|()| {
-        std::fs::File::open(&tmp)
-            .and_then(|f| f.sync_all())
-            .map_err(|source| DataError::Io {
-                path: tmp.clone(),
-                op: "sync",
-                source,
-            })?;
-        std::fs::rename(&tmp, path).map_err(|source| DataError::Io {
-            path: path.to_path_buf(),
-            op: "rename temporary file into place",
+    let result = offdyn_planner::io::write_atomic_with(
+        path,
+        |p, source| DataError::Io {
+            path: p.to_path_buf(),
+            op: "write atomically",
             source,
-        })
-    });
-    if result.is_err() {
-        // Best effort: the temporary file may not exist if creation itself failed.
-        let _ = std::fs::remove_file(&tmp);
-    }
+        },
+        |tmp| {
+            write_file(ds, &json, path, tmp)?;
+            std::fs::File::open(tmp)
+                .and_then(|f| f.sync_all())
+                .map_err(|source| DataError::Io {
+                    path: tmp.to_path_buf(),
+                    op: "sync",
+                    source,
+                })
+        },
+    );
     if result.is_ok() {
         tracing::debug!(path = %path.display(), transitions = ds.len(), "wrote dataset");
     }
     result
-}
-
-fn tmp_path(path: &Path) -> PathBuf {
-    let mut s = path.as_os_str().to_os_string();
-    s.push(".tmp");
-    PathBuf::from(s)
 }
 
 fn write_file(ds: &Dataset, json: &str, path: &Path, tmp: &Path) -> Result<()> {

@@ -36,6 +36,7 @@ mod error;
 mod kind;
 mod logging;
 mod model;
+mod registry;
 mod score;
 mod variant;
 mod vec_env;
@@ -44,10 +45,11 @@ pub use env::{Env, MAX_EPISODE_STEPS, StepResult};
 pub use error::EnvError;
 pub use kind::EnvKind;
 pub use model::{EnvModel, Obj};
+pub use registry::{MAX_VARIANT_NAME, Registry, variant_in};
 pub use score::{normalized_score, reference_returns};
 pub use variant::{
-    Family, HALFCHEETAH_MASS_PREFIX, MAX_VARIANT_NAME, ParamEdit, Registry, Variant, VariantInfo,
-    family_variant, halfcheetah_mass, registry, table1_names, variant, variant_in, variant_names,
+    Family, HALFCHEETAH_MASS_PREFIX, ParamEdit, Variant, VariantInfo, family_variant,
+    halfcheetah_mass, registry, table1_names, variant, variant_names,
 };
 pub use vec_env::VecEnv;
 

@@ -12,6 +12,7 @@ use std::time::Duration;
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::tensor::Device;
 use criterion::{Criterion, criterion_group, criterion_main};
+use offdyn_models::PlanJob;
 use offdyn_models::bundle::{default_manifest, load_parts, write_untrained_bundle};
 use offdyn_models::diffusion::diffusion_loss_with;
 use offdyn_models::kernels::Kernels;
@@ -67,7 +68,7 @@ fn bench(c: &mut Criterion) {
             bn.iter(|| {
                 black_box(
                     planner
-                        .plan_batch(std::slice::from_ref(&req))
+                        .plan(&PlanJob::cold(std::slice::from_ref(&req)))
                         .expect("plan"),
                 )
             })
@@ -80,8 +81,9 @@ fn bench(c: &mut Criterion) {
                 ..req.clone()
             })
             .collect();
+        let jobs = PlanJob::cold(&batch);
         g.bench_function(format!("batch32_{steps}steps"), |bn| {
-            bn.iter(|| black_box(planner.plan_batch(&batch).expect("plan")))
+            bn.iter(|| black_box(planner.plan(&jobs).expect("plan")))
         });
         g.finish();
 

@@ -1,4 +1,4 @@
-//! How a bundle's `plan_batch` scales with the batch size: the most the server's dynamic
+//! How a bundle's `Planner::plan` scales with the batch size: the most the server's dynamic
 //! batching can gain on this machine ("bare gain", docs/service.md).
 //!
 //! ```sh
@@ -18,9 +18,10 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, ensure};
 use clap::Parser;
+use offdyn_models::PlanJob;
 use offdyn_models::planner::PlanRequest;
 
-/// Time `plan_batch` of one bundle at several batch sizes.
+/// Time `Planner::plan` of one bundle at several batch sizes.
 #[derive(Parser, Debug)]
 struct Args {
     /// Bundle directory (manifest.json and checkpoints).
@@ -108,12 +109,15 @@ fn main() -> Result<()> {
                 candidates: None,
             })
             .collect();
-        let plans = planner.plan_batch(&batch)?;
+        let jobs = PlanJob::cold(&batch);
+        let plans = planner.plan(&jobs)?;
         let digest = plans_digest(&plans);
         if args.check_rows {
             let (mut equal, mut max_diff) = (0usize, 0f32);
             for (req, plan) in batch.iter().zip(&plans) {
-                let alone = planner.plan_batch(std::slice::from_ref(req))?.remove(0);
+                let alone = planner
+                    .plan(&PlanJob::cold(std::slice::from_ref(req)))?
+                    .remove(0);
                 let pairs = alone.states.iter().chain(&alone.actions);
                 let batched = plan.states.iter().chain(&plan.actions);
                 let d = pairs
@@ -130,7 +134,7 @@ fn main() -> Result<()> {
         }
         let (start, mut calls) = (Instant::now(), 0usize);
         while start.elapsed() < window || calls < 3 {
-            planner.plan_batch(&batch)?;
+            planner.plan(&jobs)?;
             calls += 1;
         }
         let secs = start.elapsed().as_secs_f64();

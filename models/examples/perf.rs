@@ -20,6 +20,7 @@ use burn::module::Module;
 use burn::optim::AdamConfig;
 use burn::tensor::{Device, Distribution, Tensor};
 use clap::Parser;
+use offdyn_models::PlanJob;
 use offdyn_models::bundle::{default_manifest, load_parts, write_untrained_bundle};
 use offdyn_models::{
     Backend, ContextSet, DiffusionPlanner, Kernels, PlanOptions, PlanRequest, Planner, Preset,
@@ -241,9 +242,9 @@ fn main() -> Result<()> {
 
         eprintln!("[perf] {name}: plans");
         let mut planner = DiffusionPlanner::new("perf", load_parts(&dir, &device)?, device);
-        let req = [request(None)];
+        let jobs = PlanJob::cold(&[request(None)]);
         let s = timed(iters, 2, || {
-            std::hint::black_box(planner.plan_batch(&req).expect("plan"));
+            std::hint::black_box(planner.plan(&jobs).expect("plan"));
         });
         r["plan_b1"] = stats_json(s);
         let mut ddim = Vec::new();
@@ -256,8 +257,9 @@ fn main() -> Result<()> {
             let opts = [PlanOptions {
                 sampler: Some(Sampler::ddim(0.0)),
             }];
+            let jobs = with_options(&req, &opts);
             let s = timed(iters, 2, || {
-                std::hint::black_box(planner.plan_batch_with(&req, &opts).expect("plan"));
+                std::hint::black_box(planner.plan(&jobs).expect("plan"));
             });
             ddim.push(json!({ "steps": steps, "eta": 0.0, "plan_b1": stats_json(s) }));
         }
@@ -345,9 +347,9 @@ fn backend_figures(backend: Backend, iters: usize, tmp: &std::path::Path) -> Res
             r[format!("pass_b1_{}", kernels.name())] = stats_json(s);
         }
         let mut planner = DiffusionPlanner::new("perf", parts, device.clone());
-        let req = [request(None)];
+        let jobs = PlanJob::cold(&[request(None)]);
         let s = timed(iters, 2, || {
-            std::hint::black_box(planner.plan_batch(&req).expect("plan"));
+            std::hint::black_box(planner.plan(&jobs).expect("plan"));
         });
         r["plan_b1"] = stats_json(s);
         for kernels in [Kernels::Burn, Kernels::Unfold] {
@@ -644,4 +646,14 @@ fn print_report(r: &Value) {
         "\n(wall time of this run: {:.0} s)",
         r["wall_s"].as_f64().unwrap_or(0.0)
     );
+}
+
+/// One job per request, request `i` with `options[i]`.
+fn with_options(requests: &[PlanRequest], options: &[PlanOptions]) -> Vec<PlanJob> {
+    assert_eq!(requests.len(), options.len());
+    requests
+        .iter()
+        .zip(options)
+        .map(|(r, o)| PlanJob::new(r.clone()).with_options(*o))
+        .collect()
 }

@@ -6,7 +6,7 @@
 //! The networks, samplers, kernels, bundle format and the [`Planner`] trait live in
 //! `offdyn-planner` and are re-exported here under their old paths ([`unet`], [`diffusion`],
 //! [`context`], [`preset`], [`bundle`], [`planner`], [`sampler`], [`kernels`], [`nn`],
-//! [`autodiff_ops`], [`value`], [`backend`]), so training code and its callers read them as
+//! [`value`], [`backend`]), so training code and its callers read them as
 //! before. Backend: chosen at run time by `Device` ([`backend`]); burn flex by default.
 #![deny(missing_docs)]
 
@@ -16,12 +16,13 @@ pub mod params;
 pub mod train;
 
 pub use offdyn_planner::api as planner;
+pub use offdyn_planner::io;
 pub use offdyn_planner::{
-    autodiff_ops, backend, bundle, context, diffusion, kernels, nn, preset, sampler, unet, value,
+    backend, bundle, context, diffusion, kernels, nn, preset, sampler, unet, value,
 };
 
 pub use offdyn_planner::{
-    Backend, ContextSet, DiffusionPlanner, Kernels, Manifest, ModelError, ModelInfo, Plan,
+    Backend, ContextSet, DiffusionPlanner, Kernels, Manifest, ModelError, ModelInfo, Plan, PlanJob,
     PlanOptions, PlanRequest, Planner, PlannerKind, Preset, STATE_LIMIT_STD, Sampler, SamplerKind,
     StateBounds, TARGET_CONTEXT, WarmStart, WgpuAdapter, load_planner, load_planner_on,
     write_untrained_bundle,

@@ -14,6 +14,7 @@ use std::path::Path;
 use burn::module::Module;
 use burn::optim::GradientsParams;
 use burn::tensor::{Device, Tensor};
+use offdyn_models::PlanJob;
 use offdyn_models::bundle::load_parts;
 use offdyn_models::diffusion::{LossBatch, diffusion_loss_with};
 use offdyn_models::nn::{tensor2, tensor3, to_vec};
@@ -64,14 +65,16 @@ fn plans_match_flex_for_the_same_seed() {
         };
         requests.len()
     ];
-    let want = flex.plan_batch(&requests).expect("flex plans");
-    let want_ddim = flex.plan_batch_with(&requests, &ddim).expect("flex DDIM");
+    let want = flex.plan(&PlanJob::cold(&requests)).expect("flex plans");
+    let want_ddim = flex
+        .plan(&with_options(&requests, &ddim))
+        .expect("flex DDIM");
     for backend in others() {
         let mut other = load_planner_on(&dir, "other", backend).expect("planner loads");
         for (got, want) in [
-            (other.plan_batch(&requests).expect("plans"), &want),
+            (other.plan(&PlanJob::cold(&requests)).expect("plans"), &want),
             (
-                other.plan_batch_with(&requests, &ddim).expect("DDIM"),
+                other.plan(&with_options(&requests, &ddim)).expect("DDIM"),
                 &want_ddim,
             ),
         ] {
@@ -149,4 +152,14 @@ fn loss_and_gradients_match_flex() {
             );
         }
     }
+}
+
+/// One job per request, request `i` with `options[i]`.
+fn with_options(requests: &[PlanRequest], options: &[PlanOptions]) -> Vec<PlanJob> {
+    assert_eq!(requests.len(), options.len());
+    requests
+        .iter()
+        .zip(options)
+        .map(|(r, o)| PlanJob::new(r.clone()).with_options(*o))
+        .collect()
 }

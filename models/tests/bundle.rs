@@ -3,6 +3,7 @@
 use std::fs;
 use std::path::Path;
 
+use offdyn_models::PlanJob;
 use offdyn_models::bundle::{DENOISER_FILE, MANIFEST_FILE, read_manifest};
 use offdyn_models::{
     ModelError, PlanRequest, Preset, TARGET_CONTEXT, load_planner, write_untrained_bundle,
@@ -48,7 +49,7 @@ fn untrained_bundle_plans_with_right_shapes_and_is_deterministic() {
     assert_eq!(info.default_guidance, 0.9);
 
     let reqs = vec![request(Some(1)), request(Some(2)), request(Some(1))];
-    let plans = planner.plan_batch(&reqs).expect("plan");
+    let plans = planner.plan(&PlanJob::cold(&reqs)).expect("plan");
     assert_eq!(plans.len(), 3);
     for p in &plans {
         assert_eq!(p.action.len(), ACT);
@@ -69,7 +70,7 @@ fn untrained_bundle_plans_with_right_shapes_and_is_deterministic() {
     assert_ne!(plans[0].actions, plans[1].actions, "different seeds differ");
 
     // Same seed alone in a batch gives the same plan as inside a batch.
-    let alone = planner.plan_batch(&reqs[..1]).expect("plan");
+    let alone = planner.plan(&PlanJob::cold(&reqs[..1])).expect("plan");
     assert_eq!(alone[0], plans[0]);
 
     // A batch large enough to be split across threads (three parts in a three-thread pool,
@@ -79,21 +80,28 @@ fn untrained_bundle_plans_with_right_shapes_and_is_deterministic() {
         .num_threads(3)
         .build()
         .expect("pool");
-    let split = pool.install(|| planner.plan_batch(&many)).expect("plan");
+    let split = pool
+        .install(|| planner.plan(&PlanJob::cold(&many)))
+        .expect("plan");
     for (i, r) in many.iter().enumerate() {
-        let alone = planner.plan_batch(std::slice::from_ref(r)).expect("plan");
+        let alone = planner
+            .plan(&PlanJob::cold(std::slice::from_ref(r)))
+            .expect("plan");
         assert_eq!(alone[0], split[i], "request {i} of a split batch");
     }
 
     // Reloading the bundle gives the same plans.
     let mut again = load_planner(&b, "m2").expect("reload");
-    assert_eq!(again.plan_batch(&reqs[..1]).expect("plan")[0], plans[0]);
+    assert_eq!(
+        again.plan(&PlanJob::cold(&reqs[..1])).expect("plan")[0],
+        plans[0]
+    );
 
     // Fewer (respaced) steps and several candidates also plan.
     let mut r = request(Some(3));
     r.steps = Some(2);
     r.candidates = Some(4);
-    let p = planner.plan_batch(&[r]).expect("respaced plan");
+    let p = planner.plan(&PlanJob::cold(&[r])).expect("respaced plan");
     assert_eq!(p[0].actions.len(), 8 * ACT);
 }
 
@@ -103,17 +111,19 @@ fn bad_requests_are_refused() {
     let mut planner = load_planner(&bundle(tmp.path()), "m").expect("load");
     let mut r = request(Some(1));
     r.state.push(1.0);
-    let e = planner.plan_batch(&[r]).expect_err("wrong state length");
+    let e = planner
+        .plan(&PlanJob::cold(&[r]))
+        .expect_err("wrong state length");
     assert!(e.to_string().contains("obs_dim 3"), "{e}");
     let mut r = request(Some(1));
     r.steps = Some(99);
-    assert!(planner.plan_batch(&[r]).is_err());
+    assert!(planner.plan(&PlanJob::cold(&[r])).is_err());
     let mut r = request(Some(1));
     r.state[0] = f32::NAN;
-    assert!(planner.plan_batch(&[r]).is_err());
+    assert!(planner.plan(&PlanJob::cold(&[r])).is_err());
     let mut r = request(Some(1));
     r.candidates = Some(0);
-    assert!(planner.plan_batch(&[r]).is_err());
+    assert!(planner.plan(&PlanJob::cold(&[r])).is_err());
 }
 
 #[test]
@@ -189,15 +199,17 @@ fn samplers_are_chosen_per_request_and_per_bundle() {
     let ddim = [PlanOptions {
         sampler: Some(Sampler::ddim(0.0)),
     }];
-    let ddpm = planner.plan_batch(&req).expect("ddpm");
-    let a = planner.plan_batch_with(&req, &ddim).expect("ddim");
-    let b = planner.plan_batch_with(&req, &ddim).expect("ddim again");
+    let ddpm = planner.plan(&PlanJob::cold(&req)).expect("ddpm");
+    let a = planner.plan(&with_options(&req, &ddim)).expect("ddim");
+    let b = planner
+        .plan(&with_options(&req, &ddim))
+        .expect("ddim again");
     assert_eq!(a, b);
     assert_ne!(a, ddpm);
     // Mixed batch: each request gets its own sampler.
     let two = [request(Some(3)), request(Some(3))];
     let mixed = planner
-        .plan_batch_with(&two, &[PlanOptions::default(), ddim[0]])
+        .plan(&with_options(&two, &[PlanOptions::default(), ddim[0]]))
         .expect("mixed");
     assert_eq!(mixed[0], ddpm[0]);
     assert_eq!(mixed[1], a[0]);
@@ -205,9 +217,8 @@ fn samplers_are_chosen_per_request_and_per_bundle() {
     let bad = [PlanOptions {
         sampler: Some(Sampler::ddim(2.0)),
     }];
-    let e = planner.plan_batch_with(&req, &bad).expect_err("eta 2");
+    let e = planner.plan(&with_options(&req, &bad)).expect_err("eta 2");
     assert!(e.to_string().contains("eta"), "{e}");
-    assert!(planner.plan_batch_with(&two, &ddim).is_err());
 
     // A bundle whose manifest defaults to DDIM plans like the per-request choice; a manifest
     // without the field (every bundle written before) keeps DDPM.
@@ -221,11 +232,11 @@ fn samplers_are_chosen_per_request_and_per_bundle() {
         .remove("sampler");
     fs::write(&path, m.to_string()).expect("write");
     let mut old = load_planner(&dir, "old").expect("old manifest loads");
-    assert_eq!(old.plan_batch(&req).expect("plan"), ddpm);
+    assert_eq!(old.plan(&PlanJob::cold(&req)).expect("plan"), ddpm);
     m["guidance"]["sampler"] = serde_json::json!({ "kind": "ddim", "eta": 0.0 });
     fs::write(&path, m.to_string()).expect("write");
     let mut new = load_planner(&dir, "ddim").expect("ddim manifest loads");
-    assert_eq!(new.plan_batch(&req).expect("plan"), a);
+    assert_eq!(new.plan(&PlanJob::cold(&req)).expect("plan"), a);
 }
 
 /// The committed default bundle plans what it planned when it was committed: a seeded plan
@@ -255,7 +266,10 @@ fn committed_default_bundle_still_loads_and_plans() {
         seed: Some(1),
         candidates: None,
     };
-    let plan = planner.plan_batch(&[req]).expect("plan").remove(0);
+    let plan = planner
+        .plan(&PlanJob::cold(&[req]))
+        .expect("plan")
+        .remove(0);
     assert_eq!(plan.action.len(), info.act_dim);
     assert!(
         plan.actions
@@ -331,7 +345,7 @@ fn concurrent_untrained_bundles_with_one_seed_are_identical() {
     let plan = |dir: &Path| {
         let mut planner = load_planner(dir, "x").expect("load");
         planner
-            .plan_batch(&[request(Some(5))])
+            .plan(&PlanJob::cold(&[request(Some(5))]))
             .expect("plan")
             .remove(0)
     };
@@ -383,4 +397,14 @@ fn the_target_context_plans_target_like_transitions() {
         target > source,
         "target context {target} does not plan more target-like transitions than the source context {source}"
     );
+}
+
+/// One job per request, request `i` with `options[i]`.
+fn with_options(requests: &[PlanRequest], options: &[PlanOptions]) -> Vec<PlanJob> {
+    assert_eq!(requests.len(), options.len());
+    requests
+        .iter()
+        .zip(options)
+        .map(|(r, o)| PlanJob::new(r.clone()).with_options(*o))
+        .collect()
 }

@@ -5,6 +5,7 @@
 use std::path::{Path, PathBuf};
 
 use burn::tensor::Device;
+use offdyn_models::PlanJob;
 use offdyn_models::diffuser::{
     DiffuserMode, DiffuserTrainConfig, ValueGuidedPlanner, manifest_kind, read_diffuser_manifest,
     run_diffuser_on,
@@ -166,8 +167,12 @@ fn guidance_raises_the_predicted_value_and_the_bundle_plans() {
         seed: Some(4),
         candidates: Some(2),
     };
-    let a = planner.plan_batch(&[req([1.0, 1.0, 0.0])]).unwrap();
-    let b = planner.plan_batch(&[req([0.0, -1.0, 0.5])]).unwrap();
+    let a = planner
+        .plan(&PlanJob::cold(&[req([1.0, 1.0, 0.0])]))
+        .unwrap();
+    let b = planner
+        .plan(&PlanJob::cold(&[req([0.0, -1.0, 0.5])]))
+        .unwrap();
     assert_eq!(a, b, "the context is ignored");
     assert_eq!(a[0].kind, PlannerKind::ValueGuidedDiffuser);
     assert_eq!(a[0].action.len(), ACT);
@@ -175,7 +180,7 @@ fn guidance_raises_the_predicted_value_and_the_bundle_plans() {
     assert_eq!(&a[0].states[..OBS], &[0.1, -0.2, 0.3]);
     let mut bad = req([1.0, 1.0, 0.0]);
     bad.state = vec![0.0; OBS + 1];
-    match planner.plan_batch(&[bad]) {
+    match planner.plan(&PlanJob::cold(&[bad])) {
         Err(ModelError::Request(msg)) => assert!(msg.contains("obs_dim"), "{msg}"),
         other => panic!("expected a request error, got {other:?}"),
     }

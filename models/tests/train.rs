@@ -3,6 +3,7 @@
 
 use std::path::PathBuf;
 
+use offdyn_models::PlanJob;
 use offdyn_models::train::{TrainConfig, run_algorithm1_on};
 use offdyn_models::{ModelError, PlanRequest, Preset, TARGET_CONTEXT, load_planner};
 
@@ -113,14 +114,14 @@ fn tiny_run_reduces_loss_writes_a_bundle_and_resumes() {
 
     let mut planner = load_planner(&bundle, "tiny").expect("load trained bundle");
     let plan = planner
-        .plan_batch(&[PlanRequest {
+        .plan(&PlanJob::cold(&[PlanRequest {
             state: tgt.obs(0).to_vec(),
             context: TARGET_CONTEXT,
             guidance: None,
             steps: None,
             seed: Some(5),
             candidates: Some(2),
-        }])
+        }]))
         .expect("plan");
     assert_eq!(plan[0].action.len(), ACT);
 

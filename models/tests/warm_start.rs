@@ -1,6 +1,7 @@
-//! Warm-started plans (`diffusion::sample_warm`, `Planner::plan_batch_warm`): the shift, the
+//! Warm-started plans (`diffusion::sample_warm`, `Planner::plan` with a `PlanJob`'s warm start): the shift, the
 //! exact zero-noise case, determinism, batching next to cold requests, and bad input.
 
+use offdyn_models::PlanJob;
 use offdyn_models::diffusion::shift_plan;
 use offdyn_models::{
     PlanOptions, PlanRequest, Planner, Preset, Sampler, TARGET_CONTEXT, WarmStart, load_planner,
@@ -41,7 +42,7 @@ fn zero_noise_warm_start_returns_the_shifted_previous_plan() {
     let mut p = planner(tmp.path());
     let h = p.info().horizon;
     let first = p
-        .plan_batch(&[request(vec![0.1, -0.2, 0.3], 1)])
+        .plan(&PlanJob::cold(&[request(vec![0.1, -0.2, 0.3], 1)]))
         .expect("cold")
         .remove(0);
     // The next state the controller sees: the plan's second state, nudged.
@@ -56,11 +57,7 @@ fn zero_noise_warm_start_returns_the_shifted_previous_plan() {
         noise_steps: 0,
     };
     let got = p
-        .plan_batch_warm(
-            &[request(now.clone(), 2)],
-            &[PlanOptions::default()],
-            &[Some(warm)],
-        )
+        .plan(&[PlanJob::new(request(now.clone(), 2)).with_warm(Some(warm))])
         .expect("warm")
         .remove(0);
     assert_eq!(
@@ -95,7 +92,7 @@ fn warm_starts_are_seeded_batch_with_cold_requests_and_refuse_bad_input() {
     let k = p.info().max_steps;
     let s = vec![0.2, 0.0, -0.1];
     let first = p
-        .plan_batch(&[request(s.clone(), 4)])
+        .plan(&PlanJob::cold(&[request(s.clone(), 4)]))
         .expect("cold")
         .remove(0);
     let warm = |noise_steps, shift| WarmStart {
@@ -108,7 +105,9 @@ fn warm_starts_are_seeded_batch_with_cold_requests_and_refuse_bad_input() {
         sampler: Some(Sampler::ddim(0.0)),
     };
     let run = |p: &mut Box<dyn Planner>, w: Option<WarmStart>, o: PlanOptions| {
-        p.plan_batch_warm(&[request(s.clone(), 9)], &[o], &[w])
+        p.plan(&[PlanJob::new(request(s.clone(), 9))
+            .with_options(o)
+            .with_warm(w)])
             .expect("plan")
             .remove(0)
     };
@@ -134,11 +133,13 @@ fn warm_starts_are_seeded_batch_with_cold_requests_and_refuse_bad_input() {
     let cold = run(&mut p, None, PlanOptions::default());
     let reqs = vec![request(s.clone(), 9); 3];
     let mixed = p
-        .plan_batch_warm(
-            &reqs,
-            &[PlanOptions::default(), ddim, PlanOptions::default()],
-            &[None, Some(warm(2, 1)), Some(warm(k, 2))],
-        )
+        .plan(&[
+            PlanJob::new(reqs[0].clone()),
+            PlanJob::new(reqs[1].clone())
+                .with_options(ddim)
+                .with_warm(Some(warm(2, 1))),
+            PlanJob::new(reqs[2].clone()).with_warm(Some(warm(k, 2))),
+        ])
         .expect("mixed batch");
     assert_eq!(mixed, vec![cold, a, b]);
 
@@ -162,7 +163,7 @@ fn warm_starts_are_seeded_batch_with_cold_requests_and_refuse_bad_input() {
         ),
     ] {
         let e = p
-            .plan_batch_warm(&[request(s.clone(), 1)], &[], &[Some(w)])
+            .plan(&[PlanJob::new(request(s.clone(), 1)).with_warm(Some(w))])
             .expect_err("bad warm start");
         assert!(e.to_string().contains(want), "`{e}` lacks `{want}`");
     }

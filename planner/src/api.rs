@@ -150,50 +150,84 @@ pub struct Plan {
     pub kind: PlannerKind,
 }
 
+/// One request of a [`Planner::plan`] call with its sampling options and its warm start.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlanJob {
+    /// The request.
+    pub request: PlanRequest,
+    /// Its sampling options; the default changes nothing.
+    pub options: PlanOptions,
+    /// The plan to warm-start from ([`WarmStart`]); `None` plans cold.
+    pub warm: Option<WarmStart>,
+}
+
+impl PlanJob {
+    /// A cold job with default options.
+    pub fn new(request: PlanRequest) -> Self {
+        PlanJob {
+            request,
+            options: PlanOptions::default(),
+            warm: None,
+        }
+    }
+
+    /// Cold jobs with default options, one per request, in order.
+    pub fn cold(requests: &[PlanRequest]) -> Vec<PlanJob> {
+        requests.iter().cloned().map(PlanJob::new).collect()
+    }
+
+    /// This job with `options`.
+    pub fn with_options(mut self, options: PlanOptions) -> Self {
+        self.options = options;
+        self
+    }
+
+    /// This job warm-started from `warm`.
+    pub fn with_warm(mut self, warm: Option<WarmStart>) -> Self {
+        self.warm = warm;
+        self
+    }
+}
+
+impl From<PlanRequest> for PlanJob {
+    fn from(request: PlanRequest) -> Self {
+        PlanJob::new(request)
+    }
+}
+
 /// A model that turns batches of plan requests into plans. Owned by one thread.
 pub trait Planner: Send {
     /// Static description of the model.
     fn info(&self) -> &ModelInfo;
-    /// Plan for every request of a batch; `result[i]` answers `requests[i]`.
-    fn plan_batch(
-        &mut self,
-        requests: &[PlanRequest],
-    ) -> Result<Vec<Plan>, crate::error::ModelError>;
 
-    /// [`Planner::plan_batch`] with per-request [`PlanOptions`]; `options` is empty (all
-    /// defaults) or has one entry per request. Planners without sampler choices refuse
-    /// non-default options.
-    fn plan_batch_with(
-        &mut self,
-        requests: &[PlanRequest],
-        options: &[PlanOptions],
-    ) -> Result<Vec<Plan>, crate::error::ModelError> {
-        if let Some(i) = options.iter().position(|o| *o != PlanOptions::default()) {
-            return Err(crate::error::ModelError::Request(format!(
-                "request {i}: model `{}` takes no sampler options",
-                self.info().name
-            )));
-        }
-        self.plan_batch(requests)
-    }
+    /// Plan every job of a batch; `result[i]` answers `jobs[i]`. Planners without sampler
+    /// choices refuse non-default [`PlanOptions`], planners without warm starts refuse any
+    /// [`WarmStart`] ([`refuse_options_and_warm`]).
+    fn plan(&mut self, jobs: &[PlanJob]) -> Result<Vec<Plan>, crate::error::ModelError>;
+}
 
-    /// [`Planner::plan_batch_with`] where request `i` may be warm-started from `warm[i]`
-    /// ([`WarmStart`]); `warm` is empty (all cold) or has one entry per request. Planners
-    /// without warm starts refuse any `Some`.
-    fn plan_batch_warm(
-        &mut self,
-        requests: &[PlanRequest],
-        options: &[PlanOptions],
-        warm: &[Option<WarmStart>],
-    ) -> Result<Vec<Plan>, crate::error::ModelError> {
-        if let Some(i) = warm.iter().position(Option::is_some) {
-            return Err(crate::error::ModelError::Request(format!(
-                "request {i}: model `{}` takes no warm start",
-                self.info().name
-            )));
-        }
-        self.plan_batch_with(requests, options)
+/// The error of a planner that takes neither sampler options nor warm starts (`model` names
+/// it) for the first job that has one: a warm start is named before options.
+pub fn refuse_options_and_warm(
+    jobs: &[PlanJob],
+    model: &str,
+) -> Result<(), crate::error::ModelError> {
+    if let Some(i) = jobs.iter().position(|j| j.warm.is_some()) {
+        return Err(request_err(
+            i,
+            format!("model `{model}` takes no warm start"),
+        ));
     }
+    if let Some(i) = jobs
+        .iter()
+        .position(|j| j.options != PlanOptions::default())
+    {
+        return Err(request_err(
+            i,
+            format!("model `{model}` takes no sampler options"),
+        ));
+    }
+    Ok(())
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -3,7 +3,7 @@
 //!
 //! - [`Backend::Flex`]: burn's pure-Rust CPU backend, always compiled in, and the default for
 //!   the server and for training (measured against the others in docs/performance.md
-//!   "Backends"). The kernels in [`crate::kernels`] and [`crate::autodiff_ops`] and the
+//!   "Backends"). The kernels in [`crate::kernels`] and [`crate::kernels::autodiff`] and the
 //!   data-parallel training step (`offdyn_models::parallel`) are written for it.
 //! - [`Backend::Tch`]: LibTorch through burn-tch (cargo feature `tch`), on its CPU device, or
 //!   on CUDA device `n` as `tch-cuda:n`.

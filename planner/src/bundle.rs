@@ -325,15 +325,11 @@ pub fn write_json_atomic<T: Serialize>(path: &Path, value: &T) -> Result<(), Mod
 
 /// Write `bytes` to `path` atomically (temp file in the same directory, then rename).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ModelError> {
-    let parent = path.parent().unwrap_or_else(|| Path::new("."));
-    fs::create_dir_all(parent).map_err(|e| bundle_err(parent, format!("cannot create: {e}")))?;
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "file".into());
-    let tmp = parent.join(format!(".{name}.tmp-{}", std::process::id()));
-    fs::write(&tmp, bytes).map_err(|e| bundle_err(&tmp, format!("cannot write: {e}")))?;
-    fs::rename(&tmp, path).map_err(|e| bundle_err(path, format!("cannot rename into place: {e}")))
+    crate::io::write_atomic_with(
+        path,
+        |p, e| bundle_err(p, format!("cannot write atomically: {e}")),
+        |tmp| fs::write(tmp, bytes).map_err(|e| bundle_err(tmp, format!("cannot write: {e}"))),
+    )
 }
 
 /// Write a bundle directory atomically: `write` fills a temporary sibling directory, which is

@@ -42,8 +42,8 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::api::{
-    CandidateRows, ModelInfo, Plan, PlanRequest, Planner, PlannerKind, check_count, check_state,
-    collect_plans, finish_plan, group_by, request_err,
+    CandidateRows, ModelInfo, Plan, PlanJob, PlanRequest, Planner, PlannerKind, check_count,
+    check_state, collect_plans, finish_plan, group_by, refuse_options_and_warm, request_err,
 };
 use crate::backend::Backend;
 use crate::bundle::{
@@ -498,7 +498,9 @@ impl Planner for ValueGuidedPlanner {
         &self.info
     }
 
-    fn plan_batch(&mut self, requests: &[PlanRequest]) -> Result<Vec<Plan>, ModelError> {
+    fn plan(&mut self, jobs: &[PlanJob]) -> Result<Vec<Plan>, ModelError> {
+        refuse_options_and_warm(jobs, &self.info.name)?;
+        let requests: Vec<&PlanRequest> = jobs.iter().map(|j| &j.request).collect();
         let m = &self.manifest;
         let (a, o, h) = (m.act_dim, m.obs_dim, m.horizon);
         let c = a + o;

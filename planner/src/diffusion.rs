@@ -612,7 +612,7 @@ const SPLIT_MIN_ROWS: usize = 2;
 /// second core to work on large batches (docs/service.md), with one hand-off per plan.
 /// A row's plan is the same in any batch up to float rounding. It is bitwise its lone plan
 /// while the batch stays on the lone plan's kernels; rows move by up to 1e-4 once a larger
-/// batch switches a convolution to one of Winograd's forms (`crate::winograd`, from 64
+/// batch switches a convolution to one of Winograd's forms (`crate::kernels::winograd`, from 64
 /// positions per level) or a matmul's blocking changes with its size. The committed default
 /// model (halfcheetah, cpu preset) is bitwise at 8 requests and moves by 9.3e-5 at 32
 /// (`models/examples/batch_scaling.rs --check-rows` measures it).

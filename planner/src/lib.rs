@@ -1,15 +1,15 @@
 //! Inference for the planning service: everything a served model needs and nothing that trains
 //! one.
 //!
-//! Map: [`unet`] (the denoiser) and its layers ([`nn`]; [`kernels`]: the host loops and faster
-//! formulations on flex, [`autodiff_ops`]: their recorded autodiff forms, shared with
-//! training), [`diffusion`] (cosine schedule, inpainting, classifier-free guided DDPM and DDIM,
-//! warm starts), [`context`] (the context models and Eq. 4, Eq. 5), [`preset`] (model sizes),
+//! Map: [`unet`] (the denoiser) and its layers ([`nn`]; [`kernels`]: the host loops, faster
+//! formulations on flex and their recorded autodiff forms, shared with training),
+//! [`diffusion`] (cosine schedule, inpainting, classifier-free guided DDPM and DDIM, warm
+//! starts), [`context`] (the context models and Eq. 4, Eq. 5), [`preset`] (model sizes),
 //! [`bundle`] (the on-disk model format and its loader), [`api`] (the [`Planner`] trait and its
 //! request, plan and model-info types), [`sampler`] (the [`DiffusionPlanner`]), [`diffuser`]
 //! and [`value`] (the value-guided Diffuser's planner), [`policy`] (offline CQL, BCQ and BC
 //! policies as served), [`serve`] ([`load_servable`]: any servable model directory),
-//! [`normalize`] (per-dimension normalizers). Backend: chosen at run time by `Device`
+//! [`normalize`] (per-dimension normalizers), [`io`] (atomic writes, the git revision). Backend: chosen at run time by `Device`
 //! ([`backend`]); burn flex, the pure-Rust CPU backend, by default.
 //!
 //! Training (Algorithm 1, the Diffuser trainer, the offline learners) lives in `offdyn-models`
@@ -17,14 +17,13 @@
 #![deny(missing_docs)]
 
 pub mod api;
-pub mod autodiff_ops;
 pub mod backend;
 pub mod bundle;
 pub mod context;
 pub mod diffuser;
 pub mod diffusion;
 mod error;
-mod hostmm;
+pub mod io;
 pub mod kernels;
 pub mod nn;
 pub mod normalize;
@@ -34,11 +33,10 @@ pub mod sampler;
 pub mod serve;
 pub mod unet;
 pub mod value;
-mod winograd;
 
 pub use api::{
-    ModelInfo, Plan, PlanOptions, PlanRequest, Planner, PlannerKind, STATE_LIMIT_STD, StateBounds,
-    TARGET_CONTEXT, WarmStart,
+    ModelInfo, Plan, PlanJob, PlanOptions, PlanRequest, Planner, PlannerKind, STATE_LIMIT_STD,
+    StateBounds, TARGET_CONTEXT, WarmStart,
 };
 pub use backend::{Backend, WgpuAdapter};
 pub use bundle::{Manifest, write_untrained_bundle};

@@ -16,7 +16,7 @@ use crate::error::ModelError;
 /// `mish(x) = x` there and nothing overflows.
 pub fn mish<const D: usize>(x: Tensor<D>) -> Tensor<D> {
     // Under autodiff on flex: one recorded operation with a host backward.
-    match crate::autodiff_ops::mish(&x) {
+    match crate::kernels::autodiff::mish(&x) {
         Some(y) => y,
         None => mish_ops(x),
     }
@@ -120,7 +120,7 @@ pub(crate) fn with_values<const D: usize, R>(
     f: impl FnOnce(&[f32]) -> R,
 ) -> Result<R, ModelError> {
     match t.clone().try_into_primitive::<Flex>() {
-        Ok(p) if p.dtype() == DType::F32 => crate::autodiff_ops::with_host(&p, f)
+        Ok(p) if p.dtype() == DType::F32 => crate::kernels::host::with_host(&p, f)
             .ok_or_else(|| ModelError::Request("reading a tensor in place".into())),
         _ => Ok(f(&to_vec(t)?)),
     }

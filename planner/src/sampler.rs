@@ -11,8 +11,8 @@ use std::path::Path;
 use burn::tensor::Device;
 
 use crate::api::{
-    CandidateRows, ModelInfo, Plan, PlanOptions, PlanRequest, Planner, PlannerKind, WarmStart,
-    check_count, check_state, collect_plans, finish_plan, group_by, request_err,
+    CandidateRows, ModelInfo, Plan, PlanJob, PlanOptions, PlanRequest, Planner, PlannerKind,
+    WarmStart, check_count, check_state, collect_plans, finish_plan, group_by, request_err,
 };
 use crate::backend::Backend;
 use crate::bundle::{Manifest, PlannerParts, load_parts};
@@ -241,55 +241,23 @@ impl Planner for DiffusionPlanner {
         &self.info
     }
 
-    fn plan_batch(&mut self, requests: &[PlanRequest]) -> Result<Vec<Plan>, ModelError> {
-        self.plan_batch_with(requests, &[])
-    }
-
-    fn plan_batch_with(
-        &mut self,
-        requests: &[PlanRequest],
-        options: &[PlanOptions],
-    ) -> Result<Vec<Plan>, ModelError> {
-        self.plan_batch_warm(requests, options, &[])
-    }
-
-    fn plan_batch_warm(
-        &mut self,
-        requests: &[PlanRequest],
-        options: &[PlanOptions],
-        warm: &[Option<WarmStart>],
-    ) -> Result<Vec<Plan>, ModelError> {
-        if requests.is_empty() {
+    fn plan(&mut self, jobs: &[PlanJob]) -> Result<Vec<Plan>, ModelError> {
+        if jobs.is_empty() {
             return Ok(Vec::new());
         }
-        if !options.is_empty() && options.len() != requests.len() {
-            return Err(ModelError::Request(format!(
-                "{} plan options for {} requests (give none or one per request)",
-                options.len(),
-                requests.len()
-            )));
-        }
-        if !warm.is_empty() && warm.len() != requests.len() {
-            return Err(ModelError::Request(format!(
-                "{} warm starts for {} requests (give none or one per request)",
-                warm.len(),
-                requests.len()
-            )));
-        }
-        let warm_of = |i: usize| warm.get(i).and_then(Option::as_ref);
-        for i in 0..requests.len() {
+        let warm_of = |i: usize| jobs[i].warm.as_ref();
+        for i in 0..jobs.len() {
             if let Some(w) = warm_of(i) {
                 self.validate_warm(w, i)?;
             }
         }
-        let default_options = PlanOptions::default();
         let m = &self.manifest;
         let (a, o, h) = (m.act_dim, m.obs_dim, m.horizon);
         let c = a + o;
-        let checked: Vec<(usize, f32, usize, Sampler)> = requests
+        let checked: Vec<(usize, f32, usize, Sampler)> = jobs
             .iter()
             .enumerate()
-            .map(|(i, r)| self.validate(r, options.get(i).unwrap_or(&default_options), i))
+            .map(|(i, j)| self.validate(&j.request, &j.options, i))
             .collect::<Result<_, _>>()?;
 
         // Requests sharing (steps, guidance, sampler, warm-start noise steps) are sampled
@@ -308,14 +276,14 @@ impl Planner for DiffusionPlanner {
                 }),
         );
 
-        let mut plans: Vec<Option<Plan>> = vec![None; requests.len()];
+        let mut plans: Vec<Option<Plan>> = vec![None; jobs.len()];
         for ((steps, wbits, sampler, noise_steps), members) in groups {
             let w = f32::from_bits(wbits);
             let mut rows = CandidateRows::default();
             let mut contexts = Vec::new();
             let mut init = Vec::new();
             for &i in &members {
-                let r = &requests[i];
+                let r = &jobs[i].request;
                 rows.push(i, r, &m.obs_normalizer, checked[i].2);
                 let prev = warm_of(i).map(|ws| self.warm_trajectory(ws));
                 for _ in 0..checked[i].2 {
@@ -381,7 +349,7 @@ impl Planner for DiffusionPlanner {
                     actions,
                     &m.obs_normalizer,
                     &m.act_normalizer,
-                    &requests[i].state,
+                    &jobs[i].request.state,
                     a,
                     PlannerKind::ConditionalDiffusion,
                 ));

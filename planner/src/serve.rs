@@ -9,6 +9,7 @@
 
 use std::path::Path;
 
+use crate::api::{PlanJob, refuse_options_and_warm};
 use crate::policy::{Algo, Mode, OfflinePolicy, PolicyError};
 use crate::{Backend, ModelError, ModelInfo, Plan, PlanRequest, Planner, PlannerKind};
 
@@ -96,7 +97,9 @@ impl Planner for PolicyPlanner {
         &self.info
     }
 
-    fn plan_batch(&mut self, requests: &[PlanRequest]) -> Result<Vec<Plan>, ModelError> {
+    fn plan(&mut self, jobs: &[PlanJob]) -> Result<Vec<Plan>, ModelError> {
+        refuse_options_and_warm(jobs, &self.info.name)?;
+        let requests: Vec<&PlanRequest> = jobs.iter().map(|j| &j.request).collect();
         let o = self.info.obs_dim;
         for (i, r) in requests.iter().enumerate() {
             if r.state.len() != o {

@@ -626,7 +626,7 @@ mod tests {
             let (obs, act) = (11, 3);
             let h = preset.horizon(env);
             let unet = preset.unet(env, obs + act).init(&device);
-            // 16 rows take the fused path's Winograd convolutions (crate::winograd) at every
+            // 16 rows take the fused path's Winograd convolutions (crate::kernels::winograd) at every
             // level whose length is a multiple of 4; 3 rows only where 3 * length >= 64.
             for b in [3, 16] {
                 let x =

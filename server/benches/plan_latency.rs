@@ -30,7 +30,7 @@
 
 use std::time::{Duration, Instant};
 
-use offdyn_planner::{PlanRequest, Preset, TARGET_CONTEXT};
+use offdyn_planner::{PlanJob, PlanRequest, Preset, TARGET_CONTEXT};
 use offdyn_proto::planner::v1 as pb;
 use offdyn_server::{ModelSource, RunningServer, ServerConfig};
 
@@ -372,7 +372,7 @@ struct Paired {
     mean_us: [f64; 5],
 }
 
-/// Alternate one bare `plan_batch` (a planner of its own on a thread of its own, like the
+/// Alternate one bare `Planner::plan` (a planner of its own on a thread of its own, like the
 /// server's model thread) with one `Plan` call through `client`, for `window`.
 async fn paired_latency(
     dir: &std::path::Path,
@@ -390,7 +390,7 @@ async fn paired_latency(
         };
         for i in req_rx {
             let t = Instant::now();
-            let r = planner.plan_batch(&[domain_request(obs_dim, i)]);
+            let r = planner.plan(&PlanJob::cold(&[domain_request(obs_dim, i)]));
             if lat_tx
                 .send(r.map(|_| t.elapsed()).map_err(Into::into))
                 .is_err()
@@ -482,7 +482,7 @@ impl Bare {
     }
 }
 
-/// Load the bundle on a fresh thread and time `plan_batch` there for `window` per point.
+/// Load the bundle on a fresh thread and time `Planner::plan` there for `window` per point.
 fn bare_on_thread(
     dir: &std::path::Path,
     window: Duration,
@@ -497,12 +497,12 @@ fn bare_on_thread(
             "model: {} preset {}, dims {}/{}, horizon {}, {} denoising steps",
             info.env, info.preset, info.obs_dim, info.act_dim, info.horizon, info.default_steps
         );
-        planner.plan_batch(&[domain_request(obs_dim, 0)])?;
+        planner.plan(&PlanJob::cold(&[domain_request(obs_dim, 0)]))?;
         let mut lat = Vec::new();
         let start = Instant::now();
         while start.elapsed() < window || lat.len() < 5 {
             let t = Instant::now();
-            planner.plan_batch(&[domain_request(obs_dim, lat.len())])?;
+            planner.plan(&PlanJob::cold(&[domain_request(obs_dim, lat.len())]))?;
             lat.push(t.elapsed());
         }
         lat.sort();
@@ -510,11 +510,12 @@ fn bare_on_thread(
         let mut batch_thr = Vec::new();
         for &b in &sizes {
             let batch: Vec<PlanRequest> = (0..b).map(|i| domain_request(obs_dim, i)).collect();
-            planner.plan_batch(&batch)?;
+            let jobs = PlanJob::cold(&batch);
+            planner.plan(&jobs)?;
             let t = Instant::now();
             let mut rows = 0;
             while t.elapsed() < window || rows == 0 {
-                planner.plan_batch(&batch)?;
+                planner.plan(&jobs)?;
                 rows += b;
             }
             batch_thr.push((b, rows as f64 / t.elapsed().as_secs_f64()));

@@ -4,7 +4,7 @@
 //! The path of one Plan call: [`grpc`] (convert prost -> domain, look up the model) ->
 //! [`validate`] (INVALID_ARGUMENT before anything is queued) -> [`queue`] (take a permit or
 //! RESOURCE_EXHAUSTED; one oneshot per request; the model thread packs a batch and runs
-//! `plan_batch`) -> back through [`grpc`] (domain -> prost, timings). [`server`] starts and
+//! `Planner::plan`) -> back through [`grpc`] (domain -> prost, timings). [`server`] starts and
 //! stops it all: load + warm-up every model, then health SERVING, then listen.
 //!
 //! Architecture invariant: prost types never leave [`grpc`]; a model is touched only by the

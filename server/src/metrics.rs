@@ -20,16 +20,16 @@ pub struct Metrics {
     pub latency: HistogramVec,
     /// `offdyn_queue_seconds{model}`: time waiting before the batch started.
     pub queue_time: HistogramVec,
-    /// `offdyn_inference_seconds{model}`: one `plan_batch` call.
+    /// `offdyn_inference_seconds{model}`: one `Planner::plan` call.
     pub inference_time: HistogramVec,
-    /// `offdyn_batch_size{model}`: requests per `plan_batch` call.
+    /// `offdyn_batch_size{model}`: requests per `Planner::plan` call.
     pub batch_size: HistogramVec,
     /// `offdyn_queue_depth{model}`: requests queued and not yet taken by the model thread.
     pub queue_depth: IntGaugeVec,
     /// `offdyn_dropped_requests_total{model, reason}`: entries dropped before inference
     /// (`caller_gone`, `deadline`).
     pub dropped: IntCounterVec,
-    /// `offdyn_batch_failures_total{model, cause}`: `plan_batch` errors and panics (`error`,
+    /// `offdyn_batch_failures_total{model, cause}`: `Planner::plan` errors and panics (`error`,
     /// `panic`); the batch is retried one request at a time.
     pub batch_failures: IntCounterVec,
 }
@@ -64,12 +64,12 @@ impl Metrics {
         )?;
         let inference_time = hist(
             "offdyn_inference_seconds",
-            "Duration of one plan_batch call.",
+            "Duration of one plan call.",
             latency_buckets(),
         )?;
         let batch_size = hist(
             "offdyn_batch_size",
-            "Requests per plan_batch call.",
+            "Requests per plan call.",
             vec![1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0, 128.0, 256.0],
         )?;
         let queue_depth = IntGaugeVec::new(
@@ -89,7 +89,7 @@ impl Metrics {
         let batch_failures = IntCounterVec::new(
             Opts::new(
                 "offdyn_batch_failures_total",
-                "plan_batch calls that failed or panicked (then retried one by one).",
+                "plan calls that failed or panicked (then retried one by one).",
             ),
             &["model", "cause"],
         )?;

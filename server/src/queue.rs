@@ -7,7 +7,7 @@
 //! smaller than the callers expected back: those queued when it began plus the batch before
 //! it) up to `max_batch` entries; entries whose caller has gone or whose deadline passed are
 //! dropped and counted before inference. The batch runs as one
-//! `plan_batch_warm` call; requests with different overrides (steps, guidance, sampler, warm
+//! `Planner::plan` call; requests with different overrides (steps, guidance, sampler, warm
 //! start) share the call and the model groups them internally (`offdyn_planner::sampler`), so
 //! nothing is sequenced here and one batch may mix options.
 //!
@@ -23,7 +23,8 @@ use std::time::{Duration, Instant};
 
 use offdyn_planner::Backend;
 use offdyn_planner::{
-    ModelError, ModelInfo, Plan, PlanOptions, PlanRequest, Planner, TARGET_CONTEXT, WarmStart,
+    ModelError, ModelInfo, Plan, PlanJob, PlanOptions, PlanRequest, Planner, TARGET_CONTEXT,
+    WarmStart,
 };
 use tokio::sync::{OwnedSemaphorePermit, Semaphore, oneshot};
 
@@ -40,7 +41,7 @@ pub struct Planned {
     pub batch_size: usize,
     /// Time from queueing to the start of its batch.
     pub queue_time: Duration,
-    /// Duration of the batch's `plan_batch` call.
+    /// Duration of the batch's `Planner::plan` call.
     pub inference_time: Duration,
 }
 
@@ -49,9 +50,7 @@ pub type Reply = Result<Planned, PlanError>;
 
 /// One queued request.
 struct Entry {
-    request: PlanRequest,
-    options: PlanOptions,
-    warm: Option<WarmStart>,
+    job: PlanJob,
     reply: oneshot::Sender<Reply>,
     enqueued: Instant,
     deadline: Option<Instant>,
@@ -204,9 +203,11 @@ impl ModelQueue {
         })?;
         let (reply, rx) = oneshot::channel();
         let entry = Entry {
-            request,
-            options,
-            warm,
+            job: PlanJob {
+                request,
+                options,
+                warm,
+            },
             reply,
             enqueued: Instant::now(),
             deadline,
@@ -292,11 +293,9 @@ fn warm_up(planner: &mut dyn Planner) -> Result<(), String> {
         seed: Some(0),
         candidates: None,
     };
-    let plans = catch_unwind(AssertUnwindSafe(|| {
-        planner.plan_batch(std::slice::from_ref(&request))
-    }))
-    .map_err(|p| format!("panicked: {}", panic_message(&p)))?
-    .map_err(|e| e.to_string())?;
+    let plans = catch_unwind(AssertUnwindSafe(|| planner.plan(&[PlanJob::new(request)])))
+        .map_err(|p| format!("panicked: {}", panic_message(&p)))?
+        .map_err(|e| e.to_string())?;
     let plan = plans.first().ok_or("returned no plan")?;
     check_shape(plan, &info)
 }
@@ -470,10 +469,8 @@ impl ModelThread {
     fn run_batch(&mut self, entries: Vec<Entry>) {
         let started = Instant::now();
         let n = entries.len();
-        let requests: Vec<PlanRequest> = entries.iter().map(|e| e.request.clone()).collect();
-        let options: Vec<PlanOptions> = entries.iter().map(|e| e.options).collect();
-        let warm: Vec<Option<WarmStart>> = entries.iter().map(|e| e.warm.clone()).collect();
-        let outcome = self.plan_guarded(&requests, &options, &warm);
+        let jobs: Vec<PlanJob> = entries.iter().map(|e| e.job.clone()).collect();
+        let outcome = self.plan_guarded(&jobs);
         let inference_time = started.elapsed();
         let model = self.model.as_str();
         self.metrics
@@ -505,11 +502,7 @@ impl ModelThread {
                 tracing::warn!(model, batch = n, error = %e, "batch failed; retrying one by one");
                 for entry in entries {
                     let one_started = Instant::now();
-                    let result = self.plan_guarded(
-                        std::slice::from_ref(&entry.request),
-                        std::slice::from_ref(&entry.options),
-                        std::slice::from_ref(&entry.warm),
-                    );
+                    let result = self.plan_guarded(std::slice::from_ref(&entry.job));
                     let queue_time = started.saturating_duration_since(entry.enqueued);
                     let reply = result.map(|mut plans| Planned {
                         plan: plans.remove(0),
@@ -523,18 +516,11 @@ impl ModelThread {
         }
     }
 
-    /// `plan_batch_warm` with panics caught and the result count and shapes checked.
-    fn plan_guarded(
-        &mut self,
-        requests: &[PlanRequest],
-        options: &[PlanOptions],
-        warm: &[Option<WarmStart>],
-    ) -> Result<Vec<Plan>, PlanError> {
+    /// [`Planner::plan`] with panics caught and the result count and shapes checked.
+    fn plan_guarded(&mut self, jobs: &[PlanJob]) -> Result<Vec<Plan>, PlanError> {
         let model = self.model.clone();
         let planner = &mut self.planner;
-        let result = catch_unwind(AssertUnwindSafe(|| {
-            planner.plan_batch_warm(requests, options, warm)
-        }));
+        let result = catch_unwind(AssertUnwindSafe(|| planner.plan(jobs)));
         let fail = |cause: &str| {
             self.metrics
                 .batch_failures
@@ -558,12 +544,12 @@ impl ModelThread {
                 fail("error");
                 Err(PlanError::Internal(format!("model `{model}` failed: {e}")))
             }
-            Ok(Ok(plans)) if plans.len() != requests.len() => {
+            Ok(Ok(plans)) if plans.len() != jobs.len() => {
                 fail("error");
                 Err(PlanError::Internal(format!(
                     "model `{model}` returned {} plans for {} requests",
                     plans.len(),
-                    requests.len()
+                    jobs.len()
                 )))
             }
             Ok(Ok(plans)) => {
@@ -726,22 +712,14 @@ mod tests {
         fn info(&self) -> &ModelInfo {
             self.0.info()
         }
-        fn plan_batch(&mut self, requests: &[PlanRequest]) -> Result<Vec<Plan>, ModelError> {
-            self.plan_batch_warm(requests, &[], &[])
-        }
-        fn plan_batch_warm(
-            &mut self,
-            requests: &[PlanRequest],
-            options: &[PlanOptions],
-            warm: &[Option<WarmStart>],
-        ) -> Result<Vec<Plan>, ModelError> {
-            if requests.iter().any(|r| r.state[0] == POISON) {
+        fn plan(&mut self, jobs: &[PlanJob]) -> Result<Vec<Plan>, ModelError> {
+            if jobs.iter().any(|j| j.request.state[0] == POISON) {
                 panic!("injected panic");
             }
-            if requests.iter().any(|r| r.state[0] == FAIL) {
+            if jobs.iter().any(|j| j.request.state[0] == FAIL) {
                 return Err(ModelError::Request("injected failure".into()));
             }
-            self.0.plan_batch_warm(requests, options, warm)
+            self.0.plan(jobs)
         }
     }
 
@@ -787,9 +765,7 @@ mod tests {
                 let (reply, rx) = oneshot::channel();
                 replies.push(rx);
                 Entry {
-                    request: request(first, obs_dim, i as u64),
-                    options: PlanOptions::default(),
-                    warm: None,
+                    job: PlanJob::new(request(first, obs_dim, i as u64)),
                     reply,
                     enqueued: Instant::now(),
                     deadline: None,
@@ -815,7 +791,7 @@ mod tests {
                     let planned = reply.unwrap_or_else(|e| panic!("request {i}: {e:?}"));
                     assert_eq!(planned.batch_size, 1, "retried one by one");
                     let alone = reference
-                        .plan_batch(&[request(first, obs_dim, i as u64)])
+                        .plan(&[PlanJob::new(request(first, obs_dim, i as u64))])
                         .unwrap();
                     assert_eq!(
                         planned.plan, alone[0],
@@ -837,9 +813,7 @@ mod tests {
         assert_eq!(failures("error"), 1);
         let (reply, mut rx) = oneshot::channel();
         thread.run_batch(vec![Entry {
-            request: request(0.5, obs_dim, 9),
-            options: PlanOptions::default(),
-            warm: None,
+            job: PlanJob::new(request(0.5, obs_dim, 9)),
             reply,
             enqueued: Instant::now(),
             deadline: None,

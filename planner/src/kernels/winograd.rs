@@ -38,10 +38,11 @@ use burn::backend::flex::FlexTensor;
 use burn::module::{Param, ParamId};
 use burn::tensor::Tensor;
 
-use crate::autodiff_ops::with_host;
+use super::host::with_host;
+use super::hostmm::matmul_into;
+use super::loops::shift_mask;
+use super::simd::{HostLoop, simd};
 use crate::error::ModelError;
-use crate::hostmm::matmul_into;
-use crate::kernels::{HostLoop, shift_mask, simd};
 use crate::nn::to_vec;
 
 /// Positions per tile (the `m` of F(m, r)).
@@ -551,7 +552,7 @@ mod tests {
     use burn::tensor::{Device, Distribution, Tensor};
 
     use super::*;
-    use crate::kernels::Unfold;
+    use crate::kernels::loops::Unfold;
 
     /// The direct form: unfold, then one matmul.
     fn direct(w: Tensor<3>, x: &[f32], [cin, b, l]: [usize; 3], device: &Device) -> Vec<f32> {

@@ -24,29 +24,13 @@ use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::flex::FlexTensor;
 use burn::backend::{Autodiff, Flex};
 use burn::nn::GroupNorm;
-use burn::tensor::{DType, Tensor, TensorData};
+use burn::tensor::Tensor;
+
+use super::host::{flex, host, with_host};
+use super::loops::{Fold, Unfold};
+use super::simd::{HostLoop, exp_fast, mish_fast, simd};
 
 type AdFlex = Autodiff<Flex>;
-
-/// The f32 values of a flex tensor, in row-major order.
-fn host(t: &FlexTensor) -> Option<Vec<f32>> {
-    with_host(t, <[f32]>::to_vec)
-}
-
-/// `f` applied to the f32 values of a flex tensor in row-major order, without copying them
-/// when the tensor is already contiguous.
-pub(crate) fn with_host<R>(t: &FlexTensor, f: impl FnOnce(&[f32]) -> R) -> Option<R> {
-    if t.dtype() != DType::F32 {
-        return None;
-    }
-    let t = t.to_contiguous();
-    t.as_slice::<f32>().map(f)
-}
-
-/// A flex tensor holding `values` in `shape`.
-fn flex(values: Vec<f32>, shape: &[usize]) -> FlexTensor {
-    FlexTensor::from_data(TensorData::new(values, shape.to_vec()))
-}
 
 /// What GroupNorm's backward needs from its forward.
 #[derive(Clone, Debug)]
@@ -205,17 +189,14 @@ pub fn group_norm_cm(norm: &GroupNorm, x: &Tensor<3>) -> Option<Tensor<3>> {
     Some(Tensor::from_primitive::<AdFlex>(out))
 }
 
-/// Mish's forward over `x`: the inference kernels' [`crate::kernels::mish_fast`].
+/// Mish's forward over `x`: the inference kernels' [`mish_fast`].
 struct MishForward<'a>(&'a [f32]);
 
-impl crate::kernels::HostLoop for MishForward<'_> {
+impl HostLoop for MishForward<'_> {
     type Output = Vec<f32>;
     #[inline(always)]
     fn run(self) -> Vec<f32> {
-        self.0
-            .iter()
-            .map(|&x| crate::kernels::mish_fast(x))
-            .collect()
+        self.0.iter().map(|&x| mish_fast(x)).collect()
     }
 }
 
@@ -227,7 +208,7 @@ struct MishBackward<'a> {
     dy: &'a [f32],
 }
 
-impl crate::kernels::HostLoop for MishBackward<'_> {
+impl HostLoop for MishBackward<'_> {
     type Output = Vec<f32>;
     #[inline(always)]
     fn run(self) -> Vec<f32> {
@@ -235,7 +216,7 @@ impl crate::kernels::HostLoop for MishBackward<'_> {
             .iter()
             .zip(self.dy)
             .map(|(&x, &dy)| {
-                let e = crate::kernels::exp_fast(x.min(20.0));
+                let e = exp_fast(x.min(20.0));
                 let n = e * (e + 2.0);
                 let t = n / (n + 2.0);
                 dy * (t + x * (1.0 - t * t) * (e / (1.0 + e)))
@@ -264,7 +245,7 @@ impl Backward<Flex, 1> for MishOp {
         let (Some(x), Some(dy)) = (host(&x), host(&dy)) else {
             unreachable!("Mish tensors are f32");
         };
-        let dx = crate::kernels::simd(MishBackward { x: &x, dy: &dy });
+        let dx = simd(MishBackward { x: &x, dy: &dy });
         grads.register::<Flex>(parent.id, flex(dx, &shape));
     }
 }
@@ -275,7 +256,7 @@ pub fn mish<const D: usize>(x: &Tensor<D>) -> Option<Tensor<D>> {
     let shape = x.dims().to_vec();
     let xp = x.clone().try_into_primitive::<AdFlex>().ok()?;
     let xs = host(xp.primitive())?;
-    let out = flex(crate::kernels::simd(MishForward(&xs)), &shape);
+    let out = flex(simd(MishForward(&xs)), &shape);
     let input = xp.primitive().clone();
     let out = match MishOp
         .prepare::<NoCheckpointing>([xp.node()])
@@ -304,7 +285,7 @@ struct FoldGeometry {
 impl FoldGeometry {
     fn unfold(self, x: &[f32]) -> Vec<f32> {
         let FoldGeometry { dims, k, s, pl, lo } = self;
-        crate::kernels::simd(crate::kernels::Unfold {
+        simd(Unfold {
             x,
             dims,
             k,
@@ -316,7 +297,7 @@ impl FoldGeometry {
 
     fn fold(self, cols: &[f32]) -> Vec<f32> {
         let FoldGeometry { dims, k, s, pl, lo } = self;
-        crate::kernels::simd(crate::kernels::Fold {
+        simd(Fold {
             cols,
             dims,
             k,
@@ -477,7 +458,7 @@ mod tests {
                 let y = if custom {
                     group_norm_cm(&norm, &x).expect("applies under autodiff on flex")
                 } else {
-                    crate::kernels::group_norm_cm_ops(&norm, x.clone())
+                    crate::kernels::tensor::group_norm_cm_ops(&norm, x.clone())
                 };
                 let grads = (y.clone() * w.clone()).sum().backward();
                 let gx = x.grad(&grads).expect("x grad");

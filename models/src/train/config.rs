@@ -1,0 +1,308 @@
+//! The configuration of an Algorithm 1 run: one stage config per model and the run-wide settings.
+
+use crate::ModelError;
+use crate::context::ContextSet;
+use crate::preset::Preset;
+use serde::Deserialize;
+use serde::Serialize;
+use serde::de::DeserializeOwned;
+use std::fs;
+use std::path::Path;
+use std::path::PathBuf;
+
+/// Settings of one MLP fitting stage (classifier or inverse model).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MlpStageConfig {
+    /// Optimizer updates (paper: 200k).
+    pub steps: usize,
+    /// Batch size (the classifier takes half source, half target).
+    pub batch_size: usize,
+    /// Adam learning rate.
+    pub lr: f64,
+    /// Hidden widths (paper: `[32, 32]`).
+    pub hidden: Vec<usize>,
+}
+
+/// Settings of the denoiser stage.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DenoiserStageConfig {
+    /// Optimizer updates (Diffuser: 1e6).
+    pub steps: usize,
+    /// Batch size, even: half source, half target windows.
+    pub batch_size: usize,
+    /// Adam learning rate (Diffuser: 2e-4).
+    pub lr: f64,
+    /// Gradient clipping by global norm; `None` for none.
+    pub grad_clip_norm: Option<f32>,
+    /// EMA decay (Diffuser: 0.995).
+    pub ema_decay: f32,
+    /// First step of the EMA; before it the EMA copies the weights (Diffuser: 2000).
+    pub ema_start: usize,
+    /// EMA update period in steps (Diffuser: 10).
+    pub ema_every: usize,
+    /// Probability of dropping each context independently (paper: 0.5).
+    pub context_dropout: f32,
+    /// Discount of the return context (Decision Diffuser: 0.99).
+    pub return_gamma: f32,
+    /// Which windows' best return the return context's 1 stands for (configs written before
+    /// this field existed: `joint`).
+    #[serde(default)]
+    pub return_reference: crate::context::ReturnReference,
+    /// Updates after which a bundle of the weights so far is written to
+    /// `snapshots/<updates>/bundle` (with `snapshot.json`: the process's CPU-seconds then),
+    /// strictly increasing and below `steps`: the points of a learning curve from one run.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub snapshots: Vec<usize>,
+}
+
+/// Everything one run of Algorithm 1 needs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Env variant name (written to the bundle; checked against datasets' `env` metadata).
+    pub env: String,
+    /// Source dataset (HDF5, D4RL layout).
+    pub source: PathBuf,
+    /// Target dataset (HDF5, D4RL layout).
+    pub target: PathBuf,
+    /// Run directory.
+    pub run_dir: PathBuf,
+    /// Size preset of the networks.
+    pub preset: Preset,
+    /// Context set (ablation).
+    pub context_set: ContextSet,
+    /// Seed of initialisation, batches, noise and dropout.
+    pub seed: u64,
+    /// Horizon override (default: the preset's).
+    #[serde(default)]
+    pub horizon: Option<usize>,
+    /// Diffusion steps override (default: the preset's).
+    #[serde(default)]
+    pub diffusion_steps: Option<usize>,
+    /// Predict epsilon instead of x0.
+    #[serde(default)]
+    pub predict_epsilon: bool,
+    /// Guidance weight stored as the bundle's default.
+    pub guidance: f32,
+    /// Dynamics classifier stage.
+    pub classifier: MlpStageConfig,
+    /// Inverse model stage.
+    pub inverse: MlpStageConfig,
+    /// Denoiser stage.
+    pub denoiser: DenoiserStageConfig,
+    /// Steps between log lines.
+    pub log_every: usize,
+    /// Steps between checkpoints.
+    pub checkpoint_every: usize,
+}
+
+/// `cpu` preset: denoiser updates, every env (from the learning curves, docs/recipe.md:
+/// 330-650 training CPU-s a run at this count in the curves, on one core here).
+pub const CPU_DENOISER_STEPS: usize = 30_000;
+
+/// `cpu` preset: the EMA's decay, applied every [`CPU_EMA_EVERY`] updates from
+/// [`CPU_EMA_START`]: a time constant of about 1,000 updates, a few percent of the run (an EMA
+/// sized to the run; without one the final weights swung from checkpoint to checkpoint).
+pub const CPU_EMA_DECAY: f32 = 0.99;
+
+/// `cpu` preset: updates between EMA updates.
+pub const CPU_EMA_EVERY: usize = 10;
+
+/// `cpu` preset: the first EMA update.
+pub const CPU_EMA_START: usize = 1_000;
+
+/// `cpu` preset: classifier and inverse-model updates each.
+pub const CPU_CONTEXT_STEPS: usize = 3_000;
+
+impl TrainConfig {
+    /// Defaults of `preset` (paper: Diffuser's and the paper's numbers; cpu: the recipe
+    /// measured on this machine, [`CPU_DENOISER_STEPS`] updates at lr 1e-3 with an EMA sized
+    /// to the run and the return context scaled to the target data; tiny: for tests).
+    pub fn new(
+        env: &str,
+        source: PathBuf,
+        target: PathBuf,
+        run_dir: PathBuf,
+        preset: Preset,
+    ) -> Self {
+        let (cls_steps, den_steps, batch, log_every, ckpt) = match preset {
+            Preset::Tiny => (40, 30, 8, 5, 10),
+            Preset::Cpu => (CPU_CONTEXT_STEPS, CPU_DENOISER_STEPS, 32, 100, 500),
+            Preset::Paper => (200_000, 1_000_000, 32, 1_000, 10_000),
+        };
+        let mlp = MlpStageConfig {
+            steps: cls_steps,
+            batch_size: if preset == Preset::Tiny { 32 } else { 256 },
+            lr: 1e-3,
+            hidden: preset.context_hidden(),
+        };
+        TrainConfig {
+            env: env.to_string(),
+            source,
+            target,
+            run_dir,
+            preset,
+            context_set: ContextSet::RDsId,
+            seed: 0,
+            horizon: None,
+            diffusion_steps: None,
+            predict_epsilon: false,
+            guidance: 0.9,
+            classifier: mlp.clone(),
+            inverse: mlp,
+            denoiser: DenoiserStageConfig {
+                steps: den_steps,
+                batch_size: batch,
+                // Diffuser's lr 2e-4 and EMA (0.995 every 10 updates, from update 2,000) are sized
+                // for 1M updates; at the cpu budget that EMA shipped weights thousands of updates
+                // old and the smaller lr had not converged (docs/method-diagnostics.md). The cpu
+                // preset's EMA has a time constant of about 1,000 updates instead: with none the
+                // final weights swung from checkpoint to checkpoint, and this one took the paired
+                // runs of docs/recipe.md from 42.8 to 78.5 (hopper) and 16.3 / 20.9 to 64.8 / 58.6
+                // (walker2d) at 30,000 updates.
+                lr: if preset == Preset::Paper { 2e-4 } else { 1e-3 },
+                grad_clip_norm: Some(1.0),
+                ema_decay: match preset {
+                    Preset::Paper => 0.995,
+                    Preset::Cpu => CPU_EMA_DECAY,
+                    Preset::Tiny => 0.995,
+                },
+                ema_start: match preset {
+                    Preset::Paper => 2_000,
+                    Preset::Cpu => CPU_EMA_START,
+                    Preset::Tiny => den_steps / 10,
+                },
+                ema_every: if preset == Preset::Cpu {
+                    CPU_EMA_EVERY
+                } else {
+                    10
+                },
+                context_dropout: 0.5,
+                return_gamma: 0.99,
+                return_reference: crate::context::ReturnReference::Target,
+                snapshots: Vec::new(),
+            },
+            log_every,
+            checkpoint_every: ckpt,
+        }
+    }
+
+    /// Read a config from JSON (unknown fields refused) and validate it.
+    pub fn from_json_file(path: &Path) -> Result<Self, ModelError> {
+        read_json_config(path, Self::validate)
+    }
+
+    /// The horizon this run uses.
+    pub fn horizon(&self) -> usize {
+        self.horizon
+            .unwrap_or_else(|| self.preset.horizon(&self.env))
+    }
+
+    /// Check every value before any training starts.
+    pub fn validate(&self) -> Result<(), ModelError> {
+        let bad = |m: String| Err(ModelError::Config(m));
+        if self.env.trim().is_empty() {
+            return bad("env must not be empty".into());
+        }
+        if self.horizon == Some(0) {
+            return bad("horizon must be positive, got 0".into());
+        }
+        if self.diffusion_steps == Some(0) {
+            return bad("diffusion_steps must be positive, got 0".into());
+        }
+        if !self.guidance.is_finite() {
+            return bad(format!("guidance must be finite, got {}", self.guidance));
+        }
+        for (name, s) in [("classifier", &self.classifier), ("inverse", &self.inverse)] {
+            if s.steps == 0 || s.batch_size < 2 {
+                return bad(format!(
+                    "{name}: steps ({}) must be positive and batch_size ({}) at least 2",
+                    s.steps, s.batch_size
+                ));
+            }
+            if !(s.lr.is_finite() && s.lr > 0.0) {
+                return bad(format!("{name}.lr must be positive, got {}", s.lr));
+            }
+            if s.hidden.is_empty() || s.hidden.contains(&0) {
+                return bad(format!(
+                    "{name}.hidden must be non-empty and positive, got {:?}",
+                    s.hidden
+                ));
+            }
+        }
+        let d = &self.denoiser;
+        if d.steps == 0 {
+            return bad("denoiser.steps must be positive".into());
+        }
+        if d.batch_size < 2 || !d.batch_size.is_multiple_of(2) {
+            return bad(format!(
+                "denoiser.batch_size must be even and at least 2 (half source, half target), got {}",
+                d.batch_size
+            ));
+        }
+        if !(d.lr.is_finite() && d.lr > 0.0) {
+            return bad(format!("denoiser.lr must be positive, got {}", d.lr));
+        }
+        if !(0.0..=1.0).contains(&d.context_dropout) {
+            return bad(format!(
+                "denoiser.context_dropout must be in [0, 1], got {}",
+                d.context_dropout
+            ));
+        }
+        if !(0.0..=1.0).contains(&d.ema_decay) {
+            return bad(format!(
+                "denoiser.ema_decay must be in [0, 1], got {}",
+                d.ema_decay
+            ));
+        }
+        if d.ema_every == 0 {
+            return bad("denoiser.ema_every must be positive".into());
+        }
+        if let Some(w) = d.snapshots.windows(2).find(|w| w[0] >= w[1]) {
+            return bad(format!(
+                "denoiser.snapshots must be strictly increasing, got {} then {}",
+                w[0], w[1]
+            ));
+        }
+        if let Some(&k) = d.snapshots.iter().find(|&&k| k == 0 || k >= d.steps) {
+            return bad(format!(
+                "denoiser.snapshots must lie in 1..{} (below denoiser.steps; the final bundle is the last point), got {k}",
+                d.steps
+            ));
+        }
+        if !(0.0..=1.0).contains(&d.return_gamma) {
+            return bad(format!(
+                "denoiser.return_gamma must be in [0, 1], got {}",
+                d.return_gamma
+            ));
+        }
+        if let Some(c) = d.grad_clip_norm
+            && !(c.is_finite() && c > 0.0)
+        {
+            return bad(format!("denoiser.grad_clip_norm must be positive, got {c}"));
+        }
+        if self.log_every == 0 || self.checkpoint_every == 0 {
+            return bad("log_every and checkpoint_every must be positive".into());
+        }
+        // The network shape must accept the horizon.
+        let unet = self.preset.unet(&self.env, 2);
+        unet.validate(self.horizon())?;
+        Ok(())
+    }
+}
+
+/// Read a JSON config of type `T` from `path` (unknown fields refused by `T`) and check it with
+/// `validate`; read and parse errors name the file.
+pub(crate) fn read_json_config<T: DeserializeOwned>(
+    path: &Path,
+    validate: impl FnOnce(&T) -> Result<(), ModelError>,
+) -> Result<T, ModelError> {
+    let text = fs::read_to_string(path)
+        .map_err(|e| ModelError::Config(format!("{}: cannot read: {e}", path.display())))?;
+    let cfg: T = serde_json::from_str(&text)
+        .map_err(|e| ModelError::Config(format!("{}: {e}", path.display())))?;
+    validate(&cfg)?;
+    Ok(cfg)
+}

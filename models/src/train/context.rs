@@ -1,0 +1,476 @@
+//! Fitting the context models (the dynamics classifier, Eq. 6, and the target inverse model, Eq. 7) and computing every training window's context once.
+
+use super::checkpoint::{
+    StageState, adam, load_into, read_state, record_to_bytes, resume_progress, save_checkpoint,
+    save_progress, step_rng, with_params,
+};
+use super::config::{MlpStageConfig, TrainConfig};
+use super::dataset::Prepared;
+use super::plot::plot_stage;
+use super::run_dir::RunDir;
+use crate::ModelError;
+use crate::context::ContextModels;
+use crate::context::ContextSet;
+use crate::context::ContextStats;
+use crate::context::DEFAULT_EPS;
+use crate::context::classifier_input;
+use crate::context::context_mlp_configs;
+use crate::context::dynamics_log_ratio;
+use crate::context::dynamics_score;
+use crate::context::inverse_context;
+use crate::context::inverse_input;
+use crate::diffusion::join_trajectory;
+use crate::nn::Mlp;
+use crate::nn::MlpConfig;
+use crate::nn::tensor2;
+use crate::nn::to_vec;
+use crate::params::collect_params;
+use crate::unet::N_CONTEXTS;
+use burn::optim::GradientsParams;
+use burn::tensor::Device;
+use burn::tensor::Tensor;
+use offdyn_data::Normalizer;
+use offdyn_data::window_returns;
+use rand::Rng;
+
+/// Copy a trained (autodiff) MLP into a fresh MLP on `device`.
+fn plain_mlp(trained: &Mlp, cfg: &MlpConfig, device: &Device) -> Result<Mlp, ModelError> {
+    with_params(cfg.init(device), &collect_params(trained), "MLP")
+}
+
+/// Numerically stable binary cross-entropy on logits: `softplus(z) - y z`.
+fn bce_with_logits(z: Tensor<2>, y: Tensor<2>) -> Tensor<1> {
+    let softplus = z.clone().clamp_min(0.0) + (z.clone().abs().neg().exp()).log1p();
+    (softplus - z * y).mean()
+}
+
+/// What fitting one MLP stage needs to draw batches.
+enum MlpTask<'a> {
+    Classifier {
+        source: &'a Prepared,
+        target: &'a Prepared,
+    },
+    Inverse {
+        target: &'a Prepared,
+    },
+}
+
+fn gather_rows(src: &[f32], dim: usize, idx: &[usize], out: &mut Vec<f32>) {
+    for &i in idx {
+        out.extend_from_slice(&src[i * dim..(i + 1) * dim]);
+    }
+}
+
+fn fit_mlp(
+    run: &RunDir,
+    stage: &str,
+    task: MlpTask<'_>,
+    mcfg: &MlpConfig,
+    scfg: &MlpStageConfig,
+    cfg: &TrainConfig,
+    plain: &Device,
+) -> Result<Mlp, ModelError> {
+    let device = plain.clone().autodiff();
+    let state = read_state(run, stage)?;
+    let dir = run.stage_dir(stage);
+    if let Some(StageState { done: true, .. }) = state {
+        tracing::info!(stage, "loading finished stage from its checkpoint");
+        return load_into(&dir.join("model.bpk"), mcfg.init(plain));
+    }
+    device.seed(cfg.seed ^ hash_str(stage));
+    let mut model = mcfg.init(&device);
+    let mut optim = adam(Some(1.0));
+    let mut start = 0;
+    if let Some(s) = state {
+        (model, optim) = resume_progress(run, stage, s.step, model, optim)?;
+        start = s.step;
+    }
+    let base = cfg.seed ^ hash_str(stage);
+    let bar = run.progress(stage, scfg.steps, start);
+    let (o, a) = match &task {
+        MlpTask::Classifier { target, .. } | MlpTask::Inverse { target } => {
+            (target.data.obs_dim, target.data.act_dim)
+        }
+    };
+    let b = scfg.batch_size;
+    for step in start..scfg.steps {
+        if !run.take_step() {
+            save_progress(run, stage, step, &model, &optim, Vec::new())?;
+            bar.finish_and_clear();
+            return Err(ModelError::Paused {
+                stage: stage.to_string(),
+                step,
+            });
+        }
+        // The draws of a step depend on (seed, stage, step) only, so a resumed run repeats
+        // the uninterrupted one exactly.
+        let mut rng = step_rng(base, step);
+        let loss = match &task {
+            MlpTask::Classifier { source, target } => {
+                // Balanced: half source (label 0), half target (label 1).
+                let half = b / 2;
+                let si: Vec<usize> = (0..half)
+                    .map(|_| rng.random_range(0..source.data.len()))
+                    .collect();
+                let ti: Vec<usize> = (0..b - half)
+                    .map(|_| rng.random_range(0..target.data.len()))
+                    .collect();
+                let (mut s, mut ac, mut s2) = (Vec::new(), Vec::new(), Vec::new());
+                for (p, idx) in [(source, &si), (target, &ti)] {
+                    gather_rows(&p.obs, o, idx, &mut s);
+                    gather_rows(&p.act, a, idx, &mut ac);
+                    gather_rows(&p.next_obs, o, idx, &mut s2);
+                }
+                let x = tensor2(
+                    classifier_input(&s, &ac, &s2, o, a),
+                    [b, 2 * o + a],
+                    &device,
+                );
+                let y: Vec<f32> = (0..b).map(|i| if i < half { 0.0 } else { 1.0 }).collect();
+                let y = tensor2(y, [b, 1], &device);
+                // Eq. 6: binary cross-entropy of the dynamics classifier.
+                bce_with_logits(model.forward(x), y)
+            }
+            MlpTask::Inverse { target } => {
+                let ti: Vec<usize> = (0..b)
+                    .map(|_| rng.random_range(0..target.data.len()))
+                    .collect();
+                let (mut s, mut ac, mut s2) = (Vec::new(), Vec::new(), Vec::new());
+                gather_rows(&target.obs, o, &ti, &mut s);
+                gather_rows(&target.act, a, &ti, &mut ac);
+                gather_rows(&target.next_obs, o, &ti, &mut s2);
+                let x = tensor2(inverse_input(&s, &s2, o), [b, 2 * o], &device);
+                let y = tensor2(ac, [b, a], &device);
+                // Eq. 7: mean-squared error of the target inverse dynamics model.
+                (model.forward(x) - y).powi_scalar(2).mean()
+            }
+        };
+        let done = step + 1;
+        if done.is_multiple_of(cfg.log_every) || done == scfg.steps {
+            let l = to_vec(loss.clone())?.first().copied().unwrap_or(f32::NAN);
+            run.log_loss(&bar, stage, done, l)?;
+        }
+        let grads = GradientsParams::from_grads(loss.backward(), &model);
+        model = optim.step(scfg.lr, model, grads);
+        bar.inc(1);
+        if done.is_multiple_of(cfg.checkpoint_every) && done < scfg.steps {
+            save_progress(run, stage, done, &model, &optim, Vec::new())?;
+        }
+    }
+    bar.finish_and_clear();
+    let out = plain_mlp(&model, mcfg, plain)?;
+    save_checkpoint(
+        run,
+        stage,
+        &[(
+            "model.bpk",
+            record_to_bytes(plain_mlp(&model, mcfg, plain)?)?,
+        )],
+        &StageState {
+            step: scfg.steps,
+            done: true,
+        },
+    )?;
+    plot_stage(run, stage);
+    Ok(out)
+}
+
+/// A stable per-stage seed offset (FNV-1a of `s`).
+pub fn hash_str(s: &str) -> u64 {
+    // FNV-1a: a stable per-stage seed offset.
+    s.bytes().fold(0xcbf2_9ce4_8422_2325, |h, b| {
+        (h ^ u64::from(b)).wrapping_mul(0x100_0000_01b3)
+    })
+}
+
+/// Algorithm 1, lines 3-5: fit the dynamics classifier over source ∪ target (balanced batches)
+/// and the inverse model over target. Resumable per stage.
+pub fn train_context_models(
+    run: &RunDir,
+    cfg: &TrainConfig,
+    source: &Prepared,
+    target: &Prepared,
+    device: &Device,
+) -> Result<ContextModels, ModelError> {
+    let (o, a) = (target.data.obs_dim, target.data.act_dim);
+    let (ccfg, _) = context_mlp_configs(o, a, &cfg.classifier.hidden);
+    let (_, icfg) = context_mlp_configs(o, a, &cfg.inverse.hidden);
+    let classifier = fit_mlp(
+        run,
+        "classifier",
+        MlpTask::Classifier { source, target },
+        &ccfg,
+        &cfg.classifier,
+        cfg,
+        device,
+    )?;
+    let inverse = fit_mlp(
+        run,
+        "inverse",
+        MlpTask::Inverse { target },
+        &icfg,
+        &cfg.inverse,
+        cfg,
+        device,
+    )?;
+    Ok(ContextModels {
+        classifier,
+        inverse,
+        obs_dim: o,
+        act_dim: a,
+    })
+}
+
+/// Per-transition outputs of the context models over one dataset.
+#[derive(Debug, Clone)]
+pub struct TransitionOutputs {
+    /// Raw classifier probability per transition.
+    pub p: Vec<f32>,
+    /// Raw inverse-model action per transition (`len * act_dim`, normalized units).
+    pub inv: Vec<f32>,
+}
+
+/// Run both context models over every transition of `d`, in chunks.
+pub fn transition_outputs(
+    models: &ContextModels,
+    d: &Prepared,
+    device: &Device,
+) -> Result<TransitionOutputs, ModelError> {
+    let (o, a) = (d.data.obs_dim, d.data.act_dim);
+    let n = d.data.len();
+    let chunk = 4096;
+    let mut p = Vec::with_capacity(n);
+    let mut inv = Vec::with_capacity(n * a);
+    let mut i = 0;
+    while i < n {
+        let j = (i + chunk).min(n);
+        let s = &d.obs[i * o..j * o];
+        let s2 = &d.next_obs[i * o..j * o];
+        p.extend(models.classifier_probs(s, &d.act[i * a..j * a], s2, device)?);
+        inv.extend(models.inverse_actions(s, s2, device)?);
+        i = j;
+    }
+    Ok(TransitionOutputs { p, inv })
+}
+
+/// Contexts of every training window, computed once.
+#[derive(Debug, Clone)]
+pub struct WindowContexts {
+    /// Source windows' `[R, c_dyn, c_inv]` (or `[R, -1, 0]` label for `r+oh`).
+    pub source: Vec<[f32; N_CONTEXTS]>,
+    /// Target windows' contexts (`[R, +1, 0]` for `r+oh`).
+    pub target: Vec<[f32; N_CONTEXTS]>,
+    /// The fitted statistics.
+    pub stats: ContextStats,
+}
+
+/// Fit the context statistics on the training data and compute every window's context
+/// (Algorithm 1, lines 10-12, hoisted out of the loop: contexts do not change during training).
+pub fn compute_contexts(
+    models: &ContextModels,
+    cfg: &TrainConfig,
+    source: &Prepared,
+    target: &Prepared,
+    device: &Device,
+) -> Result<WindowContexts, ModelError> {
+    let a = target.data.act_dim;
+    let so = transition_outputs(models, source, device)?;
+    let to = transition_outputs(models, target, device)?;
+    let mut stats = ContextStats::identity(a);
+    stats.eps = DEFAULT_EPS;
+    // Min-max of the classifier probability over source ∪ target transitions.
+    let (lo, hi) =
+        so.p.iter()
+            .chain(&to.p)
+            .fold((f32::INFINITY, f32::NEG_INFINITY), |(l, h), &v| {
+                (l.min(v), h.max(v))
+            });
+    stats.classifier_min = lo;
+    stats.classifier_max = hi;
+    // Per-dimension min-max of inverse outputs over source ∪ target transitions.
+    let mut imin = vec![f32::INFINITY; a];
+    let mut imax = vec![f32::NEG_INFINITY; a];
+    for row in so.inv.chunks_exact(a).chain(to.inv.chunks_exact(a)) {
+        for k in 0..a {
+            imin[k] = imin[k].min(row[k]);
+            imax[k] = imax[k].max(row[k]);
+        }
+    }
+    stats.inverse_min = imin;
+    stats.inverse_max = imax;
+
+    // Per-window mean log-ratio (Eq. 4 with kappa = 1) to fit kappa.
+    let mean_ratio = |d: &Prepared, out: &TransitionOutputs, st: &ContextStats| -> Vec<f32> {
+        (0..d.windows.len())
+            .map(|w| {
+                let start = d.windows.windows[w].start;
+                let n = d.windows.valid_len(w);
+                if n == 0 {
+                    return 0.0;
+                }
+                let s: f32 = out.p[start..start + n]
+                    .iter()
+                    .map(|&p| dynamics_log_ratio(st.p_target(p), st.eps))
+                    .sum();
+                s / n as f32
+            })
+            .collect()
+    };
+    let sr = mean_ratio(source, &so, &stats);
+    let tr = mean_ratio(target, &to, &stats);
+    let kappa = sr
+        .iter()
+        .chain(&tr)
+        .fold(0.0f32, |m, v| m.max(v.abs()))
+        .max(1e-6);
+    stats.kappa = kappa;
+
+    // Returns: each dataset's window returns back to raw units, then one [0, 1] scale whose
+    // top is the best window over source ∪ target or over target alone (`context::ReturnReference`).
+    let gamma = cfg.denoiser.return_gamma;
+    let (rs, ss) = window_returns(&source.data, &source.windows, gamma);
+    let (rt, st) = window_returns(&target.data, &target.windows, gamma);
+    let raw_s: Vec<f32> = rs.iter().map(|&r| ss.unscale(r)).collect();
+    let raw_t: Vec<f32> = rt.iter().map(|&r| st.unscale(r)).collect();
+    let (rmin, joint_max) = raw_s
+        .iter()
+        .chain(&raw_t)
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |(l, h), &v| {
+            (l.min(v), h.max(v))
+        });
+    let rmax = match cfg.denoiser.return_reference {
+        crate::context::ReturnReference::Joint => joint_max,
+        crate::context::ReturnReference::Target => {
+            raw_t.iter().fold(f32::NEG_INFINITY, |h, &v| h.max(v))
+        }
+    };
+    stats.return_gamma = gamma;
+    stats.return_reference = cfg.denoiser.return_reference;
+    stats.return_min = rmin;
+    stats.return_max = rmax;
+    let scale = |r: f32| crate::context::minmax(r, rmin, rmax);
+
+    let mut inv_max = 0.0f32;
+    let mut contexts = |d: &Prepared,
+                        out: &TransitionOutputs,
+                        raw: &[f32],
+                        label: f32|
+     -> Vec<[f32; N_CONTEXTS]> {
+        (0..d.windows.len())
+            .map(|w| {
+                let start = d.windows.windows[w].start;
+                let n = d.windows.valid_len(w);
+                let ret = scale(raw[w]);
+                if cfg.context_set == ContextSet::ROh {
+                    return [ret, label, 0.0];
+                }
+                let pt: Vec<f32> = out.p[start..start + n]
+                    .iter()
+                    .map(|&p| stats.p_target(p))
+                    .collect();
+                let ds = dynamics_score(&pt, stats.eps, stats.kappa);
+                let mut pred = out.inv[start * a..(start + n) * a].to_vec();
+                let mut act = d.act[start * a..(start + n) * a].to_vec();
+                for r in pred.chunks_exact_mut(a) {
+                    stats.inverse_unit(r);
+                }
+                for r in act.chunks_exact_mut(a) {
+                    stats.inverse_unit(r);
+                }
+                let ic = inverse_context(&pred, &act, a);
+                inv_max = inv_max.max(ic);
+                [ret, ds, ic]
+            })
+            .collect()
+    };
+    let source_ctx = contexts(source, &so, &raw_s, -1.0);
+    let target_ctx = contexts(target, &to, &raw_t, 1.0);
+    stats.inverse_context_max = inv_max.max(1e-6);
+    Ok(WindowContexts {
+        source: source_ctx,
+        target: target_ctx,
+        stats,
+    })
+}
+
+/// Quantiles (min, 10%, 50%, 90%, max) of each context entry over the source and the target
+/// training windows: where the target context `[1, 1, 0]` lies relative to what the denoiser
+/// saw (a context outside the training range asks the model to extrapolate).
+pub fn context_ranges(contexts: &WindowContexts) -> serde_json::Value {
+    let names = ["return", "dynamics_score", "inverse_context"];
+    let mut out = serde_json::Map::new();
+    for (set, rows) in [("source", &contexts.source), ("target", &contexts.target)] {
+        let mut per = serde_json::Map::new();
+        for (k, name) in names.iter().enumerate() {
+            let mut v: Vec<f32> = rows.iter().map(|r| r[k]).collect();
+            v.sort_by(f32::total_cmp);
+            let q = |f: f64| -> f32 {
+                if v.is_empty() {
+                    f32::NAN
+                } else {
+                    v[((v.len() - 1) as f64 * f).round() as usize]
+                }
+            };
+            per.insert(
+                (*name).to_string(),
+                serde_json::json!([q(0.0), q(0.1), q(0.5), q(0.9), q(1.0)]),
+            );
+        }
+        out.insert(set.to_string(), serde_json::Value::Object(per));
+    }
+    serde_json::Value::Object(out)
+}
+
+/// Fill one trajectory row `[H, act | obs]` (normalized) for window `w` of `d`.
+pub fn window_row(
+    d: &Prepared,
+    w: usize,
+    h: usize,
+    obs_n: &Normalizer,
+    act_n: &Normalizer,
+    out: &mut Vec<f32>,
+) {
+    let (o, a) = (d.data.obs_dim, d.data.act_dim);
+    let mut obs = vec![0.0; h * o];
+    let mut act = vec![0.0; h * a];
+    d.windows.gather(&d.data, w, &mut obs, &mut act);
+    obs_n.normalize(&mut obs);
+    act_n.normalize(&mut act);
+    join_trajectory(&obs, &act, h, a, o, out);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn context_ranges_are_the_quantiles_of_each_entry_per_dataset() {
+        // Source: returns 0, 0.1, ..., 1.0 (11 windows); target: one window.
+        let source: Vec<[f32; N_CONTEXTS]> = (0..=10)
+            .map(|i| [i as f32 / 10.0, -1.0 + i as f32 / 100.0, 0.5])
+            .collect();
+        let contexts = WindowContexts {
+            source,
+            target: vec![[0.7, 0.9, 0.02]],
+            stats: ContextStats::identity(1),
+        };
+        let r = context_ranges(&contexts);
+        let q = |set: &str, name: &str| -> Vec<f64> {
+            r[set][name]
+                .as_array()
+                .map(|a| a.iter().filter_map(serde_json::Value::as_f64).collect())
+                .unwrap_or_default()
+        };
+        let close = |a: &[f64], b: &[f64]| {
+            a.len() == b.len() && a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-6)
+        };
+        assert!(close(&q("source", "return"), &[0.0, 0.1, 0.5, 0.9, 1.0]));
+        assert!(close(
+            &q("source", "dynamics_score"),
+            &[-1.0, -0.99, -0.95, -0.91, -0.9]
+        ));
+        assert!(close(&q("source", "inverse_context"), &[0.5; 5]));
+        assert!(close(&q("target", "return"), &[0.7; 5]));
+        assert!(close(&q("target", "dynamics_score"), &[0.9; 5]));
+    }
+}
