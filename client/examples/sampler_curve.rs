@@ -143,7 +143,7 @@ const COLORS: [RGBColor; 4] = [
 ];
 
 fn draw(path: &Path, curves: &[EnvCurve]) -> anyhow::Result<()> {
-    offdyn_models::io::write_atomic_with(
+    offdyn_planner::io::write_atomic_with(
         path,
         |p, e| anyhow::Error::new(e).context(format!("writing {}", p.display())),
         |tmp| draw_to(tmp, curves).map_err(|e| anyhow::anyhow!("drawing {}: {e}", path.display())),

@@ -15,10 +15,10 @@ pub fn write_json_atomic<T: Serialize>(path: &Path, value: &T) -> Result<(), Cli
     write_atomic(path, &bytes)
 }
 
-/// Write `bytes` to `path` atomically (`offdyn_models::io::write_atomic`: a temporary file in
+/// Write `bytes` to `path` atomically (`offdyn_planner::io::write_atomic`: a temporary file in
 /// the same folder, renamed into place).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ClientError> {
-    offdyn_models::io::write_atomic(path, bytes).map_err(|e| ClientError::io(path, e))
+    offdyn_planner::io::write_atomic(path, bytes).map_err(|e| ClientError::io(path, e))
 }
 
 /// Create the run directory `dir`; refuse one that already holds a `marker` file (an earlier
@@ -64,7 +64,7 @@ impl JsonlWriter {
     }
 }
 
-pub use offdyn_models::io::git_revision;
+pub use offdyn_planner::io::git_revision;
 
 /// Seconds since the Unix epoch (for run names and timestamps).
 pub fn unix_time() -> u64 {

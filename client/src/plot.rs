@@ -33,7 +33,7 @@ pub fn plot_sweep(
     lines: &[Line],
     shade: (f64, f64),
 ) -> Result<(), ClientError> {
-    offdyn_models::io::write_atomic_with(
+    offdyn_planner::io::write_atomic_with(
         path,
         |p, e| ClientError::io(p, e),
         |tmp| {

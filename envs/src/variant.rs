@@ -5,7 +5,6 @@
 //! of an ambiguous table entry is written down there once, with its rationale, and
 //! `docs/variants.md` points to it. New shifts need no new code: a [`Variant`] is data.
 
-use std::path::Path;
 use std::sync::OnceLock;
 
 use serde::{Deserialize, Serialize};

@@ -649,7 +649,10 @@ fn print_report(r: &Value) {
 }
 
 /// One job per request, request `i` with `options[i]`.
-fn with_options(requests: &[PlanRequest], options: &[PlanOptions]) -> Vec<PlanJob> {
+fn with_options(
+    requests: &[offdyn_models::PlanRequest],
+    options: &[offdyn_models::PlanOptions],
+) -> Vec<PlanJob> {
     assert_eq!(requests.len(), options.len());
     requests
         .iter()

@@ -155,7 +155,10 @@ fn loss_and_gradients_match_flex() {
 }
 
 /// One job per request, request `i` with `options[i]`.
-fn with_options(requests: &[PlanRequest], options: &[PlanOptions]) -> Vec<PlanJob> {
+fn with_options(
+    requests: &[offdyn_models::PlanRequest],
+    options: &[offdyn_models::PlanOptions],
+) -> Vec<PlanJob> {
     assert_eq!(requests.len(), options.len());
     requests
         .iter()

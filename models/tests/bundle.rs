@@ -400,7 +400,10 @@ fn the_target_context_plans_target_like_transitions() {
 }
 
 /// One job per request, request `i` with `options[i]`.
-fn with_options(requests: &[PlanRequest], options: &[PlanOptions]) -> Vec<PlanJob> {
+fn with_options(
+    requests: &[offdyn_models::PlanRequest],
+    options: &[offdyn_models::PlanOptions],
+) -> Vec<PlanJob> {
     assert_eq!(requests.len(), options.len());
     requests
         .iter()

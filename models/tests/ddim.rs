@@ -2,7 +2,7 @@
 
 use burn::tensor::Device;
 use offdyn_models::Preset;
-use offdyn_models::diffusion::{SampleSpec, Sampler, Schedule, sample};
+use offdyn_models::diffusion::{Denoiser, Dims, SampleSpec, Sampler, Schedule, sample};
 use offdyn_models::unet::N_CONTEXTS;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -77,7 +77,17 @@ fn run(sampler: Sampler, steps: usize, noise_scale: f32) -> Vec<f32> {
         sampler,
     };
     let mut rngs: Vec<ChaCha8Rng> = (0..rows as u64).map(ChaCha8Rng::seed_from_u64).collect();
-    sample(&unet, &cfg, act, obs, h, &spec, &mut rngs, &device).expect("sample")
+    let den = Denoiser {
+        model: &unet,
+        cfg: &cfg,
+        dims: Dims {
+            act_dim: act,
+            obs_dim: obs,
+            horizon: h,
+        },
+        device: &device,
+    };
+    sample(&den, &spec, &mut rngs).expect("sample")
 }
 
 #[test]

@@ -380,6 +380,38 @@ pub fn diffusion_loss_with(
     err.mean()
 }
 
+/// The shape of a trajectory: `horizon` rows of one transition, `[action | observation]`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Dims {
+    /// Action entries per row.
+    pub act_dim: usize,
+    /// Observation entries per row.
+    pub obs_dim: usize,
+    /// Rows per trajectory.
+    pub horizon: usize,
+}
+
+impl Dims {
+    /// Values per row, `act_dim + obs_dim`.
+    pub fn transition(&self) -> usize {
+        self.act_dim + self.obs_dim
+    }
+}
+
+/// The reverse process's fixed parts: the denoiser, its diffusion config, the trajectory shape
+/// and the device the rows are sampled on.
+#[derive(Clone, Copy)]
+pub struct Denoiser<'a> {
+    /// The denoising U-Net.
+    pub model: &'a TemporalUnet,
+    /// Its diffusion config (steps, schedule, prediction target, clipping).
+    pub cfg: &'a DiffusionConfig,
+    /// The trajectory shape.
+    pub dims: Dims,
+    /// Where the rows are sampled.
+    pub device: &'a Device,
+}
+
 /// What the guided sampler needs for one batch of rows.
 pub struct SampleSpec<'a> {
     /// Normalized first states, `rows * obs_dim`.
@@ -400,24 +432,15 @@ pub struct SampleSpec<'a> {
 /// in one batch, the first state inpainted after every reverse step. `rngs[i]` draws all noise
 /// of row `i`, so a row's plan depends only on its own seed. Returns `rows * horizon * (act +
 /// obs)` normalized values.
-#[allow(clippy::too_many_arguments)]
 pub fn sample(
-    model: &TemporalUnet,
-    cfg: &DiffusionConfig,
-    act_dim: usize,
-    obs_dim: usize,
-    horizon: usize,
+    den: &Denoiser<'_>,
     spec: &SampleSpec<'_>,
     rngs: &mut [ChaCha8Rng],
-    device: &Device,
 ) -> Result<Vec<f32>, ModelError> {
-    check_spec(spec, rngs.len(), obs_dim)?;
-    let c = act_dim + obs_dim;
-    let sched = Schedule::respaced(cfg.n_steps, spec.steps);
-    let x = draw_noise(rngs, horizon * c, 1.0);
-    reverse(
-        model, cfg, act_dim, obs_dim, horizon, spec, &sched, x, rngs, device,
-    )
+    check_spec(spec, rngs.len(), den.dims.obs_dim)?;
+    let sched = Schedule::respaced(den.cfg.n_steps, spec.steps);
+    let x = draw_noise(rngs, den.dims.horizon * den.dims.transition(), 1.0);
+    reverse(den, spec, &sched, x, rngs)
 }
 
 /// One generator per row, row `i` seeded `seeds[i]` (so a row's plan depends only on its seed).
@@ -496,19 +519,19 @@ pub fn shift_plan(prev: &[f32], horizon: usize, transition: usize, shift: usize)
 /// model: it returns `init` with the first state inpainted, exactly. `n = K` with
 /// `spec.steps` steps is a cold plan whose initial noise is shrunk by `sqrt(1 - abar_{K-1})`
 /// around `sqrt(abar_{K-1}) init` (nearly pure noise under the cosine schedule).
-#[allow(clippy::too_many_arguments)]
 pub fn sample_warm(
-    model: &TemporalUnet,
-    cfg: &DiffusionConfig,
-    act_dim: usize,
-    obs_dim: usize,
-    horizon: usize,
+    den: &Denoiser<'_>,
     spec: &SampleSpec<'_>,
     init: &[f32],
     noise_steps: usize,
     rngs: &mut [ChaCha8Rng],
-    device: &Device,
 ) -> Result<Vec<f32>, ModelError> {
+    let Dims {
+        act_dim,
+        obs_dim,
+        horizon,
+    } = den.dims;
+    let (cfg, device) = (den.cfg, den.device);
     let rows = check_spec(spec, rngs.len(), obs_dim)?;
     let c = act_dim + obs_dim;
     if init.len() != rows * horizon * c {
@@ -538,9 +561,7 @@ pub fn sample_warm(
         .map(|(&x0, &e)| sa * x0 + s1 * e)
         .collect();
     let sched = Schedule::respaced_to(cfg.n_steps, spec.steps.min(noise_steps), top);
-    reverse(
-        model, cfg, act_dim, obs_dim, horizon, spec, &sched, x, rngs, device,
-    )
+    reverse(den, spec, &sched, x, rngs)
 }
 
 /// `spec` fits `rows` rows of noise and its sampler is usable; returns `rows`.
@@ -616,24 +637,21 @@ const SPLIT_MIN_ROWS: usize = 2;
 /// positions per level) or a matmul's blocking changes with its size. The committed default
 /// model (halfcheetah, cpu preset) is bitwise at 8 requests and moves by 9.3e-5 at 32
 /// (`models/examples/batch_scaling.rs --check-rows` measures it).
-#[allow(clippy::too_many_arguments)]
 fn reverse(
-    model: &TemporalUnet,
-    cfg: &DiffusionConfig,
-    act_dim: usize,
-    obs_dim: usize,
-    horizon: usize,
+    den: &Denoiser<'_>,
     spec: &SampleSpec<'_>,
     sched: &Schedule,
     x: Vec<f32>,
     rngs: &mut [ChaCha8Rng],
-    device: &Device,
 ) -> Result<Vec<f32>, ModelError> {
     use rayon::prelude::*;
+    let Dims {
+        act_dim,
+        obs_dim,
+        horizon,
+    } = den.dims;
     let run = |spec: &SampleSpec<'_>, x: Vec<f32>, rngs: &mut [ChaCha8Rng]| {
-        reverse_rows(
-            model, cfg, act_dim, obs_dim, horizon, spec, sched, x, rngs, device,
-        )
+        reverse_rows(den, spec, sched, x, rngs)
     };
     let rows = rngs.len();
     let parts = rayon::current_num_threads().min(rows / SPLIT_MIN_ROWS);
@@ -664,19 +682,23 @@ fn reverse(
 }
 
 /// [`reverse`] on the calling thread, all rows in one U-Net batch per step.
-#[allow(clippy::too_many_arguments)]
 fn reverse_rows(
-    model: &TemporalUnet,
-    cfg: &DiffusionConfig,
-    act_dim: usize,
-    obs_dim: usize,
-    horizon: usize,
+    den: &Denoiser<'_>,
     spec: &SampleSpec<'_>,
     sched: &Schedule,
     x: Vec<f32>,
     rngs: &mut [ChaCha8Rng],
-    device: &Device,
 ) -> Result<Vec<f32>, ModelError> {
+    let Denoiser {
+        model,
+        cfg,
+        dims: Dims {
+            act_dim,
+            obs_dim,
+            horizon,
+        },
+        device,
+    } = *den;
     let rows = rngs.len();
     let c = act_dim + obs_dim;
     let state0 = tensor2(spec.state0.to_vec(), [rows, obs_dim], device);

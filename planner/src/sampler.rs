@@ -18,8 +18,8 @@ use crate::backend::Backend;
 use crate::bundle::{Manifest, PlannerParts, load_parts};
 use crate::context::{ContextModels, dynamics_score};
 use crate::diffusion::{
-    SampleSpec, Sampler, join_trajectory, sample, sample_warm, seeded_rngs, shift_plan,
-    split_trajectory,
+    Denoiser, Dims, SampleSpec, Sampler, join_trajectory, sample, sample_warm, seeded_rngs,
+    shift_plan, split_trajectory,
 };
 use crate::error::ModelError;
 use crate::unet::{N_CONTEXTS, TemporalUnet};
@@ -183,16 +183,7 @@ impl DiffusionPlanner {
             steps,
             sampler,
         };
-        let trajectories = sample(
-            &self.unet,
-            &m.diffusion,
-            m.act_dim,
-            m.obs_dim,
-            m.horizon,
-            &spec,
-            &mut rngs,
-            &self.device,
-        )?;
+        let trajectories = sample(&self.denoiser(), &spec, &mut rngs)?;
         Ok(SampledPlans {
             trajectories,
             rows: seeds.len(),
@@ -233,6 +224,23 @@ impl DiffusionPlanner {
                 dynamics_score(&pt, stats.eps, stats.kappa)
             })
             .collect())
+    }
+}
+
+impl DiffusionPlanner {
+    /// The reverse process's fixed parts for this model.
+    fn denoiser(&self) -> Denoiser<'_> {
+        let m = &self.manifest;
+        Denoiser {
+            model: &self.unet,
+            cfg: &m.diffusion,
+            dims: Dims {
+                act_dim: m.act_dim,
+                obs_dim: m.obs_dim,
+                horizon: m.horizon,
+            },
+            device: &self.device,
+        }
     }
 }
 
@@ -306,18 +314,7 @@ impl Planner for DiffusionPlanner {
                         sampler,
                     };
                     let mut rngs = seeded_rngs(seeds);
-                    let trajectories = sample_warm(
-                        &self.unet,
-                        &m.diffusion,
-                        a,
-                        o,
-                        h,
-                        &spec,
-                        &init,
-                        n,
-                        &mut rngs,
-                        &self.device,
-                    )?;
+                    let trajectories = sample_warm(&self.denoiser(), &spec, &init, n, &mut rngs)?;
                     SampledPlans {
                         trajectories,
                         rows: seeds.len(),

@@ -1,7 +1,7 @@
 //! A Dockerfile parser and the checks of the container build and its `.dockerignore`.
 
-use super::k8s::{containers, find, flag, port_of};
-use super::kustomize::{Files, Res, build, int_at, join, repo_root};
+use super::k8s::{containers, flag, port_of};
+use super::kustomize::{Files, Res, int_at, repo_root};
 use std::collections::BTreeMap;
 use std::collections::BTreeSet;
 

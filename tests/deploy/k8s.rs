@@ -21,7 +21,7 @@ const COMPLETION_INDEX_FIELD: &str =
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct ServerConfig {
-    models: Entries,
+    pub(super) models: Entries,
 }
 
 /// The models map in file order, repeated names kept (a map type would keep only the last).

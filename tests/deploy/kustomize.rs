@@ -1,5 +1,6 @@
 //! `deploy/` in memory, and a kustomize renderer over it: each root's kustomizations resolved into the resources they name.
 
+use serde::Deserialize;
 use serde_yaml_ng::Value;
 use std::collections::BTreeMap;
 use std::collections::BTreeSet;
@@ -21,7 +22,7 @@ pub(super) const ROOTS: &[&[&str]] = &[
 
 /// Text files by path relative to the repository root (with `/` separators).
 #[derive(Clone)]
-pub(super) struct Files(BTreeMap<String, String>);
+pub(super) struct Files(pub(super) BTreeMap<String, String>);
 
 pub(super) fn repo_root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -32,7 +33,7 @@ pub(super) fn repo_root() -> PathBuf {
 
 impl Files {
     /// Everything below `deploy/`, plus the root Cargo.toml and .cargo/config.toml.
-    fn load() -> Files {
+    pub(super) fn load() -> Files {
         let root = repo_root();
         let mut files = BTreeMap::new();
         let mut stack = vec![root.join("deploy")];
@@ -59,17 +60,17 @@ impl Files {
         Files(files)
     }
 
-    fn get(&self, path: &str) -> Option<&str> {
+    pub(super) fn get(&self, path: &str) -> Option<&str> {
         self.0.get(path).map(String::as_str)
     }
 
-    fn is_dir(&self, path: &str) -> bool {
+    pub(super) fn is_dir(&self, path: &str) -> bool {
         let prefix = format!("{path}/");
         self.0.keys().any(|k| k.starts_with(&prefix))
     }
 
     /// A copy with `from` (which must occur exactly once in `path`) replaced by `to`.
-    fn with_edit(&self, path: &str, from: &str, to: &str) -> Files {
+    pub(super) fn with_edit(&self, path: &str, from: &str, to: &str) -> Files {
         let text = self.get(path).unwrap_or_else(|| panic!("no file {path}"));
         assert_eq!(
             text.matches(from).count(),
@@ -81,7 +82,7 @@ impl Files {
         copy
     }
 
-    fn without(&self, path: &str) -> Files {
+    pub(super) fn without(&self, path: &str) -> Files {
         let mut copy = self.clone();
         assert!(copy.0.remove(path).is_some(), "no file {path}");
         copy
@@ -119,21 +120,21 @@ pub(super) fn join(dir: &str, rel: &str) -> String {
 /// One Kubernetes object and the file it came from.
 #[derive(Clone, Debug)]
 pub(super) struct Res {
-    file: String,
-    doc: Value,
+    pub(super) file: String,
+    pub(super) doc: Value,
 }
 
 impl Res {
-    fn kind(&self) -> &str {
+    pub(super) fn kind(&self) -> &str {
         str_at(&self.doc, &["kind"]).unwrap_or("")
     }
-    fn name(&self) -> &str {
+    pub(super) fn name(&self) -> &str {
         str_at(&self.doc, &["metadata", "name"]).unwrap_or("")
     }
-    fn namespace(&self) -> Option<&str> {
+    pub(super) fn namespace(&self) -> Option<&str> {
         str_at(&self.doc, &["metadata", "namespace"])
     }
-    fn id(&self) -> String {
+    pub(super) fn id(&self) -> String {
         format!("{} {} ({})", self.kind(), self.name(), self.file)
     }
 }
@@ -191,11 +192,11 @@ pub(super) fn parse_docs(file: &str, text: &str) -> Result<Vec<Value>, String> {
 // rendered check with kubectl covers their effect.
 
 #[derive(Default)]
-struct Build {
-    resources: Vec<Res>,
+pub(super) struct Build {
+    pub(super) resources: Vec<Res>,
     /// Every file a kustomization referred to, the kustomization files included.
-    referenced: BTreeSet<String>,
-    problems: Vec<String>,
+    pub(super) referenced: BTreeSet<String>,
+    pub(super) problems: Vec<String>,
 }
 
 pub(super) fn build(files: &Files, dir: &str, out: &mut Build) {

@@ -17,10 +17,8 @@ mod k8s;
 mod kustomize;
 
 use crate::dockerfile::{check_dockerfile, check_dockerignore, glob};
-use crate::k8s::{check_resources, containers, find};
-use crate::kustomize::{
-    Files, ROOTS, Res, build, build_roots, int_at, join, parse_docs, repo_root, str_at,
-};
+use crate::k8s::{check_resources, containers};
+use crate::kustomize::{Files, ROOTS, Res, build_roots, int_at, parse_docs, repo_root, str_at};
 use std::collections::BTreeSet;
 use std::process::Command;
 

@@ -6,7 +6,6 @@ use crate::grpc::Overrides;
 use crate::grpc::Pool;
 use crate::grpc::RemoteModel;
 use crate::grpc::RetryPolicy;
-use offdyn_envs::Env;
 use offdyn_envs::EnvModel;
 use offdyn_envs::Variant;
 use serde::Deserialize;

@@ -79,13 +79,13 @@ pub struct EpisodeRecord {
 /// Identity of one episode to run.
 #[derive(Debug, Clone, Copy)]
 pub(super) struct EpisodeSpec {
-    index: usize,
-    seed: u64,
-    episode: usize,
+    pub(super) index: usize,
+    pub(super) seed: u64,
+    pub(super) episode: usize,
 }
 
 impl EpisodeSpec {
-    fn reset_seed(&self) -> u64 {
+    pub(super) fn reset_seed(&self) -> u64 {
         self.seed
             .wrapping_mul(MAX_EPISODES_PER_SEED as u64)
             .wrapping_add(self.episode as u64)

@@ -1,13 +1,12 @@
 //! The summary of a run: counts, scores per seed, throughput, failures, and the printed report.
 
 use super::config::{EvalConfig, Prepared};
-use super::episode::{EpisodeRecord, EpisodeStatus, EvalOutcome, Throughput, mean_batch_size};
+use super::episode::{EpisodeRecord, EpisodeStatus, EvalOutcome, Throughput};
 use crate::grpc::Pool;
 use crate::grpc::RemoteModel;
 use crate::output::git_revision;
 use crate::stats::Latency;
 use crate::stats::Summary;
-use offdyn_envs::normalized_score;
 use serde::Deserialize;
 use serde::Serialize;
 use std::path::Path;

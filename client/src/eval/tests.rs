@@ -3,10 +3,7 @@
 use super::config::MAX_EPISODES_PER_SEED;
 use super::episode::{EpisodeRecord, EpisodeSpec, EpisodeStatus, EvalOutcome, mean_batch_size};
 use super::summary::{Counts, EpisodeStats};
-use offdyn_envs::normalized_score;
 use std::time::Duration;
-
-use super::*;
 
 fn record(index: usize, seed: u64, episode: usize, score: f64, ok: bool) -> EpisodeRecord {
     EpisodeRecord {
