@@ -5,7 +5,7 @@
 # Kubernetes version (1.29: backoffLimitPerIndex) and a current one.
 # Needs kubectl (any recent client: kustomize is built in) and python3; installs
 # kubernetes-validate into a throw-away virtual environment. Not part of `cargo test`
-# (tests/deploy.rs checks consistency; this checks field names and types).
+# (tests/deploy/ checks consistency; this checks field names and types).
 #
 #   deploy/validate.sh [K8S_VERSION...]     default: 1.29.0 1.37.0
 set -euo pipefail

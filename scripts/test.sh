@@ -37,13 +37,13 @@ target="${CARGO_TARGET_DIR:-$root/target}"
 [[ "$target" == /* ]] || target="$root/$target"   # the tests run in their package folders
 export OFFDYN_SERVER_BIN="$target/$dir/offdyn-server"
 export OFFDYN_CLIENT_BIN="$target/$dir/offdyn-client"
-# tests/deploy.rs renders the Kubernetes overlays with kubectl's kustomize (kubectl >= 1.21;
+# tests/deploy/ renders the Kubernetes overlays with kubectl's kustomize (kubectl >= 1.21;
 # Debian's kubernetes-client 1.20 is too old for them). Without it that check is skipped, and
 # said so here, never passed silently.
 skipped=()
 if ! kubectl version --client >/dev/null 2>&1; then
   export OFFDYN_ALLOW_NO_KUBECTL=1
-  skipped+=("tests/deploy.rs rendered_overlays_are_consistent: kubectl not installed")
+  skipped+=("tests/deploy/main.rs rendered_overlays_are_consistent: kubectl not installed")
 fi
 cargo test --workspace --locked "$@"
 

@@ -1,4 +1,4 @@
-"""Derive the Winograd F(m, 5) transforms used by planner/src/winograd.rs and measure their f32 error;
+"""Derive the Winograd F(m, 5) transforms used by planner/src/kernels/winograd.rs and measure their f32 error;
 at the end, the same for the 7-point lone-tile form of rows of length 4.
 
 For the points 0, +-1, +-2, +-1/2 and infinity: A^T and G as in Lavin and Gray (2016), B^T solved so that
@@ -56,7 +56,7 @@ for m, pts in [(2, [0, 1, -1, 2, -2]), (4, [0, 1, -1, 2, -2, 0.5, -0.5]), (3, [0
     print("AT", fr(AT)); print("G", fr(G)); print("BT", fr(BT))
 
 
-# The lone-tile form (planner/src/winograd.rs `Form::Lone`): a row of exactly 4 positions is one tile
+# The lone-tile form (planner/src/kernels/winograd.rs `Form::Lone`): a row of exactly 4 positions is one tile
 # whose neighbours are all padding, so its outputs y_i = sum_j g_j x_{i+j-2} (x zero outside 0..3)
 # are a 4 x 4 Toeplitz product. That is the transpose of Toom-Cook's 4 x 4 polynomial product: with
 # E the 7 points' Vandermonde matrix for degree 3 and V the one for degree 6,
