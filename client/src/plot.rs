@@ -33,16 +33,12 @@ pub fn plot_sweep(
     lines: &[Line],
     shade: (f64, f64),
 ) -> Result<(), ClientError> {
-    offdyn_planner::io::write_atomic_with(
-        path,
-        |p, e| ClientError::io(p, e),
-        |tmp| {
-            draw(tmp, title, lines, shade).map_err(|message| ClientError::Plot {
-                path: path.display().to_string(),
-                message,
-            })
-        },
-    )
+    offdyn_planner::io::write_atomic_with(path, ClientError::io, |tmp| {
+        draw(tmp, title, lines, shade).map_err(|message| ClientError::Plot {
+            path: path.display().to_string(),
+            message,
+        })
+    })
 }
 
 fn draw(path: &Path, title: &str, lines: &[Line], shade: (f64, f64)) -> Result<(), String> {

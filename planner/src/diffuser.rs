@@ -534,7 +534,7 @@ impl Planner for ValueGuidedPlanner {
         for ((steps, sbits), members) in groups {
             let mut rows = CandidateRows::default();
             for &i in &members {
-                rows.push(i, &requests[i], &m.obs_normalizer, checked[i].2);
+                rows.push(i, requests[i], &m.obs_normalizer, checked[i].2);
             }
             let sampled =
                 self.sample_normalized(&rows.state0, &rows.seeds, steps, f32::from_bits(sbits))?;

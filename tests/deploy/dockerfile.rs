@@ -1,9 +1,10 @@
 //! A Dockerfile parser and the checks of the container build and its `.dockerignore`.
 
-use super::k8s::{containers, flag, port_of};
-use super::kustomize::{Files, Res, int_at, repo_root};
 use std::collections::BTreeMap;
 use std::collections::BTreeSet;
+
+use super::k8s::{containers, flag, port_of};
+use super::kustomize::{Files, Res, int_at, repo_root};
 
 /// Dockerfile instructions: (keyword, arguments), continuation lines joined, comments dropped.
 fn instructions(text: &str) -> Vec<(String, String)> {

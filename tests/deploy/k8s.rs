@@ -1,10 +1,13 @@
-//! Checks of the rendered Kubernetes resources: the Deployment, its probes and flags, the Services, the HPA, the PDB, the Jobs and the model config.
+//! Checks of the rendered Kubernetes resources: the Deployment, its probes and flags, the Services,
+//! the HPA, the PDB, the Jobs and the model config.
 
-use super::kustomize::{Res, at, int_at, is_subset, labels_at, seq_at, str_at};
-use serde::Deserialize;
-use serde_yaml_ng::Value;
 use std::collections::BTreeMap;
 use std::collections::BTreeSet;
+
+use serde::Deserialize;
+use serde_yaml_ng::Value;
+
+use super::kustomize::{Res, at, int_at, is_subset, labels_at, seq_at, str_at};
 
 /// The gRPC service whose health the readiness and startup probes ask for.
 const PLANNER_SERVICE: &str = "offdyn.planner.v1.Planner";

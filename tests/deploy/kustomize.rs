@@ -1,12 +1,14 @@
-//! `deploy/` in memory, and a kustomize renderer over it: each root's kustomizations resolved into the resources they name.
+//! `deploy/` in memory, and a kustomize renderer over it: each root's kustomizations resolved into
+//! the resources they name.
 
-use serde::Deserialize;
-use serde_yaml_ng::Value;
 use std::collections::BTreeMap;
 use std::collections::BTreeSet;
 use std::path::Component;
 use std::path::Path;
 use std::path::PathBuf;
+
+use serde::Deserialize;
+use serde_yaml_ng::Value;
 
 /// Kustomization roots that users apply, each checked as one set of resources.
 pub(super) const ROOTS: &[&[&str]] = &[

@@ -1,4 +1,14 @@
-//! What an evaluation runs: its configuration, the env variant checked against the model, and the prepared run.
+//! What an evaluation runs: its configuration, the env variant checked against the model, and the
+//! prepared run.
+
+use std::path::Path;
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use offdyn_envs::EnvModel;
+use offdyn_envs::Variant;
+use serde::Deserialize;
+use serde::Serialize;
 
 use crate::ClientError;
 use crate::context::Context;
@@ -6,13 +16,6 @@ use crate::grpc::Overrides;
 use crate::grpc::Pool;
 use crate::grpc::RemoteModel;
 use crate::grpc::RetryPolicy;
-use offdyn_envs::EnvModel;
-use offdyn_envs::Variant;
-use serde::Deserialize;
-use serde::Serialize;
-use std::path::Path;
-use std::path::PathBuf;
-use std::sync::Arc;
 
 /// Largest number of episodes per seed (reset seeds are `seed * 1_000_000 + episode`).
 pub const MAX_EPISODES_PER_SEED: usize = 1_000_000;

@@ -1,4 +1,18 @@
-//! The episodes: each one a tokio task that steps its env and asks the service for a plan at every step, and its record.
+//! The episodes: each one a tokio task that steps its env and asks the service for a plan at every
+//! step, and its record.
+
+use std::sync::Arc;
+use std::sync::atomic::AtomicUsize;
+use std::sync::atomic::Ordering;
+use std::time::Duration;
+use std::time::Instant;
+
+use offdyn_envs::Env;
+use offdyn_envs::EnvKind;
+use offdyn_envs::EnvModel;
+use offdyn_envs::normalized_score;
+use serde::Deserialize;
+use serde::Serialize;
 
 use super::config::{EvalConfig, MAX_EPISODES_PER_SEED, Prepared};
 use crate::grpc::FailoverSession;
@@ -7,17 +21,6 @@ use crate::grpc::PlanInput;
 use crate::grpc::Pool;
 use crate::grpc::SessionStats;
 use crate::stats::Latency;
-use offdyn_envs::Env;
-use offdyn_envs::EnvKind;
-use offdyn_envs::EnvModel;
-use offdyn_envs::normalized_score;
-use serde::Deserialize;
-use serde::Serialize;
-use std::sync::Arc;
-use std::sync::atomic::AtomicUsize;
-use std::sync::atomic::Ordering;
-use std::time::Duration;
-use std::time::Instant;
 
 /// How an episode ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]

@@ -1,4 +1,11 @@
-//! A whole evaluation run: the episodes, then `episodes.jsonl` and `summary.json` in the run directory.
+//! A whole evaluation run: the episodes, then `episodes.jsonl` and `summary.json` in the run
+//! directory.
+
+use std::path::Path;
+use std::path::PathBuf;
+
+use indicatif::ProgressBar;
+use indicatif::ProgressStyle;
 
 use super::config::{EvalConfig, Prepared};
 use super::episode::{EpisodeStatus, run_episodes};
@@ -9,10 +16,6 @@ use crate::output::JsonlWriter;
 use crate::output::prepare_run_dir;
 use crate::output::unix_time;
 use crate::output::write_json_atomic;
-use indicatif::ProgressBar;
-use indicatif::ProgressStyle;
-use std::path::Path;
-use std::path::PathBuf;
 
 /// Run an evaluation into `out`: `episodes.jsonl` (one line per episode as it finishes) and
 /// `summary.json` (written atomically at the end). Shows a progress bar on stderr when

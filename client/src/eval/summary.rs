@@ -1,5 +1,10 @@
 //! The summary of a run: counts, scores per seed, throughput, failures, and the printed report.
 
+use std::path::Path;
+
+use serde::Deserialize;
+use serde::Serialize;
+
 use super::config::{EvalConfig, Prepared};
 use super::episode::{EpisodeRecord, EpisodeStatus, EvalOutcome, Throughput};
 use crate::grpc::Pool;
@@ -7,9 +12,6 @@ use crate::grpc::RemoteModel;
 use crate::output::git_revision;
 use crate::stats::Latency;
 use crate::stats::Summary;
-use serde::Deserialize;
-use serde::Serialize;
-use std::path::Path;
 
 /// Episode counts.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]

@@ -1,9 +1,10 @@
 //! Episode records, summaries and reports of made-up runs.
 
+use std::time::Duration;
+
 use super::config::MAX_EPISODES_PER_SEED;
 use super::episode::{EpisodeRecord, EpisodeSpec, EpisodeStatus, EvalOutcome, mean_batch_size};
 use super::summary::{Counts, EpisodeStats};
-use std::time::Duration;
 
 fn record(index: usize, seed: u64, episode: usize, score: f64, ok: bool) -> EpisodeRecord {
     EpisodeRecord {

@@ -1,5 +1,9 @@
 //! Algorithm 1 end to end: the context models, the contexts, the denoiser and the bundle.
 
+use std::path::PathBuf;
+
+use offdyn_data::Dataset;
+
 use super::checkpoint::read_state;
 use super::config::TrainConfig;
 use super::context::{compute_contexts, context_ranges, train_context_models};
@@ -15,8 +19,6 @@ use crate::bundle::write_bundle;
 use crate::bundle::write_json_atomic;
 use crate::context::context_mlp_configs;
 use crate::unet::TemporalUnet;
-use offdyn_data::Dataset;
-use std::path::PathBuf;
 
 /// Run Algorithm 1 end to end for `cfg` from in-memory datasets; returns the bundle path
 /// (`<run_dir>/bundle`). `dataset_info` goes into the provenance.

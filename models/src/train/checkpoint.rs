@@ -1,8 +1,9 @@
-//! Checkpoints of a training stage (model, Adam state, EMA, `state.json`), resuming from them, and the per-step random draws.
+//! Checkpoints of a training stage (model, Adam state, EMA, `state.json`), resuming from them, and
+//! the per-step random draws.
 
-use super::run_dir::RunDir;
-use crate::ModelError;
-use crate::params::write_params;
+use std::fs;
+use std::path::Path;
+
 use burn::grad_clipping::GradientClippingConfig;
 use burn::module::Module;
 use burn::optim::AdamConfig;
@@ -13,8 +14,10 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Deserialize;
 use serde::Serialize;
-use std::fs;
-use std::path::Path;
+
+use super::run_dir::RunDir;
+use crate::ModelError;
+use crate::params::write_params;
 
 /// Checkpoint bookkeeping of one stage.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

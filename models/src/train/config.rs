@@ -1,14 +1,16 @@
 //! The configuration of an Algorithm 1 run: one stage config per model and the run-wide settings.
 
-use crate::ModelError;
-use crate::context::ContextSet;
-use crate::preset::Preset;
-use serde::Deserialize;
-use serde::Serialize;
-use serde::de::DeserializeOwned;
 use std::fs;
 use std::path::Path;
 use std::path::PathBuf;
+
+use serde::Deserialize;
+use serde::Serialize;
+use serde::de::DeserializeOwned;
+
+use crate::ModelError;
+use crate::context::ContextSet;
+use crate::preset::Preset;
 
 /// Settings of one MLP fitting stage (classifier or inverse model).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -1,4 +1,12 @@
-//! Fitting the context models (the dynamics classifier, Eq. 6, and the target inverse model, Eq. 7) and computing every training window's context once.
+//! Fitting the context models (the dynamics classifier, Eq. 6, and the target inverse model, Eq. 7)
+//! and computing every training window's context once.
+
+use burn::optim::GradientsParams;
+use burn::tensor::Device;
+use burn::tensor::Tensor;
+use offdyn_data::Normalizer;
+use offdyn_data::window_returns;
+use rand::Rng;
 
 use super::checkpoint::{
     StageState, adam, load_into, read_state, record_to_bytes, resume_progress, save_checkpoint,
@@ -26,12 +34,6 @@ use crate::nn::tensor2;
 use crate::nn::to_vec;
 use crate::params::collect_params;
 use crate::unet::N_CONTEXTS;
-use burn::optim::GradientsParams;
-use burn::tensor::Device;
-use burn::tensor::Tensor;
-use offdyn_data::Normalizer;
-use offdyn_data::window_returns;
-use rand::Rng;
 
 /// Copy a trained (autodiff) MLP into a fresh MLP on `device`.
 fn plain_mlp(trained: &Mlp, cfg: &MlpConfig, device: &Device) -> Result<Mlp, ModelError> {

@@ -1,12 +1,15 @@
-//! The datasets of a run: reading and checking them, fitting the normalizers, and the normalized, windowed form the stages train on.
+//! The datasets of a run: reading and checking them, fitting the normalizers, and the normalized,
+//! windowed form the stages train on.
 
-use crate::ModelError;
-use crate::bundle::sha256_file;
+use std::path::Path;
+
 use offdyn_data::Dataset;
 use offdyn_data::Normalizer;
 use offdyn_data::WindowIndex;
 use offdyn_data::window_index;
-use std::path::Path;
+
+use crate::ModelError;
+use crate::bundle::sha256_file;
 
 /// A dataset prepared for training: transitions normalized, windows indexed.
 #[derive(Debug, Clone)]

@@ -1,4 +1,10 @@
-//! The conditional denoiser's training loop (Eq. 10): stratified source/target batches, context dropout, Adam with clipping and the EMA.
+//! The conditional denoiser's training loop (Eq. 10): stratified source/target batches, context
+//! dropout, Adam with clipping and the EMA.
+
+use burn::tensor::Device;
+use offdyn_data::StratifiedSampler;
+use rand::Rng;
+use rand_distr::StandardNormal;
 
 use super::checkpoint::{
     LossWindow, StageState, adam, load_into, read_state, record_to_bytes, resume_progress,
@@ -17,10 +23,6 @@ use crate::params::Ema;
 use crate::params::collect_params;
 use crate::unet::N_CONTEXTS;
 use crate::unet::TemporalUnet;
-use burn::tensor::Device;
-use offdyn_data::StratifiedSampler;
-use rand::Rng;
-use rand_distr::StandardNormal;
 
 /// Result of the denoiser stage.
 #[derive(Debug)]

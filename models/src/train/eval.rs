@@ -1,11 +1,14 @@
-//! Checks of the trained models: the classifier's AUC and the inverse model's error, and a trained bundle's generation check.
+//! Checks of the trained models: the classifier's AUC and the inverse model's error, and a trained
+//! bundle's generation check.
+
+use std::path::Path;
+
+use burn::tensor::Device;
 
 use super::context::{TransitionOutputs, transition_outputs};
 use super::dataset::Prepared;
 use crate::ModelError;
 use crate::context::ContextModels;
-use burn::tensor::Device;
-use std::path::Path;
 
 /// Classifier accuracy on source and target transitions and inverse-model error on both:
 /// the sanity numbers of the context models.

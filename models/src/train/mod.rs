@@ -21,7 +21,8 @@
 //! batches than an uninterrupted one. Diffuser's gradient accumulation (2) is not used; a step
 //! here is one optimizer update.
 //!
-//! Files: `config`, `dataset`, `run_dir`, `checkpoint`, `context`, `denoiser`, `provenance`, `eval`, `plot`, `algorithm1`.
+//! Files: `config`, `dataset`, `run_dir`, `checkpoint`, `context`, `denoiser`, `provenance`,
+//! `eval`, `plot`, `algorithm1`.
 
 mod algorithm1;
 mod checkpoint;

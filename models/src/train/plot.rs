@@ -1,7 +1,8 @@
 //! Loss curves of a run's stages.
 
-use super::run_dir::RunDir;
 use std::fs;
+
+use super::run_dir::RunDir;
 
 /// Draw the loss curve of `stage` from `metrics.jsonl` into `loss_<stage>.png` (best effort:
 /// a plotting failure is logged, not fatal).

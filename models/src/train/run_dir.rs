@@ -1,18 +1,21 @@
-//! The run directory: its layout, logging, step budget, and opening a run (the config check and `provenance.json`).
+//! The run directory: its layout, logging, step budget, and opening a run (the config check and
+//! `provenance.json`).
+
+use std::fs;
+use std::io::Write as _;
+use std::path::Path;
+use std::path::PathBuf;
+use std::time::Instant;
+
+use indicatif::ProgressBar;
+use indicatif::ProgressStyle;
+use serde::Serialize;
 
 use super::provenance::git_revision;
 use crate::ModelError;
 use crate::backend::Backend;
 use crate::bundle::write_atomic;
 use crate::bundle::write_json_atomic;
-use indicatif::ProgressBar;
-use indicatif::ProgressStyle;
-use serde::Serialize;
-use std::fs;
-use std::io::Write as _;
-use std::path::Path;
-use std::path::PathBuf;
-use std::time::Instant;
 
 /// A run directory.
 #[derive(Debug, Clone)]

@@ -5,7 +5,8 @@
 //! the result back as a `Vec` copies it once more. In a batch-32 `paper` plan, memmove and
 //! memset were 7.3% of the time, the copy in burn flex's `FlexTensor::empty` alone 2%
 //! (`perf record --call-graph dwarf` on `batch_scaling --untrained paper --sizes 32`, at
-//! 49106c0). The host kernels ([`crate::kernels::winograd`], [`crate::kernels`]) hold their operands
+//! 49106c0). The host kernels ([`crate::kernels::winograd`], [`crate::kernels`]) hold their
+//! operands
 //! on the host already, so they multiply here, into buffers they own or reuse.
 //!
 //! This is the crate's one `unsafe` block: `gemm::gemm` takes raw pointers and strides. The
