@@ -17,13 +17,12 @@ pub fn plot_learning_curve(
     episodes: &[CurvePoint],
     evals: &[CurvePoint],
 ) -> Result<()> {
-    let tmp = path.with_extension("tmp.png");
     let err = |e: String| AgentError::Plot {
         path: path.to_path_buf(),
         why: e,
     };
-    {
-        let root = BitMapBackend::new(&tmp, (900, 500)).into_drawing_area();
+    offdyn_planner::io::write_atomic_with(path, AgentError::io, |tmp| {
+        let root = BitMapBackend::new(tmp, (900, 500)).into_drawing_area();
         root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
         let all = episodes.iter().chain(evals);
         let x_max = all.clone().map(|p| p.0).fold(1.0, f64::max);
@@ -72,6 +71,6 @@ pub fn plot_learning_curve(
             .draw()
             .map_err(|e| err(e.to_string()))?;
         root.present().map_err(|e| err(e.to_string()))?;
-    }
-    std::fs::rename(&tmp, path).map_err(|e| AgentError::io(path, e))
+        Ok(())
+    })
 }

@@ -150,55 +150,92 @@ pub struct Plan {
     pub kind: PlannerKind,
 }
 
+/// One request of a [`Planner::plan`] call with its sampling options and its warm start.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlanJob {
+    /// The request.
+    pub request: PlanRequest,
+    /// Its sampling options; the default changes nothing.
+    pub options: PlanOptions,
+    /// The plan to warm-start from ([`WarmStart`]); `None` plans cold.
+    pub warm: Option<WarmStart>,
+}
+
+impl PlanJob {
+    /// A cold job with default options.
+    pub fn new(request: PlanRequest) -> Self {
+        PlanJob {
+            request,
+            options: PlanOptions::default(),
+            warm: None,
+        }
+    }
+
+    /// Cold jobs with default options, one per request, in order.
+    pub fn cold(requests: &[PlanRequest]) -> Vec<PlanJob> {
+        requests.iter().cloned().map(PlanJob::new).collect()
+    }
+
+    /// This job with `options`.
+    pub fn with_options(mut self, options: PlanOptions) -> Self {
+        self.options = options;
+        self
+    }
+
+    /// This job warm-started from `warm`.
+    pub fn with_warm(mut self, warm: Option<WarmStart>) -> Self {
+        self.warm = warm;
+        self
+    }
+}
+
+impl From<PlanRequest> for PlanJob {
+    fn from(request: PlanRequest) -> Self {
+        PlanJob::new(request)
+    }
+}
+
 /// A model that turns batches of plan requests into plans. Owned by one thread.
 pub trait Planner: Send {
     /// Static description of the model.
     fn info(&self) -> &ModelInfo;
-    /// Plan for every request of a batch; `result[i]` answers `requests[i]`.
-    fn plan_batch(&mut self, requests: &[PlanRequest]) -> Result<Vec<Plan>, crate::ModelError>;
 
-    /// [`Planner::plan_batch`] with per-request [`PlanOptions`]; `options` is empty (all
-    /// defaults) or has one entry per request. Planners without sampler choices refuse
-    /// non-default options.
-    fn plan_batch_with(
-        &mut self,
-        requests: &[PlanRequest],
-        options: &[PlanOptions],
-    ) -> Result<Vec<Plan>, crate::ModelError> {
-        if let Some(i) = options.iter().position(|o| *o != PlanOptions::default()) {
-            return Err(crate::ModelError::Request(format!(
-                "request {i}: model `{}` takes no sampler options",
-                self.info().name
-            )));
-        }
-        self.plan_batch(requests)
-    }
+    /// Plan every job of a batch; `result[i]` answers `jobs[i]`. Planners without sampler
+    /// choices refuse non-default [`PlanOptions`], planners without warm starts refuse any
+    /// [`WarmStart`] ([`refuse_options_and_warm`]).
+    fn plan(&mut self, jobs: &[PlanJob]) -> Result<Vec<Plan>, crate::error::ModelError>;
+}
 
-    /// [`Planner::plan_batch_with`] where request `i` may be warm-started from `warm[i]`
-    /// ([`WarmStart`]); `warm` is empty (all cold) or has one entry per request. Planners
-    /// without warm starts refuse any `Some`.
-    fn plan_batch_warm(
-        &mut self,
-        requests: &[PlanRequest],
-        options: &[PlanOptions],
-        warm: &[Option<WarmStart>],
-    ) -> Result<Vec<Plan>, crate::ModelError> {
-        if let Some(i) = warm.iter().position(Option::is_some) {
-            return Err(crate::ModelError::Request(format!(
-                "request {i}: model `{}` takes no warm start",
-                self.info().name
-            )));
-        }
-        self.plan_batch_with(requests, options)
+/// The error of a planner that takes neither sampler options nor warm starts (`model` names
+/// it) for the first job that has one: a warm start is named before options.
+pub fn refuse_options_and_warm(
+    jobs: &[PlanJob],
+    model: &str,
+) -> Result<(), crate::error::ModelError> {
+    if let Some(i) = jobs.iter().position(|j| j.warm.is_some()) {
+        return Err(request_err(
+            i,
+            format!("model `{model}` takes no warm start"),
+        ));
     }
+    if let Some(i) = jobs
+        .iter()
+        .position(|j| j.options != PlanOptions::default())
+    {
+        return Err(request_err(
+            i,
+            format!("model `{model}` takes no sampler options"),
+        ));
+    }
+    Ok(())
 }
 
 // ---------------------------------------------------------------------------------------------
 // Batch plumbing shared by the planners of this crate.
 
 /// Error `request {i}: {msg}`.
-pub fn request_err(i: usize, msg: String) -> crate::ModelError {
-    crate::ModelError::Request(format!("request {i}: {msg}"))
+pub fn request_err(i: usize, msg: String) -> crate::error::ModelError {
+    crate::error::ModelError::Request(format!("request {i}: {msg}"))
 }
 
 /// Request `i`'s state has `obs_dim` finite values (`model` names the model in the error).
@@ -207,7 +244,7 @@ pub fn check_state(
     state: &[f32],
     obs_dim: usize,
     model: &str,
-) -> Result<(), crate::ModelError> {
+) -> Result<(), crate::error::ModelError> {
     if state.len() != obs_dim {
         return Err(request_err(
             i,
@@ -229,7 +266,7 @@ pub fn check_count(
     what: &str,
     value: usize,
     max: usize,
-) -> Result<usize, crate::ModelError> {
+) -> Result<usize, crate::error::ModelError> {
     if value == 0 || value > max {
         return Err(request_err(
             i,
@@ -312,7 +349,7 @@ pub fn finish_plan(
 }
 
 /// Every request's plan, or an error naming the first request left unplanned.
-pub fn collect_plans(plans: Vec<Option<Plan>>) -> Result<Vec<Plan>, crate::ModelError> {
+pub fn collect_plans(plans: Vec<Option<Plan>>) -> Result<Vec<Plan>, crate::error::ModelError> {
     plans
         .into_iter()
         .enumerate()

@@ -41,10 +41,9 @@ use burn::tensor::{Device, Tensor};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::ModelError;
 use crate::api::{
-    CandidateRows, ModelInfo, Plan, PlanRequest, Planner, PlannerKind, check_count, check_state,
-    collect_plans, finish_plan, group_by, request_err,
+    CandidateRows, ModelInfo, Plan, PlanJob, PlanRequest, Planner, PlannerKind, check_count,
+    check_state, collect_plans, finish_plan, group_by, refuse_options_and_warm, request_err,
 };
 use crate::backend::Backend;
 use crate::bundle::{
@@ -54,6 +53,7 @@ use crate::bundle::{
 use crate::diffusion::{
     DiffusionConfig, Schedule, draw_noise, inpaint, reverse_step, seeded_rngs, split_trajectory,
 };
+use crate::error::ModelError;
 use crate::nn::{tensor2, tensor3, to_vec};
 use crate::preset::Preset;
 use crate::unet::{N_CONTEXTS, TemporalUnet, UnetConfig};
@@ -498,7 +498,9 @@ impl Planner for ValueGuidedPlanner {
         &self.info
     }
 
-    fn plan_batch(&mut self, requests: &[PlanRequest]) -> Result<Vec<Plan>, ModelError> {
+    fn plan(&mut self, jobs: &[PlanJob]) -> Result<Vec<Plan>, ModelError> {
+        refuse_options_and_warm(jobs, &self.info.name)?;
+        let requests: Vec<&PlanRequest> = jobs.iter().map(|j| &j.request).collect();
         let m = &self.manifest;
         let (a, o, h) = (m.act_dim, m.obs_dim, m.horizon);
         let c = a + o;
@@ -532,7 +534,7 @@ impl Planner for ValueGuidedPlanner {
         for ((steps, sbits), members) in groups {
             let mut rows = CandidateRows::default();
             for &i in &members {
-                rows.push(i, &requests[i], &m.obs_normalizer, checked[i].2);
+                rows.push(i, requests[i], &m.obs_normalizer, checked[i].2);
             }
             let sampled =
                 self.sample_normalized(&rows.state0, &rows.seeds, steps, f32::from_bits(sbits))?;

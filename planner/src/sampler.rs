@@ -6,19 +6,22 @@
 //! candidates by their dynamics score (Eq. 4) under the classifier and keep the best -> with
 //! `r+ds+ia`, replace the first action by the inverse model's `I_target(s_0, s_1)`.
 
+use std::path::Path;
+
 use burn::tensor::Device;
 
-use crate::ModelError;
 use crate::api::{
-    CandidateRows, ModelInfo, Plan, PlanOptions, PlanRequest, Planner, PlannerKind, WarmStart,
-    check_count, check_state, collect_plans, finish_plan, group_by, request_err,
+    CandidateRows, ModelInfo, Plan, PlanJob, PlanOptions, PlanRequest, Planner, PlannerKind,
+    WarmStart, check_count, check_state, collect_plans, finish_plan, group_by, request_err,
 };
-use crate::bundle::{Manifest, PlannerParts};
+use crate::backend::Backend;
+use crate::bundle::{Manifest, PlannerParts, load_parts};
 use crate::context::{ContextModels, dynamics_score};
 use crate::diffusion::{
-    SampleSpec, Sampler, join_trajectory, sample, sample_warm, seeded_rngs, shift_plan,
-    split_trajectory,
+    Denoiser, Dims, SampleSpec, Sampler, join_trajectory, sample, sample_warm, seeded_rngs,
+    shift_plan, split_trajectory,
 };
+use crate::error::ModelError;
 use crate::unet::{N_CONTEXTS, TemporalUnet};
 
 /// The conditional diffusion planner of the paper.
@@ -180,16 +183,7 @@ impl DiffusionPlanner {
             steps,
             sampler,
         };
-        let trajectories = sample(
-            &self.unet,
-            &m.diffusion,
-            m.act_dim,
-            m.obs_dim,
-            m.horizon,
-            &spec,
-            &mut rngs,
-            &self.device,
-        )?;
+        let trajectories = sample(&self.denoiser(), &spec, &mut rngs)?;
         Ok(SampledPlans {
             trajectories,
             rows: seeds.len(),
@@ -233,60 +227,45 @@ impl DiffusionPlanner {
     }
 }
 
+impl DiffusionPlanner {
+    /// The reverse process's fixed parts for this model.
+    fn denoiser(&self) -> Denoiser<'_> {
+        let m = &self.manifest;
+        Denoiser {
+            model: &self.unet,
+            cfg: &m.diffusion,
+            dims: Dims {
+                act_dim: m.act_dim,
+                obs_dim: m.obs_dim,
+                horizon: m.horizon,
+            },
+            device: &self.device,
+        }
+    }
+}
+
 impl Planner for DiffusionPlanner {
     fn info(&self) -> &ModelInfo {
         &self.info
     }
 
-    fn plan_batch(&mut self, requests: &[PlanRequest]) -> Result<Vec<Plan>, ModelError> {
-        self.plan_batch_with(requests, &[])
-    }
-
-    fn plan_batch_with(
-        &mut self,
-        requests: &[PlanRequest],
-        options: &[PlanOptions],
-    ) -> Result<Vec<Plan>, ModelError> {
-        self.plan_batch_warm(requests, options, &[])
-    }
-
-    fn plan_batch_warm(
-        &mut self,
-        requests: &[PlanRequest],
-        options: &[PlanOptions],
-        warm: &[Option<WarmStart>],
-    ) -> Result<Vec<Plan>, ModelError> {
-        if requests.is_empty() {
+    fn plan(&mut self, jobs: &[PlanJob]) -> Result<Vec<Plan>, ModelError> {
+        if jobs.is_empty() {
             return Ok(Vec::new());
         }
-        if !options.is_empty() && options.len() != requests.len() {
-            return Err(ModelError::Request(format!(
-                "{} plan options for {} requests (give none or one per request)",
-                options.len(),
-                requests.len()
-            )));
-        }
-        if !warm.is_empty() && warm.len() != requests.len() {
-            return Err(ModelError::Request(format!(
-                "{} warm starts for {} requests (give none or one per request)",
-                warm.len(),
-                requests.len()
-            )));
-        }
-        let warm_of = |i: usize| warm.get(i).and_then(Option::as_ref);
-        for i in 0..requests.len() {
+        let warm_of = |i: usize| jobs[i].warm.as_ref();
+        for i in 0..jobs.len() {
             if let Some(w) = warm_of(i) {
                 self.validate_warm(w, i)?;
             }
         }
-        let default_options = PlanOptions::default();
         let m = &self.manifest;
         let (a, o, h) = (m.act_dim, m.obs_dim, m.horizon);
         let c = a + o;
-        let checked: Vec<(usize, f32, usize, Sampler)> = requests
+        let checked: Vec<(usize, f32, usize, Sampler)> = jobs
             .iter()
             .enumerate()
-            .map(|(i, r)| self.validate(r, options.get(i).unwrap_or(&default_options), i))
+            .map(|(i, j)| self.validate(&j.request, &j.options, i))
             .collect::<Result<_, _>>()?;
 
         // Requests sharing (steps, guidance, sampler, warm-start noise steps) are sampled
@@ -305,14 +284,14 @@ impl Planner for DiffusionPlanner {
                 }),
         );
 
-        let mut plans: Vec<Option<Plan>> = vec![None; requests.len()];
+        let mut plans: Vec<Option<Plan>> = vec![None; jobs.len()];
         for ((steps, wbits, sampler, noise_steps), members) in groups {
             let w = f32::from_bits(wbits);
             let mut rows = CandidateRows::default();
             let mut contexts = Vec::new();
             let mut init = Vec::new();
             for &i in &members {
-                let r = &requests[i];
+                let r = &jobs[i].request;
                 rows.push(i, r, &m.obs_normalizer, checked[i].2);
                 let prev = warm_of(i).map(|ws| self.warm_trajectory(ws));
                 for _ in 0..checked[i].2 {
@@ -335,18 +314,7 @@ impl Planner for DiffusionPlanner {
                         sampler,
                     };
                     let mut rngs = seeded_rngs(seeds);
-                    let trajectories = sample_warm(
-                        &self.unet,
-                        &m.diffusion,
-                        a,
-                        o,
-                        h,
-                        &spec,
-                        &init,
-                        n,
-                        &mut rngs,
-                        &self.device,
-                    )?;
+                    let trajectories = sample_warm(&self.denoiser(), &spec, &init, n, &mut rngs)?;
                     SampledPlans {
                         trajectories,
                         rows: seeds.len(),
@@ -378,7 +346,7 @@ impl Planner for DiffusionPlanner {
                     actions,
                     &m.obs_normalizer,
                     &m.act_normalizer,
-                    &requests[i].state,
+                    &jobs[i].request.state,
                     a,
                     PlannerKind::ConditionalDiffusion,
                 ));
@@ -386,4 +354,22 @@ impl Planner for DiffusionPlanner {
         }
         collect_plans(plans)
     }
+}
+
+/// Load the bundle at `dir` as a planner exposed under `name`, on the CPU (flex) backend.
+/// Refuses missing or corrupt weights or manifest, and weights whose shapes disagree with the
+/// manifest, naming the file and what was wrong.
+pub fn load_planner(dir: &Path, name: &str) -> Result<Box<dyn Planner>, ModelError> {
+    load_planner_on(dir, name, Backend::Flex)
+}
+
+/// [`load_planner`] on `backend` (refused if this build lacks it).
+pub fn load_planner_on(
+    dir: &Path,
+    name: &str,
+    backend: Backend,
+) -> Result<Box<dyn Planner>, ModelError> {
+    let device = backend.device()?;
+    let parts = load_parts(dir, &device)?;
+    Ok(Box::new(DiffusionPlanner::new(name, parts, device)))
 }

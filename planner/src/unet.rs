@@ -10,7 +10,7 @@ use burn::nn::{GroupNorm, GroupNormConfig, Linear, LinearConfig, PaddingConfig1d
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
-use crate::ModelError;
+use crate::error::ModelError;
 use crate::kernels::{
     Kernels, conv_block_host, conv_transpose1d_cm, conv_transpose1d_host, conv1d_cm, conv1d_host,
     group_norm_cm,
@@ -626,7 +626,7 @@ mod tests {
             let (obs, act) = (11, 3);
             let h = preset.horizon(env);
             let unet = preset.unet(env, obs + act).init(&device);
-            // 16 rows take the fused path's Winograd convolutions (crate::winograd) at every
+            // 16 rows take the fused path's Winograd convolutions (crate::kernels::winograd) at every
             // level whose length is a multiple of 4; 3 rows only where 3 * length >= 64.
             for b in [3, 16] {
                 let x =

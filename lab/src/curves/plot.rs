@@ -4,7 +4,7 @@ use std::path::Path;
 
 use plotters::prelude::*;
 
-use crate::error::{Context as _, LabError, Result};
+use crate::error::{LabError, Result};
 
 /// A curve's point over training seeds.
 #[derive(Debug, Clone, serde::Serialize)]
@@ -35,9 +35,10 @@ pub(crate) fn plot(
         .fold(10.0f64, f64::max)
         * 1.15;
     let y_lo = all.map(|p| p.mean - p.sem).fold(0.0f64, f64::min);
-    let tmp = path.with_extension("tmp.png");
-    {
-        let root = BitMapBackend::new(&tmp, (820, 520)).into_drawing_area();
+    let io_err =
+        |p: &Path, e: std::io::Error| LabError::msg(format!("cannot write {}: {e}", p.display()));
+    offdyn_models::io::write_atomic_with(path, io_err, |tmp| {
+        let root = BitMapBackend::new(tmp, (820, 520)).into_drawing_area();
         root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
         let mut chart = ChartBuilder::on(&root)
             .caption(
@@ -104,7 +105,6 @@ pub(crate) fn plot(
             .draw()
             .map_err(|e| err(e.to_string()))?;
         root.present().map_err(|e| err(e.to_string()))?;
-    }
-    std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))?;
-    Ok(())
+        Ok(())
+    })
 }

@@ -7,7 +7,7 @@ use plotters::prelude::*;
 
 use super::cells::{ABLATION_METHODS, Cell, CellMap, Cells, ablation_label, list_w};
 use super::page::rel_fig;
-use crate::error::{Context as _, LabError, Result};
+use crate::error::{LabError, Result};
 use crate::method::Method;
 
 /// The Figure 2 section; draws `ablation.png` into `fig_dir` when an ablation run finished.
@@ -104,11 +104,12 @@ fn plot_ablation(path: &Path, groups: &[BarGroup]) -> Result<()> {
         RGBColor(0, 150, 60),    // r+ds+id: green
         RGBColor(150, 220, 140), // r+ds+ia: light green
     ];
-    let tmp = path.with_extension("tmp.png");
     let err = |e: String| LabError::msg(format!("plot {}: {e}", path.display()));
-    {
+    let io_err =
+        |p: &Path, e: std::io::Error| LabError::msg(format!("cannot write {}: {e}", p.display()));
+    offdyn_models::io::write_atomic_with(path, io_err, |tmp| {
         let width = (240 * groups.len() as u32 + 200).max(700);
-        let root = BitMapBackend::new(&tmp, (width, 480)).into_drawing_area();
+        let root = BitMapBackend::new(tmp, (width, 480)).into_drawing_area();
         root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
         let vals = groups
             .iter()
@@ -202,6 +203,6 @@ fn plot_ablation(path: &Path, groups: &[BarGroup]) -> Result<()> {
             .draw()
             .map_err(|e| err(e.to_string()))?;
         root.present().map_err(|e| err(e.to_string()))?;
-    }
-    std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))
+        Ok(())
+    })
 }

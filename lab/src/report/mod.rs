@@ -50,9 +50,8 @@ pub fn build(runs_dir: &Path, out: &Path, grids: &[Grid], datasets_dir: &Path) -
     runs::grids(w, grids, runs_dir)?;
     runs::runs(w, &runs)?;
 
-    let tmp = out.with_extension("md.tmp");
-    std::fs::write(&tmp, &p).with_context(|| format!("cannot write {}", tmp.display()))?;
-    std::fs::rename(&tmp, out).with_context(|| format!("cannot write {}", out.display()))?;
+    offdyn_models::io::write_atomic(out, p.as_bytes())
+        .with_context(|| format!("cannot write {}", out.display()))?;
     Ok(p)
 }
 

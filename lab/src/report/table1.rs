@@ -195,9 +195,7 @@ pub(crate) fn table1(
     let json = table1_json(&budget_names, settings, &target_data, cells);
     let json_path = fig_dir.join("table1.json");
     let text = serde_json::to_string_pretty(&json)? + "\n";
-    let tmp = json_path.with_extension("json.tmp");
-    std::fs::write(&tmp, text).with_context(|| format!("cannot write {}", tmp.display()))?;
-    std::fs::rename(&tmp, &json_path)
+    offdyn_models::io::write_atomic(&json_path, text.as_bytes())
         .with_context(|| format!("cannot write {}", json_path.display()))?;
 
     Ok(target_data)

@@ -5,14 +5,15 @@
 //! the result back as a `Vec` copies it once more. In a batch-32 `paper` plan, memmove and
 //! memset were 7.3% of the time, the copy in burn flex's `FlexTensor::empty` alone 2%
 //! (`perf record --call-graph dwarf` on `batch_scaling --untrained paper --sizes 32`, at
-//! 49106c0). The host kernels ([`crate::winograd`], [`crate::kernels`]) hold their operands
+//! 49106c0). The host kernels ([`crate::kernels::winograd`], [`crate::kernels`]) hold their
+//! operands
 //! on the host already, so they multiply here, into buffers they own or reuse.
 //!
 //! This is the crate's one `unsafe` block: `gemm::gemm` takes raw pointers and strides. The
 //! safe wrapper checks every length against the dimensions, so the pointers it passes cover
 //! exactly the slices it was given.
 
-use crate::ModelError;
+use crate::error::ModelError;
 
 /// `dst = lhs · rhs` for row-major, contiguous `lhs` `[m, k]`, `rhs` `[k, n]` and `dst`
 /// `[m, n]`, on the calling thread (the callers already split the batch across threads).
