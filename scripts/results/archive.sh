@@ -45,7 +45,7 @@ if [[ -d runs/curves ]]; then
     for f in points.json config.json train/summary.json; do
       [[ -f "$cell/$f" ]] && copy "$cell/$f" "$dest/curves/$rel/$f"
     done
-    find "$cell/train/snapshots" -name snapshot.json | while read -r s; do
+    [[ -d "$cell/train/snapshots" ]] && find "$cell/train/snapshots" -name snapshot.json | while read -r s; do
       copy "$s" "$dest/curves/$rel/${s#"$cell/"}"
     done
     find "$cell" -maxdepth 2 -path "*/eval-*" \( -name summary.json -o -name episodes.jsonl \) | while read -r e; do
