@@ -7,7 +7,7 @@ mod common;
 
 use std::path::{Path, PathBuf};
 
-use common::{offdyn, repo_root, text};
+use common::{collect_tiny_hopper_sets, offdyn, repo_root, text};
 
 fn scratch(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("offdyn-cli-variants-{}-{name}", std::process::id()));
@@ -108,29 +108,7 @@ fn a_bad_variants_file_is_refused_before_anything_is_written() {
 /// file), collected by the committed policies; returns the variants file.
 fn collect_user_variant(data: &Path, cwd: &Path) -> PathBuf {
     let file = repo_root().join("envs/examples/odrl-shifts.json");
-    let policies = repo_root().join("policies");
-    for (what, name, size) in [
-        ("--source", "hopper", "1500"),
-        ("--target", "hopper-odrl-gravity-0.5", "300"),
-    ] {
-        let o = offdyn(
-            &[
-                "collect",
-                "--variants",
-                file.to_str().unwrap(),
-                what,
-                name,
-                "--size",
-                size,
-                "--policies-dir",
-                policies.to_str().unwrap(),
-                "--data-dir",
-                data.to_str().unwrap(),
-            ],
-            cwd,
-        );
-        assert!(o.status.success(), "collect {name}: {}", text(&o));
-    }
+    collect_tiny_hopper_sets(data, cwd, "hopper-odrl-gravity-0.5", Some(&file));
     file
 }
 

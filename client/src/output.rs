@@ -7,12 +7,9 @@ use serde::Serialize;
 
 use crate::ClientError;
 
-/// Write `value` as pretty JSON to `path` atomically ([`write_atomic`]).
+/// Write `value` as pretty JSON to `path` atomically (`offdyn_planner::io::write_json_atomic`).
 pub fn write_json_atomic<T: Serialize>(path: &Path, value: &T) -> Result<(), ClientError> {
-    let mut bytes = serde_json::to_vec_pretty(value)
-        .map_err(|e| ClientError::io(path, std::io::Error::other(e)))?;
-    bytes.push(b'\n');
-    write_atomic(path, &bytes)
+    offdyn_planner::io::write_json_atomic(path, value).map_err(|e| ClientError::io(path, e))
 }
 
 /// Write `bytes` to `path` atomically (`offdyn_planner::io::write_atomic`: a temporary file in

@@ -244,9 +244,7 @@ pub const COMPUTE_FILE: &str = "compute.json";
 
 /// Writes `value` as pretty JSON to `path` through a temporary file and a rename.
 pub fn write_json_atomic<T: Serialize>(path: &Path, value: &T) -> Result<()> {
-    let mut bytes = serde_json::to_vec_pretty(value)?;
-    bytes.push(b'\n');
-    offdyn_models::io::write_atomic(path, &bytes)
+    offdyn_models::io::write_json_atomic(path, value)
         .with_context(|| format!("cannot write {}", path.display()))
 }
 

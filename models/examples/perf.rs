@@ -257,7 +257,7 @@ fn main() -> Result<()> {
             let opts = [PlanOptions {
                 sampler: Some(Sampler::ddim(0.0)),
             }];
-            let jobs = with_options(&req, &opts);
+            let jobs = PlanJob::cold_with_options(&req, &opts).expect("one options per request");
             let s = timed(iters, 2, || {
                 std::hint::black_box(planner.plan(&jobs).expect("plan"));
             });
@@ -646,17 +646,4 @@ fn print_report(r: &Value) {
         "\n(wall time of this run: {:.0} s)",
         r["wall_s"].as_f64().unwrap_or(0.0)
     );
-}
-
-/// One job per request, request `i` with `options[i]`.
-fn with_options(
-    requests: &[offdyn_models::PlanRequest],
-    options: &[offdyn_models::PlanOptions],
-) -> Vec<PlanJob> {
-    assert_eq!(requests.len(), options.len());
-    requests
-        .iter()
-        .zip(options)
-        .map(|(r, o)| PlanJob::new(r.clone()).with_options(*o))
-        .collect()
 }

@@ -67,14 +67,19 @@ fn plans_match_flex_for_the_same_seed() {
     ];
     let want = flex.plan(&PlanJob::cold(&requests)).expect("flex plans");
     let want_ddim = flex
-        .plan(&with_options(&requests, &ddim))
+        .plan(&PlanJob::cold_with_options(&requests, &ddim).expect("one options per request"))
         .expect("flex DDIM");
     for backend in others() {
         let mut other = load_planner_on(&dir, "other", backend).expect("planner loads");
         for (got, want) in [
             (other.plan(&PlanJob::cold(&requests)).expect("plans"), &want),
             (
-                other.plan(&with_options(&requests, &ddim)).expect("DDIM"),
+                other
+                    .plan(
+                        &PlanJob::cold_with_options(&requests, &ddim)
+                            .expect("one options per request"),
+                    )
+                    .expect("DDIM"),
                 &want_ddim,
             ),
         ] {
@@ -152,17 +157,4 @@ fn loss_and_gradients_match_flex() {
             );
         }
     }
-}
-
-/// One job per request, request `i` with `options[i]`.
-fn with_options(
-    requests: &[offdyn_models::PlanRequest],
-    options: &[offdyn_models::PlanOptions],
-) -> Vec<PlanJob> {
-    assert_eq!(requests.len(), options.len());
-    requests
-        .iter()
-        .zip(options)
-        .map(|(r, o)| PlanJob::new(r.clone()).with_options(*o))
-        .collect()
 }

@@ -200,16 +200,21 @@ fn samplers_are_chosen_per_request_and_per_bundle() {
         sampler: Some(Sampler::ddim(0.0)),
     }];
     let ddpm = planner.plan(&PlanJob::cold(&req)).expect("ddpm");
-    let a = planner.plan(&with_options(&req, &ddim)).expect("ddim");
+    let a = planner
+        .plan(&PlanJob::cold_with_options(&req, &ddim).expect("one options per request"))
+        .expect("ddim");
     let b = planner
-        .plan(&with_options(&req, &ddim))
+        .plan(&PlanJob::cold_with_options(&req, &ddim).expect("one options per request"))
         .expect("ddim again");
     assert_eq!(a, b);
     assert_ne!(a, ddpm);
     // Mixed batch: each request gets its own sampler.
     let two = [request(Some(3)), request(Some(3))];
     let mixed = planner
-        .plan(&with_options(&two, &[PlanOptions::default(), ddim[0]]))
+        .plan(
+            &PlanJob::cold_with_options(&two, &[PlanOptions::default(), ddim[0]])
+                .expect("one options per request"),
+        )
         .expect("mixed");
     assert_eq!(mixed[0], ddpm[0]);
     assert_eq!(mixed[1], a[0]);
@@ -217,7 +222,9 @@ fn samplers_are_chosen_per_request_and_per_bundle() {
     let bad = [PlanOptions {
         sampler: Some(Sampler::ddim(2.0)),
     }];
-    let e = planner.plan(&with_options(&req, &bad)).expect_err("eta 2");
+    let e = planner
+        .plan(&PlanJob::cold_with_options(&req, &bad).expect("one options per request"))
+        .expect_err("eta 2");
     assert!(e.to_string().contains("eta"), "{e}");
 
     // A bundle whose manifest defaults to DDIM plans like the per-request choice; a manifest
@@ -397,17 +404,4 @@ fn the_target_context_plans_target_like_transitions() {
         target > source,
         "target context {target} does not plan more target-like transitions than the source context {source}"
     );
-}
-
-/// One job per request, request `i` with `options[i]`.
-fn with_options(
-    requests: &[offdyn_models::PlanRequest],
-    options: &[offdyn_models::PlanOptions],
-) -> Vec<PlanJob> {
-    assert_eq!(requests.len(), options.len());
-    requests
-        .iter()
-        .zip(options)
-        .map(|(r, o)| PlanJob::new(r.clone()).with_options(*o))
-        .collect()
 }

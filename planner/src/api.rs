@@ -176,6 +176,20 @@ impl PlanJob {
         requests.iter().cloned().map(PlanJob::new).collect()
     }
 
+    /// Cold jobs, request `i` with `options[i]`; `None` when the lengths differ.
+    pub fn cold_with_options(
+        requests: &[PlanRequest],
+        options: &[PlanOptions],
+    ) -> Option<Vec<PlanJob>> {
+        (requests.len() == options.len()).then(|| {
+            requests
+                .iter()
+                .zip(options)
+                .map(|(r, o)| PlanJob::new(r.clone()).with_options(*o))
+                .collect()
+        })
+    }
+
     /// This job with `options`.
     pub fn with_options(mut self, options: PlanOptions) -> Self {
         self.options = options;

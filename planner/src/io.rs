@@ -13,6 +13,17 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     write_atomic_with(path, |_, e| e, |tmp| std::fs::write(tmp, bytes))
 }
 
+/// Write `value` to `path` atomically as pretty JSON with a trailing newline (the run
+/// directories' `*.json` files).
+///
+/// # Errors
+/// A serialization error (as [`std::io::ErrorKind::Other`]) or [`write_atomic`]'s.
+pub fn write_json_atomic<T: serde::Serialize>(path: &Path, value: &T) -> std::io::Result<()> {
+    let mut bytes = serde_json::to_vec_pretty(value).map_err(std::io::Error::other)?;
+    bytes.push(b'\n');
+    write_atomic(path, &bytes)
+}
+
 /// Write the file at `path` atomically through `write`, which fills the temporary file at the
 /// path it is given: a new file in `path`'s directory (created if missing) named `.<name>.…`
 /// with `path`'s extension, so writers that pick a format by extension (image encoders) work.

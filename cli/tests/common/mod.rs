@@ -44,25 +44,29 @@ pub fn offdyn(args: &[&str], cwd: &Path) -> Output {
 /// Tiny hopper datasets under `data`, collected in real MuJoCo by the committed policies:
 /// `hopper-medium-expert.hdf5` (1,500 transitions) and `hopper-leg-size-target.hdf5` (300).
 pub fn collect_tiny_hopper(data: &Path, cwd: &Path) {
+    collect_tiny_hopper_sets(data, cwd, "hopper-leg-size", None);
+}
+
+/// Tiny hopper datasets under `data`: the source set (1,500 transitions) and 300 transitions
+/// of the `target` variant, which may be one of a `variants` file (`--variants`).
+pub fn collect_tiny_hopper_sets(data: &Path, cwd: &Path, target: &str, variants: Option<&Path>) {
     let policies = repo_root().join("policies");
-    for (what, name, size) in [
-        ("--source", "hopper", "1500"),
-        ("--target", "hopper-leg-size", "300"),
-    ] {
-        let o = offdyn(
-            &[
-                "collect",
-                what,
-                name,
-                "--size",
-                size,
-                "--policies-dir",
-                policies.to_str().unwrap(),
-                "--data-dir",
-                data.to_str().unwrap(),
-            ],
-            cwd,
-        );
+    for (what, name, size) in [("--source", "hopper", "1500"), ("--target", target, "300")] {
+        let mut args = vec!["collect"];
+        if let Some(file) = variants {
+            args.extend(["--variants", file.to_str().unwrap()]);
+        }
+        args.extend([
+            what,
+            name,
+            "--size",
+            size,
+            "--policies-dir",
+            policies.to_str().unwrap(),
+            "--data-dir",
+            data.to_str().unwrap(),
+        ]);
+        let o = offdyn(&args, cwd);
         assert!(o.status.success(), "collect {name}: {}", text(&o));
     }
 }
