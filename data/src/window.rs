@@ -129,16 +129,27 @@ pub use offdyn_planner::normalize::ReturnScale;
 /// R(tau) for every window: the discounted return from the window's start to the end of its
 /// episode, `sum_{t=start}^{end-1} gamma^(t-start) r_t` (Decision Diffuser's return condition,
 /// which looks past the window to the episode end), then min-max scaled over all windows of the
-/// index into `[0, 1]` (see [`ReturnScale`]). Returns the scaled values, in window order, and the
-/// scale. Accumulates in f64. An empty index gives an empty vector and a zero scale.
-pub fn window_returns(ds: &Dataset, idx: &WindowIndex, gamma: f32) -> (Vec<f32>, ReturnScale) {
+/// index into `[0, 1]` (see [`ReturnScale`]). `termination_penalty` is added to the reward of
+/// every transition flagged `terminals` (a fall, not a time limit), as Diffuser's datasets do
+/// (its locomotion config: -100), so windows that lead into a fall read lower than windows of
+/// the same speed that do not; 0 leaves the rewards as they are. Returns the scaled values, in
+/// window order, and the scale. Accumulates in f64. An empty index gives an empty vector and a
+/// zero scale.
+pub fn window_returns(
+    ds: &Dataset,
+    idx: &WindowIndex,
+    gamma: f32,
+    termination_penalty: f32,
+) -> (Vec<f32>, ReturnScale) {
     let g = f64::from(gamma);
+    let penalty = f64::from(termination_penalty);
     // Suffix discounted returns of each transition within its episode.
     let mut to_go = vec![0.0f64; ds.len()];
     for ep in &idx.episodes {
         let mut acc = 0.0f64;
         for t in (ep.start..ep.end()).rev() {
-            acc = f64::from(ds.rewards[t]) + g * acc;
+            let r = f64::from(ds.rewards[t]) + if ds.terminals[t] { penalty } else { 0.0 };
+            acc = r + g * acc;
             to_go[t] = acc;
         }
     }

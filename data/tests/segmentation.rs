@@ -88,7 +88,7 @@ fn window_returns_are_discounted_to_episode_end_and_scaled_to_unit_interval() {
     // Episode A: rows 0..3 rewards 1, 2, 3 (terminal at 2); episode B: rows 3..5 rewards 0, 10.
     let ds = dataset(&[1.0, 2.0, 3.0, 0.0, 10.0], &[2], &[]);
     let idx = window_index(&ds, 2);
-    let (r, scale) = window_returns(&ds, &idx, 0.5);
+    let (r, scale) = window_returns(&ds, &idx, 0.5, 0.0);
     // Raw: row0 = 1 + 0.5*2 + 0.25*3 = 2.75; row1 = 2 + 1.5 = 3.5; row2 = 3; row3 = 0 + 5 = 5;
     // row4 = 10. The return runs past the window (horizon 2) to the episode end.
     assert_eq!(scale.gamma, 0.5);
@@ -106,9 +106,26 @@ fn window_returns_are_discounted_to_episode_end_and_scaled_to_unit_interval() {
 }
 
 #[test]
+fn termination_penalty_lowers_windows_before_a_terminal_only() {
+    // Episode A ends on a terminal at row 2; episode B (rows 3..5) on a timeout.
+    let ds = dataset(&[1.0, 2.0, 3.0, 0.0, 10.0], &[2], &[4]);
+    let idx = window_index(&ds, 2);
+    let (plain, s0) = window_returns(&ds, &idx, 0.5, 0.0);
+    let (pen, s1) = window_returns(&ds, &idx, 0.5, -8.0);
+    let raw = |r: &[f32], s: &offdyn_data::ReturnScale| -> Vec<f32> {
+        r.iter().map(|&v| s.unscale(v)).collect()
+    };
+    let (a, b) = (raw(&plain, &s0), raw(&pen, &s1));
+    // Row 2 is the terminal itself: 3 - 8; rows 1 and 0 see it discounted by 0.5 and 0.25.
+    for (w, want) in [(0, -2.0f32), (1, -4.0), (2, -8.0), (3, 0.0), (4, 0.0)] {
+        assert!((b[w] - a[w] - want).abs() < 1e-5, "window {w}: {} vs {}", b[w], a[w]);
+    }
+}
+
+#[test]
 fn constant_returns_scale_to_one_half() {
     let ds = dataset(&[1.0, 1.0], &[0, 1], &[]);
-    let (r, _) = window_returns(&ds, &window_index(&ds, 4), 0.99);
+    let (r, _) = window_returns(&ds, &window_index(&ds, 4), 0.99, 0.0);
     assert_eq!(r, vec![0.5, 0.5]);
 }
 

@@ -87,6 +87,10 @@ pub struct DiffuserTrainConfig {
     /// Discount of the value target (Diffuser's value config: 0.997; here 0.99 like the
     /// method's return context).
     pub discount: f32,
+    /// Added to the reward of every terminal transition before the value targets are computed
+    /// (Diffuser's locomotion config: -100; configs written before this field: 0).
+    #[serde(default)]
+    pub termination_penalty: f32,
     /// Denoiser training.
     pub denoiser: NetStageConfig,
     /// Value-model training.
@@ -148,6 +152,8 @@ impl DiffuserTrainConfig {
             preset,
             seed: 0,
             discount: 0.99,
+            // Diffuser's locomotion config; the cpu budget's runs predate it and keep none.
+            termination_penalty: if preset == Preset::Paper { -100.0 } else { 0.0 },
             denoiser: NetStageConfig {
                 steps: den,
                 finetune_steps: ft_den,
@@ -196,6 +202,12 @@ impl DiffuserTrainConfig {
         }
         if !(self.discount.is_finite() && (0.0..=1.0).contains(&self.discount)) {
             return bad(format!("discount must be in [0, 1], got {}", self.discount));
+        }
+        if !self.termination_penalty.is_finite() {
+            return bad(format!(
+                "termination_penalty must be finite, got {}",
+                self.termination_penalty
+            ));
         }
         for (name, s) in [("denoiser", &self.denoiser), ("value", &self.value)] {
             if s.steps == 0 || s.batch_size == 0 {
@@ -520,7 +532,7 @@ pub fn run_diffuser_on(
     let pre = Prepared::new(pre, horizon, &obs_n, &act_n);
     let ft = ft.map(|t| Prepared::new(t, horizon, &obs_n, &act_n));
     let raw_returns = |p: &Prepared| -> Vec<f32> {
-        let (scaled, s) = window_returns(&p.data, &p.windows, cfg.discount);
+        let (scaled, s) = window_returns(&p.data, &p.windows, cfg.discount, cfg.termination_penalty);
         scaled.iter().map(|&r| s.unscale(r)).collect()
     };
     let raw_pre = raw_returns(&pre);

@@ -136,6 +136,9 @@ pub struct ContextStats {
     pub inverse_context_max: f32,
     /// Discount of the return context.
     pub return_gamma: f32,
+    /// Penalty added to terminal rewards before the returns were computed (absent: 0).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub termination_penalty: f32,
     /// Smallest raw discounted window return (maps to 0).
     pub return_min: f32,
     /// Largest raw discounted window return of the windows named by `return_reference` (maps
@@ -144,6 +147,10 @@ pub struct ContextStats {
     /// Which windows `return_max` was taken over (bundles written before this field: joint).
     #[serde(default)]
     pub return_reference: ReturnReference,
+}
+
+fn is_zero(v: &f32) -> bool {
+    *v == 0.0
 }
 
 impl ContextStats {
@@ -158,6 +165,7 @@ impl ContextStats {
             kappa: 1.0,
             inverse_context_max: 1.0,
             return_gamma: 0.99,
+            termination_penalty: 0.0,
             return_min: 0.0,
             return_max: 1.0,
             return_reference: ReturnReference::Joint,

@@ -54,6 +54,10 @@ pub struct DenoiserStageConfig {
     pub context_dropout: f32,
     /// Discount of the return context (Decision Diffuser: 0.99).
     pub return_gamma: f32,
+    /// Added to the reward of every terminal transition (a fall) before the return context is
+    /// computed (Diffuser's datasets: -100; 0: none, and configs written before this field).
+    #[serde(default)]
+    pub termination_penalty: f32,
     /// Which windows' best return the return context's 1 stands for (configs written before
     /// this field existed: `joint`).
     #[serde(default)]
@@ -220,6 +224,7 @@ impl TrainConfig {
                 },
                 context_dropout: 0.5,
                 return_gamma: 0.99,
+                termination_penalty: 0.0,
                 return_reference: crate::context::ReturnReference::Target,
                 snapshots: Vec::new(),
             },
@@ -321,6 +326,12 @@ impl TrainConfig {
             return bad(format!(
                 "denoiser.return_gamma must be in [0, 1], got {}",
                 d.return_gamma
+            ));
+        }
+        if !d.termination_penalty.is_finite() {
+            return bad(format!(
+                "denoiser.termination_penalty must be finite, got {}",
+                d.termination_penalty
             ));
         }
         if let Some(c) = d.grad_clip_norm

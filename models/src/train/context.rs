@@ -330,8 +330,9 @@ pub fn compute_contexts(
     // Returns: each dataset's window returns back to raw units, then one [0, 1] scale whose
     // top is the best window over source ∪ target or over target alone (`context::ReturnReference`).
     let gamma = cfg.denoiser.return_gamma;
-    let (rs, ss) = window_returns(&source.data, &source.windows, gamma);
-    let (rt, st) = window_returns(&target.data, &target.windows, gamma);
+    let penalty = cfg.denoiser.termination_penalty;
+    let (rs, ss) = window_returns(&source.data, &source.windows, gamma, penalty);
+    let (rt, st) = window_returns(&target.data, &target.windows, gamma, penalty);
     let raw_s: Vec<f32> = rs.iter().map(|&r| ss.unscale(r)).collect();
     let raw_t: Vec<f32> = rt.iter().map(|&r| st.unscale(r)).collect();
     let (rmin, joint_max) = raw_s
@@ -347,6 +348,7 @@ pub fn compute_contexts(
         }
     };
     stats.return_gamma = gamma;
+    stats.termination_penalty = penalty;
     stats.return_reference = cfg.denoiser.return_reference;
     stats.return_min = rmin;
     stats.return_max = rmax;
