@@ -118,7 +118,12 @@ fn termination_penalty_lowers_windows_before_a_terminal_only() {
     let (a, b) = (raw(&plain, &s0), raw(&pen, &s1));
     // Row 2 is the terminal itself: 3 - 8; rows 1 and 0 see it discounted by 0.5 and 0.25.
     for (w, want) in [(0, -2.0f32), (1, -4.0), (2, -8.0), (3, 0.0), (4, 0.0)] {
-        assert!((b[w] - a[w] - want).abs() < 1e-5, "window {w}: {} vs {}", b[w], a[w]);
+        assert!(
+            (b[w] - a[w] - want).abs() < 1e-5,
+            "window {w}: {} vs {}",
+            b[w],
+            a[w]
+        );
     }
 }
 

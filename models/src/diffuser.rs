@@ -532,7 +532,8 @@ pub fn run_diffuser_on(
     let pre = Prepared::new(pre, horizon, &obs_n, &act_n);
     let ft = ft.map(|t| Prepared::new(t, horizon, &obs_n, &act_n));
     let raw_returns = |p: &Prepared| -> Vec<f32> {
-        let (scaled, s) = window_returns(&p.data, &p.windows, cfg.discount, cfg.termination_penalty);
+        let (scaled, s) =
+            window_returns(&p.data, &p.windows, cfg.discount, cfg.termination_penalty);
         scaled.iter().map(|&r| s.unscale(r)).collect()
     };
     let raw_pre = raw_returns(&pre);

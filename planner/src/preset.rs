@@ -41,7 +41,9 @@ impl Preset {
         }
     }
 
-    fn is_cheetah(env: &str) -> bool {
+    /// Whether `env` names HalfCheetah (any variant), whose presets use horizon 4 and their
+    /// own U-Net widths.
+    pub fn is_cheetah(env: &str) -> bool {
         env.to_ascii_lowercase()
             .replace(['-', '_'], "")
             .contains("halfcheetah")

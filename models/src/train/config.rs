@@ -139,9 +139,23 @@ pub struct TrainConfig {
     pub checkpoint_every: usize,
 }
 
-/// `cpu` preset: denoiser updates, every env (from the learning curves, docs/recipe.md:
-/// 330-650 training CPU-s a run at this count in the curves, on one core here).
+/// `cpu` preset: denoiser updates on hopper and walker2d (from the learning curves,
+/// docs/recipe.md: 400-470 training CPU-s a run at this count, on one core here).
 pub const CPU_DENOISER_STEPS: usize = 30_000;
+
+/// `cpu` preset: denoiser updates on halfcheetah, whose horizon-4 U-Net costs about half as
+/// much per update: the same training CPU as [`CPU_DENOISER_STEPS`] buys on the other envs
+/// (400-440 CPU-s a run), and 60,000 beat 30,000 on all three headline seeds (docs/recipe.md).
+pub const CPU_DENOISER_STEPS_CHEETAH: usize = 60_000;
+
+/// The `cpu` preset's denoiser updates for `env`: the same training CPU on every env.
+pub fn cpu_denoiser_steps(env: &str) -> usize {
+    if Preset::is_cheetah(env) {
+        CPU_DENOISER_STEPS_CHEETAH
+    } else {
+        CPU_DENOISER_STEPS
+    }
+}
 
 /// `cpu` preset: the EMA's decay, applied every [`CPU_EMA_EVERY`] updates from
 /// [`CPU_EMA_START`]: a time constant of about 1,000 updates, a few percent of the run (an EMA
@@ -159,7 +173,7 @@ pub const CPU_CONTEXT_STEPS: usize = 3_000;
 
 impl TrainConfig {
     /// Defaults of `preset` (paper: Diffuser's and the paper's numbers; cpu: the recipe
-    /// measured on this machine, [`CPU_DENOISER_STEPS`] updates at lr 1e-3 with an EMA sized
+    /// measured on this machine, [`cpu_denoiser_steps`] updates at lr 1e-3 with an EMA sized
     /// to the run and the return context scaled to the target data; tiny: for tests).
     pub fn new(
         env: &str,
@@ -170,7 +184,7 @@ impl TrainConfig {
     ) -> Self {
         let (cls_steps, den_steps, batch, log_every, ckpt) = match preset {
             Preset::Tiny => (40, 30, 8, 5, 10),
-            Preset::Cpu => (CPU_CONTEXT_STEPS, CPU_DENOISER_STEPS, 32, 100, 500),
+            Preset::Cpu => (CPU_CONTEXT_STEPS, cpu_denoiser_steps(env), 32, 100, 500),
             Preset::Paper => (200_000, 1_000_000, 32, 1_000, 10_000),
         };
         let mlp = MlpStageConfig {

@@ -40,8 +40,8 @@ pub(crate) use checkpoint::{LossWindow, resume_progress, save_progress, with_par
 pub use checkpoint::{StageState, adam, load_into, read_state, record_to_bytes, save_checkpoint};
 pub(crate) use config::read_json_config;
 pub use config::{
-    CPU_CONTEXT_STEPS, CPU_DENOISER_STEPS, CPU_EMA_DECAY, CPU_EMA_EVERY, CPU_EMA_START,
-    DenoiserStageConfig, LrSchedule, MlpStageConfig, TrainConfig,
+    CPU_CONTEXT_STEPS, CPU_DENOISER_STEPS, CPU_DENOISER_STEPS_CHEETAH, CPU_EMA_DECAY,
+    CPU_EMA_EVERY, CPU_EMA_START, DenoiserStageConfig, LrSchedule, MlpStageConfig, TrainConfig,
 };
 pub use context::{
     TransitionOutputs, WindowContexts, compute_contexts, context_ranges, hash_str,
