@@ -7,6 +7,7 @@ scripts/results/archive.sh):
   NAME=grid:METHOD:EVAL_DIR   experiment-grid runs, GRID_RUNS/<setting>__METHOD__seed<k>/EVAL_DIR
   NAME=curves:METHOD          learning-curve cells at --updates,
                               CURVES/<setting>/METHOD/seed<k>/eval-<updates>
+  NAME=curves:METHOD@UPDATES  the same at UPDATES (e.g. a long run's later snapshot)
 
 A seed's score is the mean normalized score of its episodes (episodes.jsonl). The first arm is
 the reference: every other arm's difference is paired over the training seeds both arms have
@@ -47,11 +48,13 @@ def cells(arm, setting, a):
                     out[int(name[len(prefix):])] = r
     elif kind == "curves":
         (method,) = rest
+        method, _, at = method.partition("@")
+        updates = int(at) if at else a.updates
         base = os.path.join(a.curves, setting, method)
         if os.path.isdir(base):
             for name in sorted(os.listdir(base)):
                 if name.startswith("seed"):
-                    r = seed_mean(os.path.join(base, name, f"eval-{a.updates}"))
+                    r = seed_mean(os.path.join(base, name, f"eval-{updates}"))
                     if r:
                         out[int(name[4:])] = r
     else:
