@@ -8,7 +8,6 @@
 
 mod curves;
 mod data_cmds;
-mod diffuser_cmd;
 mod experiment;
 mod report;
 mod sac_cmds;
@@ -44,7 +43,7 @@ enum Command {
     /// Train the conditional diffusion planner of one setting (Algorithm 1), resumable.
     Train(train_cmds::TrainArgs),
     /// Train the value-guided Diffuser baseline on source, target, or source then target (resumable).
-    TrainDiffuser(diffuser_cmd::TrainDiffuserArgs),
+    TrainDiffuser(train_cmds::TrainDiffuserArgs),
     /// Run the paper's experiment grids (setting x method x seed): train, serve, evaluate.
     Experiment(experiment::ExperimentArgs),
     /// Build docs/results.md (Table 1, Figure 2, Figure 3, compute) from run directories.
@@ -68,7 +67,7 @@ fn main() -> anyhow::Result<()> {
         Command::Collect(a) => data_cmds::run_collect(a),
         Command::Datasets(a) => data_cmds::run_datasets(a),
         Command::Train(a) => train_cmds::run_train(a),
-        Command::TrainDiffuser(a) => diffuser_cmd::run(a),
+        Command::TrainDiffuser(a) => train_cmds::run_diffuser_train(a),
         Command::Experiment(a) => experiment::run(a),
         Command::Report(a) => report::run(a),
         Command::Curves(a) => curves::run(a),

@@ -1,60 +1,16 @@
-//! `offdyn train`: Algorithm 1 of the paper for one setting (classifier, inverse model,
-//! conditional denoiser), resumable, ending in a model bundle the server can load.
+//! `offdyn train` (Algorithm 1 of the paper for one setting: classifier, inverse model,
+//! conditional denoiser) and `offdyn train-diffuser` (the value-guided Diffuser baseline,
+//! Janner et al. 2022, on source, on target, or source then fine-tuned on target); both
+//! resumable, ending in a bundle the server loads.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::Context as _;
-use clap::{Args, ValueEnum};
-use offdyn_models::train::{RunOptions, TrainConfig, run_algorithm1_with};
-use offdyn_models::{Backend, ContextSet, Preset};
-
-/// Size preset on the command line.
-#[derive(Debug, Clone, Copy, ValueEnum)]
-pub enum PresetArg {
-    /// Seconds to train; for tests and smoke runs.
-    Tiny,
-    /// Small U-Net sized for a 2-core CPU (the default).
-    Cpu,
-    /// Diffuser's defaults and the paper's step counts (needs a GPU-class budget).
-    Paper,
-}
-
-impl From<PresetArg> for Preset {
-    fn from(p: PresetArg) -> Self {
-        match p {
-            PresetArg::Tiny => Preset::Tiny,
-            PresetArg::Cpu => Preset::Cpu,
-            PresetArg::Paper => Preset::Paper,
-        }
-    }
-}
-
-/// Context set (ablations of the paper's Figure 2) on the command line.
-#[derive(Debug, Clone, Copy, ValueEnum)]
-pub enum ContextArg {
-    /// Return only.
-    R,
-    /// Return + one-hot source/target label.
-    ROh,
-    /// Return + dynamics score (Eq. 4).
-    RDs,
-    /// Return + dynamics score + inverse-dynamics context (Eq. 5): the method.
-    RDsId,
-    /// Return + dynamics score, inverse action applied after sampling.
-    RDsIa,
-}
-
-impl From<ContextArg> for ContextSet {
-    fn from(c: ContextArg) -> Self {
-        match c {
-            ContextArg::R => ContextSet::R,
-            ContextArg::ROh => ContextSet::ROh,
-            ContextArg::RDs => ContextSet::RDs,
-            ContextArg::RDsId => ContextSet::RDsId,
-            ContextArg::RDsIa => ContextSet::RDsIa,
-        }
-    }
-}
+use clap::Args;
+use offdyn_models::diffuser::{DiffuserMode, DiffuserOverrides, DiffuserTrainConfig, run_diffuser};
+use offdyn_models::train::{RunOptions, TrainConfig, TrainOverrides, run_algorithm1_with};
+use offdyn_models::{Backend, ContextSet, ModelError, Preset};
+use serde::Serialize;
 
 /// Flags of `offdyn train`.
 #[derive(Debug, Args)]
@@ -91,12 +47,12 @@ pub struct TrainArgs {
     /// Run directory (created; reused to resume).
     #[arg(long, value_name = "DIR", required_unless_present = "config")]
     run_dir: Option<PathBuf>,
-    /// Network and budget preset.
+    /// Network and budget preset [default: cpu].
     #[arg(long, value_enum)]
-    preset: Option<PresetArg>,
+    preset: Option<Preset>,
     /// Context set (ablation).
     #[arg(long, value_enum)]
-    context_set: Option<ContextArg>,
+    context_set: Option<ContextSet>,
     /// Seed of initialisation, batches, noise and dropout.
     #[arg(long)]
     seed: Option<u64>,
@@ -118,59 +74,177 @@ pub struct TrainArgs {
     print_config: bool,
 }
 
-fn resolve(a: &TrainArgs) -> anyhow::Result<TrainConfig> {
-    if let Some(path) = &a.config {
-        let mut cfg = TrainConfig::from_json_file(path)?;
-        if let Some(dir) = &a.run_dir {
-            cfg.run_dir = dir.clone();
-        }
-        return Ok(cfg);
-    }
-    let (Some(env), Some(source), Some(target), Some(run_dir)) =
-        (&a.env, &a.source, &a.target, &a.run_dir)
-    else {
-        anyhow::bail!("--env, --source, --target and --run-dir are required without --config");
-    };
-    let preset: Preset = a.preset.unwrap_or(PresetArg::Cpu).into();
-    let mut cfg = TrainConfig::new(env, source.clone(), target.clone(), run_dir.clone(), preset);
-    if let Some(c) = a.context_set {
-        cfg.context_set = c.into();
-    }
-    if let Some(s) = a.seed {
-        cfg.seed = s;
-    }
-    if let Some(n) = a.denoiser_steps {
-        cfg.denoiser.steps = n;
-    }
-    if let Some(n) = a.context_steps {
-        cfg.classifier.steps = n;
-        cfg.inverse.steps = n;
-    }
-    cfg.validate()?;
-    Ok(cfg)
-}
-
 /// Run `offdyn train`.
 pub fn run_train(a: TrainArgs) -> anyhow::Result<()> {
-    let cfg = resolve(&a)?;
+    let cfg = match &a.config {
+        Some(path) => {
+            let mut cfg = TrainConfig::from_json_file(path)?;
+            if let Some(dir) = &a.run_dir {
+                cfg.run_dir = dir.clone();
+            }
+            cfg
+        }
+        None => {
+            let (Some(env), Some(source), Some(target), Some(run_dir)) =
+                (&a.env, &a.source, &a.target, &a.run_dir)
+            else {
+                anyhow::bail!(
+                    "--env, --source, --target and --run-dir are required without --config"
+                );
+            };
+            let preset = a.preset.unwrap_or(Preset::Cpu);
+            TrainConfig::new(env, source.clone(), target.clone(), run_dir.clone(), preset)
+                .with_overrides(&TrainOverrides {
+                    context_set: a.context_set,
+                    seed: a.seed,
+                    denoiser_steps: a.denoiser_steps,
+                    context_steps: a.context_steps,
+                })?
+        }
+    };
     if let Some(file) = &a.variants {
         offdyn_lab::variants::trainable_in(&cfg.env, file).context("--env")?;
     }
-    if a.print_config {
-        println!("{}", serde_json::to_string_pretty(&cfg)?);
+    train(
+        &cfg,
+        &cfg.run_dir,
+        a.print_config,
+        a.backend,
+        None,
+        run_algorithm1_with,
+    )
+}
+
+/// Flags of `offdyn train-diffuser`.
+#[derive(Debug, Args)]
+#[command(
+    long_about = "Train the value-guided Diffuser baseline (Janner et al. 2022): an \
+unconditional temporal U-Net over trajectory windows and a value model (the U-Net's down half \
+and a linear head) that predicts a window's discounted return-to-go from noisy windows; at \
+planning the value gradient guides every reverse step and the best of the candidate plans by \
+predicted value is kept.\n\n\
+--mode source trains on the source dataset, --mode target on the target dataset, --mode \
+finetune pre-trains on source and then fine-tunes both networks on target for \
+--finetune-steps updates (the paper: 10,000).\n\n\
+Every stage checkpoints atomically into the run directory; running the same command again \
+resumes where it stopped. The run directory ends up with config.json, provenance.json, \
+metrics.jsonl, loss PNGs, summary.json and bundle/ (what offdyn-server --model NAME=DIR serves, \
+answering with kind VALUE_GUIDED_DIFFUSER; contexts in requests are ignored, the guidance \
+weight is the value-gradient scale).\n\n\
+Either give --config FILE (a JSON DiffuserTrainConfig; unknown fields are refused) or the flags \
+below, which start from the preset's defaults (tiny: tests; cpu: minutes on this machine; \
+paper: Diffuser's hyperparameters)."
+)]
+pub struct TrainDiffuserArgs {
+    /// JSON DiffuserTrainConfig file; when given, the other flags must be absent.
+    #[arg(long, value_name = "FILE", conflicts_with_all = ["env", "mode", "source", "target", "preset", "seed", "steps", "value_steps", "finetune_steps", "candidates"])]
+    config: Option<PathBuf>,
+    /// Target env variant (e.g. halfcheetah-total-mass); must match the datasets' metadata.
+    #[arg(long, required_unless_present = "config")]
+    env: Option<String>,
+    /// What to train on.
+    #[arg(long, value_enum, required_unless_present = "config")]
+    mode: Option<DiffuserMode>,
+    /// Source dataset (D4RL-layout HDF5); needed by source and finetune.
+    #[arg(long, value_name = "H5")]
+    source: Option<PathBuf>,
+    /// Target dataset (D4RL-layout HDF5); needed by target and finetune.
+    #[arg(long, value_name = "H5")]
+    target: Option<PathBuf>,
+    /// Run directory (created; reused to resume).
+    #[arg(long, value_name = "DIR", required_unless_present = "config")]
+    run_dir: Option<PathBuf>,
+    /// Network and budget preset [default: cpu].
+    #[arg(long, value_enum)]
+    preset: Option<Preset>,
+    /// Seed of initialisation, batches and noise.
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Override the denoiser's (pre-)training updates.
+    #[arg(long)]
+    steps: Option<usize>,
+    /// Override the value model's (pre-)training updates.
+    #[arg(long)]
+    value_steps: Option<usize>,
+    /// Override the fine-tuning updates of both networks (finetune mode).
+    #[arg(long)]
+    finetune_steps: Option<usize>,
+    /// Override the default number of candidate plans per request written into the bundle.
+    #[arg(long)]
+    candidates: Option<usize>,
+    /// Stop after this many updates in this process (a checkpoint is written; rerun resumes).
+    #[arg(long)]
+    step_budget: Option<usize>,
+    /// burn backend to train on: flex (the default, pure-Rust CPU), tch / tch-cuda:N
+    /// (LibTorch; a build with `--features tch`) or wgpu / wgpu:N / wgpu-cpu (`--features wgpu`).
+    #[arg(long, env = "OFFDYN_BACKEND", default_value = "flex")]
+    backend: Backend,
+    /// Write the resolved config to stdout and exit without training.
+    #[arg(long)]
+    print_config: bool,
+}
+
+/// Run `offdyn train-diffuser`.
+pub fn run_diffuser_train(a: TrainDiffuserArgs) -> anyhow::Result<()> {
+    let cfg = match &a.config {
+        Some(path) => {
+            let mut cfg = DiffuserTrainConfig::from_json_file(path)?;
+            if let Some(dir) = &a.run_dir {
+                cfg.run_dir = dir.clone();
+            }
+            cfg
+        }
+        None => {
+            let (Some(env), Some(mode), Some(run_dir)) = (&a.env, a.mode, &a.run_dir) else {
+                anyhow::bail!("--env, --mode and --run-dir are required without --config");
+            };
+            let (source, target) = (a.source.clone(), a.target.clone());
+            let preset = a.preset.unwrap_or(Preset::Cpu);
+            DiffuserTrainConfig::new(env, mode, source, target, run_dir.clone(), preset)
+                .with_overrides(&DiffuserOverrides {
+                    seed: a.seed,
+                    steps: a.steps,
+                    value_steps: a.value_steps,
+                    finetune_steps: a.finetune_steps,
+                    candidates: a.candidates,
+                })?
+        }
+    };
+    let budget = a.step_budget;
+    train(
+        &cfg,
+        &cfg.run_dir,
+        a.print_config,
+        a.backend,
+        budget,
+        run_diffuser,
+    )
+}
+
+/// Print the resolved config (`--print-config`), or train it on `backend` holding the run
+/// directory's lock and print where the bundle and the summary are.
+fn train<C: Serialize>(
+    cfg: &C,
+    run_dir: &Path,
+    print_config: bool,
+    backend: Backend,
+    step_budget: Option<usize>,
+    run: fn(&C, RunOptions) -> Result<PathBuf, ModelError>,
+) -> anyhow::Result<()> {
+    if print_config {
+        println!("{}", serde_json::to_string_pretty(cfg)?);
         return Ok(());
     }
     // A backend this build lacks is refused before anything is read or written.
-    a.backend.device().context("--backend")?;
-    let _lock = offdyn_lab::lock::lock_run_dir(&cfg.run_dir)?;
+    backend.device().context("--backend")?;
+    let _lock = offdyn_lab::lock::lock_run_dir(run_dir)?;
     let opts = RunOptions {
-        backend: a.backend,
-        ..RunOptions::default()
+        quiet: false,
+        step_budget,
+        backend,
     };
-    let bundle = run_algorithm1_with(&cfg, opts)
-        .with_context(|| format!("training run {}", cfg.run_dir.display()))?;
-    let summary = cfg.run_dir.join("summary.json");
+    let bundle = run(cfg, opts).with_context(|| format!("training run {}", run_dir.display()))?;
     println!("bundle:  {}", bundle.display());
-    println!("summary: {}", summary.display());
+    println!("summary: {}", run_dir.join("summary.json").display());
     Ok(())
 }

@@ -66,6 +66,22 @@ pub struct NetStageConfig {
     pub ema_every: usize,
 }
 
+/// Changes to a preset's [`DiffuserTrainConfig`] (the training command's flags): each value
+/// given replaces the config's ([`DiffuserTrainConfig::with_overrides`]).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct DiffuserOverrides {
+    /// Seed of initialisation, batches and noise.
+    pub seed: Option<u64>,
+    /// The denoiser's (pre-)training updates.
+    pub steps: Option<usize>,
+    /// The value model's (pre-)training updates.
+    pub value_steps: Option<usize>,
+    /// The fine-tuning updates of both networks (`finetune` mode).
+    pub finetune_steps: Option<usize>,
+    /// The default number of candidate plans per request written into the bundle.
+    pub candidates: Option<usize>,
+}
+
 /// Everything one Diffuser training run needs.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -178,6 +194,28 @@ impl DiffuserTrainConfig {
     /// Read a config from JSON (unknown fields refused) and validate it.
     pub fn from_json_file(path: &Path) -> Result<Self, ModelError> {
         read_json_config(path, Self::validate)
+    }
+
+    /// This config with every value `o` gives in place of its own, validated.
+    pub fn with_overrides(mut self, o: &DiffuserOverrides) -> Result<Self, ModelError> {
+        if let Some(s) = o.seed {
+            self.seed = s;
+        }
+        if let Some(n) = o.steps {
+            self.denoiser.steps = n;
+        }
+        if let Some(n) = o.value_steps {
+            self.value.steps = n;
+        }
+        if let Some(n) = o.finetune_steps {
+            self.denoiser.finetune_steps = n;
+            self.value.finetune_steps = n;
+        }
+        if let Some(n) = o.candidates {
+            self.guide.candidates = n;
+        }
+        self.validate()?;
+        Ok(self)
     }
 
     /// Check every value before training.

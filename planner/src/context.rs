@@ -26,6 +26,7 @@ use crate::unet::N_CONTEXTS;
 
 /// Which contexts the planner is conditioned on (the ablations of the paper).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 pub enum ContextSet {
     /// Return only (Decision Diffuser on the union of datasets).
     #[serde(rename = "r")]

@@ -66,13 +66,14 @@ pub const VALUE_FILE: &str = "value.bpk";
 
 /// What a Diffuser is trained on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "snake_case")]
 pub enum DiffuserMode {
-    /// Source data only.
+    /// Source data only (Table 1's Diffuser-Source).
     Source,
-    /// Target data only.
+    /// Target data only (Diffuser-Target).
     Target,
-    /// Source pre-training, then target fine-tuning.
+    /// Source pre-training, then target fine-tuning (Diffuser-FT).
     Finetune,
 }
 

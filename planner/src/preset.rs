@@ -21,13 +21,15 @@ use crate::unet::UnetConfig;
 
 /// A model size preset.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "snake_case")]
 pub enum Preset {
-    /// For tests: seconds to train, a few milliseconds to plan.
+    /// For tests and smoke runs: seconds to train, a few milliseconds to plan.
     Tiny,
-    /// A small U-Net that trains to a useful model on this 2-core machine.
+    /// A small U-Net sized for a 2-core CPU, training to a useful model there.
     Cpu,
-    /// Diffuser's defaults (Janner et al. 2022, `config/locomotion.py`).
+    /// Diffuser's defaults (Janner et al. 2022, `config/locomotion.py`) and the paper's step
+    /// counts (needs a GPU-class budget).
     Paper,
 }
 

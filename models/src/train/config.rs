@@ -94,6 +94,20 @@ impl DenoiserStageConfig {
     }
 }
 
+/// Changes to a preset's [`TrainConfig`] (the training command's flags): each value given
+/// replaces the config's ([`TrainConfig::with_overrides`]).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct TrainOverrides {
+    /// Context set (ablation).
+    pub context_set: Option<ContextSet>,
+    /// Seed of initialisation, batches, noise and dropout.
+    pub seed: Option<u64>,
+    /// The denoiser's updates.
+    pub denoiser_steps: Option<usize>,
+    /// The classifier's and the inverse model's updates (both).
+    pub context_steps: Option<usize>,
+}
+
 /// Everything one run of Algorithm 1 needs.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -231,6 +245,25 @@ impl TrainConfig {
     /// Read a config from JSON (unknown fields refused) and validate it.
     pub fn from_json_file(path: &Path) -> Result<Self, ModelError> {
         read_json_config(path, Self::validate)
+    }
+
+    /// This config with every value `o` gives in place of its own, validated.
+    pub fn with_overrides(mut self, o: &TrainOverrides) -> Result<Self, ModelError> {
+        if let Some(c) = o.context_set {
+            self.context_set = c;
+        }
+        if let Some(s) = o.seed {
+            self.seed = s;
+        }
+        if let Some(n) = o.denoiser_steps {
+            self.denoiser.steps = n;
+        }
+        if let Some(n) = o.context_steps {
+            self.classifier.steps = n;
+            self.inverse.steps = n;
+        }
+        self.validate()?;
+        Ok(self)
     }
 
     /// The horizon this run uses.
