@@ -30,27 +30,8 @@ pub struct CollectArgs {
     /// medium-expert sets and all target sets.
     #[arg(long)]
     all: bool,
-    /// Transitions (default: 200000 for source, 10000 for target).
-    #[arg(long)]
-    size: Option<usize>,
-    /// Source datasets at the paper's size (2,000,000 transitions, as D4RL's medium-expert).
-    #[arg(long, conflicts_with = "size")]
-    paper_size: bool,
-    /// Directory of the committed policies (<env>-{medium,expert}.{ckpt,json}).
-    #[arg(long, default_value = "policies")]
-    policies_dir: PathBuf,
-    /// Output directory of the HDF5 files.
-    #[arg(long, default_value = "runs/datasets")]
-    data_dir: PathBuf,
-    /// Seed of the episode resets (same seed, same bytes).
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
-    /// Episodes stepped together (part of the determinism contract: keep it fixed).
-    #[arg(long, default_value_t = 10)]
-    n_envs: usize,
-    /// Threads stepping the environments (does not change the data).
-    #[arg(long, default_value_t = 1)]
-    threads: usize,
+    #[command(flatten)]
+    options: CollectOptions,
 }
 
 fn print(c: &Collected) {
@@ -98,25 +79,17 @@ pub fn run_collect(a: CollectArgs) -> anyhow::Result<()> {
     if let Some(env) = &a.source {
         variant(env)?;
     }
-    std::fs::create_dir_all(&a.data_dir)
-        .with_context(|| format!("creating {}", a.data_dir.display()))?;
-    let o = CollectOptions {
-        size: a.size,
-        paper_size: a.paper_size,
-        policies_dir: a.policies_dir,
-        data_dir: a.data_dir,
-        seed: a.seed,
-        n_envs: a.n_envs,
-        threads: a.threads,
-    };
+    std::fs::create_dir_all(&a.options.data_dir)
+        .with_context(|| format!("creating {}", a.options.data_dir.display()))?;
+    let o = &a.options;
     if let Some(env) = &a.source {
-        print(&datasets::collect_source(&o, env)?);
+        print(&datasets::collect_source(o, env)?);
     }
     if let Some(v) = &target {
-        print(&datasets::collect_target(&o, v)?);
+        print(&datasets::collect_target(o, v)?);
     }
     if a.all {
-        datasets::collect_all(&o, &mut print)?;
+        datasets::collect_all(o, &mut print)?;
     }
     Ok(())
 }

@@ -39,7 +39,7 @@ enum ExperimentCommand {
     /// Figure 3: sweep the finished halfcheetah-total-mass runs of `ours` and `cql-ft` over
     /// total masses 3..14 kg through the planning service (optional; `offdyn report` picks
     /// up its points.json and sweep.png).
-    Sweep(SweepArgs),
+    Sweep(SweepOptions),
 }
 
 #[derive(Debug, Args)]
@@ -110,14 +110,7 @@ pub fn run(a: ExperimentArgs) -> anyhow::Result<()> {
             );
             Ok(())
         }
-        ExperimentCommand::Sweep(a) => {
-            let opts = SweepOptions {
-                runs_dir: a.runs_dir,
-                seed: a.seed,
-                eval_seeds: a.eval_seeds,
-                episodes: a.episodes,
-                out: a.out,
-            };
+        ExperimentCommand::Sweep(opts) => {
             let result = sweep(&opts)?;
             println!(
                 "sweep: {} points into {} (points.json, sweep.png)",
@@ -153,25 +146,4 @@ fn open(g: &GridArgs) -> anyhow::Result<(Grid, PathBuf)> {
         .clone()
         .unwrap_or_else(|| grid.default_runs_dir());
     Ok((grid, dir))
-}
-
-/// Flags of `offdyn experiment sweep`.
-#[derive(Debug, Args)]
-pub struct SweepArgs {
-    /// Directory of the grid's run directories (holding the finished
-    /// halfcheetah-total-mass runs of `ours` and `cql-ft`).
-    #[arg(long, value_name = "DIR")]
-    runs_dir: PathBuf,
-    /// Training seed of the runs to sweep.
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
-    /// Evaluation seeds at each mass.
-    #[arg(long, value_delimiter = ',', default_value = "0")]
-    eval_seeds: Vec<u64>,
-    /// Episodes per evaluation seed at each mass.
-    #[arg(long, default_value_t = 2)]
-    episodes: usize,
-    /// Output directory [default: <runs-dir>/sweep-halfcheetah-total-mass-seed<k>].
-    #[arg(long, value_name = "DIR")]
-    out: Option<PathBuf>,
 }

@@ -6,7 +6,6 @@
 //! `offdyn-models` for training) and prints what it returned. Add a subcommand as a variant of
 //! [`Command`] plus a `run_*` function in its own module.
 
-mod curves;
 mod data_cmds;
 mod experiment;
 mod report;
@@ -50,7 +49,16 @@ enum Command {
     Report(report::ReportArgs),
     /// Draw learning curves (normalized score against training CPU-seconds) from snapshot
     /// curves and the runs of scaled grids.
-    Curves(curves::CurvesArgs),
+    #[command(
+        long_about = "Draw learning curves: normalized score against training CPU-seconds for each \
+setting, one line per method (the mean over training seeds, bars of one standard error), with \
+the target data's own score as a dashed line.\n\n\
+Reads snapshot curves (OUT/<setting>/<method>/seed<k>/points.json written by \
+scripts/curves/ours.sh: one long run evaluated after several update counts) and finished runs \
+of experiment grids (--grid-runs, one directory per grid: each run is one point at its \
+measured training CPU-seconds). Writes the page, <stem>/<setting>.png and <stem>/curves.json."
+    )]
+    Curves(offdyn_lab::curves::CurvesOptions),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -70,6 +78,6 @@ fn main() -> anyhow::Result<()> {
         Command::TrainDiffuser(a) => train_cmds::run_diffuser_train(a),
         Command::Experiment(a) => experiment::run(a),
         Command::Report(a) => report::run(a),
-        Command::Curves(a) => curves::run(a),
+        Command::Curves(o) => Ok(offdyn_lab::curves::write(&o)?),
     }
 }

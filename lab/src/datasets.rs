@@ -16,22 +16,30 @@ use crate::provenance::git_revision;
 /// Source datasets at the paper's size (D4RL's medium-expert).
 pub const PAPER_SOURCE_SIZE: usize = 2_000_000;
 
-/// How datasets are collected.
+/// How datasets are collected (the flags of `offdyn collect` after what to collect).
 #[derive(Debug, Clone)]
+#[cfg_attr(feature = "clap", derive(clap::Args))]
 pub struct CollectOptions {
-    /// Transitions (`None`: 200,000 for source, [`TARGET_TRANSITIONS`] for target).
+    /// Transitions (default: 200000 for source, 10000 for target).
+    #[cfg_attr(feature = "clap", arg(long))]
     pub size: Option<usize>,
-    /// Source datasets at [`PAPER_SOURCE_SIZE`].
+    /// Source datasets at the paper's size (2,000,000 transitions, as D4RL's medium-expert).
+    #[cfg_attr(feature = "clap", arg(long, conflicts_with = "size"))]
     pub paper_size: bool,
-    /// Directory of the committed policies (`<env>-{medium,expert}.{ckpt,json}`).
+    /// Directory of the committed policies (<env>-{medium,expert}.{ckpt,json}).
+    #[cfg_attr(feature = "clap", arg(long, default_value = "policies"))]
     pub policies_dir: PathBuf,
     /// Output directory of the HDF5 files.
+    #[cfg_attr(feature = "clap", arg(long, default_value = "runs/datasets"))]
     pub data_dir: PathBuf,
-    /// Seed of the episode resets.
+    /// Seed of the episode resets (same seed, same bytes).
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = 0))]
     pub seed: u64,
-    /// Episodes stepped together.
+    /// Episodes stepped together (part of the determinism contract: keep it fixed).
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = 10))]
     pub n_envs: usize,
-    /// Threads stepping the environments.
+    /// Threads stepping the environments (does not change the data).
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = 1))]
     pub threads: usize,
 }
 

@@ -21,19 +21,28 @@ use crate::rundir::{RunSummary, SUMMARY_FILE, read_json};
 /// The setting of Figure 3.
 pub const SWEEP_SETTING: &str = "halfcheetah-total-mass";
 
-/// What to sweep and how long.
+/// What to sweep and how long (the flags of `offdyn experiment sweep`).
 #[derive(Debug, Clone)]
+#[cfg_attr(feature = "clap", derive(clap::Args))]
 pub struct SweepOptions {
     /// Directory of the grid's run directories (holding the finished halfcheetah-total-mass
     /// runs of `ours` and `cql-ft`).
+    #[cfg_attr(feature = "clap", arg(long, value_name = "DIR"))]
     pub runs_dir: PathBuf,
     /// Training seed of the runs to sweep.
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = 0))]
     pub seed: u64,
     /// Evaluation seeds at each mass.
+    #[cfg_attr(
+        feature = "clap",
+        arg(long, value_delimiter = ',', default_value = "0")
+    )]
     pub eval_seeds: Vec<u64>,
     /// Episodes per evaluation seed at each mass.
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = 2))]
     pub episodes: usize,
-    /// Output directory; `None`: `<runs-dir>/sweep-halfcheetah-total-mass-seed<k>`.
+    /// Output directory [default: <runs-dir>/sweep-halfcheetah-total-mass-seed<k>].
+    #[cfg_attr(feature = "clap", arg(long, value_name = "DIR"))]
     pub out: Option<PathBuf>,
 }
 

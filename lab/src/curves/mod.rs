@@ -27,17 +27,28 @@ mod plot;
 #[cfg(test)]
 mod tests;
 
-/// What to read and where to write.
+/// What to read and where to write (the flags of `offdyn curves`).
 #[derive(Debug, Clone)]
+#[cfg_attr(feature = "clap", derive(clap::Args))]
 pub struct CurvesOptions {
     /// Directory of snapshot curves (`<setting>/<method>/seed<k>/points.json`).
+    #[cfg_attr(feature = "clap", arg(long, value_name = "DIR"))]
     pub snapshots: Option<PathBuf>,
-    /// Run directories of experiment grids, one per grid.
+    /// Run directories of experiment grids, one per grid (repeatable).
+    #[cfg_attr(feature = "clap", arg(long, value_name = "DIR"))]
     pub grid_runs: Vec<PathBuf>,
     /// `table1.json` whose settings' `target_data` draw the reference line (none when the
     /// file is absent).
+    #[cfg_attr(
+        feature = "clap",
+        arg(long, value_name = "FILE", default_value = "docs/results/table1.json")
+    )]
     pub table1: PathBuf,
     /// The page to write; PNGs and curves.json go to `<stem>/` beside it.
+    #[cfg_attr(
+        feature = "clap",
+        arg(long, value_name = "FILE", default_value = "docs/results/curves.md")
+    )]
     pub out: PathBuf,
 }
 
