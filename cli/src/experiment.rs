@@ -6,10 +6,8 @@ use clap::{Args, Subcommand};
 use offdyn_lab::sweep::{SweepOptions, sweep};
 use offdyn_lab::{Grid, SUMMARY_FILE, run_index, status};
 
-/// `offdyn experiment ...`.
-#[derive(Debug, Args)]
-#[command(
-    long_about = "Run the paper's experiments as a grid of runs (setting x method x seed) under a \
+/// What `offdyn experiment --help` says about the command.
+pub const ABOUT: &str = "Run the paper's experiments as a grid of runs (setting x method x seed) under a \
 named budget. Every run trains its method, serves the result from an in-process planning server \
 on a loopback port and evaluates it with the client's evaluation library, so every method goes \
 through the same service and the same client. Finished runs are skipped; interrupted ones \
@@ -18,8 +16,10 @@ seeds, step cap, the extra guidance weights) are evaluated again from their trai
 without training (`list` shows them as `needs eval`). The conditional planner (ours and its \
 ablations) is evaluated at its bundle's configured guidance and again at w = 0. The `cpu` \
 budget evaluates 3 seeds x 4 episodes, chosen from the measured eval cost (see the report's \
-Protocol section). Build the report with `offdyn report`."
-)]
+Protocol section). Build the report with `offdyn report`.";
+
+/// `offdyn experiment ...`.
+#[derive(Debug, Args)]
 pub struct ExperimentArgs {
     #[command(subcommand)]
     command: ExperimentCommand,

@@ -40,12 +40,16 @@ enum Command {
     /// own score; the run a dataset's size cut off is left out.
     Datasets(data_cmds::DatasetsArgs),
     /// Train the conditional diffusion planner of one setting (Algorithm 1), resumable.
+    #[command(long_about = train_cmds::TRAIN_ABOUT)]
     Train(train_cmds::TrainArgs),
     /// Train the value-guided Diffuser baseline on source, target, or source then target (resumable).
+    #[command(long_about = train_cmds::TRAIN_DIFFUSER_ABOUT)]
     TrainDiffuser(train_cmds::TrainDiffuserArgs),
     /// Run the paper's experiment grids (setting x method x seed): train, serve, evaluate.
+    #[command(long_about = experiment::ABOUT)]
     Experiment(experiment::ExperimentArgs),
     /// Build docs/results.md (Table 1, Figure 2, Figure 3, compute) from run directories.
+    #[command(long_about = report::ABOUT)]
     Report(report::ReportArgs),
     /// Draw learning curves (normalized score against training CPU-seconds) from snapshot
     /// curves and the runs of scaled grids.

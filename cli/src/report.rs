@@ -5,15 +5,15 @@ use std::path::PathBuf;
 use clap::Args;
 use offdyn_lab::Grid;
 
-/// Flags of `offdyn report`.
-#[derive(Debug, Args)]
-#[command(
-    long_about = "Build the results page from run directories written by `offdyn experiment`: \
+/// What `offdyn report --help` says about the command.
+pub const ABOUT: &str = "Build the results page from run directories written by `offdyn experiment`: \
 Table 1 (mean ± std normalized score per setting and method, the average row), the Figure 2 \
 context ablation (PNG beside the page), the Figure 3 mass interpolation (PNG, when a sweep's \
 points.json and sweep.png are found under the runs directory), the command, budget, seeds and \
-revision of every run, and CPU-hours per method. Cells without a finished run say `not run`."
-)]
+revision of every run, and CPU-hours per method. Cells without a finished run say `not run`.";
+
+/// Flags of `offdyn report`.
+#[derive(Debug, Args)]
 pub struct ReportArgs {
     /// Directory of the run directories (searched two levels deep for run.json).
     #[arg(long, value_name = "DIR")]

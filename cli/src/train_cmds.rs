@@ -12,10 +12,8 @@ use offdyn_models::train::{RunOptions, TrainConfig, TrainOverrides, run_algorith
 use offdyn_models::{Backend, ContextSet, ModelError, Preset};
 use serde::Serialize;
 
-/// Flags of `offdyn train`.
-#[derive(Debug, Args)]
-#[command(
-    long_about = "Run Algorithm 1 end to end for one off-dynamics setting: fit the \
+/// What `offdyn train --help` says about the command.
+pub const TRAIN_ABOUT: &str = "Run Algorithm 1 end to end for one off-dynamics setting: fit the \
 dynamics classifier on source and target transitions, fit the target inverse-dynamics model, \
 compute the contexts y = [return, dynamics score, inverse context] of every training window, \
 then train the conditional U-Net with context dropout on stratified 1:1 batches.\n\n\
@@ -23,8 +21,10 @@ Every stage checkpoints atomically into the run directory; running the same comm
 resumes where it stopped. The run directory ends up with config.json, provenance.json, \
 metrics.jsonl, loss PNGs, summary.json and bundle/ (what offdyn-server loads).\n\n\
 Either give --config FILE (a JSON TrainConfig; unknown fields are refused) or the flags below, \
-which start from the preset's defaults."
-)]
+which start from the preset's defaults.";
+
+/// Flags of `offdyn train`.
+#[derive(Debug, Args)]
 pub struct TrainArgs {
     /// JSON TrainConfig file; when given, the other flags must be absent.
     #[arg(long, value_name = "FILE", conflicts_with_all = ["env", "source", "target", "preset", "context_set", "seed", "denoiser_steps", "context_steps"])]
@@ -115,10 +115,8 @@ pub fn run_train(a: TrainArgs) -> anyhow::Result<()> {
     )
 }
 
-/// Flags of `offdyn train-diffuser`.
-#[derive(Debug, Args)]
-#[command(
-    long_about = "Train the value-guided Diffuser baseline (Janner et al. 2022): an \
+/// What `offdyn train-diffuser --help` says about the command.
+pub const TRAIN_DIFFUSER_ABOUT: &str = "Train the value-guided Diffuser baseline (Janner et al. 2022): an \
 unconditional temporal U-Net over trajectory windows and a value model (the U-Net's down half \
 and a linear head) that predicts a window's discounted return-to-go from noisy windows; at \
 planning the value gradient guides every reverse step and the best of the candidate plans by \
@@ -133,8 +131,10 @@ answering with kind VALUE_GUIDED_DIFFUSER; contexts in requests are ignored, the
 weight is the value-gradient scale).\n\n\
 Either give --config FILE (a JSON DiffuserTrainConfig; unknown fields are refused) or the flags \
 below, which start from the preset's defaults (tiny: tests; cpu: minutes on this machine; \
-paper: Diffuser's hyperparameters)."
-)]
+paper: Diffuser's hyperparameters).";
+
+/// Flags of `offdyn train-diffuser`.
+#[derive(Debug, Args)]
 pub struct TrainDiffuserArgs {
     /// JSON DiffuserTrainConfig file; when given, the other flags must be absent.
     #[arg(long, value_name = "FILE", conflicts_with_all = ["env", "mode", "source", "target", "preset", "seed", "steps", "value_steps", "finetune_steps", "candidates"])]
