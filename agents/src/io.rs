@@ -1,4 +1,4 @@
-//! Atomic file writes and JSON helpers.
+//! Atomic file and directory writes and JSON helpers.
 
 use std::path::Path;
 
@@ -14,6 +14,15 @@ use crate::error::{AgentError, Result};
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     offdyn_planner::io::write_atomic(path, bytes).map_err(|e| AgentError::io(path, e))
 }
+
+/// Puts the directory `write` fills at `dir`, replacing the one there
+/// (`offdyn_planner::io::replace_dir_atomic`): until the new one is in place the old one is
+/// kept at [`replaced_dir`], so a crash leaves one of them complete.
+pub fn replace_dir(dir: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
+    offdyn_planner::io::replace_dir_atomic(dir, AgentError::io, write)
+}
+
+pub use offdyn_planner::io::replaced_dir;
 
 /// Serialises `value` as pretty JSON and writes it atomically.
 pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {

@@ -15,7 +15,7 @@
 //! - `log.jsonl`: one [`OfflineLog`] per line.
 //! - `dara/` (joint mode): the classifiers ([`DomainClassifiers::save`]), written once.
 //! - `checkpoint/`: the learner, its optimizers and `loop.json` (phase, step, RNG position, log
-//!   length); written to `checkpoint.tmp/`, then swapped in by renames (`checkpoint.old/` is
+//!   length); written to `.checkpoint.tmp/`, then swapped in by renames (`checkpoint.old/` is
 //!   kept until the swap is done, and resume falls back to it).
 //! - `policy-<phase>/` after each phase and `policy/` at the end: an [`OfflinePolicy`].
 //! - `summary.json`: the [`OfflineSummary`].
@@ -40,7 +40,7 @@ use crate::bcq::{Bcq, BcqConfig};
 use crate::cql::{Cql, CqlConfig};
 use crate::dara::{CorrectionStats, DaraConfig, DomainClassifiers, train_classifiers};
 use crate::error::{AgentError, Result};
-use crate::io::{read_json, write_json};
+use crate::io::{read_json, replace_dir, replaced_dir, write_json};
 use crate::learner::save_module;
 use crate::replay::{Batch, ReplayBuffer};
 
@@ -381,67 +381,41 @@ fn export_policy(
     phase: &str,
     updates: u64,
 ) -> Result<()> {
-    let tmp = dir.with_file_name(format!(
-        ".{}.tmp",
-        dir.file_name()
-            .map(|n| n.to_string_lossy().into_owned())
-            .unwrap_or_default()
-    ));
-    if tmp.exists() {
-        std::fs::remove_dir_all(&tmp).map_err(|e| AgentError::io(&tmp, e))?;
-    }
-    std::fs::create_dir_all(&tmp).map_err(|e| AgentError::io(&tmp, e))?;
-    let (o, a, cql, bcq, bc) = match learner {
-        Learner::Cql(l) => {
-            save_module(&l.acting_actor(), &tmp.join("actor.bpk"))?;
-            (l.obs_dim(), l.act_dim(), Some(l.config.clone()), None, None)
-        }
-        Learner::Bcq(l) => {
-            save_module(&l.acting_nets(), &tmp.join("bcq.bpk"))?;
-            (l.obs_dim(), l.act_dim(), None, Some(l.config.clone()), None)
-        }
-        Learner::Bc(l) => {
-            save_module(&l.acting_net(), &tmp.join("bc.bpk"))?;
-            (l.obs_dim(), l.act_dim(), None, None, Some(l.config.clone()))
-        }
-    };
-    let manifest = PolicyManifest {
-        format: POLICY_FORMAT.into(),
-        algo: cfg.algo,
-        mode: cfg.mode,
-        env: cfg.env.clone(),
-        obs_dim: o,
-        act_dim: a,
-        obs_norm: obs_norm.clone(),
-        cql,
-        bcq,
-        bc,
-        updates,
-        provenance: serde_json::json!({
-            "phase": phase,
-            "config": cfg,
-            "data": fingerprint,
-        }),
-    };
-    write_json(&tmp.join("policy.json"), &manifest)?;
-    replace_dir(&tmp, dir)
-}
-
-/// Moves directory `tmp` to `dest`, replacing it: `dest` is renamed to `dest.old` first and
-/// removed after, so a crash leaves either the old or the new directory complete.
-fn replace_dir(tmp: &Path, dest: &Path) -> Result<()> {
-    let old = dest.with_extension("old");
-    if old.exists() {
-        std::fs::remove_dir_all(&old).map_err(|e| AgentError::io(&old, e))?;
-    }
-    if dest.exists() {
-        std::fs::rename(dest, &old).map_err(|e| AgentError::io(dest, e))?;
-    }
-    std::fs::rename(tmp, dest).map_err(|e| AgentError::io(tmp, e))?;
-    if old.exists() {
-        std::fs::remove_dir_all(&old).map_err(|e| AgentError::io(&old, e))?;
-    }
-    Ok(())
+    replace_dir(dir, |tmp| {
+        let (o, a, cql, bcq, bc) = match learner {
+            Learner::Cql(l) => {
+                save_module(&l.acting_actor(), &tmp.join("actor.bpk"))?;
+                (l.obs_dim(), l.act_dim(), Some(l.config.clone()), None, None)
+            }
+            Learner::Bcq(l) => {
+                save_module(&l.acting_nets(), &tmp.join("bcq.bpk"))?;
+                (l.obs_dim(), l.act_dim(), None, Some(l.config.clone()), None)
+            }
+            Learner::Bc(l) => {
+                save_module(&l.acting_net(), &tmp.join("bc.bpk"))?;
+                (l.obs_dim(), l.act_dim(), None, None, Some(l.config.clone()))
+            }
+        };
+        let manifest = PolicyManifest {
+            format: POLICY_FORMAT.into(),
+            algo: cfg.algo,
+            mode: cfg.mode,
+            env: cfg.env.clone(),
+            obs_dim: o,
+            act_dim: a,
+            obs_norm: obs_norm.clone(),
+            cql,
+            bcq,
+            bc,
+            updates,
+            provenance: serde_json::json!({
+                "phase": phase,
+                "config": cfg,
+                "data": fingerprint,
+            }),
+        };
+        write_json(&tmp.join("policy.json"), &manifest)
+    })
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -579,7 +553,7 @@ pub fn train_offline(
     };
 
     // Resume or fresh start.
-    let existing = [ckpt.clone(), ckpt.with_extension("old")]
+    let existing = [ckpt.clone(), replaced_dir(&ckpt)]
         .into_iter()
         .find(|d| d.join("loop.json").is_file());
     if existing.is_some() || cfg_path.is_file() {
@@ -654,12 +628,7 @@ pub fn train_offline(
         } else {
             let t = Instant::now();
             let (c, loss) = train_classifiers(source, target, &config.dara, config.seed)?;
-            let tmp = run_dir.join(".dara.tmp");
-            if tmp.exists() {
-                std::fs::remove_dir_all(&tmp).map_err(|e| AgentError::io(&tmp, e))?;
-            }
-            c.save(&tmp, &config.dara, loss)?;
-            replace_dir(&tmp, &dara_dir)?;
+            replace_dir(&dara_dir, |tmp| c.save(tmp, &config.dara, loss))?;
             (c, loss, Some(t.elapsed().as_secs_f64()))
         };
         let (r, stats) = classifiers.correct_rewards(source, target, &config.dara)?;
@@ -706,13 +675,10 @@ pub fn train_offline(
             .len();
         state.rng_word_pos = rng.get_word_pos().to_string();
         state.wall_s = wall_before + t_call.elapsed().as_secs_f64();
-        let tmp = run_dir.join("checkpoint.tmp");
-        if tmp.exists() {
-            std::fs::remove_dir_all(&tmp).map_err(|e| AgentError::io(&tmp, e))?;
-        }
-        learner.save(&tmp.join("learner"))?;
-        write_json(&tmp.join("loop.json"), state)?;
-        replace_dir(&tmp, &ckpt)
+        replace_dir(&ckpt, |tmp| {
+            learner.save(&tmp.join("learner"))?;
+            write_json(&tmp.join("loop.json"), state)
+        })
     };
 
     while state.phase < phases.len() {

@@ -4,7 +4,7 @@
 //! # Run directory
 //! - `config.json`: the [`TrainConfig`].
 //! - `log.jsonl`: one [`LogRecord`] per line (episodes, periodic evaluations, update stats).
-//! - `checkpoint/`: the latest checkpoint, replaced atomically (written to `checkpoint.tmp/`,
+//! - `checkpoint/`: the latest checkpoint, replaced atomically (written to `.checkpoint.tmp/`,
 //!   then renamed; the previous one is kept as `checkpoint.old/` until the rename is done).
 //!   Holds the SAC learner ([`Sac::save`]: actor, critics, targets, both Adam states,
 //!   temperature and its Adam state), `loop.json` (env step, episode count, RNG position, log
@@ -38,7 +38,7 @@ use offdyn_planner::policy::PolicyError;
 
 use crate::error::{AgentError, Result};
 use crate::eval::{EvalStats, evaluate};
-use crate::io::{read_json, write_json};
+use crate::io::{read_json, replace_dir, replaced_dir, write_json};
 use crate::nets::tensor2;
 use crate::plot::{CurvePoint, plot_learning_curve};
 use crate::replay::ReplayBuffer;
@@ -256,7 +256,7 @@ impl RunDir {
     /// swap between them.
     pub fn existing_checkpoint(&self) -> Option<PathBuf> {
         let cur = self.checkpoint();
-        let old = self.root.join("checkpoint.old");
+        let old = replaced_dir(&cur);
         if cur.join("loop.json").is_file() {
             Some(cur)
         } else if old.join("loop.json").is_file() {
@@ -551,26 +551,11 @@ fn write_checkpoint(
     buffer: Option<&ReplayBuffer>,
     state: &LoopState,
 ) -> Result<()> {
-    let tmp = run.root.join("checkpoint.tmp");
-    let cur = run.checkpoint();
-    let old = run.root.join("checkpoint.old");
-    if tmp.exists() {
-        std::fs::remove_dir_all(&tmp).map_err(|e| AgentError::io(&tmp, e))?;
-    }
-    sac.save(&tmp)?;
-    if let Some(b) = buffer {
-        b.save(&tmp.join("replay.bin"))?;
-    }
-    write_json(&tmp.join("loop.json"), state)?;
-    if old.exists() {
-        std::fs::remove_dir_all(&old).map_err(|e| AgentError::io(&old, e))?;
-    }
-    if cur.exists() {
-        std::fs::rename(&cur, &old).map_err(|e| AgentError::io(&cur, e))?;
-    }
-    std::fs::rename(&tmp, &cur).map_err(|e| AgentError::io(&tmp, e))?;
-    if old.exists() {
-        std::fs::remove_dir_all(&old).map_err(|e| AgentError::io(&old, e))?;
-    }
-    Ok(())
+    replace_dir(&run.checkpoint(), |tmp| {
+        sac.save(tmp)?;
+        if let Some(b) = buffer {
+            b.save(&tmp.join("replay.bin"))?;
+        }
+        write_json(&tmp.join("loop.json"), state)
+    })
 }

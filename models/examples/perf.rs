@@ -160,21 +160,6 @@ fn run_reference(args: &Args, iters: usize, train_only: bool) -> Result<Value, S
     serde_json::from_slice(&out.stdout).map_err(|e| format!("reference output: {e}"))
 }
 
-fn git_revision() -> String {
-    let run = |a: &[&str]| {
-        Command::new("git")
-            .args(a)
-            .output()
-            .ok()
-            .filter(|o| o.status.success())
-            .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
-    };
-    let rev = run(&["rev-parse", "--short", "HEAD"]).unwrap_or_else(|| "unknown".into());
-    let dirty = run(&["status", "--porcelain", "--", "models", "scripts/perf"])
-        .is_some_and(|s| !s.is_empty());
-    if dirty { format!("{rev}+dirty") } else { rev }
-}
-
 fn machine() -> String {
     let cpu = std::fs::read_to_string("/proc/cpuinfo")
         .ok()
@@ -199,7 +184,7 @@ fn main() -> Result<()> {
     let started = Instant::now();
     let tmp = tempfile::tempdir().context("tempdir")?;
     let mut report = json!({
-        "revision": git_revision(),
+        "revision": offdyn_models::io::git_revision(),
         "machine": machine(),
         "command": std::env::args().collect::<Vec<_>>().join(" "),
         "iters": iters,

@@ -315,12 +315,11 @@ pub fn weight_file(
     })
 }
 
-/// Write `value` as pretty JSON to `path` atomically (temp file in the same directory, then
-/// rename).
+/// Write `value` as pretty JSON with a trailing newline to `path` atomically
+/// ([`crate::io::write_json_atomic`]).
 pub fn write_json_atomic<T: Serialize>(path: &Path, value: &T) -> Result<(), ModelError> {
-    let text = serde_json::to_string_pretty(value)
-        .map_err(|e| bundle_err(path, format!("cannot serialize: {e}")))?;
-    write_atomic(path, text.as_bytes())
+    crate::io::write_json_atomic(path, value)
+        .map_err(|e| bundle_err(path, format!("cannot write atomically: {e}")))
 }
 
 /// Write `bytes` to `path` atomically (temp file in the same directory, then rename).
@@ -332,48 +331,18 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ModelError> {
     )
 }
 
-/// Write a bundle directory atomically: `write` fills a temporary sibling directory, which is
-/// then renamed to `dir` (an existing bundle at `dir` is replaced). A failed `write` leaves
-/// nothing behind.
+/// Write a bundle directory atomically: `write` fills a temporary sibling directory, which
+/// then replaces `dir` ([`crate::io::replace_dir_atomic`]). A failed `write` leaves nothing
+/// behind.
 pub fn write_dir_atomic(
     dir: &Path,
     write: impl FnOnce(&Path) -> Result<(), ModelError>,
 ) -> Result<(), ModelError> {
-    let parent = dir
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or_else(|| Path::new("."));
-    fs::create_dir_all(parent).map_err(|e| bundle_err(parent, format!("cannot create: {e}")))?;
-    let base = dir
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .ok_or_else(|| bundle_err(dir, "bundle path has no final component"))?;
-    let stamp = format!(
-        "{}-{}",
-        std::process::id(),
-        std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map(|d| d.as_nanos())
-            .unwrap_or(0)
-    );
-    let tmp = parent.join(format!(".{base}.tmp-{stamp}"));
-    fs::create_dir_all(&tmp).map_err(|e| bundle_err(&tmp, format!("cannot create: {e}")))?;
-    if let Err(e) = write(&tmp) {
-        let _ = fs::remove_dir_all(&tmp);
-        return Err(e);
-    }
-    let old = parent.join(format!(".{base}.old-{stamp}"));
-    let had_old = dir.exists();
-    if had_old {
-        fs::rename(dir, &old)
-            .map_err(|e| bundle_err(dir, format!("cannot move old bundle aside: {e}")))?;
-    }
-    fs::rename(&tmp, dir)
-        .map_err(|e| bundle_err(dir, format!("cannot rename bundle into place: {e}")))?;
-    if had_old {
-        let _ = fs::remove_dir_all(&old);
-    }
-    Ok(())
+    crate::io::replace_dir_atomic(
+        dir,
+        |p, e| bundle_err(p, format!("cannot replace the bundle directory: {e}")),
+        write,
+    )
 }
 
 /// Write `manifest` as pretty JSON to [`MANIFEST_FILE`] in the bundle directory `dir`.

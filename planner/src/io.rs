@@ -1,8 +1,8 @@
 //! What every crate's output files share: atomic writes (a temporary file in the target's
-//! directory, renamed into place, so readers never see a partial file) and the git revision
-//! that run provenance records.
+//! directory, renamed into place, so readers never see a partial file), atomic directory
+//! replacement (bundles, checkpoints) and the git revision that run provenance records.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::Command;
 
 /// Write `bytes` to `path` atomically (see [`write_atomic_with`]).
@@ -62,6 +62,59 @@ pub fn write_atomic_with<E>(
     Ok(())
 }
 
+/// Put the directory that `write` fills at `dir`, replacing any directory there, so that a
+/// reader finds the old directory or the new one, whole, never a mix.
+///
+/// `write` fills `.<name>.tmp` beside `dir` (created empty; a leftover of a crashed write is
+/// removed first). Then an existing `dir` is renamed to [`replaced_dir`] (`<name>.old`), the
+/// new directory is renamed to `dir`, and `<name>.old` is removed. A crash between the two
+/// renames leaves the old directory complete at `<name>.old`, where a reader that resumes can
+/// look. On an error of `write` the temporary directory is removed and `dir` is untouched.
+/// One writer per directory at a time (the temporary and old paths are fixed). I/O errors of
+/// the helper itself go through `io_err` with the path involved.
+///
+/// # Errors
+/// `write`'s error, or an I/O error (through `io_err`) of creating, renaming or removing a
+/// directory.
+pub fn replace_dir_atomic<E>(
+    dir: &Path,
+    io_err: impl Fn(&Path, std::io::Error) -> E,
+    write: impl FnOnce(&Path) -> Result<(), E>,
+) -> Result<(), E> {
+    let name = dir_name(dir);
+    let tmp = dir.with_file_name(format!(".{name}.tmp"));
+    let old = replaced_dir(dir);
+    let remove = |p: &Path| match std::fs::remove_dir_all(p) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(io_err(p, e)),
+        _ => Ok(()),
+    };
+    remove(&tmp)?;
+    std::fs::create_dir_all(&tmp).map_err(|e| io_err(&tmp, e))?;
+    if let Err(e) = write(&tmp) {
+        let _ = std::fs::remove_dir_all(&tmp);
+        return Err(e);
+    }
+    remove(&old)?;
+    if dir.exists() {
+        std::fs::rename(dir, &old).map_err(|e| io_err(dir, e))?;
+    }
+    std::fs::rename(&tmp, dir).map_err(|e| io_err(dir, e))?;
+    remove(&old)
+}
+
+/// Where [`replace_dir_atomic`] moves the directory it replaces until the new one is in
+/// place: `<name>.old` beside `dir`.
+pub fn replaced_dir(dir: &Path) -> PathBuf {
+    dir.with_file_name(format!("{}.old", dir_name(dir)))
+}
+
+/// The final component of `dir` (`dir` for a path without one, such as `/` or `..`).
+fn dir_name(dir: &Path) -> String {
+    dir.file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "dir".into())
+}
+
 /// The git revision of the working tree (`git rev-parse HEAD`, `-dirty` appended when tracked
 /// files have uncommitted changes), or `OFFDYN_GIT_REVISION` when set (containers have no
 /// `.git`; long jobs pin the revision they started from), or `unknown`.
@@ -116,5 +169,46 @@ mod tests {
             .map(|e| e.expect("entry").file_name())
             .collect();
         assert_eq!(names, ["a.json"]);
+    }
+
+    #[test]
+    fn directory_replacement_swaps_whole_directories_and_leaves_nothing_else() {
+        let root = tempfile::tempdir().expect("tempdir");
+        let dir = root.path().join("sub").join("ckpt");
+        let fill = |text: &'static str| {
+            move |tmp: &Path| {
+                std::fs::write(tmp.join("a"), text)?;
+                std::fs::write(tmp.join(text), text)
+            }
+        };
+        replace_dir_atomic(&dir, |_, e| e, fill("one")).expect("first write");
+        replace_dir_atomic(&dir, |_, e| e, fill("two")).expect("second write");
+        assert_eq!(std::fs::read(dir.join("a")).expect("read"), b"two");
+        assert!(
+            !dir.join("one").exists(),
+            "the old directory's files are gone"
+        );
+        // A crash's leftovers (a temporary and a parked directory) are cleared by the next
+        // write; a failed write leaves the directory as it was.
+        std::fs::create_dir_all(dir.with_file_name(".ckpt.tmp").join("x")).expect("leftover");
+        std::fs::create_dir_all(replaced_dir(&dir).join("y")).expect("leftover");
+        let failed = replace_dir_atomic(
+            &dir,
+            |_, e| e,
+            |tmp| {
+                std::fs::write(tmp.join("a"), "partial")?;
+                Err(std::io::Error::other("writer failed"))
+            },
+        );
+        assert!(failed.is_err());
+        assert_eq!(std::fs::read(dir.join("a")).expect("read"), b"two");
+        replace_dir_atomic(&dir, |_, e| e, fill("three")).expect("third write");
+        let mut names: Vec<_> = std::fs::read_dir(root.path().join("sub"))
+            .expect("list")
+            .map(|e| e.expect("entry").file_name())
+            .collect();
+        names.sort();
+        assert_eq!(names, ["ckpt"]);
+        assert_eq!(replaced_dir(&dir), root.path().join("sub").join("ckpt.old"));
     }
 }

@@ -17,6 +17,7 @@ use serde::Serialize;
 
 use super::run_dir::RunDir;
 use crate::ModelError;
+use crate::io::replace_dir_atomic;
 use crate::params::write_params;
 
 /// Checkpoint bookkeeping of one stage.
@@ -54,31 +55,27 @@ pub fn load_into<M: Module>(path: &Path, m: M) -> Result<M, ModelError> {
     })
 }
 
-/// Write a stage checkpoint atomically: files into `checkpoints/.<stage>.tmp`, then rename.
+/// Write a stage checkpoint atomically: its files and `state.json` fill a new directory that
+/// replaces the stage's (`offdyn_planner::io::replace_dir_atomic`).
 pub fn save_checkpoint(
     run: &RunDir,
     stage: &str,
     files: &[(&str, Vec<u8>)],
     state: &StageState,
 ) -> Result<(), ModelError> {
-    let dir = run.stage_dir(stage);
-    let tmp = run.path.join("checkpoints").join(format!(".{stage}.tmp"));
-    let old = run.path.join("checkpoints").join(format!(".{stage}.old"));
-    let _ = fs::remove_dir_all(&tmp);
-    fs::create_dir_all(&tmp)?;
-    for (name, bytes) in files {
-        fs::write(tmp.join(name), bytes)?;
-    }
     let text = serde_json::to_string_pretty(state)
         .map_err(|e| ModelError::Config(format!("cannot serialize stage state: {e}")))?;
-    fs::write(tmp.join("state.json"), text)?;
-    let _ = fs::remove_dir_all(&old);
-    if dir.exists() {
-        fs::rename(&dir, &old)?;
-    }
-    fs::rename(&tmp, &dir)?;
-    let _ = fs::remove_dir_all(&old);
-    Ok(())
+    replace_dir_atomic(
+        &run.stage_dir(stage),
+        |_, e| ModelError::from(e),
+        |tmp| {
+            for (name, bytes) in files {
+                fs::write(tmp.join(name), bytes)?;
+            }
+            fs::write(tmp.join("state.json"), &text)?;
+            Ok(())
+        },
+    )
 }
 
 /// The optimizer state as burnpack bytes (`optim.bpk`).
