@@ -290,19 +290,26 @@ struct TrainData {
     values: Vec<f32>,
 }
 
+/// What every stage of one Diffuser run trains in: the run directory, the config and the plain
+/// (non-autodiff) device the networks are built on.
+#[derive(Clone, Copy)]
+struct Fit<'a> {
+    run: &'a RunDir,
+    cfg: &'a DiffuserTrainConfig,
+    plain: &'a Device,
+}
+
 /// Fit one module for `stage.steps` updates (resumable via [`crate::train`]'s checkpoints):
 /// `fresh` builds it on a device, `init` optionally overwrites its initial parameters, `loss`
 /// draws a batch and returns the loss. Returns the final (EMA when configured) parameters.
-#[allow(clippy::too_many_arguments)]
 fn fit_stage<M: Module>(
-    run: &RunDir,
-    cfg: &DiffuserTrainConfig,
+    fit: Fit<'_>,
     stage: &Stage<'_>,
     fresh: &dyn Fn(&Device) -> M,
     init: Option<&[Vec<f32>]>,
     loss: &mut dyn FnMut(&M, &mut ChaCha8Rng, &Device) -> Result<Tensor<1>, ModelError>,
-    plain: &Device,
 ) -> Result<(Vec<Vec<f32>>, serde_json::Value), ModelError> {
+    let Fit { run, cfg, plain } = fit;
     let name = stage.name;
     let net = stage.net;
     let dir = run.stage_dir(name);
@@ -427,16 +434,14 @@ fn draw_windows(
 
 /// Fit the denoiser and the value model on `data` (stages `<prefix>denoiser`,
 /// `<prefix>value`), starting from `init` when fine-tuning.
-#[allow(clippy::too_many_arguments)]
 fn fit_both(
-    run: &RunDir,
-    cfg: &DiffuserTrainConfig,
+    fit: Fit<'_>,
     m: &DiffuserManifest,
     data: &TrainData,
     finetune: bool,
     init: Option<(&Params, &Params)>,
-    plain: &Device,
 ) -> Result<(Params, Params, serde_json::Value), ModelError> {
+    let cfg = fit.cfg;
     let (a, h, c) = (m.act_dim, m.horizon, m.obs_dim + m.act_dim);
     let k_steps = m.diffusion.n_steps;
     let (dn, vn) = if finetune {
@@ -462,8 +467,7 @@ fn fit_both(
         Ok(diffusion_loss(model, &m.diffusion, a, lb))
     };
     let (den, den_report) = fit_stage(
-        run,
-        cfg,
+        fit,
         &Stage {
             name: dn,
             steps: pick(&cfg.denoiser),
@@ -472,7 +476,6 @@ fn fit_both(
         &|d| m.unet.init(d),
         init.map(|i| i.0.as_slice()),
         &mut den_loss,
-        plain,
     )?;
     let bv = cfg.value.batch_size;
     let mut val_loss = |model: &ValueNet, rng: &mut ChaCha8Rng, dev: &Device| {
@@ -490,8 +493,7 @@ fn fit_both(
         Ok(value_loss(model, k_steps, a, vb))
     };
     let (val, val_report) = fit_stage(
-        run,
-        cfg,
+        fit,
         &Stage {
             name: vn,
             steps: pick(&cfg.value),
@@ -500,7 +502,6 @@ fn fit_both(
         &|d| m.value.init(d),
         init.map(|i| i.1.as_slice()),
         &mut val_loss,
-        plain,
     )?;
     Ok((
         den,
@@ -619,10 +620,15 @@ pub fn run_diffuser_on(
     manifest.validate()?;
 
     let plain = opts.backend.device()?;
-    let (mut den, mut val, report) = fit_both(&run, cfg, &manifest, &pre, false, None, &plain)?;
+    let fit = Fit {
+        run: &run,
+        cfg,
+        plain: &plain,
+    };
+    let (mut den, mut val, report) = fit_both(fit, &manifest, &pre, false, None)?;
     let mut reports = vec![report];
     if let Some(t) = &ft {
-        let (d2, v2, r2) = fit_both(&run, cfg, &manifest, t, true, Some((&den, &val)), &plain)?;
+        let (d2, v2, r2) = fit_both(fit, &manifest, t, true, Some((&den, &val)))?;
         den = d2;
         val = v2;
         reports.push(r2);

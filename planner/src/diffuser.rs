@@ -51,7 +51,8 @@ use crate::bundle::{
     read_manifest_with, record_bytes, weight_file, write_dir_atomic, write_manifest,
 };
 use crate::diffusion::{
-    DiffusionConfig, Schedule, draw_noise, inpaint, reverse_step, seeded_rngs, split_trajectory,
+    DiffusionConfig, Dims, Schedule, draw_noise, inpaint, reverse_step, seeded_rngs,
+    split_trajectory,
 };
 use crate::error::ModelError;
 use crate::nn::{tensor2, tensor3, to_vec};
@@ -349,22 +350,40 @@ pub fn predict_values(value: &ValueNet, x: Tensor<3>, k: usize) -> Result<Vec<f3
     to_vec(value.forward(x, &vec![k; rows]))
 }
 
+/// The networks [`guided_sample`] plans with and the shape of their trajectories.
+#[derive(Debug, Clone, Copy)]
+pub struct GuidedModel<'a> {
+    /// The unconditional denoiser.
+    pub unet: &'a TemporalUnet,
+    /// The value model whose gradient guides.
+    pub value: &'a ValueNet,
+    /// The diffusion schedule the denoiser was trained with.
+    pub diffusion: &'a DiffusionConfig,
+    /// The trajectory shape.
+    pub dims: Dims,
+}
+
 /// Diffuser's guided reverse process (module docs): unconditional denoiser, `n_guide_steps`
 /// value-gradient steps on `x_k` per reverse step (Eq. 3 of Janner et al.), DDPM posterior,
 /// first state inpainted throughout. `rngs[i]` draws all noise of row `i`.
-#[allow(clippy::too_many_arguments)]
 pub fn guided_sample(
-    unet: &TemporalUnet,
-    value: &ValueNet,
-    cfg: &DiffusionConfig,
-    act_dim: usize,
-    obs_dim: usize,
-    horizon: usize,
+    model: GuidedModel<'_>,
     state0: &[f32],
     guide: &GuideSpec,
     rngs: &mut [ChaCha8Rng],
     device: &Device,
 ) -> Result<GuidedPlans, ModelError> {
+    let GuidedModel {
+        unet,
+        value,
+        diffusion: cfg,
+        dims,
+    } = model;
+    let Dims {
+        act_dim,
+        obs_dim,
+        horizon,
+    } = dims;
     let rows = rngs.len();
     let c = act_dim + obs_dim;
     if state0.len() != rows * obs_dim {
@@ -479,18 +498,17 @@ impl ValueGuidedPlanner {
             steps,
             value_range: (m.value_scale.max - m.value_scale.min).max(1e-8),
         };
-        guided_sample(
-            &self.unet,
-            &self.value,
-            &m.diffusion,
-            m.act_dim,
-            m.obs_dim,
-            m.horizon,
-            state0,
-            &spec,
-            &mut rngs,
-            &self.device,
-        )
+        let model = GuidedModel {
+            unet: &self.unet,
+            value: &self.value,
+            diffusion: &m.diffusion,
+            dims: Dims {
+                act_dim: m.act_dim,
+                obs_dim: m.obs_dim,
+                horizon: m.horizon,
+            },
+        };
+        guided_sample(model, state0, &spec, &mut rngs, &self.device)
     }
 }
 

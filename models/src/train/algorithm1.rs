@@ -8,7 +8,7 @@ use super::checkpoint::read_state;
 use super::config::TrainConfig;
 use super::context::{compute_contexts, context_ranges, train_context_models};
 use super::dataset::{Prepared, check_dataset, dataset_entry, fit_normalizers, read_dataset};
-use super::denoiser::train_denoiser;
+use super::denoiser::{DenoiserData, train_denoiser};
 use super::eval::{context_model_report, generation_check};
 use super::provenance::process_cpu_seconds;
 use super::run_dir::{RunOptions, open_run};
@@ -102,16 +102,12 @@ pub fn run_algorithm1_on(
             }),
         )
     };
-    let res = train_denoiser(
-        &run,
-        cfg,
-        &manifest,
-        &source,
-        &target,
-        &contexts,
-        &plain,
-        &mut write_snapshot,
-    )?;
+    let data = DenoiserData {
+        source: &source,
+        target: &target,
+        contexts: &contexts,
+    };
+    let res = train_denoiser(&run, cfg, &manifest, data, &plain, &mut write_snapshot)?;
     let train_cpu_s = process_cpu_seconds();
     let bundle = run.path.join("bundle");
     parts.unet = res.ema;

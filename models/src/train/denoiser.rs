@@ -35,21 +35,34 @@ pub struct DenoiserResult {
     pub first_loss: f32,
 }
 
+/// What the denoiser trains on: both prepared datasets and the contexts of their windows.
+#[derive(Debug, Clone, Copy)]
+pub struct DenoiserData<'a> {
+    /// The source dataset, prepared.
+    pub source: &'a Prepared,
+    /// The target dataset, prepared.
+    pub target: &'a Prepared,
+    /// The contexts of every window of both.
+    pub contexts: &'a WindowContexts,
+}
+
 /// Algorithm 1, lines 7-16: train the conditional denoiser on stratified 1:1 batches with
 /// context dropout, Adam, gradient clipping and EMA. Resumable. After each update count of
 /// `denoiser.snapshots` that this process reaches, `on_snapshot` gets the count and the
 /// weights the bundle would hold then (the EMA).
-#[allow(clippy::too_many_arguments)]
 pub fn train_denoiser(
     run: &RunDir,
     cfg: &TrainConfig,
     manifest: &crate::bundle::Manifest,
-    source: &Prepared,
-    target: &Prepared,
-    contexts: &WindowContexts,
+    data: DenoiserData<'_>,
     plain: &Device,
     on_snapshot: &mut dyn FnMut(usize, TemporalUnet) -> Result<(), ModelError>,
 ) -> Result<DenoiserResult, ModelError> {
+    let DenoiserData {
+        source,
+        target,
+        contexts,
+    } = data;
     let stage = "denoiser";
     let d = &cfg.denoiser;
     let (o, a, h) = (manifest.obs_dim, manifest.act_dim, manifest.horizon);

@@ -49,7 +49,7 @@ pub use context::{
 };
 pub use dataset::{Prepared, check_dataset, fit_normalizers, read_dataset};
 pub(crate) use dataset::{dataset_entry, fit_normalizers_over};
-pub use denoiser::{DenoiserResult, train_denoiser};
+pub use denoiser::{DenoiserData, DenoiserResult, train_denoiser};
 pub use eval::{auc, context_model_report, generation_check};
 pub use plot::plot_stage;
 pub use provenance::{git_revision, process_cpu_seconds};
