@@ -6,10 +6,8 @@ use clap::{Args, Subcommand};
 use offdyn_lab::sweep::{SweepOptions, sweep};
 use offdyn_lab::{Grid, SUMMARY_FILE, run_index, status};
 
-/// `offdyn experiment ...`.
-#[derive(Debug, Args)]
-#[command(
-    long_about = "Run the paper's experiments as a grid of runs (setting x method x seed) under a \
+/// What `offdyn experiment --help` says about the command.
+pub const ABOUT: &str = "Run the paper's experiments as a grid of runs (setting x method x seed) under a \
 named budget. Every run trains its method, serves the result from an in-process planning server \
 on a loopback port and evaluates it with the client's evaluation library, so every method goes \
 through the same service and the same client. Finished runs are skipped; interrupted ones \
@@ -18,8 +16,10 @@ seeds, step cap, the extra guidance weights) are evaluated again from their trai
 without training (`list` shows them as `needs eval`). The conditional planner (ours and its \
 ablations) is evaluated at its bundle's configured guidance and again at w = 0. The `cpu` \
 budget evaluates 3 seeds x 4 episodes, chosen from the measured eval cost (see the report's \
-Protocol section). Build the report with `offdyn report`."
-)]
+Protocol section). Build the report with `offdyn report`.";
+
+/// `offdyn experiment ...`.
+#[derive(Debug, Args)]
 pub struct ExperimentArgs {
     #[command(subcommand)]
     command: ExperimentCommand,
@@ -39,7 +39,7 @@ enum ExperimentCommand {
     /// Figure 3: sweep the finished halfcheetah-total-mass runs of `ours` and `cql-ft` over
     /// total masses 3..14 kg through the planning service (optional; `offdyn report` picks
     /// up its points.json and sweep.png).
-    Sweep(SweepArgs),
+    Sweep(SweepOptions),
 }
 
 #[derive(Debug, Args)]
@@ -110,14 +110,7 @@ pub fn run(a: ExperimentArgs) -> anyhow::Result<()> {
             );
             Ok(())
         }
-        ExperimentCommand::Sweep(a) => {
-            let opts = SweepOptions {
-                runs_dir: a.runs_dir,
-                seed: a.seed,
-                eval_seeds: a.eval_seeds,
-                episodes: a.episodes,
-                out: a.out,
-            };
+        ExperimentCommand::Sweep(opts) => {
             let result = sweep(&opts)?;
             println!(
                 "sweep: {} points into {} (points.json, sweep.png)",
@@ -153,25 +146,4 @@ fn open(g: &GridArgs) -> anyhow::Result<(Grid, PathBuf)> {
         .clone()
         .unwrap_or_else(|| grid.default_runs_dir());
     Ok((grid, dir))
-}
-
-/// Flags of `offdyn experiment sweep`.
-#[derive(Debug, Args)]
-pub struct SweepArgs {
-    /// Directory of the grid's run directories (holding the finished
-    /// halfcheetah-total-mass runs of `ours` and `cql-ft`).
-    #[arg(long, value_name = "DIR")]
-    runs_dir: PathBuf,
-    /// Training seed of the runs to sweep.
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
-    /// Evaluation seeds at each mass.
-    #[arg(long, value_delimiter = ',', default_value = "0")]
-    eval_seeds: Vec<u64>,
-    /// Episodes per evaluation seed at each mass.
-    #[arg(long, default_value_t = 2)]
-    episodes: usize,
-    /// Output directory [default: <runs-dir>/sweep-halfcheetah-total-mass-seed<k>].
-    #[arg(long, value_name = "DIR")]
-    out: Option<PathBuf>,
 }

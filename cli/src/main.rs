@@ -6,9 +6,7 @@
 //! `offdyn-models` for training) and prints what it returned. Add a subcommand as a variant of
 //! [`Command`] plus a `run_*` function in its own module.
 
-mod curves;
 mod data_cmds;
-mod diffuser_cmd;
 mod experiment;
 mod report;
 mod sac_cmds;
@@ -42,16 +40,29 @@ enum Command {
     /// own score; the run a dataset's size cut off is left out.
     Datasets(data_cmds::DatasetsArgs),
     /// Train the conditional diffusion planner of one setting (Algorithm 1), resumable.
+    #[command(long_about = train_cmds::TRAIN_ABOUT)]
     Train(train_cmds::TrainArgs),
     /// Train the value-guided Diffuser baseline on source, target, or source then target (resumable).
-    TrainDiffuser(diffuser_cmd::TrainDiffuserArgs),
+    #[command(long_about = train_cmds::TRAIN_DIFFUSER_ABOUT)]
+    TrainDiffuser(train_cmds::TrainDiffuserArgs),
     /// Run the paper's experiment grids (setting x method x seed): train, serve, evaluate.
+    #[command(long_about = experiment::ABOUT)]
     Experiment(experiment::ExperimentArgs),
     /// Build docs/results.md (Table 1, Figure 2, Figure 3, compute) from run directories.
+    #[command(long_about = report::ABOUT)]
     Report(report::ReportArgs),
     /// Draw learning curves (normalized score against training CPU-seconds) from snapshot
     /// curves and the runs of scaled grids.
-    Curves(curves::CurvesArgs),
+    #[command(
+        long_about = "Draw learning curves: normalized score against training CPU-seconds for each \
+setting, one line per method (the mean over training seeds, bars of one standard error), with \
+the target data's own score as a dashed line.\n\n\
+Reads snapshot curves (OUT/<setting>/<method>/seed<k>/points.json written by \
+scripts/curves/ours.sh: one long run evaluated after several update counts) and finished runs \
+of experiment grids (--grid-runs, one directory per grid: each run is one point at its \
+measured training CPU-seconds). Writes the page, <stem>/<setting>.png and <stem>/curves.json."
+    )]
+    Curves(offdyn_lab::curves::CurvesOptions),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -68,9 +79,9 @@ fn main() -> anyhow::Result<()> {
         Command::Collect(a) => data_cmds::run_collect(a),
         Command::Datasets(a) => data_cmds::run_datasets(a),
         Command::Train(a) => train_cmds::run_train(a),
-        Command::TrainDiffuser(a) => diffuser_cmd::run(a),
+        Command::TrainDiffuser(a) => train_cmds::run_diffuser_train(a),
         Command::Experiment(a) => experiment::run(a),
         Command::Report(a) => report::run(a),
-        Command::Curves(a) => curves::run(a),
+        Command::Curves(o) => Ok(offdyn_lab::curves::write(&o)?),
     }
 }

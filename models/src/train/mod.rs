@@ -42,6 +42,7 @@ pub(crate) use config::read_json_config;
 pub use config::{
     CPU_CONTEXT_STEPS, CPU_DENOISER_STEPS, CPU_DENOISER_STEPS_CHEETAH, CPU_EMA_DECAY,
     CPU_EMA_EVERY, CPU_EMA_START, DenoiserStageConfig, LrSchedule, MlpStageConfig, TrainConfig,
+    TrainOverrides,
 };
 pub use context::{
     TransitionOutputs, WindowContexts, compute_contexts, context_ranges, hash_str,
@@ -49,7 +50,7 @@ pub use context::{
 };
 pub use dataset::{Prepared, check_dataset, fit_normalizers, read_dataset};
 pub(crate) use dataset::{dataset_entry, fit_normalizers_over};
-pub use denoiser::{DenoiserResult, train_denoiser};
+pub use denoiser::{DenoiserData, DenoiserResult, train_denoiser};
 pub use eval::{auc, context_model_report, generation_check};
 pub use plot::plot_stage;
 pub use provenance::{git_revision, process_cpu_seconds};
