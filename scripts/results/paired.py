@@ -5,6 +5,8 @@ Each arm names where its cells' evaluation episodes are (archived run summaries,
 scripts/results/archive.sh):
 
   NAME=grid:METHOD:EVAL_DIR   experiment-grid runs, GRID_RUNS/<setting>__METHOD__seed<k>/EVAL_DIR
+  NAME=grid@DIR:METHOD:EVAL_DIR   the same under DIR where it has the setting's cells (an
+                              archived grid, e.g. an earlier preset's), else under GRID_RUNS
   NAME=curves:METHOD          learning-curve cells at --updates,
                               CURVES/<setting>/METHOD/seed<k>/eval-<updates>
   NAME=curves:METHOD@UPDATES  the same at UPDATES (e.g. a long run's later snapshot)
@@ -37,13 +39,17 @@ def seed_mean(path):
 def cells(arm, setting, a):
     """{seed: (mean, episodes)} of one arm on one setting."""
     kind, *rest = arm.split(":")
+    kind, _, grid_dir = kind.partition("@")
     out = {}
     if kind == "grid":
         method, eval_dir = rest
-        for name in sorted(os.listdir(a.grid_runs)):
-            prefix = f"{setting}__{method}__seed"
+        prefix = f"{setting}__{method}__seed"
+        root = a.grid_runs
+        if grid_dir and any(n.startswith(prefix) for n in os.listdir(grid_dir)):
+            root = grid_dir
+        for name in sorted(os.listdir(root)):
             if name.startswith(prefix):
-                r = seed_mean(os.path.join(a.grid_runs, name, eval_dir))
+                r = seed_mean(os.path.join(root, name, eval_dir))
                 if r:
                     out[int(name[len(prefix):])] = r
     elif kind == "curves":
