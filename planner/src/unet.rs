@@ -248,7 +248,7 @@ impl ResidualBlock {
 
     /// The same on channel-major `[channels, batch, length]`; `emb` is `mish` of the
     /// embedding, `[batch, emb]`.
-    fn forward_cm(&self, x: Tensor<3>, mish_emb: Tensor<2>) -> Tensor<3> {
+    pub(crate) fn forward_cm(&self, x: Tensor<3>, mish_emb: Tensor<2>) -> Tensor<3> {
         let e = self.emb.forward(mish_emb).transpose().unsqueeze_dim::<3>(2);
         let h = self
             .block1
