@@ -67,6 +67,9 @@ struct Args {
     /// Also write every figure as JSON to this file.
     #[arg(long)]
     json: Option<PathBuf>,
+    /// Time ours only (for profiling); the PyTorch columns stay empty.
+    #[arg(long)]
+    no_reference: bool,
 }
 
 /// One trainer's update, ready to be called repeatedly.
@@ -423,6 +426,9 @@ fn main() -> Result<()> {
             let (ms, _) = time_step(&mut step, args.iters, args.budget);
             ours.entry(t.name.clone()).or_default().push(ms);
         }
+        if args.no_reference {
+            continue;
+        }
         eprintln!("[trainer_speed] round {}: PyTorch", round + 1);
         let r = run_reference(&args, &names, round == 0)?;
         torch_version = r["torch"].as_str().unwrap_or("?").to_string();
@@ -461,9 +467,9 @@ fn main() -> Result<()> {
     let mut rows = Vec::new();
     for t in &chosen {
         let o = &ours[&t.name];
-        let p = &theirs[&t.name];
-        let ratios: Vec<f64> = o.iter().zip(p).map(|(a, b)| a / b).collect();
-        let (om, pm, rm) = (median(o), median(p), median(&ratios));
+        let p = theirs.get(&t.name).cloned().unwrap_or_default();
+        let ratios: Vec<f64> = o.iter().zip(&p).map(|(a, b)| a / b).collect();
+        let (om, pm, rm) = (median(o), median(&p), median(&ratios));
         let sps = t.batch as f64 / (om / 1e3);
         let pct = t.flops.map(|f| 100.0 * f / (om / 1e3) / (peak * 1e9));
         println!(

@@ -23,10 +23,11 @@ use burn::backend::autodiff::grads::Gradients;
 use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::flex::FlexTensor;
 use burn::backend::{Autodiff, Flex};
-use burn::nn::GroupNorm;
+use burn::nn::{GroupNorm, Linear};
 use burn::tensor::Tensor;
 
 use super::host::{flex, host, with_host};
+use super::hostmm::{matmul_into, matmul_lhs_t_into, matmul_rhs_t_into};
 use super::loops::{Fold, Unfold};
 use super::simd::{HostLoop, exp_fast, mish_fast, simd};
 
@@ -267,6 +268,168 @@ pub fn mish<const D: usize>(x: &Tensor<D>) -> Option<Tensor<D>> {
         OpsKind::UnTracked(prep) => prep.finish(out),
     };
     Some(Tensor::from_primitive::<AdFlex>(out))
+}
+
+/// What a fused linear layer's backward needs from its forward.
+#[derive(Clone, Debug)]
+struct LinearState {
+    /// The input `[m, k]`.
+    x: FlexTensor,
+    /// The weight `[k, n]`.
+    w: FlexTensor,
+    /// The output `[m, n]` after ReLU, when the layer has one (its mask).
+    relu_out: Option<FlexTensor>,
+    /// `[m, k, n]`.
+    dims: [usize; 3],
+}
+
+#[derive(Debug)]
+struct LinearOp;
+
+impl Backward<Flex, 3> for LinearOp {
+    type State = LinearState;
+
+    fn backward(
+        self,
+        ops: Ops<Self::State, 3>,
+        grads: &mut Gradients,
+        _checkpointer: &mut Checkpointer,
+    ) {
+        let [px, pw, pb] = ops.parents;
+        let dy = grads.consume::<Flex>(&ops.node);
+        let LinearState {
+            x,
+            w,
+            relu_out,
+            dims: [m, k, n],
+        } = ops.state;
+        let Some(mut g) = host(&dy) else {
+            unreachable!("linear gradient is not f32");
+        };
+        // Through the ReLU: the gradient where the output was positive (or NaN, as burn's
+        // `relu_backward`), zero elsewhere.
+        if let Some(out) = &relu_out {
+            let masked = with_host(out, |o| {
+                for (gv, &ov) in g.iter_mut().zip(o) {
+                    if !(ov.is_nan() || ov > 0.0) {
+                        *gv = 0.0;
+                    }
+                }
+            });
+            if masked.is_none() {
+                unreachable!("linear output is not f32");
+            }
+        }
+        if let Some(p) = pb {
+            let mut db = vec![0f32; n];
+            for row in g.chunks_exact(n) {
+                for (d, &v) in db.iter_mut().zip(row) {
+                    *d += v;
+                }
+            }
+            grads.register::<Flex>(p.id, flex(db, &[n]));
+        }
+        if let Some(p) = pw {
+            // dW = xᵀ g, `[k, n]`.
+            let mut dw = vec![0f32; k * n];
+            let done = with_host(&x, |xs| matmul_lhs_t_into(&mut dw, xs, &g, [k, m, n]));
+            if !matches!(done, Some(Ok(()))) {
+                unreachable!("linear input does not match its recorded shape");
+            }
+            grads.register::<Flex>(p.id, flex(dw, &[k, n]));
+        }
+        if let Some(p) = px {
+            // dx = g Wᵀ, `[m, k]`.
+            let mut dx = vec![0f32; m * k];
+            let done = with_host(&w, |ws| matmul_rhs_t_into(&mut dx, &g, ws, [m, n, k]));
+            if !matches!(done, Some(Ok(()))) {
+                unreachable!("linear weight does not match its recorded shape");
+            }
+            grads.register::<Flex>(p.id, flex(dx, &[m, k]));
+        }
+    }
+}
+
+/// `x W + b`, then ReLU when `relu`, on host slices: one product into the output buffer and
+/// one pass for the bias and the activation.
+fn linear_host(
+    xs: &[f32],
+    ws: &[f32],
+    bs: &[f32],
+    [m, k, n]: [usize; 3],
+    relu: bool,
+) -> Option<Vec<f32>> {
+    let mut out = vec![0f32; m * n];
+    matmul_into(&mut out, xs, ws, [m, k, n]).ok()?;
+    for row in out.chunks_exact_mut(n) {
+        for (o, &b) in row.iter_mut().zip(bs) {
+            let v = *o + b;
+            // As burn's `relu`: NaN passes through.
+            *o = if relu && !(v.is_nan() || v > 0.0) {
+                0.0
+            } else {
+                v
+            };
+        }
+    }
+    Some(out)
+}
+
+/// A linear layer `x W + b` (burn's `Linear`, weight `[in, out]`), followed by ReLU when
+/// `relu`, on a `[rows, in]` input, as one operation on flex: one matrix product straight into
+/// the output and one pass for the bias and the activation, where burn's layer allocates and
+/// copies the product's output, then adds the bias and applies the activation as two more
+/// passes (and records each for the backward). Under autodiff it is one recorded operation
+/// whose backward masks the gradient, sums it for the bias and makes the two products of
+/// `dW = xᵀ g` and `dx = g Wᵀ` (the latter only when the input is tracked). On the plain
+/// flex device it is the forward alone. `None` where it does not apply (another backend,
+/// another dtype, no bias); the caller falls back to burn's layer.
+pub fn linear(x: &Tensor<2>, layer: &Linear, relu: bool) -> Option<Tensor<2>> {
+    let bias = layer.bias.as_ref()?;
+    let [m, k] = x.dims();
+    let [kw, n] = layer.weight.dims();
+    if kw != k || m * n * k == 0 {
+        return None;
+    }
+    if let Ok(xp) = x.clone().try_into_primitive::<AdFlex>() {
+        let wp = layer.weight.val().try_into_primitive::<AdFlex>().ok()?;
+        let bp = bias.val().try_into_primitive::<AdFlex>().ok()?;
+        let xc = xp.primitive().to_contiguous();
+        let wc = wp.primitive().to_contiguous();
+        let out = with_host(&xc, |xs| {
+            with_host(&wc, |ws| {
+                with_host(bp.primitive(), |bs| {
+                    linear_host(xs, ws, bs, [m, k, n], relu)
+                })
+            })
+        })????;
+        let out = flex(out, &[m, n]);
+        let state = LinearState {
+            x: xc,
+            w: wc,
+            relu_out: relu.then(|| out.clone()),
+            dims: [m, k, n],
+        };
+        let nodes = [xp.node(), wp.node(), bp.node()];
+        let out = match LinearOp
+            .prepare::<NoCheckpointing>(nodes)
+            .compute_bound()
+            .stateful()
+        {
+            OpsKind::Tracked(prep) => prep.finish(state, out),
+            OpsKind::UnTracked(prep) => prep.finish(out),
+        };
+        return Some(Tensor::from_primitive::<AdFlex>(out));
+    }
+    let xp = x.clone().try_into_primitive::<Flex>().ok()?;
+    let wp = layer.weight.val().try_into_primitive::<Flex>().ok()?;
+    let bp = bias.val().try_into_primitive::<Flex>().ok()?;
+    let out = with_host(&xp, |xs| {
+        with_host(&wp, |ws| {
+            with_host(&bp, |bs| linear_host(xs, ws, bs, [m, k, n], relu))
+        })
+    })????;
+    Some(Tensor::from_primitive::<Flex>(flex(out, &[m, n])))
 }
 
 /// The geometry shared by an unfold and its adjoint fold: the folded side is

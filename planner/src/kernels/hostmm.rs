@@ -24,7 +24,17 @@ pub(crate) fn matmul_into(
     rhs: &[f32],
     dims: [usize; 3],
 ) -> Result<(), ModelError> {
-    product(dst, lhs, false, rhs, dims)
+    product(dst, lhs, false, rhs, false, dims)
+}
+
+/// [`matmul_into`] with `rhs` stored transposed: `dst = lhs · rhsᵀ` for `rhs` `[n, k]`.
+pub(crate) fn matmul_rhs_t_into(
+    dst: &mut [f32],
+    lhs: &[f32],
+    rhs: &[f32],
+    dims: [usize; 3],
+) -> Result<(), ModelError> {
+    product(dst, lhs, false, rhs, true, dims)
 }
 
 /// [`matmul_into`] with `lhs` stored transposed: `dst = lhsᵀ · rhs` for `lhs` `[k, m]`.
@@ -34,16 +44,17 @@ pub(crate) fn matmul_lhs_t_into(
     rhs: &[f32],
     dims: [usize; 3],
 ) -> Result<(), ModelError> {
-    product(dst, lhs, true, rhs, dims)
+    product(dst, lhs, true, rhs, false, dims)
 }
 
-/// `dst = op(lhs) · rhs`, `op` the identity or (with `lhs_t`) the transpose of a row-major
-/// `[k, m]` `lhs`.
+/// `dst = op(lhs) · op(rhs)`, `op` the identity or (with `lhs_t`) the transpose of a row-major
+/// `[k, m]` `lhs`, and (with `rhs_t`) the transpose of a row-major `[n, k]` `rhs`.
 fn product(
     dst: &mut [f32],
     lhs: &[f32],
     lhs_t: bool,
     rhs: &[f32],
+    rhs_t: bool,
     [m, k, n]: [usize; 3],
 ) -> Result<(), ModelError> {
     let want = [m.checked_mul(n), m.checked_mul(k), k.checked_mul(n)];
@@ -68,10 +79,13 @@ fn product(
     };
     // Element (i, p) of op(lhs) is at i * k + p, or at p * m + i when stored transposed.
     let (lhs_cs, lhs_rs) = if lhs_t { (m_, 1) } else { (1, k_) };
+    // Element (p, j) of op(rhs) is at p * n + j, or at j * k + p when stored transposed.
+    let (rhs_cs, rhs_rs) = if rhs_t { (k_, 1) } else { (1, n_) };
     #[allow(unsafe_code)]
     // SAFETY: `dst` holds exactly m * n values, `lhs` m * k and `rhs` k * n (checked above).
     // With the strides given, every element gemm reads or writes lies inside its slice: (i, j)
-    // of `dst` at i * n + j, of `rhs` at i * n + j, of op(`lhs`) at i * k + j (or j * m + i). `dst` is borrowed mutably, so it aliases
+    // of `dst` at i * n + j, of op(`rhs`) at i * n + j (or j * k + i), of op(`lhs`) at
+    // i * k + j (or j * m + i). `dst` is borrowed mutably, so it aliases
     // neither operand. With `read_dst` false gemm only writes `dst` (`dst = 1 · lhs · rhs`).
     unsafe {
         gemm::gemm(
@@ -86,8 +100,8 @@ fn product(
             lhs_cs,
             lhs_rs,
             rhs.as_ptr(),
-            1,
-            n_,
+            rhs_cs,
+            rhs_rs,
             0.0,
             1.0,
             false,
@@ -150,6 +164,19 @@ mod tests {
         let stored: Vec<f32> = (0..k * m).map(|t| lhs[(t % m) * k + t / m]).collect();
         let mut dst = vec![f32::NAN; m * n];
         matmul_lhs_t_into(&mut dst, &stored, &rhs, [m, k, n]).expect("matmul");
+        let want = naive(&lhs, &rhs, [m, k, n]);
+        let diff = max_abs_diff(&want, &dst);
+        assert!(diff < 1e-4, "max |diff| {diff}");
+    }
+
+    #[test]
+    fn a_transposed_rhs_matches_the_triple_loop() {
+        let [m, k, n] = [37, 21, 26];
+        let (lhs, rhs) = operands([m, k, n]);
+        // `rhs` stored as `[n, k]`.
+        let stored: Vec<f32> = (0..n * k).map(|t| rhs[(t % k) * n + t / k]).collect();
+        let mut dst = vec![f32::NAN; m * n];
+        matmul_rhs_t_into(&mut dst, &lhs, &stored, [m, k, n]).expect("matmul");
         let want = naive(&lhs, &rhs, [m, k, n]);
         let diff = max_abs_diff(&want, &dst);
         assert!(diff < 1e-4, "max |diff| {diff}");

@@ -58,8 +58,28 @@ impl Mlp {
         Self { layers }
     }
 
-    /// Forward pass: `x` is `[batch, in]`, the result `[batch, out]`.
+    /// Forward pass: `x` is `[batch, in]`, the result `[batch, out]`. On flex each layer
+    /// (its product, bias and ReLU) is one fused operation with its own backward
+    /// (`kernels::autodiff::linear`); elsewhere it is [`Mlp::forward_burn`]. Both give the
+    /// same values and gradients to float round-off (tested).
     pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
+        let n = self.layers.len();
+        let mut h = x;
+        for (i, layer) in self.layers.iter().enumerate() {
+            let hidden = i + 1 < n;
+            h = match crate::kernels::autodiff::linear(&h, layer, hidden) {
+                Some(y) => y,
+                None => {
+                    let y = layer.forward(h);
+                    if hidden { relu(y) } else { y }
+                }
+            };
+        }
+        h
+    }
+
+    /// [`Mlp::forward`] with burn's `Linear` and `relu` (the reference of the fused form).
+    pub fn forward_burn(&self, x: Tensor<2>) -> Tensor<2> {
         let n = self.layers.len();
         let mut h = x;
         for (i, layer) in self.layers.iter().enumerate() {
@@ -318,5 +338,127 @@ impl BcPolicyNet {
     /// Actions `[batch, act_dim]` in (-1, 1) for normalized states `[batch, obs_dim]`.
     pub fn forward(&self, obs: Tensor<2>) -> Tensor<2> {
         self.net.forward(obs).tanh()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use burn::module::{ModuleVisitor, Param};
+    use burn::optim::GradientsParams;
+    use burn::tensor::Distribution;
+    use rand_chacha::rand_core::SeedableRng;
+
+    use super::*;
+
+    fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+        t.into_data().iter::<f32>().collect()
+    }
+
+    fn max_diff(a: &[f32], b: &[f32]) -> f32 {
+        assert_eq!(a.len(), b.len());
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f32::max)
+    }
+
+    /// The fused layers give burn's `Linear` + `relu` values on both devices, and under
+    /// autodiff the gradient of every parameter and of the input, to float round-off; an
+    /// untracked input (the critics' sampled actions) gets no gradient and the parameters
+    /// still do.
+    #[test]
+    fn fused_layers_match_burn_layers_and_their_gradients() {
+        let device = Device::flex().autodiff();
+        device.seed(11);
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        for (sizes, rows) in [(vec![14, 64, 48, 1], 37), (vec![11, 256, 256, 256, 6], 300)] {
+            let net = Mlp::new(&sizes, &mut rng, &device);
+            let x0 = Tensor::<2>::random([rows, sizes[0]], Distribution::Normal(0.0, 1.0), &device);
+            // The fused form applies on both devices (else this test compares burn to itself).
+            let layer = &net.layers[0];
+            assert!(crate::kernels::autodiff::linear(&x0, layer, true).is_some());
+            let plain_layer = &net.plain_copy().layers[0];
+            assert!(
+                crate::kernels::autodiff::linear(&x0.clone().inner(), plain_layer, true).is_some()
+            );
+            let w = Tensor::<2>::random(
+                [rows, *sizes.last().expect("sizes")],
+                Distribution::Normal(0.0, 1.0),
+                &device,
+            );
+            for tracked in [true, false] {
+                let run = |fused: bool| {
+                    let x = if tracked {
+                        x0.clone().detach().require_grad()
+                    } else {
+                        x0.clone().detach()
+                    };
+                    let y = if fused {
+                        net.forward(x.clone())
+                    } else {
+                        net.forward_burn(x.clone())
+                    };
+                    let grads = (y.clone() * w.clone()).sum().backward();
+                    let gx = x.grad(&grads).map(values);
+                    (
+                        values(y.inner()),
+                        gx,
+                        GradientsParams::from_grads(grads, &net),
+                    )
+                };
+                let (ya, gxa, mut ga) = run(false);
+                let (yb, gxb, mut gb) = run(true);
+                let d = max_diff(&ya, &yb);
+                assert!(d < 1e-5, "{sizes:?}: values differ by {d}");
+                match (gxa, gxb) {
+                    (Some(a), Some(b)) => {
+                        let d = max_diff(&a, &b);
+                        assert!(d < 1e-4, "{sizes:?}: input gradients differ by {d}");
+                    }
+                    (None, None) => assert!(!tracked, "a tracked input has a gradient"),
+                    _ => panic!("{sizes:?}: the input's gradient is on one side only"),
+                }
+                struct Compare<'a> {
+                    a: &'a mut GradientsParams,
+                    b: &'a mut GradientsParams,
+                    checked: usize,
+                    worst: f32,
+                }
+                impl ModuleVisitor for Compare<'_> {
+                    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+                        let (Some(a), Some(b)) =
+                            (self.a.remove::<D>(param.id), self.b.remove::<D>(param.id))
+                        else {
+                            panic!("parameter {} has a gradient on one side only", param.id);
+                        };
+                        let (a, b) = (values(a), values(b));
+                        let scale = a.iter().fold(1.0f32, |m, v| m.max(v.abs()));
+                        self.worst = self.worst.max(max_diff(&a, &b) / scale);
+                        self.checked += 1;
+                    }
+                }
+                let mut cmp = Compare {
+                    a: &mut ga,
+                    b: &mut gb,
+                    checked: 0,
+                    worst: 0.0,
+                };
+                net.visit(&mut cmp);
+                let (checked, worst) = (cmp.checked, cmp.worst);
+                assert_eq!(checked, 2 * (sizes.len() - 1), "{sizes:?}: every parameter");
+                assert!(
+                    worst < 1e-5,
+                    "{sizes:?}: parameter gradients differ by {worst}"
+                );
+            }
+            // The plain device: the forward alone.
+            let plain = net.plain_copy();
+            let xp = x0.clone().inner();
+            let d = max_diff(
+                &values(plain.forward(xp.clone())),
+                &values(plain.forward_burn(xp)),
+            );
+            assert!(d < 1e-5, "{sizes:?}: plain values differ by {d}");
+        }
     }
 }
