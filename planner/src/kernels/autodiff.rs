@@ -24,7 +24,7 @@ use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::flex::FlexTensor;
 use burn::backend::{Autodiff, Flex};
 use burn::nn::{GroupNorm, Linear};
-use burn::tensor::Tensor;
+use burn::tensor::{DType, Tensor};
 
 use super::host::{flex, host, with_host};
 use super::hostmm::{matmul_into, matmul_lhs_t_into, matmul_rhs_t_into};
@@ -296,15 +296,29 @@ impl Backward<Flex, 3> for LinearOp {
         _checkpointer: &mut Checkpointer,
     ) {
         let [px, pw, pb] = ops.parents;
-        let dy = grads.consume::<Flex>(&ops.node);
+        let mut dy = grads.consume::<Flex>(&ops.node);
         let LinearState {
             x,
             w,
             relu_out,
             dims: [m, k, n],
         } = ops.state;
-        let Some(mut g) = host(&dy) else {
-            unreachable!("linear gradient is not f32");
+        // The gradient is masked in place when this operation owns its contiguous storage
+        // (the usual case between layers), else in a host copy (a broadcast from the loss).
+        let direct = dy.dtype() == DType::F32
+            && dy.is_unique()
+            && dy.layout().start_offset() == 0
+            && dy.as_slice::<f32>().is_some_and(|v| v.len() == m * n)
+            && dy.storage::<f32>().len() == m * n;
+        let mut copy;
+        let g: &mut [f32] = if direct {
+            dy.storage_mut::<f32>()
+        } else {
+            let Some(v) = host(&dy) else {
+                unreachable!("linear gradient is not f32");
+            };
+            copy = v;
+            &mut copy
         };
         // Through the ReLU: the gradient where the output was positive (or NaN, as burn's
         // `relu_backward`), zero elsewhere.
@@ -332,7 +346,7 @@ impl Backward<Flex, 3> for LinearOp {
         if let Some(p) = pw {
             // dW = xᵀ g, `[k, n]`.
             let mut dw = vec![0f32; k * n];
-            let done = with_host(&x, |xs| matmul_lhs_t_into(&mut dw, xs, &g, [k, m, n]));
+            let done = with_host(&x, |xs| matmul_lhs_t_into(&mut dw, xs, g, [k, m, n]));
             if !matches!(done, Some(Ok(()))) {
                 unreachable!("linear input does not match its recorded shape");
             }
@@ -341,7 +355,7 @@ impl Backward<Flex, 3> for LinearOp {
         if let Some(p) = px {
             // dx = g Wᵀ, `[m, k]`.
             let mut dx = vec![0f32; m * k];
-            let done = with_host(&w, |ws| matmul_rhs_t_into(&mut dx, &g, ws, [m, n, k]));
+            let done = with_host(&w, |ws| matmul_rhs_t_into(&mut dx, g, ws, [m, n, k]));
             if !matches!(done, Some(Ok(()))) {
                 unreachable!("linear weight does not match its recorded shape");
             }
