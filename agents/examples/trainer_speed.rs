@@ -9,7 +9,7 @@
 //! CQL; BCQ; the value-guided Diffuser's value model at both presets.
 //!
 //! `cargo run --release -p offdyn-agents --example trainer_speed -- --threads 1 --rounds 2
-//! [--python /work/torchenv/bin/python] [--only cql,bcq] [--json FILE]`
+//! [--python .venv/bin/python] [--only cql,bcq] [--json FILE]`
 //!
 //! `--threads` sizes both rayon's global pool (ours) and PyTorch's intra-op pool.
 
