@@ -21,7 +21,6 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use burn::optim::GradientsParams;
 use burn::prelude::*;
-use burn::tensor::Distribution;
 use clap::Parser;
 use offdyn_agents::bcq::{Bcq, BcqConfig};
 use offdyn_agents::cql::{Cql, CqlConfig};
@@ -338,45 +337,6 @@ fn run_reference(args: &Args, names: &[String], sgemm: bool) -> Result<Value> {
     serde_json::from_slice(&out.stdout).context("reference output")
 }
 
-/// Best GFLOP/s of an `n x n` f32 matmul on burn flex.
-fn flex_sgemm(n: usize, reps: usize) -> f64 {
-    let d = Device::flex();
-    let a = Tensor::<2>::random([n, n], Distribution::Default, &d);
-    let b = Tensor::<2>::random([n, n], Distribution::Default, &d);
-    let _ = a.clone().matmul(b.clone()).into_data();
-    (0..reps)
-        .map(|_| {
-            let t0 = Instant::now();
-            let _ = a.clone().matmul(b.clone()).into_data();
-            2.0 * (n as f64).powi(3) / t0.elapsed().as_secs_f64() / 1e9
-        })
-        .fold(0.0, f64::max)
-}
-
-fn git(args: &[&str]) -> Option<String> {
-    Command::new("git")
-        .args(args)
-        .output()
-        .ok()
-        .filter(|o| o.status.success())
-        .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
-}
-
-fn revision() -> String {
-    let rev = git(&["rev-parse", "--short", "HEAD"]).unwrap_or_else(|| "unknown".into());
-    let dirty = git(&[
-        "status",
-        "--porcelain",
-        "--",
-        "agents",
-        "models",
-        "planner",
-        "scripts",
-    ])
-    .is_some_and(|s| !s.is_empty());
-    if dirty { format!("{rev}+dirty") } else { rev }
-}
-
 fn machine() -> String {
     let cpu = std::fs::read_to_string("/proc/cpuinfo")
         .ok()
@@ -440,14 +400,14 @@ fn main() -> Result<()> {
             theirs.entry(n.clone()).or_default().push(ms);
         }
     }
-    let flex_peak = flex_sgemm(2048, 5);
+    let flex_peak = offdyn_planner::kernels::flex_sgemm_gflops(2048, 5);
     let peak = torch_peak.unwrap_or(flex_peak).max(flex_peak);
 
     println!("# Trainer speed: ours against PyTorch\n");
     println!(
         "- command: `{}`\n- revision: {}\n- machine: {} (load average {} at the start, {} at the end)\n- threads: {} (rayon's pool and PyTorch's), PyTorch {}, {} alternating rounds (ours, then PyTorch)\n- peak f32 sgemm 2048: PyTorch {:.0} GFLOP/s, burn flex {:.0} GFLOP/s",
         std::env::args().collect::<Vec<_>>().join(" "),
-        revision(),
+        offdyn_planner::io::git_revision(),
         machine(),
         load_start,
         loadavg(),
@@ -498,7 +458,7 @@ fn main() -> Result<()> {
     );
     if let Some(path) = &args.json {
         let report = json!({
-            "revision": revision(), "machine": machine(), "threads": args.threads,
+            "revision": offdyn_planner::io::git_revision(), "machine": machine(), "threads": args.threads,
             "rounds": args.rounds, "torch": torch_version, "torch_sgemm_gflops": torch_peak,
             "flex_sgemm_gflops": flex_peak, "command": std::env::args().collect::<Vec<_>>(),
             "trainers": rows,

@@ -18,7 +18,7 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use burn::module::Module;
 use burn::optim::AdamConfig;
-use burn::tensor::{Device, Distribution, Tensor};
+use burn::tensor::Device;
 use clap::Parser;
 use offdyn_models::PlanJob;
 use offdyn_models::bundle::{default_manifest, load_parts, write_untrained_bundle};
@@ -122,21 +122,6 @@ fn request(steps: Option<usize>) -> PlanRequest {
         seed: Some(1),
         candidates: None,
     }
-}
-
-/// Best GFLOP/s of an `n x n` f32 matmul on burn flex.
-fn flex_sgemm(n: usize, reps: usize) -> f64 {
-    let d = Device::flex();
-    let a = Tensor::<2>::random([n, n], Distribution::Default, &d);
-    let b = Tensor::<2>::random([n, n], Distribution::Default, &d);
-    let _ = a.clone().matmul(b.clone()).into_data();
-    (0..reps)
-        .map(|_| {
-            let t0 = Instant::now();
-            let _ = a.clone().matmul(b.clone()).into_data();
-            2.0 * (n as f64).powi(3) / t0.elapsed().as_secs_f64() / 1e9
-        })
-        .fold(0.0, f64::max)
 }
 
 fn run_reference(args: &Args, iters: usize, train_only: bool) -> Result<Value, String> {
@@ -259,7 +244,10 @@ fn main() -> Result<()> {
         report["presets"][name] = r;
     }
     eprintln!("[perf] peak matmul");
-    report["flex_sgemm_2048_gflops"] = json!(flex_sgemm(2048, if args.quick { 2 } else { 5 }));
+    report["flex_sgemm_2048_gflops"] = json!(offdyn_planner::kernels::flex_sgemm_gflops(
+        2048,
+        if args.quick { 2 } else { 5 }
+    ));
 
     let reference = if args.no_reference {
         Err("skipped (--no-reference)".to_string())

@@ -79,5 +79,23 @@ impl Kernels {
     }
 }
 
+/// Best GFLOP/s of an `n x n` f32 matmul on burn flex over `reps` timed calls (after one
+/// warm-up): the machine's matmul peak as this backend reaches it, the denominator of the
+/// benchmarks' percent-of-peak figures.
+pub fn flex_sgemm_gflops(n: usize, reps: usize) -> f64 {
+    use burn::tensor::{Device, Distribution, Tensor};
+    let d = Device::flex();
+    let a = Tensor::<2>::random([n, n], Distribution::Default, &d);
+    let b = Tensor::<2>::random([n, n], Distribution::Default, &d);
+    let _ = a.clone().matmul(b.clone()).into_data();
+    (0..reps)
+        .map(|_| {
+            let t0 = std::time::Instant::now();
+            let _ = a.clone().matmul(b.clone()).into_data();
+            2.0 * (n as f64).powi(3) / t0.elapsed().as_secs_f64() / 1e9
+        })
+        .fold(0.0, f64::max)
+}
+
 #[cfg(test)]
 mod tests;
