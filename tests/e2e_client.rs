@@ -11,12 +11,13 @@
 //! Models are untrained bundles of the `tiny` preset written by
 //! `offdyn_models::write_untrained_bundle`: the right shapes, random weights, real inference.
 
+use std::collections::BTreeSet;
 use std::ffi::OsStr;
 use std::io::{Read, Write};
 use std::net::{TcpListener, TcpStream};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
-use std::sync::OnceLock;
+use std::sync::{Mutex, OnceLock};
 use std::time::{Duration, Instant};
 
 use offdyn_models::{Preset, write_untrained_bundle};
@@ -88,9 +89,18 @@ fn bins() -> &'static Bins {
 }
 
 /// A port nothing listens on right now.
+/// A loopback port no other test of this process was given: the OS may hand a just-released
+/// ephemeral port out again before the first server bound it, and two servers would then race
+/// for one port (the loser exits, and its test talks to the other test's server).
 fn free_port() -> u16 {
-    let l = TcpListener::bind("127.0.0.1:0").expect("bind an ephemeral port");
-    l.local_addr().expect("local addr").port()
+    static GIVEN: Mutex<BTreeSet<u16>> = Mutex::new(BTreeSet::new());
+    loop {
+        let l = TcpListener::bind("127.0.0.1:0").expect("bind an ephemeral port");
+        let port = l.local_addr().expect("local addr").port();
+        if GIVEN.lock().unwrap_or_else(|e| e.into_inner()).insert(port) {
+            return port;
+        }
+    }
 }
 
 /// Bundles written once per test process.
