@@ -287,6 +287,56 @@ fn the_return_reference_sets_where_return_one_lies() {
     assert_eq!(median(&target_ranges), 1.0, "{target_ranges}");
 }
 
+/// The return floor under a termination penalty: `penalized` puts 0 at the smallest penalized
+/// window return (below every unpenalized one), `unpenalized` keeps the floor a run without the
+/// penalty has, so the penalty only lowers the windows that lead into a fall.
+#[test]
+fn the_return_floor_sets_where_return_zero_lies_under_a_penalty() {
+    let _serial = serial();
+    let mut src = dataset(4, 12, 0.3, 1, "hopper");
+    let tgt = dataset(2, 12, 0.1, 2, "hopper");
+    // The first source episode ends in a fall.
+    src.terminals[11] = true;
+    src.timeouts[11] = false;
+    let run = |penalty: f32, floor: &str| -> serde_json::Value {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let mut c = config(&tmp.path().join("run"));
+        c.denoiser.steps = 2;
+        c.classifier.steps = 2;
+        c.inverse.steps = 2;
+        c.denoiser.termination_penalty = penalty;
+        c.denoiser.return_floor = serde_json::from_value(serde_json::json!(floor)).expect("floor");
+        let bundle = run_algorithm1_on(
+            &c,
+            src.clone(),
+            tgt.clone(),
+            serde_json::Value::Null,
+            opts(None),
+        )
+        .expect("train");
+        let manifest: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(bundle.join("manifest.json")).expect("manifest"),
+        )
+        .expect("json");
+        manifest["context_models"]["stats"].clone()
+    };
+    let min = |v: &serde_json::Value| v["return_min"].as_f64().expect("return_min");
+    let (none, penalized, unpenalized) = (
+        run(0.0, "penalized"),
+        run(-100.0, "penalized"),
+        run(-100.0, "unpenalized"),
+    );
+    assert!(
+        min(&penalized) < min(&none) - 50.0,
+        "penalized floor {} against {}",
+        min(&penalized),
+        min(&none)
+    );
+    assert_eq!(min(&unpenalized), min(&none));
+    assert_eq!(unpenalized["return_max"], none["return_max"]);
+    assert_eq!(unpenalized["termination_penalty"], -100.0);
+}
+
 /// A snapshot after `k` updates of a longer run holds the weights a run of `k` updates ships:
 /// the points of a learning curve read from one run are the runs of those lengths.
 #[test]

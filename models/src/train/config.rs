@@ -58,6 +58,10 @@ pub struct DenoiserStageConfig {
     /// computed (Diffuser's datasets: -100; 0: none, and configs written before this field).
     #[serde(default)]
     pub termination_penalty: f32,
+    /// Where the return context's 0 lies when `termination_penalty` is nonzero (configs written
+    /// before this field: `penalized`).
+    #[serde(default)]
+    pub return_floor: ReturnFloor,
     /// Which windows' best return the return context's 1 stands for (configs written before
     /// this field existed: `joint`).
     #[serde(default)]
@@ -67,6 +71,19 @@ pub struct DenoiserStageConfig {
     /// strictly increasing and below `steps`: the points of a learning curve from one run.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub snapshots: Vec<usize>,
+}
+
+/// Where the return context's 0 lies when a termination penalty is applied.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ReturnFloor {
+    /// 0 is the smallest penalized window return (Diffuser's datasets): the penalty widens the
+    /// range, so the windows that lead into no fall share a narrower band below 1.
+    #[default]
+    Penalized,
+    /// 0 is the smallest window return without the penalty: the label keeps the scale it has
+    /// without a penalty, and the windows the penalty pushes below that floor read 0.
+    Unpenalized,
 }
 
 /// The denoiser's learning-rate schedule.
@@ -253,6 +270,7 @@ impl TrainConfig {
                 context_dropout: 0.5,
                 return_gamma: 0.99,
                 termination_penalty: 0.0,
+                return_floor: ReturnFloor::Penalized,
                 return_reference: crate::context::ReturnReference::Target,
                 snapshots: Vec::new(),
             },

@@ -335,12 +335,18 @@ pub fn compute_contexts(
     let (rt, st) = window_returns(&target.data, &target.windows, gamma, penalty);
     let raw_s: Vec<f32> = rs.iter().map(|&r| ss.unscale(r)).collect();
     let raw_t: Vec<f32> = rt.iter().map(|&r| st.unscale(r)).collect();
-    let (rmin, joint_max) = raw_s
+    let (mut rmin, joint_max) = raw_s
         .iter()
         .chain(&raw_t)
         .fold((f32::INFINITY, f32::NEG_INFINITY), |(l, h), &v| {
             (l.min(v), h.max(v))
         });
+    if penalty != 0.0 && cfg.denoiser.return_floor == crate::train::ReturnFloor::Unpenalized {
+        // The floor of the returns without the penalty: penalized windows below it read 0.
+        let (_, ss0) = window_returns(&source.data, &source.windows, gamma, 0.0);
+        let (_, st0) = window_returns(&target.data, &target.windows, gamma, 0.0);
+        rmin = ss0.min.min(st0.min);
+    }
     let rmax = match cfg.denoiser.return_reference {
         crate::context::ReturnReference::Joint => joint_max,
         crate::context::ReturnReference::Target => {
