@@ -337,20 +337,6 @@ fn run_reference(args: &Args, names: &[String], sgemm: bool) -> Result<Value> {
     serde_json::from_slice(&out.stdout).context("reference output")
 }
 
-fn machine() -> String {
-    let cpu = std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("model name"))
-                .and_then(|l| l.split(':').nth(1))
-                .map(|s| s.trim().to_string())
-        })
-        .unwrap_or_else(|| "unknown CPU".into());
-    let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
-    format!("{cpu}, {cores} cores")
-}
-
 fn loadavg() -> String {
     std::fs::read_to_string("/proc/loadavg")
         .map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
@@ -408,7 +394,7 @@ fn main() -> Result<()> {
         "- command: `{}`\n- revision: {}\n- machine: {} (load average {} at the start, {} at the end)\n- threads: {} (rayon's pool and PyTorch's), PyTorch {}, {} alternating rounds (ours, then PyTorch)\n- peak f32 sgemm 2048: PyTorch {:.0} GFLOP/s, burn flex {:.0} GFLOP/s",
         std::env::args().collect::<Vec<_>>().join(" "),
         offdyn_planner::io::git_revision(),
-        machine(),
+        offdyn_planner::kernels::machine_description(),
         load_start,
         loadavg(),
         args.threads,
@@ -458,7 +444,7 @@ fn main() -> Result<()> {
     );
     if let Some(path) = &args.json {
         let report = json!({
-            "revision": offdyn_planner::io::git_revision(), "machine": machine(), "threads": args.threads,
+            "revision": offdyn_planner::io::git_revision(), "machine": offdyn_planner::kernels::machine_description(), "threads": args.threads,
             "rounds": args.rounds, "torch": torch_version, "torch_sgemm_gflops": torch_peak,
             "flex_sgemm_gflops": flex_peak, "command": std::env::args().collect::<Vec<_>>(),
             "trainers": rows,

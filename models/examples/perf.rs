@@ -145,20 +145,6 @@ fn run_reference(args: &Args, iters: usize, train_only: bool) -> Result<Value, S
     serde_json::from_slice(&out.stdout).map_err(|e| format!("reference output: {e}"))
 }
 
-fn machine() -> String {
-    let cpu = std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("model name"))
-                .and_then(|l| l.split(':').nth(1))
-                .map(|s| s.trim().to_string())
-        })
-        .unwrap_or_else(|| "unknown CPU".into());
-    let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
-    format!("{cpu}, {cores} cores")
-}
-
 fn f(v: Option<f64>, digits: usize) -> String {
     v.map_or("-".into(), |x| format!("{x:.digits$}"))
 }
@@ -170,7 +156,7 @@ fn main() -> Result<()> {
     let tmp = tempfile::tempdir().context("tempdir")?;
     let mut report = json!({
         "revision": offdyn_models::io::git_revision(),
-        "machine": machine(),
+        "machine": offdyn_planner::kernels::machine_description(),
         "command": std::env::args().collect::<Vec<_>>().join(" "),
         "iters": iters,
         "threads": args.threads,

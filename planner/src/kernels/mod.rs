@@ -97,5 +97,21 @@ pub fn flex_sgemm_gflops(n: usize, reps: usize) -> f64 {
         .fold(0.0, f64::max)
 }
 
+/// The machine a benchmark ran on, for its report: the CPU model (`/proc/cpuinfo`; "unknown
+/// CPU" elsewhere) and the number of cores available to this process.
+pub fn machine_description() -> String {
+    let cpu = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split(':').nth(1))
+                .map(|s| s.trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown CPU".into());
+    let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
+    format!("{cpu}, {cores} cores")
+}
+
 #[cfg(test)]
 mod tests;
