@@ -345,6 +345,8 @@ fn loadavg() -> String {
 
 fn main() -> Result<()> {
     let args = Args::parse();
+    // The allocator setting of the `offdyn` command, so the trainers are timed as they train.
+    offdyn_models::train::keep_freed_memory();
     rayon::ThreadPoolBuilder::new()
         .num_threads(args.threads)
         .build_global()

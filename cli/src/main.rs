@@ -72,6 +72,8 @@ fn main() -> anyhow::Result<()> {
         .with_writer(std::io::stderr)
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
+    // Training and evaluation loops allocate and free the same large buffers every step.
+    offdyn_models::train::keep_freed_memory();
     match cli.command {
         Command::TrainSac(a) => sac_cmds::run_train(a),
         Command::PickPolicies(a) => sac_cmds::run_pick(a),

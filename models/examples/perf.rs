@@ -151,6 +151,8 @@ fn f(v: Option<f64>, digits: usize) -> String {
 
 fn main() -> Result<()> {
     let args = Args::parse();
+    // The allocator setting of the `offdyn` command, so the trainers are timed as they train.
+    offdyn_models::train::keep_freed_memory();
     let iters = if args.quick { 5 } else { args.iters };
     let started = Instant::now();
     let tmp = tempfile::tempdir().context("tempdir")?;

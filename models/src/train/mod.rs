@@ -25,6 +25,7 @@
 //! `eval`, `plot`, `algorithm1`.
 
 mod algorithm1;
+mod alloc;
 mod checkpoint;
 mod config;
 mod context;
@@ -36,6 +37,7 @@ mod provenance;
 mod run_dir;
 
 pub use algorithm1::{run_algorithm1, run_algorithm1_on, run_algorithm1_with};
+pub use alloc::keep_freed_memory;
 pub(crate) use checkpoint::{LossWindow, resume_progress, save_progress, with_params};
 pub use checkpoint::{StageState, adam, load_into, read_state, record_to_bytes, save_checkpoint};
 pub(crate) use config::read_json_config;
