@@ -222,6 +222,38 @@ fn paused_run_resumes_from_its_checkpoints() {
     assert_eq!(last_step, Some(20));
 }
 
+/// Trains a two-update run on `src` and `tgt` with `edit` applied to the config; returns the
+/// bundle's context statistics and the run summary's context ranges.
+fn context_stats_of(
+    src: &offdyn_data::Dataset,
+    tgt: &offdyn_data::Dataset,
+    edit: impl FnOnce(&mut TrainConfig),
+) -> (serde_json::Value, serde_json::Value) {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let mut c = config(&tmp.path().join("run"));
+    c.denoiser.steps = 2;
+    c.classifier.steps = 2;
+    c.inverse.steps = 2;
+    edit(&mut c);
+    let bundle = run_algorithm1_on(
+        &c,
+        src.clone(),
+        tgt.clone(),
+        serde_json::Value::Null,
+        opts(None),
+    )
+    .expect("train");
+    let read = |p: std::path::PathBuf| -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(&p).expect("read")).expect("json")
+    };
+    let manifest = read(bundle.join("manifest.json"));
+    let summary = read(tmp.path().join("run").join("summary.json"));
+    (
+        manifest["context_models"]["stats"].clone(),
+        summary["context_ranges"].clone(),
+    )
+}
+
 /// The return context's scale: `joint` puts 1 at the best window over source ∪ target, `target`
 /// at the best target window (source windows above it are clamped to 1), so that `[1, 1, 0]`
 /// asks for a return the target data has.
@@ -234,34 +266,11 @@ fn the_return_reference_sets_where_return_one_lies() {
     for r in &mut tgt.rewards {
         *r -= 10.0;
     }
-    let run = |reference: &str| -> (serde_json::Value, serde_json::Value) {
-        let tmp = tempfile::tempdir().expect("tempdir");
-        let mut c = config(&tmp.path().join("run"));
-        c.denoiser.steps = 2;
-        c.classifier.steps = 2;
-        c.inverse.steps = 2;
-        c.denoiser.return_reference =
-            serde_json::from_value(serde_json::json!(reference)).expect("reference");
-        let bundle = run_algorithm1_on(
-            &c,
-            src.clone(),
-            tgt.clone(),
-            serde_json::Value::Null,
-            opts(None),
-        )
-        .expect("train");
-        let manifest: serde_json::Value = serde_json::from_str(
-            &std::fs::read_to_string(bundle.join("manifest.json")).expect("manifest"),
-        )
-        .expect("json");
-        let summary: serde_json::Value = serde_json::from_str(
-            &std::fs::read_to_string(tmp.path().join("run").join("summary.json")).expect("summary"),
-        )
-        .expect("json");
-        (
-            manifest["context_models"]["stats"].clone(),
-            summary["context_ranges"].clone(),
-        )
+    let run = |reference: &str| {
+        context_stats_of(&src, &tgt, |c| {
+            c.denoiser.return_reference =
+                serde_json::from_value(serde_json::json!(reference)).expect("reference");
+        })
     };
     let (joint, joint_ranges) = run("joint");
     let (target, target_ranges) = run("target");
@@ -298,27 +307,13 @@ fn the_return_floor_sets_where_return_zero_lies_under_a_penalty() {
     // The first source episode ends in a fall.
     src.terminals[11] = true;
     src.timeouts[11] = false;
-    let run = |penalty: f32, floor: &str| -> serde_json::Value {
-        let tmp = tempfile::tempdir().expect("tempdir");
-        let mut c = config(&tmp.path().join("run"));
-        c.denoiser.steps = 2;
-        c.classifier.steps = 2;
-        c.inverse.steps = 2;
-        c.denoiser.termination_penalty = penalty;
-        c.denoiser.return_floor = serde_json::from_value(serde_json::json!(floor)).expect("floor");
-        let bundle = run_algorithm1_on(
-            &c,
-            src.clone(),
-            tgt.clone(),
-            serde_json::Value::Null,
-            opts(None),
-        )
-        .expect("train");
-        let manifest: serde_json::Value = serde_json::from_str(
-            &std::fs::read_to_string(bundle.join("manifest.json")).expect("manifest"),
-        )
-        .expect("json");
-        manifest["context_models"]["stats"].clone()
+    let run = |penalty: f32, floor: &str| {
+        context_stats_of(&src, &tgt, |c| {
+            c.denoiser.termination_penalty = penalty;
+            c.denoiser.return_floor =
+                serde_json::from_value(serde_json::json!(floor)).expect("floor");
+        })
+        .0
     };
     let min = |v: &serde_json::Value| v["return_min"].as_f64().expect("return_min");
     let (none, penalized, unpenalized) = (
