@@ -4,6 +4,8 @@
 # and no finished run is lost with a machine:
 #   - experiment runs (offdyn experiment): run.json, summary.json, train/summary.json and the
 #     evaluation's episodes.jsonl, from runs/experiments/<grid>/ to docs/results/runs/<grid>/;
+#   - mass sweeps (offdyn-client sweep, scripts/results/figure3.sh) under a grid's directory:
+#     points.json, sweep.png and each model's mass-*/{summary.json,episodes.jsonl};
 #   - recipe A/B cells (scripts/recipe/ab.sh): config.json, train/summary.json and each
 #     eval-*/{summary.json,episodes.jsonl}, from runs/recipe/ to docs/results/runs/recipe/;
 #   - learning curves (scripts/curves/ours.sh): points.json, config.json, train/summary.json,
@@ -27,6 +29,19 @@ for g in "${grids[@]}"; do
     done
     find "$run" -maxdepth 2 -name episodes.jsonl -path "*eval*" | while read -r e; do
       copy "$e" "$dest/$g/$name/${e#"$run"}"
+    done
+  done
+done
+for g in "${grids[@]}"; do
+  src="runs/experiments/$g"
+  [[ -d "$src" ]] || continue
+  find "$src" -maxdepth 2 -name points.json | while read -r p; do
+    sweep="$(dirname "$p")"; rel="${sweep#"$src"/}"
+    [[ -f "$sweep/sweep.png" ]] || continue
+    copy "$p" "$dest/$g/$rel/points.json"
+    copy "$sweep/sweep.png" "$dest/$g/$rel/sweep.png"
+    find "$sweep" -mindepth 3 -maxdepth 3 -path "*/mass-*/*" \( -name summary.json -o -name episodes.jsonl \) | while read -r e; do
+      copy "$e" "$dest/$g/$rel/${e#"$sweep/"}"
     done
   done
 done
