@@ -332,6 +332,34 @@ fn the_return_floor_sets_where_return_zero_lies_under_a_penalty() {
     assert_eq!(unpenalized["termination_penalty"], -100.0);
 }
 
+/// The dynamics reference: `joint` scales Eq. 4 by the largest |mean log-ratio| of any window,
+/// `target` by the target windows' median one, so the median target window scores 1.
+#[test]
+fn the_dynamics_reference_sets_where_the_score_one_lies() {
+    let _serial = serial();
+    let src = dataset(4, 12, 0.3, 1, "hopper");
+    let tgt = dataset(4, 12, 0.1, 2, "hopper");
+    let run = |reference: &str| {
+        context_stats_of(&src, &tgt, |c| {
+            c.classifier.steps = 50;
+            c.denoiser.dynamics_reference =
+                serde_json::from_value(serde_json::json!(reference)).expect("reference");
+        })
+    };
+    let ((joint, joint_ranges), (target, target_ranges)) = (run("joint"), run("target"));
+    let kappa = |v: &serde_json::Value| v["kappa"].as_f64().expect("kappa");
+    assert!(
+        kappa(&target) < kappa(&joint),
+        "target kappa {} against joint {}",
+        kappa(&target),
+        kappa(&joint)
+    );
+    // Quantiles [min, 10%, 50%, 90%, max] of the dynamics score per dataset.
+    let median = |r: &serde_json::Value| r["target"]["dynamics_score"][2].as_f64().expect("q");
+    assert!(median(&joint_ranges) < 1.0, "{joint_ranges}");
+    assert_eq!(median(&target_ranges), 1.0, "{target_ranges}");
+}
+
 /// A snapshot after `k` updates of a longer run holds the weights a run of `k` updates ships:
 /// the points of a learning curve read from one run are the runs of those lengths.
 #[test]

@@ -9,8 +9,9 @@
 //! - inverse model: per action dimension, `u = clamp((v - v_min) / (v_max - v_min), 0, 1)` applied
 //!   to both the predicted and the true action (the same map, so Eq. 5 compares like with like).
 //!
-//! `kappa` of Eq. 4 is `max |mean_t log-ratio|` over the training windows, so that every training
-//! window's score lies in `[-1, 1]`; scores of new trajectories are clamped to `[-1, 1]`.
+//! `kappa` of Eq. 4 is by default `max |mean_t log-ratio|` over the training windows, so that every
+//! training window's score lies in `[-1, 1]`, or the target windows' median mean log-ratio
+//! (training's `denoiser.dynamics_reference: target`); scores are clamped to `[-1, 1]`.
 
 use std::fmt;
 use std::str::FromStr;
@@ -131,7 +132,7 @@ pub struct ContextStats {
     pub inverse_min: Vec<f32>,
     /// Per action dimension, largest inverse-model output on the training transitions.
     pub inverse_max: Vec<f32>,
-    /// The kappa of Eq. 4 (`max |mean log-ratio|` over training windows).
+    /// The kappa of Eq. 4 (by default `max |mean log-ratio|` over training windows).
     pub kappa: f32,
     /// Largest inverse context (Eq. 5) over the training windows (for reference; not applied).
     pub inverse_context_max: f32,

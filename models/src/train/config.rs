@@ -62,6 +62,10 @@ pub struct DenoiserStageConfig {
     /// before this field: `penalized`).
     #[serde(default)]
     pub return_floor: ReturnFloor,
+    /// What the dynamics score's 1 stands for: the kappa of Eq. 4 (configs written before
+    /// this field: `joint`).
+    #[serde(default)]
+    pub dynamics_reference: DynamicsReference,
     /// Which windows' best return the return context's 1 stands for (configs written before
     /// this field existed: `joint`).
     #[serde(default)]
@@ -84,6 +88,23 @@ pub enum ReturnFloor {
     /// 0 is the smallest window return without the penalty: the label keeps the scale it has
     /// without a penalty, and the windows the penalty pushes below that floor read 0.
     Unpenalized,
+}
+
+/// The kappa of Eq. 4, i.e. which window's mean log-ratio the dynamics score 1 stands for.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DynamicsReference {
+    /// kappa is the largest |mean log-ratio| over source ∪ target windows: scores span
+    /// [-1, 1] exactly. Where the classifier barely tells the dynamics apart on the target
+    /// data, no target window scores near 1, and the target context asks for a score the
+    /// denoiser never saw.
+    #[default]
+    Joint,
+    /// kappa is the median mean log-ratio of the target windows: the typical target window
+    /// scores 1 (those above it are clamped to 1, and more source windows to -1), so the
+    /// target context `[1, 1, 0]` asks for the dynamics the target data has. Falls back to
+    /// `joint` when that median is not positive.
+    Target,
 }
 
 /// The denoiser's learning-rate schedule.
@@ -271,6 +292,7 @@ impl TrainConfig {
                 return_gamma: 0.99,
                 termination_penalty: 0.0,
                 return_floor: ReturnFloor::Penalized,
+                dynamics_reference: DynamicsReference::Joint,
                 return_reference: crate::context::ReturnReference::Target,
                 snapshots: Vec::new(),
             },

@@ -320,11 +320,28 @@ pub fn compute_contexts(
     };
     let sr = mean_ratio(source, &so, &stats);
     let tr = mean_ratio(target, &to, &stats);
-    let kappa = sr
+    let joint_kappa = sr
         .iter()
         .chain(&tr)
         .fold(0.0f32, |m, v| m.max(v.abs()))
         .max(1e-6);
+    let kappa = match cfg.denoiser.dynamics_reference {
+        crate::train::DynamicsReference::Joint => joint_kappa,
+        crate::train::DynamicsReference::Target => {
+            let mut t = tr.clone();
+            t.sort_by(f32::total_cmp);
+            match t.get(t.len() / 2) {
+                Some(&m) if m > 1e-6 => m,
+                median => {
+                    tracing::warn!(
+                        ?median,
+                        "dynamics_reference target: the target windows' median log-ratio is                          not positive; kappa falls back to the joint one"
+                    );
+                    joint_kappa
+                }
+            }
+        }
+    };
     stats.kappa = kappa;
 
     // Returns: each dataset's window returns back to raw units, then one [0, 1] scale whose

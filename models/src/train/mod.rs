@@ -43,8 +43,8 @@ pub use checkpoint::{StageState, adam, load_into, read_state, record_to_bytes, s
 pub(crate) use config::read_json_config;
 pub use config::{
     CPU_CONTEXT_STEPS, CPU_DENOISER_STEPS, CPU_DENOISER_STEPS_CHEETAH, CPU_EMA_DECAY,
-    CPU_EMA_EVERY, CPU_EMA_START, DenoiserStageConfig, LrSchedule, MlpStageConfig, ReturnFloor,
-    TrainConfig, TrainOverrides,
+    CPU_EMA_EVERY, CPU_EMA_START, DenoiserStageConfig, DynamicsReference, LrSchedule,
+    MlpStageConfig, ReturnFloor, TrainConfig, TrainOverrides,
 };
 pub use context::{
     TransitionOutputs, WindowContexts, compute_contexts, context_ranges, hash_str,
