@@ -1,0 +1,55 @@
+#!/usr/bin/env python3
+"""The dynamics-score probe against the target context's 1, from the committed summaries.
+
+    scripts/recipe/target_ds_table.py [--probes DIR] [--runs DIR] [--curves DIR]
+
+For each probe under DIR/<setting>/summary.json (scripts/recipe/target_ds_probe.sh on a
+seed-0 bundle) prints the context it sent, its score and standard error, and the same
+bundle's score at [1, 1, 0]: the grid's seed-0 run (RUNS/<setting>__ours__seed0/summary.json)
+or, where the grid's bundle is not kept, the learning curve's final point of the same
+weights (CURVES/<setting>/ours-long/seed0/eval-<updates>/summary.json, the last one).
+"""
+import argparse
+import glob
+import json
+import os
+
+
+def score(summary):
+    ns = summary["normalized_score"]
+    return ns["mean"], ns["std"] / max(ns["n"], 1) ** 0.5
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--probes", default="docs/results/runs/probe/target-ds")
+    ap.add_argument("--runs", default="docs/results/runs/headline")
+    ap.add_argument("--curves", default="docs/results/runs/curves")
+    a = ap.parse_args()
+    print("| setting | probe | context sent | score ± sem | at [1, 1, 0] (same bundle) | difference |")
+    print("|---|---|---|---:|---:|---:|")
+    for p in sorted(glob.glob(os.path.join(a.probes, "*", "summary.json"))):
+        name = os.path.basename(os.path.dirname(p))
+        s = json.load(open(p))
+        setting = s["config"]["env"]
+        m, e = score(s)
+        ref = os.path.join(a.runs, f"{setting}__ours__seed0", "summary.json")
+        if os.path.exists(ref):
+            rm, re_ = score(json.load(open(ref)))
+            where = "grid"
+        else:
+            evals = sorted(
+                glob.glob(os.path.join(a.curves, setting, "ours-long", "seed0", "eval-*", "summary.json")),
+                key=lambda q: int(q.split("eval-")[-1].split("/")[0]),
+            )
+            if not evals:
+                print(f"| {setting} | {name} | {s['config']['context']} | {m:.1f} ± {e:.1f} | - | - |")
+                continue
+            rm, re_ = score(json.load(open(evals[-1])))
+            where = "curve"
+        ctx = ", ".join(f"{x:g}" for x in s["config"]["context"])
+        print(f"| {setting} | {name} | [{ctx}] | {m:.1f} ± {e:.1f} | {rm:.1f} ± {re_:.1f} ({where}) | {m - rm:+.1f} |")
+
+
+if __name__ == "__main__":
+    main()
