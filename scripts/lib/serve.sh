@@ -1,7 +1,8 @@
-# Sourced by the scripts that serve one bundle and evaluate it (scripts/recipe/ab.sh,
-# scripts/recipe/probe.sh, scripts/curves/ours.sh):
-#   serve_start BIN_DIR BUNDLE LOG   start offdyn-server with BUNDLE as model `m` on free
-#                                    loopback ports and wait until it is ready; sets
+# Sourced by the scripts that serve a bundle and evaluate it (scripts/recipe/ab.sh,
+# scripts/recipe/probe.sh, scripts/curves/ours.sh, scripts/results/figure3.sh):
+#   serve_start BIN_DIR BUNDLE LOG   start offdyn-server with BUNDLE as model `m` (or, when
+#                                    BUNDLE holds '=', the models NAME=DIR[,NAME=DIR...]) on
+#                                    free loopback ports and wait until it is ready; sets
 #                                    SERVE_ADDR (http://127.0.0.1:PORT) and SERVE_PID
 #   serve_stop                       stop it (SIGTERM, then wait); safe to call twice
 free_port() {
@@ -11,7 +12,9 @@ SERVE_PID=""
 serve_start() {
   local bin="$1" bundle="$2" log="$3" port mport
   port="$(free_port)"; mport="$(free_port)"
-  "$bin/offdyn-server" --model "m=$bundle" --listen "127.0.0.1:$port" \
+  local models="m=$bundle"
+  [[ "$bundle" == *=* ]] && models="$bundle"
+  "$bin/offdyn-server" --model "$models" --listen "127.0.0.1:$port" \
     --metrics-listen "127.0.0.1:$mport" --log warn >"$log" 2>&1 &
   SERVE_PID=$!
   SERVE_ADDR="http://127.0.0.1:$port"

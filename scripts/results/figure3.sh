@@ -22,17 +22,9 @@ for f in "$ours/bundle/manifest.json" "$ours/summary.json" "$base/policy.json"; 
 done
 ic="$(python3 -c 'import json,sys; print(json.load(open(sys.argv[1]))["context_ranges"]["source"]["inverse_context"][2])' "$ours/summary.json")"
 source scripts/lib/serve.sh
-port="$(free_port)"; mport="$(free_port)"
 mkdir -p "$out"
-"$bin/offdyn-server" --model "ours=$ours/bundle" --model "$base_label=$base" \
-  --listen "127.0.0.1:$port" --metrics-listen "127.0.0.1:$mport" --log warn >"$out/server.log" 2>&1 &
-SERVE_PID=$!
 trap serve_stop EXIT
-for _ in $(seq 1 240); do
-  curl -fsS "http://127.0.0.1:$mport/ready" >/dev/null 2>&1 && break
-  kill -0 "$SERVE_PID" 2>/dev/null || { echo "figure3: offdyn-server exited; see $out/server.log" >&2; exit 1; }
-  sleep 0.5
-done
-"$bin/offdyn-client" sweep --server "http://127.0.0.1:$port" --model ours --model "$base_label" \
+serve_start "$bin" "ours=$ours/bundle,$base_label=$base" "$out/server.log"
+"$bin/offdyn-client" sweep --server "$SERVE_ADDR" --model ours --model "$base_label" \
   --source-context "1,-1,$ic" --episodes "${EPISODES:-10}" --seeds "${SEEDS:-0}" \
   --out "$out" --overwrite --no-progress
