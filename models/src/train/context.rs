@@ -335,7 +335,8 @@ pub fn compute_contexts(
                 median => {
                     tracing::warn!(
                         ?median,
-                        "dynamics_reference target: the target windows' median log-ratio is                          not positive; kappa falls back to the joint one"
+                        "dynamics_reference target: the target windows' median log-ratio is not positive; \
+                         kappa falls back to the joint one"
                     );
                     joint_kappa
                 }
