@@ -51,6 +51,13 @@ pub struct EvalSpec {
     /// Empty for every other method (and absent from files written before it existed).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub extra_guidance: Vec<f32>,
+    /// The conditional planner's target context reads its dynamics score in units of the
+    /// median target training window's score (`ContextStats::target_dynamics_score`; a bundle
+    /// trained before the statistic existed gets it from its training summary before it is
+    /// served). False for every other method and in files written before it existed, so the
+    /// planner's runs evaluated before are evaluated again.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub dynamics_score_at_target: bool,
 }
 
 /// Guidance weights the conditional planner (the method and its ablations) is evaluated at
@@ -69,6 +76,7 @@ impl BudgetName {
                 concurrency: 1,
                 max_steps: 5,
                 extra_guidance: Vec::new(),
+                dynamics_score_at_target: false,
             },
             // Eval cost, measured when the count was 3 seeds x 4 = 12 episodes in the real run
             // directories (runs/experiments/cpu-main, 42 runs at 3 x 2 = 6 episodes, release
@@ -92,6 +100,7 @@ impl BudgetName {
                 concurrency: 6,
                 max_steps: offdyn_envs::MAX_EPISODE_STEPS,
                 extra_guidance: Vec::new(),
+                dynamics_score_at_target: false,
             },
             BudgetName::Paper => EvalSpec {
                 seeds: vec![0, 1, 2],
@@ -99,16 +108,19 @@ impl BudgetName {
                 concurrency: 32,
                 max_steps: offdyn_envs::MAX_EPISODE_STEPS,
                 extra_guidance: Vec::new(),
+                dynamics_score_at_target: false,
             },
         }
     }
 
     /// The evaluation protocol of `method` under this budget: [`BudgetName::eval`], and for
-    /// the conditional planner (the method and its ablations) also [`EXTRA_GUIDANCE`].
+    /// the conditional planner (the method and its ablations) also [`EXTRA_GUIDANCE`] and
+    /// [`EvalSpec::dynamics_score_at_target`].
     pub fn eval_for(self, method: Method) -> EvalSpec {
         let mut e = self.eval();
         if matches!(method.trainer(), Trainer::Diffusion(_)) {
             e.extra_guidance = EXTRA_GUIDANCE.to_vec();
+            e.dynamics_score_at_target = true;
         }
         e
     }

@@ -405,3 +405,82 @@ fn the_target_context_plans_target_like_transitions() {
         "target context {target} does not plan more target-like transitions than the source context {source}"
     );
 }
+
+/// A bundle's `target_dynamics_score`: recorded from a training summary, planned as the
+/// requested positive score times the median (the same plan as sending the median to a bundle
+/// without it), negative scores as sent, and refused outside (0, 1].
+#[test]
+fn the_target_dynamics_score_scales_positive_requested_scores() {
+    use offdyn_models::train::record_target_dynamics_score;
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let plain = bundle(tmp.path());
+    let scaled = tmp.path().join("scaled");
+    fs::create_dir_all(&scaled).expect("mkdir");
+    for e in fs::read_dir(&plain).expect("read bundle") {
+        let e = e.expect("entry");
+        fs::copy(e.path(), scaled.join(e.file_name())).expect("copy");
+    }
+    let summary = tmp.path().join("summary.json");
+    fs::write(&summary, r#"{"context_ranges": {}}"#).expect("write");
+    let err = record_target_dynamics_score(&scaled, &summary).expect_err("no quantiles");
+    assert!(
+        err.to_string()
+            .contains("context_ranges.target.dynamics_score"),
+        "{err}"
+    );
+    fs::write(
+        &summary,
+        r#"{"context_ranges": {"target": {"dynamics_score": [0.01, 0.1, 0.25, 0.3, 0.4]}}}"#,
+    )
+    .expect("write");
+    assert_eq!(
+        record_target_dynamics_score(&scaled, &summary).expect("record"),
+        Some(0.25)
+    );
+    let m = read_manifest(&scaled).expect("manifest");
+    assert_eq!(m.context_models.stats.target_dynamics_score, Some(0.25));
+    // Recorded once: a second summary does not replace it.
+    fs::write(
+        &summary,
+        r#"{"context_ranges": {"target": {"dynamics_score": [0, 0, 0.5, 0, 0]}}}"#,
+    )
+    .expect("write");
+    assert_eq!(
+        record_target_dynamics_score(&scaled, &summary).expect("again"),
+        Some(0.25)
+    );
+
+    let plan = |dir: &Path, ds: f32| {
+        let mut p = load_planner(dir, "b").expect("load");
+        let mut r = request(Some(11));
+        r.context = [1.0, ds, 0.0];
+        p.plan(&PlanJob::cold(&[r])).expect("plan").remove(0)
+    };
+    let at_one = plan(&scaled, 1.0);
+    assert_eq!(
+        at_one.states,
+        plan(&plain, 0.25).states,
+        "1 is planned as the median"
+    );
+    assert_eq!(at_one.actions, plan(&plain, 0.25).actions);
+    assert_ne!(
+        at_one.states,
+        plan(&plain, 1.0).states,
+        "the score reaches the denoiser"
+    );
+    assert_eq!(
+        plan(&scaled, -0.5).states,
+        plan(&plain, -0.5).states,
+        "negative scores pass unchanged"
+    );
+
+    let mut m = read_manifest(&scaled).expect("manifest");
+    m.context_models.stats.target_dynamics_score = Some(1.5);
+    fs::write(
+        scaled.join(MANIFEST_FILE),
+        serde_json::to_string(&m).expect("json"),
+    )
+    .expect("write");
+    let err = load_planner(&scaled, "b").err().expect("refused");
+    assert!(err.to_string().contains("target_dynamics_score"), "{err}");
+}

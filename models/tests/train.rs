@@ -358,6 +358,11 @@ fn the_dynamics_reference_sets_where_the_score_one_lies() {
     let median = |r: &serde_json::Value| r["target"]["dynamics_score"][2].as_f64().expect("q");
     assert!(median(&joint_ranges) < 1.0, "{joint_ranges}");
     assert_eq!(median(&target_ranges), 1.0, "{target_ranges}");
+    // The bundle records that median: the score the target context's 1 is planned as.
+    let recorded = |s: &serde_json::Value| s["target_dynamics_score"].as_f64().expect("recorded");
+    assert!(median(&joint_ranges) > 0.0, "{joint_ranges}");
+    assert_eq!(recorded(&joint) as f32, median(&joint_ranges) as f32);
+    assert_eq!(recorded(&target), 1.0);
 }
 
 /// A snapshot after `k` updates of a longer run holds the weights a run of `k` updates ships:

@@ -149,6 +149,14 @@ pub struct ContextStats {
     /// Which windows `return_max` was taken over (bundles written before this field: joint).
     #[serde(default)]
     pub return_reference: ReturnReference,
+    /// The dynamics score (Eq. 4) of the median target training window, for the context sets
+    /// that condition on the dynamics score. When present, the planner plans a requested
+    /// dynamics score `d > 0` as `d * target_dynamics_score` ([`ContextStats::planned_context`]),
+    /// so the target context `[1, 1, 0]` asks for the dynamics the target data has as the
+    /// classifier sees them. Absent (bundles written before this field, `r`, `r+oh`): the
+    /// score is planned as sent.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub target_dynamics_score: Option<f32>,
 }
 
 fn is_zero(v: &f32) -> bool {
@@ -171,6 +179,7 @@ impl ContextStats {
             return_min: 0.0,
             return_max: 1.0,
             return_reference: ReturnReference::Joint,
+            target_dynamics_score: None,
         }
     }
 
@@ -197,7 +206,26 @@ impl ContextStats {
         if all.into_iter().any(|v| !v.is_finite()) {
             return bad("non-finite min-max statistic".into());
         }
+        if let Some(d) = self.target_dynamics_score
+            && !(d.is_finite() && d > 0.0 && d <= 1.0)
+        {
+            return bad(format!("target_dynamics_score must lie in (0, 1], got {d}"));
+        }
         Ok(())
+    }
+
+    /// The context the denoiser is conditioned on for a requested `[return, dynamics score,
+    /// inverse context]`: a positive dynamics score is read in units of the median target
+    /// window's score ([`ContextStats::target_dynamics_score`]), so 1 is the target data's
+    /// dynamics; zero, negative scores and the other entries pass unchanged.
+    pub fn planned_context(&self, requested: [f32; N_CONTEXTS]) -> [f32; N_CONTEXTS] {
+        let mut c = requested;
+        if let Some(d) = self.target_dynamics_score
+            && c[1] > 0.0
+        {
+            c[1] = (c[1] * d).min(1.0);
+        }
+        c
     }
 
     /// Min-max normalize a classifier probability into `P_target`.

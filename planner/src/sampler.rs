@@ -298,7 +298,7 @@ impl Planner for DiffusionPlanner {
                     if let Some(p) = &prev {
                         init.extend_from_slice(p);
                     }
-                    contexts.push(r.context);
+                    contexts.push(m.context_models.stats.planned_context(r.context));
                 }
             }
             let (state0, seeds) = (&rows.state0, &rows.seeds);

@@ -76,6 +76,7 @@ fn write_run_w0(
                 concurrency: 1,
                 max_steps: 5,
                 extra_guidance: Vec::new(),
+                dynamics_score_at_target: false,
             },
             normalized_score: Summary::of(&[v - 1.0, v + 1.0]),
             normalized_score_over_eval_seeds: Summary::of(&[v - 1.0, v + 1.0]),

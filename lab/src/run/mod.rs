@@ -5,7 +5,7 @@ use std::time::Instant;
 
 use offdyn_agents::offline::train_offline;
 use offdyn_models::diffuser::run_diffuser;
-use offdyn_models::train::{RunOptions, run_algorithm1};
+use offdyn_models::train::{RunOptions, record_target_dynamics_score, run_algorithm1};
 
 use crate::error::{Context as _, LabError, Result, bail};
 use crate::grid::{Grid, missing_data};
@@ -208,6 +208,10 @@ fn execute(
 
     // Evaluation through the planning service.
     let (t, c) = (Instant::now(), process_cpu_seconds());
+    if matches!(spec.train, TrainSpec::Diffusion(_)) && spec.eval.dynamics_score_at_target {
+        record_target_dynamics_score(&bundle, &done)
+            .context("recording the target windows' median dynamics score")?;
+    }
     tracing::info!(run = %spec.key.dir_name(), bundle = %bundle.display(), "evaluating");
     let mut outs = vec![(None, dir.join("eval"))];
     for &w in &spec.eval.extra_guidance {

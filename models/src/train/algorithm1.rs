@@ -147,3 +147,48 @@ pub fn run_algorithm1_with(cfg: &TrainConfig, opts: RunOptions) -> Result<PathBu
     });
     run_algorithm1_on(cfg, source, target, info, opts)
 }
+
+/// Record [`ContextStats::target_dynamics_score`](crate::context::ContextStats) in the
+/// manifest of a bundle trained before the field existed, from its training summary
+/// (`summary.json` of the run directory: `context_ranges.target.dynamics_score`, whose middle
+/// quantile is the same median the trainer records now). A bundle that has the field, or whose
+/// context set does not condition on the dynamics score, is left untouched; the manifest is
+/// replaced atomically. Returns the value the manifest holds afterwards.
+pub fn record_target_dynamics_score(
+    bundle: &std::path::Path,
+    train_summary: &std::path::Path,
+) -> Result<Option<f32>, ModelError> {
+    let mut manifest = crate::bundle::read_manifest(bundle)?;
+    let stats = &manifest.context_models.stats;
+    if stats.target_dynamics_score.is_some() || !manifest.context_set.needs_classifier() {
+        return Ok(stats.target_dynamics_score);
+    }
+    let text = std::fs::read_to_string(train_summary).map_err(|e| {
+        crate::bundle::bundle_err(train_summary, format!("cannot read training summary: {e}"))
+    })?;
+    let summary: serde_json::Value = serde_json::from_str(&text).map_err(|e| {
+        crate::bundle::bundle_err(train_summary, format!("invalid training summary: {e}"))
+    })?;
+    // context_ranges: quantiles [min, 10%, 50%, 90%, max] per entry and dataset.
+    let median = summary["context_ranges"]["target"]["dynamics_score"][2]
+        .as_f64()
+        .ok_or_else(|| {
+            crate::bundle::bundle_err(
+                train_summary,
+                "no context_ranges.target.dynamics_score quantiles",
+            )
+        })? as f32;
+    if median.is_nan() || median <= 0.0 {
+        tracing::warn!(
+            median,
+            "the median target window's dynamics score is not positive; dynamics scores are \
+             planned as requested"
+        );
+        return Ok(None);
+    }
+    manifest.context_models.stats.target_dynamics_score = Some(median);
+    manifest.validate()?;
+    write_json_atomic(&bundle.join(crate::bundle::MANIFEST_FILE), &manifest)?;
+    tracing::info!(bundle = %bundle.display(), median, "recorded the target windows' median dynamics score");
+    Ok(Some(median))
+}

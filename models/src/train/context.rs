@@ -414,6 +414,22 @@ pub fn compute_contexts(
     let source_ctx = contexts(source, &so, &raw_s, -1.0);
     let target_ctx = contexts(target, &to, &raw_t, 1.0);
     stats.inverse_context_max = inv_max.max(1e-6);
+    if cfg.context_set.needs_classifier() {
+        // What the target context's dynamics score 1 is planned as (ContextStats::planned_context).
+        let mut ds: Vec<f32> = target_ctx.iter().map(|c| c[1]).collect();
+        ds.sort_by(f32::total_cmp);
+        stats.target_dynamics_score = match quantile(&ds, 0.5) {
+            Some(m) if m > 0.0 => Some(m),
+            median => {
+                tracing::warn!(
+                    ?median,
+                    "the median target window's dynamics score is not positive; \
+                     dynamics scores are planned as requested"
+                );
+                None
+            }
+        };
+    }
     Ok(WindowContexts {
         source: source_ctx,
         target: target_ctx,
@@ -432,13 +448,7 @@ pub fn context_ranges(contexts: &WindowContexts) -> serde_json::Value {
         for (k, name) in names.iter().enumerate() {
             let mut v: Vec<f32> = rows.iter().map(|r| r[k]).collect();
             v.sort_by(f32::total_cmp);
-            let q = |f: f64| -> f32 {
-                if v.is_empty() {
-                    f32::NAN
-                } else {
-                    v[((v.len() - 1) as f64 * f).round() as usize]
-                }
-            };
+            let q = |f: f64| quantile(&v, f).unwrap_or(f32::NAN);
             per.insert(
                 (*name).to_string(),
                 serde_json::json!([q(0.0), q(0.1), q(0.5), q(0.9), q(1.0)]),
@@ -447,6 +457,15 @@ pub fn context_ranges(contexts: &WindowContexts) -> serde_json::Value {
         out.insert(set.to_string(), serde_json::Value::Object(per));
     }
     serde_json::Value::Object(out)
+}
+
+/// The `f`-quantile of `sorted` (ascending) as the nearest rank `round((n - 1) f)`; `None`
+/// when empty.
+fn quantile(sorted: &[f32], f: f64) -> Option<f32> {
+    if sorted.is_empty() {
+        return None;
+    }
+    Some(sorted[((sorted.len() - 1) as f64 * f).round() as usize])
 }
 
 /// Fill one trajectory row `[H, act | obs]` (normalized) for window `w` of `d`.

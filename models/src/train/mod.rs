@@ -36,7 +36,9 @@ mod plot;
 mod provenance;
 mod run_dir;
 
-pub use algorithm1::{run_algorithm1, run_algorithm1_on, run_algorithm1_with};
+pub use algorithm1::{
+    record_target_dynamics_score, run_algorithm1, run_algorithm1_on, run_algorithm1_with,
+};
 pub use alloc::keep_freed_memory;
 pub(crate) use checkpoint::{LossWindow, resume_progress, save_progress, with_params};
 pub use checkpoint::{StageState, adam, load_into, read_state, record_to_bytes, save_checkpoint};
