@@ -52,7 +52,7 @@ pub struct EvalSpec {
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub extra_guidance: Vec<f32>,
     /// The conditional planner's target context reads its dynamics score in units of the
-    /// median target training window's score (`ContextStats::target_dynamics_score`; a bundle
+    /// median target training window's score (the context sets with a dynamics score) (`ContextStats::target_dynamics_score`; a bundle
     /// trained before the statistic existed gets it from its training summary before it is
     /// served). False for every other method and in files written before it existed, so the
     /// planner's runs evaluated before are evaluated again.
@@ -114,13 +114,13 @@ impl BudgetName {
     }
 
     /// The evaluation protocol of `method` under this budget: [`BudgetName::eval`], and for
-    /// the conditional planner (the method and its ablations) also [`EXTRA_GUIDANCE`] and
-    /// [`EvalSpec::dynamics_score_at_target`].
+    /// the conditional planner (the method and its ablations) also [`EXTRA_GUIDANCE`], and
+    /// for those of its context sets with a dynamics score [`EvalSpec::dynamics_score_at_target`].
     pub fn eval_for(self, method: Method) -> EvalSpec {
         let mut e = self.eval();
-        if matches!(method.trainer(), Trainer::Diffusion(_)) {
+        if let Trainer::Diffusion(set) = method.trainer() {
             e.extra_guidance = EXTRA_GUIDANCE.to_vec();
-            e.dynamics_score_at_target = true;
+            e.dynamics_score_at_target = set.needs_classifier();
         }
         e
     }
