@@ -403,8 +403,10 @@ pub(crate) fn write(
          differences of this setup from \
          the paper's are: (1) budgets orders of magnitude smaller (the Protocol section above \
          lists the training steps of every run), (2) our own SAC-collected datasets instead of \
-         D4RL's, 200,000 source transitions instead of about 2,000,000, and (3) evaluation over \
-         the episode counts listed above instead of 900 per cell. \
+         D4RL's, 200,000 source transitions instead of about 2,000,000, (3) evaluation over \
+         the episode counts listed above instead of 900 per cell, and (4) the `cpu` preset's \
+         recipe where it departs from Diffuser's and the paper's settings (docs/recipe.md's \
+         first table: learning rate, EMA, return label, the dynamics score's unit). \
          docs/method-diagnostics.md measures where the target context [1, 1, 0] lies relative \
          to the contexts of the target windows the planner was trained on."
     )?;
