@@ -16,7 +16,9 @@ use offdyn_models::{PlanJob, PlanRequest, TARGET_CONTEXT, load_planner};
 fn main() -> Result<(), Box<dyn Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let [bundle, setting, rest @ ..] = args.as_slice() else {
-        return Err("usage: trace_episode BUNDLE SETTING [MAX_STEPS] [RESET_SEED] [CONTEXT r,ds,ic]".into());
+        return Err(
+            "usage: trace_episode BUNDLE SETTING [MAX_STEPS] [RESET_SEED] [CONTEXT r,ds,ic]".into(),
+        );
     };
     let max_steps: usize = rest.first().map_or(Ok(1000), |s| s.parse())?;
     let reset_seed: u64 = rest.get(1).map_or(Ok(0), |s| s.parse())?;

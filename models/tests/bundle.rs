@@ -428,27 +428,18 @@ fn the_target_dynamics_score_scales_positive_requested_scores() {
             .contains("context_ranges.target.dynamics_score"),
         "{err}"
     );
-    fs::write(
-        &summary,
-        r#"{"context_ranges": {"target": {"dynamics_score": [0.01, 0.1, 0.25, 0.3, 0.4]}}}"#,
-    )
-    .expect("write");
-    assert_eq!(
-        record_target_dynamics_score(&scaled, &summary).expect("record"),
-        Some(0.25)
-    );
+    // The median is the middle of the quantiles [min, 10%, 50%, 90%, max].
+    let record_with = |quantiles: &str| {
+        let text =
+            format!(r#"{{"context_ranges": {{"target": {{"dynamics_score": {quantiles}}}}}}}"#);
+        fs::write(&summary, text).expect("write");
+        record_target_dynamics_score(&scaled, &summary).expect("record")
+    };
+    assert_eq!(record_with("[0.01, 0.1, 0.25, 0.3, 0.4]"), Some(0.25));
     let m = read_manifest(&scaled).expect("manifest");
     assert_eq!(m.context_models.stats.target_dynamics_score, Some(0.25));
     // Recorded once: a second summary does not replace it.
-    fs::write(
-        &summary,
-        r#"{"context_ranges": {"target": {"dynamics_score": [0, 0, 0.5, 0, 0]}}}"#,
-    )
-    .expect("write");
-    assert_eq!(
-        record_target_dynamics_score(&scaled, &summary).expect("again"),
-        Some(0.25)
-    );
+    assert_eq!(record_with("[0, 0, 0.5, 0, 0]"), Some(0.25));
 
     let plan = |dir: &Path, ds: f32| {
         let mut p = load_planner(dir, "b").expect("load");

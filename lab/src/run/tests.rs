@@ -286,37 +286,69 @@ fn tiny_grid_runs_every_kind_through_the_server() {
         Status::Done(_)
     ));
 
-    // A run evaluated under an earlier protocol (its files as written before w = 0
-    // existed) is evaluated again from its bundle: no training, training cost kept.
+    // A run evaluated under an earlier protocol (its files as written before w = 0 and the
+    // bundle's target dynamics score existed) is evaluated again from its bundle: no
+    // training, training cost kept, the bundle's statistic recorded from the training summary.
     let dir2 = runs_dir.join(&names[2]);
-    let mut old: serde_json::Value = read_json(&dir2.join(SUMMARY_FILE)).unwrap();
-    old["eval"]
+    let manifest_path = dir2.join("train/bundle/manifest.json");
+    let mut manifest: serde_json::Value = read_json(&manifest_path).unwrap();
+    let recorded = manifest["context_models"]["stats"]
         .as_object_mut()
         .unwrap()
-        .remove("extra_guidance");
+        .remove("target_dynamics_score");
+    write_json_atomic(&manifest_path, &manifest).unwrap();
+    let trained: serde_json::Value = read_json(&dir2.join("train/summary.json")).unwrap();
+    let median = trained["context_ranges"]["target"]["dynamics_score"][2]
+        .as_f64()
+        .unwrap();
+    assert_eq!(
+        recorded
+            .as_ref()
+            .and_then(serde_json::Value::as_f64)
+            .map(|v| v as f32),
+        (median > 0.0).then_some(median as f32),
+        "training records the median target window's score"
+    );
+    assert!(recorded.is_some(), "the tiny run's median target score is positive");
+    let mut old: serde_json::Value = read_json(&dir2.join(SUMMARY_FILE)).unwrap();
+    for field in ["extra_guidance", "dynamics_score_at_target"] {
+        old["eval"].as_object_mut().unwrap().remove(field);
+    }
     old.as_object_mut().unwrap().remove("at_extra_guidance");
     old.as_object_mut().unwrap().remove("guidance");
     write_json_atomic(&dir2.join(SUMMARY_FILE), &old).unwrap();
     let mut rf: serde_json::Value = read_json(&dir2.join(RUN_FILE)).unwrap();
-    rf["spec"]["eval"]
-        .as_object_mut()
-        .unwrap()
-        .remove("extra_guidance");
+    for field in ["extra_guidance", "dynamics_score_at_target"] {
+        rf["spec"]["eval"].as_object_mut().unwrap().remove(field);
+    }
     write_json_atomic(&dir2.join(RUN_FILE), &rf).unwrap();
     std::fs::remove_dir_all(dir2.join("eval-w0")).unwrap();
     let stale: RunSummary = read_json(&dir2.join(SUMMARY_FILE)).unwrap();
     assert!(stale.at_extra_guidance.is_empty() && stale.eval.extra_guidance.is_empty());
+    assert!(!stale.eval.dynamics_score_at_target);
     assert!(matches!(
         status(&grid, &keys[2], &runs_dir).unwrap(),
         Status::NeedsEval(_)
     ));
-    let train_before = snapshot(&dir2.join("train"));
+    let but_manifest = |dir: &Path| {
+        let mut s = snapshot(dir);
+        s.retain(|(p, _, _)| !p.ends_with("bundle/manifest.json"));
+        s
+    };
+    let train_before = but_manifest(&dir2.join("train"));
     let re = run_index(&grid, 2, &runs_dir).expect("re-evaluated");
     assert_eq!(
-        snapshot(&dir2.join("train")),
+        but_manifest(&dir2.join("train")),
         train_before,
-        "train/ untouched"
+        "train/ untouched but for the manifest"
     );
+    let manifest: serde_json::Value = read_json(&manifest_path).unwrap();
+    assert_eq!(
+        manifest["context_models"]["stats"].get("target_dynamics_score"),
+        recorded.as_ref(),
+        "recorded from the training summary"
+    );
+    assert!(re.eval.dynamics_score_at_target);
     assert_eq!(re.compute.train, stale.compute.train);
     assert_eq!(re.compute.superseded_eval, stale.compute.eval);
     assert_eq!(re.compute.eval.calls, 1);
