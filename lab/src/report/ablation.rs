@@ -85,8 +85,67 @@ pub(crate) fn ablation(w: &mut String, settings: &[&str], c: &Cells, fig_dir: &P
                 writeln!(w)?;
             }
         }
+        order_check(w, &abl_settings, cells)?;
     }
 
+    Ok(())
+}
+
+/// The paper's Figure 2 order, `R < R+OH < R+DS < R+DS+ID` and `R+DS+IA < R+DS` (Section V-C),
+/// as `(lower, higher)` pairs.
+const PAPER_ORDER: [(Method, Method); 4] = [
+    (Method::R, Method::ROh),
+    (Method::ROh, Method::RDs),
+    (Method::RDs, Method::Ours),
+    (Method::RDsIa, Method::RDs),
+];
+
+/// Per setting, whether each relation of [`PAPER_ORDER`] holds at the configured guidance,
+/// and whether the gap is resolved (more than twice the two cells' combined standard error).
+fn order_check(w: &mut String, settings: &[&str], cells: &CellMap) -> Result<()> {
+    writeln!(
+        w,
+        "\nThe paper's order, checked per setting at the configured guidance: `holds` or \
+         `fails`, and `resolved` where the gap is more than twice the two cells' combined \
+         standard error (the sem of a one-seed cell is over its episodes).\n"
+    )?;
+    write!(w, "| setting |")?;
+    for (lo, hi) in PAPER_ORDER {
+        write!(w, " {} < {} |", ablation_label(lo), ablation_label(hi))?;
+    }
+    writeln!(w, " holds |")?;
+    writeln!(w, "|---|{}---|", "---|".repeat(PAPER_ORDER.len()))?;
+    for s in settings {
+        write!(w, "| {s} |")?;
+        let mut held = 0;
+        let mut checked = 0;
+        for (lo, hi) in PAPER_ORDER {
+            let cell = |m: Method| {
+                cells
+                    .get(&(s.to_string(), m))
+                    .filter(|c| c.mean().is_some())
+            };
+            let text = match (cell(lo), cell(hi)) {
+                (Some(a), Some(b)) => {
+                    let (ma, mb) = (a.mean().unwrap_or(0.0), b.mean().unwrap_or(0.0));
+                    let gap = mb - ma;
+                    let resolved = gap.abs() > 2.0 * a.sem().hypot(b.sem());
+                    checked += 1;
+                    if gap > 0.0 {
+                        held += 1;
+                    }
+                    format!(
+                        "{} ({gap:+.1}{})",
+                        if gap > 0.0 { "holds" } else { "fails" },
+                        if resolved { ", resolved" } else { "" }
+                    )
+                }
+                _ => "not run".into(),
+            };
+            write!(w, " {text} |")?;
+        }
+        writeln!(w, " {held} of {checked} |")?;
+    }
     Ok(())
 }
 

@@ -123,6 +123,8 @@ fn table_has_scores_marks_missing_cells_and_draws_the_ablation() {
     write_run(&runs, "hopper-leg-size", Method::BcqFt, 1, Some(50.0));
     write_run(&runs, "hopper-leg-size", Method::Ours, 0, Some(61.5));
     write_run(&runs, "hopper-leg-size", Method::R, 0, Some(30.0));
+    write_run(&runs, "hopper-leg-size", Method::ROh, 0, Some(35.0));
+    write_run(&runs, "hopper-leg-size", Method::RDs, 0, Some(20.0));
     write_run(&runs, "hopper-foot-friction", Method::CqlFt, 0, None);
     let out = tmp.path().join("docs").join("results.md");
     std::fs::create_dir_all(out.parent().unwrap()).unwrap();
@@ -159,6 +161,22 @@ fn table_has_scores_marks_missing_cells_and_draws_the_ablation() {
     let png = tmp.path().join("docs").join("results").join("ablation.png");
     assert!(std::fs::metadata(&png).unwrap().len() > 1000);
     assert!(page.contains("![ablation](results/ablation.png)"));
+    // The paper's order per setting: r 30 < r+oh 35 holds, r+oh < r+ds 20 fails, r+ds <
+    // r+ds+id 61.5 holds, each gap beyond twice the combined sem (1.0 per cell here); r+ds+ia
+    // did not run.
+    let order = page
+        .lines()
+        .filter(|l| l.starts_with("| hopper-leg-size |"))
+        .last()
+        .expect("order row");
+    assert_eq!(
+        order,
+        "| hopper-leg-size | holds (+5.0, resolved) | fails (-15.0, resolved) | holds (+41.5, \
+         resolved) | not run | 2 of 3 |"
+    );
+    assert!(page.contains(
+        "| setting | r < r+oh | r+oh < r+ds | r+ds < r+ds+id | r+ds+ia < r+ds | holds |"
+    ));
     assert!(page.contains("Figure 3: mass interpolation\n\nNot run"));
     // Old summaries (no w = 0 result): no w = 0 column, series or text.
     assert!(

@@ -309,7 +309,10 @@ fn tiny_grid_runs_every_kind_through_the_server() {
         (median > 0.0).then_some(median as f32),
         "training records the median target window's score"
     );
-    assert!(recorded.is_some(), "the tiny run's median target score is positive");
+    assert!(
+        recorded.is_some(),
+        "the tiny run's median target score is positive"
+    );
     let mut old: serde_json::Value = read_json(&dir2.join(SUMMARY_FILE)).unwrap();
     for field in ["extra_guidance", "dynamics_score_at_target"] {
         old["eval"].as_object_mut().unwrap().remove(field);
