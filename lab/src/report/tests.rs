@@ -166,8 +166,7 @@ fn table_has_scores_marks_missing_cells_and_draws_the_ablation() {
     // did not run.
     let order = page
         .lines()
-        .filter(|l| l.starts_with("| hopper-leg-size |"))
-        .last()
+        .rfind(|l| l.starts_with("| hopper-leg-size |"))
         .expect("order row");
     assert_eq!(
         order,
