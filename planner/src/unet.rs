@@ -202,8 +202,13 @@ impl ConvBlock {
     }
 
     /// The same on channel-major `[channels, batch, length]` ([`crate::kernels`]).
+    /// Under autodiff on flex the whole block is one recorded operation
+    /// ([`crate::kernels::train_block`]).
     fn forward_cm(&self, x: Tensor<3>) -> Tensor<3> {
-        mish(group_norm_cm(&self.norm, conv1d_cm(&self.conv, x)))
+        match crate::kernels::train_block::conv_norm_mish(&self.conv, &self.norm, &x) {
+            Some(y) => y,
+            None => mish(group_norm_cm(&self.norm, conv1d_cm(&self.conv, x))),
+        }
     }
 }
 
@@ -651,6 +656,69 @@ mod tests {
                     );
                 }
             }
+        }
+    }
+
+    /// The training path (channel-major layers, each conv block one recorded operation)
+    /// gives the loss gradient of every parameter that burn's own layers give, to 1e-4 of the
+    /// gradient's largest entry (absolute below 1).
+    #[test]
+    fn training_gradients_match_burn_layers() {
+        use burn::module::{ModuleVisitor, Param};
+        use burn::optim::GradientsParams;
+        let device = Device::flex().autodiff();
+        device.seed(9);
+        for (env, preset, b) in [
+            ("hopper", Preset::Cpu, 4),
+            ("halfcheetah", Preset::Cpu, 3),
+            ("walker2d", Preset::Tiny, 2),
+        ] {
+            let (obs, act) = (11, 3);
+            let h = preset.horizon(env);
+            let unet = preset.unet(env, obs + act).init(&device);
+            let x = Tensor::<3>::random([b, h, obs + act], Distribution::Normal(0.0, 1.0), &device);
+            let w = Tensor::<3>::random([b, h, obs + act], Distribution::Normal(0.0, 1.0), &device);
+            let ctx = Tensor::<2>::random([b, N_CONTEXTS], Distribution::Default, &device);
+            let keep = Tensor::<2>::ones([b, N_CONTEXTS], &device);
+            let steps: Vec<usize> = (0..b).map(|i| (i * 3) % 10).collect();
+            let grads = |kernels| {
+                let y = unet.forward_with(kernels, x.clone(), &steps, ctx.clone(), keep.clone());
+                GradientsParams::from_grads((y * w.clone()).sum().backward(), &unet)
+            };
+            struct Compare {
+                want: GradientsParams,
+                got: GradientsParams,
+                checked: usize,
+                worst: f32,
+            }
+            impl ModuleVisitor for Compare {
+                fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+                    let want = self.want.remove::<D>(param.id);
+                    let got = self.got.remove::<D>(param.id);
+                    let (Some(a), Some(b)) = (want, got) else {
+                        panic!("parameter {}: a gradient is missing", param.id);
+                    };
+                    let n: usize = a.dims().iter().product();
+                    let value = |t: Tensor<1>| t.into_data().try_to_vec::<f32>().expect("f32")[0];
+                    let scale = value(a.clone().abs().reshape([n]).max());
+                    let d = value((a - b).abs().reshape([n]).max());
+                    self.worst = self.worst.max(d / scale.max(1.0));
+                    self.checked += 1;
+                }
+            }
+            let mut cmp = Compare {
+                want: grads(Kernels::Burn),
+                got: grads(Kernels::Unfold),
+                checked: 0,
+                worst: 0.0,
+            };
+            unet.visit(&mut cmp);
+            assert!(cmp.checked > 20, "{env}: only {} parameters", cmp.checked);
+            assert!(
+                cmp.worst < 1e-4,
+                "{env} {preset}: a gradient differs by {}",
+                cmp.worst
+            );
         }
     }
 

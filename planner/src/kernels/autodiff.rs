@@ -29,7 +29,7 @@ use burn::tensor::{DType, Tensor};
 use super::host::{flex, host, with_host};
 use super::hostmm::{matmul_into, matmul_lhs_t_into, matmul_rhs_t_into};
 use super::loops::{Fold, Unfold};
-use super::simd::{HostLoop, exp_fast, mish_fast, simd};
+use super::simd::{HostLoop, mish_fast, mish_grad_fast, simd};
 
 type AdFlex = Autodiff<Flex>;
 
@@ -201,9 +201,7 @@ impl HostLoop for MishForward<'_> {
     }
 }
 
-/// Mish's backward: `dy * (t + x (1 - t^2) e / (1 + e))` with `e = exp(x)` and
-/// `t = tanh(softplus(x)) = n / (n + 2)`, `n = e (e + 2)`; the exponent clamped at 20 as in
-/// the forward (beyond it `t` is 1 and the derivative 1 to f32 precision).
+/// Mish's backward: `dy` times [`mish_grad_fast`].
 struct MishBackward<'a> {
     x: &'a [f32],
     dy: &'a [f32],
@@ -216,12 +214,7 @@ impl HostLoop for MishBackward<'_> {
         self.x
             .iter()
             .zip(self.dy)
-            .map(|(&x, &dy)| {
-                let e = exp_fast(x.min(20.0));
-                let n = e * (e + 2.0);
-                let t = n / (n + 2.0);
-                dy * (t + x * (1.0 - t * t) * (e / (1.0 + e)))
-            })
+            .map(|(&x, &dy)| dy * mish_grad_fast(x))
             .collect()
     }
 }
@@ -449,18 +442,18 @@ pub fn linear(x: &Tensor<2>, layer: &Linear, relu: bool) -> Option<Tensor<2>> {
 /// The geometry shared by an unfold and its adjoint fold: the folded side is
 /// `[in, batch, length]`, the unfolded side `[in * K, batch * lo]`.
 #[derive(Clone, Copy, Debug)]
-struct FoldGeometry {
+pub(super) struct FoldGeometry {
     /// `[in, batch, length]` of the folded side.
-    dims: [usize; 3],
+    pub(super) dims: [usize; 3],
     /// Kernel size, stride, left padding, unfolded row length.
-    k: usize,
-    s: usize,
-    pl: usize,
-    lo: usize,
+    pub(super) k: usize,
+    pub(super) s: usize,
+    pub(super) pl: usize,
+    pub(super) lo: usize,
 }
 
 impl FoldGeometry {
-    fn unfold(self, x: &[f32]) -> Vec<f32> {
+    pub(super) fn unfold(self, x: &[f32]) -> Vec<f32> {
         let FoldGeometry { dims, k, s, pl, lo } = self;
         simd(Unfold {
             x,
@@ -472,7 +465,7 @@ impl FoldGeometry {
         })
     }
 
-    fn fold(self, cols: &[f32]) -> Vec<f32> {
+    pub(super) fn fold(self, cols: &[f32]) -> Vec<f32> {
         let FoldGeometry { dims, k, s, pl, lo } = self;
         simd(Fold {
             cols,
@@ -484,7 +477,7 @@ impl FoldGeometry {
         })
     }
 
-    fn folded_shape(self) -> [usize; 3] {
+    pub(super) fn folded_shape(self) -> [usize; 3] {
         self.dims
     }
 

@@ -267,7 +267,7 @@ impl HostLoop for TransposeTaps<'_> {
 /// compile time, where a `fill` call per batch row cost more than the values it wrote (64
 /// channels x 32 rows of 4 in a horizon-16 U-Net's deepest block).
 #[inline(always)]
-fn repeat_each(src: &[f32], l: usize, out: &mut [f32]) {
+pub(super) fn repeat_each(src: &[f32], l: usize, out: &mut [f32]) {
     #[inline(always)]
     fn fixed<const L: usize>(src: &[f32], out: &mut [f32]) {
         for (o, &e) in out.chunks_exact_mut(L).zip(src) {

@@ -31,6 +31,7 @@
 //! - `hostmm`: matrix products of host slices into a caller's buffer (`gemm`).
 //! - `autodiff`: the custom autodiff operations built on those loops (GroupNorm, Mish, unfold,
 //!   fold), shared with training.
+//! - `train_block`: the conv block (Conv1d -> GroupNorm -> Mish) as one autodiff operation.
 //! - `winograd`: Winograd's F(4, 5) convolution of host data.
 //! - `tensor`: the channel-major tensor-op forms (`conv1d_cm`, `conv_transpose1d_cm`,
 //!   `group_norm_cm`), which record autodiff graphs.
@@ -45,6 +46,7 @@ pub(crate) mod hostmm;
 pub(crate) mod loops;
 pub(crate) mod simd;
 pub(crate) mod tensor;
+pub(crate) mod train_block;
 pub(crate) mod winograd;
 
 pub use fused::{conv_block_fused_cm, conv_transpose1d_fused_cm, conv1d_fused_cm};

@@ -66,3 +66,14 @@ pub(crate) fn mish_fast(x: f32) -> f32 {
     let n = e * (e + 2.0);
     x * n / (n + 2.0)
 }
+
+/// Mish's derivative at `x`: `t + x (1 - t^2) e / (1 + e)` with `e = exp(x)` and
+/// `t = tanh(softplus(x)) = n / (n + 2)`, `n = e (e + 2)`; the exponent clamped at 20 as in
+/// [`mish_fast`] (beyond it `t` is 1 and the derivative 1 to f32 precision).
+#[inline(always)]
+pub(crate) fn mish_grad_fast(x: f32) -> f32 {
+    let e = exp_fast(x.min(20.0));
+    let n = e * (e + 2.0);
+    let t = n / (n + 2.0);
+    t + x * (1.0 - t * t) * (e / (1.0 + e))
+}
