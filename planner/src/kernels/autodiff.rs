@@ -276,6 +276,71 @@ struct LinearState {
     dims: [usize; 3],
 }
 
+/// A linear layer's backward through its ReLU, in place on the output gradient `g` `[m, n]`
+/// (zero where the output `relu_out` was not positive, NaN passing as in burn's
+/// `relu_backward`), and the bias's gradient, the column sums of the masked `g`, summed row
+/// by row in order.
+struct MaskBiasGrad<'a> {
+    g: &'a mut [f32],
+    relu_out: Option<&'a [f32]>,
+    n: usize,
+}
+
+impl HostLoop for MaskBiasGrad<'_> {
+    type Output = Vec<f32>;
+    #[inline(always)]
+    fn run(self) -> Vec<f32> {
+        let MaskBiasGrad { g, relu_out, n } = self;
+        let mut db = vec![0f32; n];
+        match relu_out {
+            Some(out) => {
+                for (row, orow) in g.chunks_exact_mut(n).zip(out.chunks_exact(n)) {
+                    for ((d, gv), &ov) in db.iter_mut().zip(row.iter_mut()).zip(orow) {
+                        let keep = ov.is_nan() || ov > 0.0;
+                        *gv = if keep { *gv } else { 0.0 };
+                        *d += *gv;
+                    }
+                }
+            }
+            None => {
+                for row in g.chunks_exact(n) {
+                    for (d, &v) in db.iter_mut().zip(row) {
+                        *d += v;
+                    }
+                }
+            }
+        }
+        db
+    }
+}
+
+/// A linear layer's bias and ReLU (when `relu`) over its product `out` `[m, n]`, in place.
+struct BiasRelu<'a> {
+    out: &'a mut [f32],
+    bias: &'a [f32],
+    relu: bool,
+}
+
+impl HostLoop for BiasRelu<'_> {
+    type Output = ();
+    #[inline(always)]
+    fn run(self) {
+        let BiasRelu { out, bias, relu } = self;
+        let n = bias.len();
+        for row in out.chunks_exact_mut(n) {
+            for (o, &b) in row.iter_mut().zip(bias) {
+                let v = *o + b;
+                // As burn's `relu`: NaN passes through.
+                *o = if relu && !(v.is_nan() || v > 0.0) {
+                    0.0
+                } else {
+                    v
+                };
+            }
+        }
+    }
+}
+
 #[derive(Debug)]
 struct LinearOp;
 
@@ -313,27 +378,27 @@ impl Backward<Flex, 3> for LinearOp {
             copy = v;
             &mut copy
         };
-        // Through the ReLU: the gradient where the output was positive (or NaN, as burn's
-        // `relu_backward`), zero elsewhere.
-        if let Some(out) = &relu_out {
-            let masked = with_host(out, |o| {
-                for (gv, &ov) in g.iter_mut().zip(o) {
-                    if !(ov.is_nan() || ov > 0.0) {
-                        *gv = 0.0;
-                    }
-                }
-            });
-            if masked.is_none() {
-                unreachable!("linear output is not f32");
-            }
-        }
+        // Through the ReLU (the gradient where the output was positive, or NaN, as burn's
+        // `relu_backward`; zero elsewhere) and the bias's gradient (the column sums), in one
+        // vectorized pass.
+        let db = match &relu_out {
+            Some(out) => with_host(out, |o| {
+                simd(MaskBiasGrad {
+                    g: &mut *g,
+                    relu_out: Some(o),
+                    n,
+                })
+            }),
+            None => Some(simd(MaskBiasGrad {
+                g: &mut *g,
+                relu_out: None,
+                n,
+            })),
+        };
+        let Some(db) = db else {
+            unreachable!("linear output is not f32");
+        };
         if let Some(p) = pb {
-            let mut db = vec![0f32; n];
-            for row in g.chunks_exact(n) {
-                for (d, &v) in db.iter_mut().zip(row) {
-                    *d += v;
-                }
-            }
             grads.register::<Flex>(p.id, flex(db, &[n]));
         }
         if let Some(p) = pw {
@@ -366,19 +431,16 @@ fn linear_host(
     [m, k, n]: [usize; 3],
     relu: bool,
 ) -> Option<Vec<f32>> {
+    if bs.len() != n {
+        return None;
+    }
     let mut out = vec![0f32; m * n];
     matmul_into(&mut out, xs, ws, [m, k, n]).ok()?;
-    for row in out.chunks_exact_mut(n) {
-        for (o, &b) in row.iter_mut().zip(bs) {
-            let v = *o + b;
-            // As burn's `relu`: NaN passes through.
-            *o = if relu && !(v.is_nan() || v > 0.0) {
-                0.0
-            } else {
-                v
-            };
-        }
-    }
+    simd(BiasRelu {
+        out: &mut out,
+        bias: bs,
+        relu,
+    });
     Some(out)
 }
 
