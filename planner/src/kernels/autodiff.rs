@@ -20,7 +20,7 @@
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::NoCheckpointing;
 use burn::backend::autodiff::grads::Gradients;
-use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::autodiff::ops::{Backward, NodeGuard, Ops, OpsKind};
 use burn::backend::flex::FlexTensor;
 use burn::backend::{Autodiff, Flex};
 use burn::nn::{GroupNorm, Linear};
@@ -32,6 +32,29 @@ use super::loops::{Fold, Unfold};
 use super::simd::{HostLoop, mish_fast, mish_grad_fast, simd};
 
 type AdFlex = Autodiff<Flex>;
+
+/// Records `op` on the autodiff graph over the parents `nodes` with the flex output `out`:
+/// tracked (with `state` for the backward) where a parent requires a gradient, untracked
+/// otherwise. Every operation of this module and of [`super::train_block`] ends here.
+pub(super) fn record<const D: usize, const N: usize, O>(
+    op: O,
+    nodes: [NodeGuard; N],
+    state: O::State,
+    out: FlexTensor,
+) -> Tensor<D>
+where
+    O: Backward<Flex, N>,
+{
+    let out = match op
+        .prepare::<NoCheckpointing>(nodes)
+        .compute_bound()
+        .stateful()
+    {
+        OpsKind::Tracked(prep) => prep.finish(state, out),
+        OpsKind::UnTracked(prep) => prep.finish(out),
+    };
+    Tensor::from_primitive::<AdFlex>(out)
+}
 
 /// What GroupNorm's backward needs from its forward.
 #[derive(Clone, Debug)]
@@ -179,15 +202,7 @@ pub fn group_norm_cm(norm: &GroupNorm, x: &Tensor<3>) -> Option<Tensor<3>> {
         dims: [c, b, l, g],
     };
     let nodes = [xp.node(), gp.node(), bp.node()];
-    let out = match GroupNormBackward
-        .prepare::<NoCheckpointing>(nodes)
-        .compute_bound()
-        .stateful()
-    {
-        OpsKind::Tracked(prep) => prep.finish(state, out),
-        OpsKind::UnTracked(prep) => prep.finish(out),
-    };
-    Some(Tensor::from_primitive::<AdFlex>(out))
+    Some(record(GroupNormBackward, nodes, state, out))
 }
 
 /// Mish's forward over `x`: the inference kernels' [`mish_fast`].
@@ -252,15 +267,7 @@ pub fn mish<const D: usize>(x: &Tensor<D>) -> Option<Tensor<D>> {
     let xs = host(xp.primitive())?;
     let out = flex(simd(MishForward(&xs)), &shape);
     let input = xp.primitive().clone();
-    let out = match MishOp
-        .prepare::<NoCheckpointing>([xp.node()])
-        .compute_bound()
-        .stateful()
-    {
-        OpsKind::Tracked(prep) => prep.finish((input, shape), out),
-        OpsKind::UnTracked(prep) => prep.finish(out),
-    };
-    Some(Tensor::from_primitive::<AdFlex>(out))
+    Some(record(MishOp, [xp.node()], (input, shape), out))
 }
 
 /// What a fused linear layer's backward needs from its forward.
@@ -480,15 +487,7 @@ pub fn linear(x: &Tensor<2>, layer: &Linear, relu: bool) -> Option<Tensor<2>> {
             dims: [m, k, n],
         };
         let nodes = [xp.node(), wp.node(), bp.node()];
-        let out = match LinearOp
-            .prepare::<NoCheckpointing>(nodes)
-            .compute_bound()
-            .stateful()
-        {
-            OpsKind::Tracked(prep) => prep.finish(state, out),
-            OpsKind::UnTracked(prep) => prep.finish(out),
-        };
-        return Some(Tensor::from_primitive::<AdFlex>(out));
+        return Some(record(LinearOp, nodes, state, out));
     }
     let xp = x.clone().try_into_primitive::<Flex>().ok()?;
     let wp = layer.weight.val().try_into_primitive::<Flex>().ok()?;
@@ -612,15 +611,7 @@ pub fn unfold(x: &Tensor<3>, k: usize, s: usize, pl: usize, lo: usize) -> Option
     let xp = x.clone().try_into_primitive::<AdFlex>().ok()?;
     let cols = with_host(xp.primitive(), |v| geo.unfold(v))?;
     let out = flex(cols, &geo.unfolded_shape());
-    let out = match UnfoldOp
-        .prepare::<NoCheckpointing>([xp.node()])
-        .compute_bound()
-        .stateful()
-    {
-        OpsKind::Tracked(prep) => prep.finish(geo, out),
-        OpsKind::UnTracked(prep) => prep.finish(out),
-    };
-    Some(Tensor::from_primitive::<AdFlex>(out))
+    Some(record(UnfoldOp, [xp.node()], geo, out))
 }
 
 /// The adjoint of [`unfold`]: `cols` `[in * k, batch * lo]` summed into `dims` =
@@ -649,26 +640,19 @@ pub fn fold(
     let cp = cols.clone().try_into_primitive::<AdFlex>().ok()?;
     let y = with_host(cp.primitive(), |v| geo.fold(v))?;
     let out = flex(y, &geo.folded_shape());
-    let out = match FoldOp
-        .prepare::<NoCheckpointing>([cp.node()])
-        .compute_bound()
-        .stateful()
-    {
-        OpsKind::Tracked(prep) => prep.finish(geo, out),
-        OpsKind::UnTracked(prep) => prep.finish(out),
-    };
-    Some(Tensor::from_primitive::<AdFlex>(out))
+    Some(record(FoldOp, [cp.node()], geo, out))
 }
 
 #[cfg(test)]
-mod tests {
+pub(super) mod tests {
     use burn::module::Param;
     use burn::nn::GroupNormConfig;
     use burn::tensor::{Device, Distribution, Tensor};
 
     use super::*;
 
-    fn max_abs(a: Tensor<1>, b: Tensor<1>) -> f32 {
+    /// The largest absolute difference of two flat tensors.
+    pub(crate) fn max_abs(a: Tensor<1>, b: Tensor<1>) -> f32 {
         let d = (a - b).abs().max().into_data();
         d.try_to_vec::<f32>().expect("f32")[0]
     }

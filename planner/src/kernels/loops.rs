@@ -289,6 +289,102 @@ pub(super) fn repeat_each(src: &[f32], l: usize, out: &mut [f32]) {
     }
 }
 
+/// Where GroupNorm's groups lie in a channel-major `[c, b, l]` buffer: group `gi` is the
+/// contiguous block of `cg * row` values of channels `gi*cg..(gi+1)*cg` over all batch rows,
+/// each channel a contiguous `[b, l]` run of `row` values. Returns `(cg, row)`.
+#[inline(always)]
+pub(super) fn group_geometry([c, b, l]: [usize; 3], groups: usize) -> (usize, usize) {
+    (c / groups, b * l)
+}
+
+/// GroupNorm's statistics of one group, per batch row and broadcast over its `l` positions
+/// (so that every pass runs over the long contiguous `[batch, length]` run of one channel
+/// and vectorizes; the rows themselves are only `l` = 1..32 long), with the buffers they
+/// reuse from group to group.
+pub(super) struct GroupStats {
+    /// The mean and `1 / std` of each position's batch row, `[b, l]`.
+    pub(super) mu: Vec<f32>,
+    pub(super) rs: Vec<f32>,
+    /// After [`GroupStats::compute`], each batch row's `1 / std` in f64, `[b]`.
+    pub(super) rstd: Vec<f64>,
+    acc: Vec<f32>,
+    scratch: Vec<f32>,
+    l: usize,
+    inv_n: f64,
+    epsilon: f64,
+}
+
+impl GroupStats {
+    /// Buffers for `[c, b, l]` in `groups` groups.
+    #[inline(always)]
+    pub(super) fn new([c, b, l]: [usize; 3], groups: usize, epsilon: f64) -> Self {
+        let row = b * l;
+        GroupStats {
+            mu: vec![0f32; row],
+            rs: vec![0f32; row],
+            rstd: vec![0f64; b],
+            acc: vec![0f32; row],
+            scratch: vec![0f32; b],
+            l,
+            inv_n: 1.0 / ((c / groups) * l) as f64,
+            epsilon,
+        }
+    }
+
+    /// The bias (the group's `cg` entries, when given) added to the group's block `vg` in
+    /// place, then the statistics per batch row over the group's channels and the length,
+    /// two-pass (mean, then centered squares, biased variance): channels are summed
+    /// elementwise into `acc`, then each row's `l` sums in f64.
+    #[inline(always)]
+    pub(super) fn compute(&mut self, vg: &mut [f32], bias: Option<&[f32]>) {
+        let row = self.acc.len();
+        self.acc.fill(0.0);
+        for (cl, ch) in vg.chunks_mut(row).enumerate() {
+            match bias {
+                Some(bias) => {
+                    let bc = bias[cl];
+                    for (a, y) in self.acc.iter_mut().zip(ch.iter_mut()) {
+                        *y += bc;
+                        *a += *y;
+                    }
+                }
+                None => self.acc.iter_mut().zip(&*ch).for_each(|(a, &y)| *a += y),
+            }
+        }
+        row_sums(&self.acc, self.l, self.inv_n, &mut self.rstd);
+        broadcast(&self.rstd, self.l, &mut self.scratch, &mut self.mu);
+        self.acc.fill(0.0);
+        for ch in vg.chunks(row) {
+            for ((a, &y), &m) in self.acc.iter_mut().zip(ch).zip(&self.mu) {
+                *a += (y - m) * (y - m);
+            }
+        }
+        row_sums(&self.acc, self.l, self.inv_n, &mut self.rstd);
+        let eps = self.epsilon;
+        self.rstd
+            .iter_mut()
+            .for_each(|p| *p = 1.0 / (*p + eps).sqrt());
+        broadcast(&self.rstd, self.l, &mut self.scratch, &mut self.rs);
+    }
+}
+
+/// Each batch row's `l` entries of `acc` (`[b, l]`) summed in f64, times `scale`.
+#[inline(always)]
+pub(super) fn row_sums(acc: &[f32], l: usize, scale: f64, out: &mut [f64]) {
+    for (p, r) in out.iter_mut().zip(acc.chunks(l)) {
+        *p = r.iter().map(|&a| f64::from(a)).sum::<f64>() * scale;
+    }
+}
+
+/// `per_row` (`[b]`, f64) in f32, each repeated `l` times into `out` (`[b, l]`).
+#[inline(always)]
+pub(super) fn broadcast(per_row: &[f64], l: usize, scratch: &mut [f32], out: &mut [f32]) {
+    for (o, &p) in scratch.iter_mut().zip(per_row) {
+        *o = p as f32;
+    }
+    repeat_each(scratch, l, out);
+}
+
 /// The host pass of [`conv_block_fused_cm`] over the unbiased convolution output `v`
 /// `[c, b, l]`, in place: bias, GroupNorm statistics and affine, Mish, then the adds.
 pub(super) struct NormMish<'a> {
@@ -320,64 +416,14 @@ impl HostLoop for NormMish<'_> {
             add,
             residual,
         } = self;
-        let cg = c / g;
-        let inv_n = 1.0 / (cg * l) as f64;
-        let (row, block) = (b * l, cg * b * l);
-        // Per batch row, broadcast over its `l` positions so that every pass below runs over
-        // the long contiguous `[batch, length]` run of one channel and vectorizes (the rows
-        // themselves are only `l` = 1..32 long).
-        let (mut acc, mut mu, mut rs) = (vec![0f32; row], vec![0f32; row], vec![0f32; row]);
-        // Per batch row: its sum over the group (f64), then its mean or 1 / std.
-        let mut per_row = vec![0f64; b];
+        let (cg, row) = group_geometry([c, b, l], g);
+        let mut stats = GroupStats::new([c, b, l], g, epsilon);
         let mut add_row = vec![0f32; row];
-        // Sum each batch row's `l` entries of `acc` into `per_row` (in f64), then map the
-        // whole `per_row` at once, so that the divisions and square roots vectorize across
-        // batch rows instead of waiting on each other row by row.
-        let row_sums = |acc: &[f32], per_row: &mut [f64]| {
-            for (p, r) in per_row.iter_mut().zip(acc.chunks(l)) {
-                *p = r.iter().map(|&a| f64::from(a)).sum::<f64>();
-            }
-        };
-        let mut per_row32 = vec![0f32; b];
-        let mut broadcast = |per_row: &[f64], out: &mut [f32]| {
-            for (o, &p) in per_row32.iter_mut().zip(per_row) {
-                *o = p as f32;
-            }
-            repeat_each(&per_row32, l, out);
-        };
         // Group `gi` is the contiguous block of channels `gi*cg..(gi+1)*cg`, all batch rows; in
         // it, local channel `cl` of batch row `bi` is `vg[cl*row + bi*l..][..l]`.
-        for (gi, vg) in v.chunks_mut(block).enumerate() {
-            // Bias, and the statistics per batch row over the group's channels and the length,
-            // two-pass (mean, then centered squares): channels are summed elementwise into
-            // `acc`, then each row's `l` sums in f64.
-            acc.fill(0.0);
-            for (cl, ch) in vg.chunks_mut(row).enumerate() {
-                match bias {
-                    Some(bias) => {
-                        let bc = bias[gi * cg + cl];
-                        for (a, y) in acc.iter_mut().zip(ch.iter_mut()) {
-                            *y += bc;
-                            *a += *y;
-                        }
-                    }
-                    None => acc.iter_mut().zip(&*ch).for_each(|(a, &y)| *a += y),
-                }
-            }
-            row_sums(&acc, &mut per_row);
-            per_row.iter_mut().for_each(|p| *p *= inv_n);
-            broadcast(&per_row, &mut mu);
-            acc.fill(0.0);
-            for ch in vg.chunks(row) {
-                for ((a, &y), &m) in acc.iter_mut().zip(ch).zip(&mu) {
-                    *a += (y - m) * (y - m);
-                }
-            }
-            row_sums(&acc, &mut per_row);
-            per_row
-                .iter_mut()
-                .for_each(|p| *p = 1.0 / (*p * inv_n + epsilon).sqrt());
-            broadcast(&per_row, &mut rs);
+        for (gi, vg) in v.chunks_mut(cg * row).enumerate() {
+            stats.compute(vg, bias.map(|v| &v[gi * cg..(gi + 1) * cg]));
+            let (mu, rs) = (&stats.mu, &stats.rs);
             // One pass per channel: affine `(y - mean) rstd gamma + beta`, Mish, then the
             // residual and the embedding.
             for (cl, ch) in vg.chunks_mut(row).enumerate() {
@@ -385,7 +431,7 @@ impl HostLoop for NormMish<'_> {
                 let gamma = gamma.map_or(1.0, |v| v[ci]);
                 let beta = beta.map_or(0.0, |v| v[ci]);
                 let norm_mish = |y: f32, m: f32, r: f32| mish_fast((y - m) * (r * gamma) + beta);
-                let stats = ch.iter_mut().zip(&mu).zip(&rs);
+                let stats = ch.iter_mut().zip(mu).zip(rs);
                 let res = residual.map(|r| &r[(gi * cg + cl) * row..][..row]);
                 if let Some(add) = add {
                     repeat_each(&add[ci * b..(ci + 1) * b], l, &mut add_row);

@@ -16,19 +16,18 @@
 //! 1e-5 and every gradient to 1e-4 of burn's own layers.
 
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
-use burn::backend::autodiff::checkpoint::strategy::NoCheckpointing;
 use burn::backend::autodiff::grads::Gradients;
-use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::autodiff::ops::{Backward, Ops};
 use burn::backend::flex::FlexTensor;
 use burn::backend::{Autodiff, Flex};
 use burn::nn::GroupNorm;
 use burn::nn::conv::Conv1d;
 use burn::tensor::Tensor;
 
-use super::autodiff::FoldGeometry;
+use super::autodiff::{FoldGeometry, record};
 use super::host::{flex, with_host};
 use super::hostmm::{matmul_into, matmul_lhs_t_into, matmul_rhs_t_into};
-use super::loops::repeat_each;
+use super::loops::{GroupStats, broadcast, group_geometry, row_sums};
 use super::simd::{HostLoop, mish_fast, mish_grad_fast, simd};
 use super::tensor::covered_padding;
 
@@ -53,23 +52,6 @@ fn sum_f64(v: &[f32]) -> f64 {
         total += lanes.iter().map(|&l| f64::from(l)).sum::<f64>();
     }
     total
-}
-
-/// Each batch row's `l` entries of `acc` (`[b, l]`) summed in f64, times `scale`.
-#[inline(always)]
-fn row_sums(acc: &[f32], l: usize, scale: f64, out: &mut [f64]) {
-    for (p, r) in out.iter_mut().zip(acc.chunks(l)) {
-        *p = r.iter().map(|&a| f64::from(a)).sum::<f64>() * scale;
-    }
-}
-
-/// `per_row` (`[b]`, f64) in f32, each repeated `l` times into `out` (`[b, l]`).
-#[inline(always)]
-fn broadcast(per_row: &[f64], l: usize, scratch: &mut [f32], out: &mut [f32]) {
-    for (o, &p) in scratch.iter_mut().zip(per_row) {
-        *o = p as f32;
-    }
-    repeat_each(scratch, l, out);
 }
 
 /// The forward pass over the unbiased convolution output `v` `[c, b, l]`, in place: on return
@@ -102,42 +84,22 @@ impl HostLoop for Forward<'_> {
             gamma,
             beta,
         } = self;
-        let cg = c / g;
-        let inv_n = 1.0 / (cg * l) as f64;
-        let (row, block) = (b * l, cg * b * l);
-        let (mut acc, mut mu, mut rs) = (vec![0f32; row], vec![0f32; row], vec![0f32; row]);
-        let (mut per_row, mut scratch) = (vec![0f64; b], vec![0f32; b]);
-        for (gi, (vg, xg)) in v.chunks_mut(block).zip(xhat.chunks_mut(block)).enumerate() {
-            // Bias, then the mean per batch row (channels summed per position, then the row).
-            acc.fill(0.0);
-            for (cl, ch) in vg.chunks_mut(row).enumerate() {
-                let bc = bias[gi * cg + cl];
-                for (a, y) in acc.iter_mut().zip(ch.iter_mut()) {
-                    *y += bc;
-                    *a += *y;
-                }
-            }
-            row_sums(&acc, l, inv_n, &mut per_row);
-            broadcast(&per_row, l, &mut scratch, &mut mu);
-            // The biased variance, from the centered squares.
-            acc.fill(0.0);
-            for ch in vg.chunks(row) {
-                for ((a, &y), &m) in acc.iter_mut().zip(ch).zip(&mu) {
-                    *a += (y - m) * (y - m);
-                }
-            }
-            row_sums(&acc, l, inv_n, &mut per_row);
-            per_row
-                .iter_mut()
-                .for_each(|p| *p = 1.0 / (*p + epsilon).sqrt());
-            for (r, &p) in rstd[gi * b..(gi + 1) * b].iter_mut().zip(&per_row) {
+        let (cg, row) = group_geometry([c, b, l], g);
+        let mut stats = GroupStats::new([c, b, l], g, epsilon);
+        for (gi, (vg, xg)) in v
+            .chunks_mut(cg * row)
+            .zip(xhat.chunks_mut(cg * row))
+            .enumerate()
+        {
+            stats.compute(vg, Some(&bias[gi * cg..(gi + 1) * cg]));
+            for (r, &p) in rstd[gi * b..(gi + 1) * b].iter_mut().zip(&stats.rstd) {
                 *r = p as f32;
             }
-            broadcast(&per_row, l, &mut scratch, &mut rs);
+            let (mu, rs) = (&stats.mu, &stats.rs);
             // Normalize, the affine transform and Mish, one pass per channel.
             for (cl, (ch, xh)) in vg.chunks_mut(row).zip(xg.chunks_mut(row)).enumerate() {
                 let (gm, bt) = (gamma[gi * cg + cl], beta[gi * cg + cl]);
-                for (((y, x), &m), &r) in ch.iter_mut().zip(xh.iter_mut()).zip(&mu).zip(&rs) {
+                for (((y, x), &m), &r) in ch.iter_mut().zip(xh.iter_mut()).zip(mu).zip(rs) {
                     let n = (*y - m) * r;
                     *x = n;
                     *y = mish_fast(n * gm + bt);
@@ -183,9 +145,8 @@ impl HostLoop for Backward1<'_> {
             gamma,
             beta,
         } = self;
-        let cg = c / g;
-        let inv_n = 1.0 / (cg * l) as f64;
-        let (row, block) = (b * l, cg * b * l);
+        let (cg, row) = group_geometry([c, b, l], g);
+        let (inv_n, block) = (1.0 / (cg * l) as f64, cg * row);
         let mut dv = vec![0f32; c * b * l];
         let (mut dgamma, mut dbeta, mut dbias) = (vec![0f32; c], vec![0f32; c], vec![0f32; c]);
         let (mut acc1, mut acc2) = (vec![0f32; row], vec![0f32; row]);
@@ -393,29 +354,18 @@ pub fn conv_norm_mish(conv: &Conv1d, norm: &GroupNorm, x: &Tensor<3>) -> Option<
         gamma: &gs,
         beta: &es,
     });
-    let out = flex(v, &[cout, b, lo]);
     let nodes = [xp.node(), wp.node(), bp.node(), gp.node(), ep.node()];
-    let out = match BlockOp
-        .prepare::<NoCheckpointing>(nodes)
-        .compute_bound()
-        .stateful()
-    {
-        OpsKind::Tracked(prep) => prep.finish(
-            BlockState {
-                cols,
-                weight,
-                xhat,
-                rstd,
-                gamma: gs,
-                beta: es,
-                geo,
-                out: [cout, groups],
-            },
-            out,
-        ),
-        OpsKind::UnTracked(prep) => prep.finish(out),
+    let state = BlockState {
+        cols,
+        weight,
+        xhat,
+        rstd,
+        gamma: gs,
+        beta: es,
+        geo,
+        out: [cout, groups],
     };
-    Some(Tensor::from_primitive::<AdFlex>(out))
+    Some(record(BlockOp, nodes, state, flex(v, &[cout, b, lo])))
 }
 
 #[cfg(test)]
@@ -426,12 +376,8 @@ mod tests {
     use burn::tensor::{Device, Distribution, Tensor};
 
     use super::*;
+    use crate::kernels::autodiff::tests::max_abs;
     use crate::kernels::to_channel_major;
-
-    fn max_abs(a: Tensor<1>, b: Tensor<1>) -> f32 {
-        let d = (a - b).abs().max().into_data();
-        d.try_to_vec::<f32>().expect("f32")[0]
-    }
 
     fn flat<const D: usize>(t: Tensor<D>) -> Tensor<1> {
         let n: usize = t.dims().iter().product();
