@@ -289,14 +289,6 @@ pub(super) fn repeat_each(src: &[f32], l: usize, out: &mut [f32]) {
     }
 }
 
-/// Where GroupNorm's groups lie in a channel-major `[c, b, l]` buffer: group `gi` is the
-/// contiguous block of `cg * row` values of channels `gi*cg..(gi+1)*cg` over all batch rows,
-/// each channel a contiguous `[b, l]` run of `row` values. Returns `(cg, row)`.
-#[inline(always)]
-pub(super) fn group_geometry([c, b, l]: [usize; 3], groups: usize) -> (usize, usize) {
-    (c / groups, b * l)
-}
-
 /// GroupNorm's statistics of one group, per batch row and broadcast over its `l` positions
 /// (so that every pass runs over the long contiguous `[batch, length]` run of one channel
 /// and vectorizes; the rows themselves are only `l` = 1..32 long), with the buffers they
@@ -416,7 +408,7 @@ impl HostLoop for NormMish<'_> {
             add,
             residual,
         } = self;
-        let (cg, row) = group_geometry([c, b, l], g);
+        let (cg, row) = (c / g, b * l);
         let mut stats = GroupStats::new([c, b, l], g, epsilon);
         let mut add_row = vec![0f32; row];
         // Group `gi` is the contiguous block of channels `gi*cg..(gi+1)*cg`, all batch rows; in

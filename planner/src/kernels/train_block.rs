@@ -27,7 +27,7 @@ use burn::tensor::Tensor;
 use super::autodiff::{FoldGeometry, record};
 use super::host::{flex, with_host};
 use super::hostmm::{matmul_into, matmul_lhs_t_into, matmul_rhs_t_into};
-use super::loops::{GroupStats, broadcast, group_geometry, row_sums};
+use super::loops::{GroupStats, broadcast, repeat_each, row_sums};
 use super::simd::{HostLoop, mish_fast, mish_grad_fast, simd};
 use super::tensor::covered_padding;
 
@@ -84,7 +84,7 @@ impl HostLoop for Forward<'_> {
             gamma,
             beta,
         } = self;
-        let (cg, row) = group_geometry([c, b, l], g);
+        let (cg, row) = (c / g, b * l);
         let mut stats = GroupStats::new([c, b, l], g, epsilon);
         for (gi, (vg, xg)) in v
             .chunks_mut(cg * row)
@@ -145,7 +145,7 @@ impl HostLoop for Backward1<'_> {
             gamma,
             beta,
         } = self;
-        let (cg, row) = group_geometry([c, b, l], g);
+        let (cg, row) = (c / g, b * l);
         let (inv_n, block) = (1.0 / (cg * l) as f64, cg * row);
         let mut dv = vec![0f32; c * b * l];
         let (mut dgamma, mut dbeta, mut dbias) = (vec![0f32; c], vec![0f32; c], vec![0f32; c]);
@@ -185,11 +185,7 @@ impl HostLoop for Backward1<'_> {
             broadcast(&per_row, l, &mut scratch, &mut m1);
             row_sums(&acc2, l, inv_n, &mut per_row);
             broadcast(&per_row, l, &mut scratch, &mut m2);
-            let rows = &rstd[gi * b..(gi + 1) * b];
-            for (p, &r) in per_row.iter_mut().zip(rows) {
-                *p = f64::from(r);
-            }
-            broadcast(&per_row, l, &mut scratch, &mut rs);
+            repeat_each(&rstd[gi * b..(gi + 1) * b], l, &mut rs);
             for (cl, (dz, xh)) in dvg.chunks_mut(row).zip(xg.chunks(row)).enumerate() {
                 let ci = gi * cg + cl;
                 let gm = gamma[ci];
