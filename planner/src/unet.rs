@@ -660,8 +660,13 @@ mod tests {
     }
 
     /// The training path (channel-major layers, each conv block one recorded operation)
-    /// gives the loss gradient of every parameter that burn's own layers give, to 1e-4 of the
+    /// gives the loss gradient of every parameter that burn's own layers give, to 1e-3 of the
     /// gradient's largest entry (absolute below 1).
+    ///
+    /// The bound is float rounding, and rounding depends on the CPU: the matrix products on
+    /// both sides pick their microkernels at run time (AVX2 or AVX-512), which sum in different
+    /// orders. The worst entry measured 2.3e-5 on an AVX2 machine and 1.5e-4 on an AVX-512 one;
+    /// a gradient that is wrong by 1% (a bias gradient scaled by 1.01) is off by about 1e-2.
     #[test]
     fn training_gradients_match_burn_layers() {
         use burn::module::{ModuleVisitor, Param};
@@ -715,7 +720,7 @@ mod tests {
             unet.visit(&mut cmp);
             assert!(cmp.checked > 20, "{env}: only {} parameters", cmp.checked);
             assert!(
-                cmp.worst < 1e-4,
+                cmp.worst < 1e-3,
                 "{env} {preset}: a gradient differs by {}",
                 cmp.worst
             );
