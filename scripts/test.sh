@@ -45,7 +45,8 @@ if ! kubectl version --client >/dev/null 2>&1; then
   export OFFDYN_ALLOW_NO_KUBECTL=1
   skipped+=("tests/deploy/main.rs rendered_overlays_are_consistent: kubectl not installed")
 fi
-cargo test --workspace --locked "$@"
+# --no-fail-fast: one failing test binary does not hide the results of the others.
+cargo test --workspace --locked --no-fail-fast "$@"
 
 # The Python client (clients/python): built from proto/ into a virtual environment, its pytest
 # suite run against the server binary built above (a real server on loopback, Gymnasium's

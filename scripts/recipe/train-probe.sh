@@ -8,9 +8,10 @@
 # CONTEXT_SET as `offdyn train --context-set` (r, r-oh, r-ds, r-ds-id, r-ds-ia). Writes the
 # run to OUT/train and the evaluation to OUT/eval; a finished training is resumed (so skipped).
 # With SOURCE=target the target dataset is also the source (a planner of the target data
-# alone). Knobs: OFFDYN_BIN (default target/release), DATA_DIR (runs/datasets).
+# alone). TRAIN_ARGS adds flags to `offdyn train` (e.g. "--context-steps 30000").
+# Knobs: OFFDYN_BIN (default target/release), DATA_DIR (runs/datasets).
 set -euo pipefail
-[[ $# -ge 4 ]] || { sed -n 2,11p "$0" >&2; exit 2; }
+[[ $# -ge 4 ]] || { sed -n 2,12p "$0" >&2; exit 2; }
 out="$1"; setting="$2"; cs="$3"; seed="$4"; shift 4
 bin="${OFFDYN_BIN:-target/release}"
 data="${DATA_DIR:-runs/datasets}"
@@ -24,6 +25,6 @@ done
 mkdir -p "$out"
 RAYON_NUM_THREADS=1 "$bin/offdyn" train --env "$setting" --source "$source_data" \
   --target "$target_data" --run-dir "$out/train" --preset cpu --context-set "$cs" \
-  --seed "$seed" >"$out/train.log" 2>&1
+  --seed "$seed" ${TRAIN_ARGS:-} >"$out/train.log" 2>&1
 RAYON_NUM_THREADS=1 OFFDYN_BIN="$bin" "$(dirname "$0")/probe.sh" "$out/train/bundle" "$setting" \
   "$out/eval" "$@"
