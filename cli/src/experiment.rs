@@ -15,7 +15,7 @@ resume from their checkpoints; runs finished under an earlier evaluation protoco
 seeds, step cap, the extra guidance weights) are evaluated again from their trained model, \
 without training (`list` shows them as `needs eval`). The conditional planner (ours and its \
 ablations) is evaluated at its bundle's configured guidance and again at w = 0. The `cpu` \
-budget evaluates 3 seeds x 4 episodes, chosen from the measured eval cost (see the report's \
+budget evaluates 3 seeds x 10 episodes, chosen from the measured eval cost (see the report's \
 Protocol section). Build the report with `offdyn report`.";
 
 /// `offdyn experiment ...`.

@@ -27,6 +27,11 @@ pub struct ReportArgs {
     /// Dataset directory, to tell `no data` from `not run` in the table.
     #[arg(long, value_name = "DIR", default_value = "runs/datasets")]
     datasets_dir: PathBuf,
+    /// Runs directory of some of the page's cells trained again (by later revisions of the
+    /// trainers, the same budget): the Compute section sets their training CPU against the
+    /// page's. Only their cost is read.
+    #[arg(long, value_name = "DIR")]
+    rerun_dir: Option<PathBuf>,
 }
 
 /// Run `offdyn report`.
@@ -36,7 +41,13 @@ pub fn run(a: ReportArgs) -> anyhow::Result<()> {
         .iter()
         .map(|g| Grid::load(g))
         .collect::<offdyn_lab::Result<Vec<_>>>()?;
-    let page = offdyn_lab::report::build(&a.runs_dir, &a.out, &grids, &a.datasets_dir)?;
+    let page = offdyn_lab::report::build(
+        &a.runs_dir,
+        &a.out,
+        &grids,
+        &a.datasets_dir,
+        a.rerun_dir.as_deref(),
+    )?;
     println!("wrote {} ({} bytes)", a.out.display(), page.len());
     Ok(())
 }

@@ -28,9 +28,18 @@ use cells::Cells;
 
 /// Builds the page into `out` (and its PNGs and `table1.json` into `<stem>/` beside it) from
 /// the run directories under `runs_dir`, with a status table per grid of `grids`;
-/// `datasets_dir` tells `no data` from `not run`. Returns the page.
-pub fn build(runs_dir: &Path, out: &Path, grids: &[Grid], datasets_dir: &Path) -> Result<String> {
+/// `datasets_dir` tells `no data` from `not run`. The run directories under `rerun_dir`, when
+/// given, are cells of this page trained again (by later trainers): the Compute section sets
+/// their training CPU against this page's; nothing else reads them. Returns the page.
+pub fn build(
+    runs_dir: &Path,
+    out: &Path,
+    grids: &[Grid],
+    datasets_dir: &Path,
+    rerun_dir: Option<&Path>,
+) -> Result<String> {
     let runs = scan(runs_dir)?;
+    let rerun = rerun_dir.map(scan).transpose()?;
     let fig_dir = page::fig_dir(out);
     std::fs::create_dir_all(&fig_dir)
         .with_context(|| format!("cannot create {}", fig_dir.display()))?;
@@ -46,7 +55,7 @@ pub fn build(runs_dir: &Path, out: &Path, grids: &[Grid], datasets_dir: &Path) -
     discussion_section(w, &runs, &settings, &cells)?;
     ablation::ablation(w, &settings, &cells, &fig_dir)?;
     figure3::figure3(w, runs_dir, &fig_dir)?;
-    compute::compute(w, &runs)?;
+    compute::compute(w, &runs, rerun.as_deref())?;
     runs::grids(w, grids, runs_dir)?;
     runs::runs(w, &runs)?;
 

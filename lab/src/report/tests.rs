@@ -128,7 +128,7 @@ fn table_has_scores_marks_missing_cells_and_draws_the_ablation() {
     write_run(&runs, "hopper-foot-friction", Method::CqlFt, 0, None);
     let out = tmp.path().join("docs").join("results.md");
     std::fs::create_dir_all(out.parent().unwrap()).unwrap();
-    let page = build(&runs, &out, &[], tmp.path()).unwrap();
+    let page = build(&runs, &out, &[], tmp.path(), None).unwrap();
     assert_eq!(std::fs::read_to_string(&out).unwrap(), page);
     let row = page
         .lines()
@@ -218,7 +218,7 @@ fn w0_results_get_their_own_column_series_and_comparison() {
     // A run evaluated before w = 0 existed renders without it.
     write_run(&runs, "hopper-foot-friction", Method::Ours, 0, Some(12.0));
     let out = tmp.path().join("results.md");
-    let page = build(&runs, &out, &[], tmp.path()).unwrap();
+    let page = build(&runs, &out, &[], tmp.path(), None).unwrap();
     let header = page
         .lines()
         .find(|l| l.starts_with("| setting | target data | bc-target |"))
@@ -287,7 +287,7 @@ fn with_datasets_present_an_empty_cell_says_not_run() {
     std::fs::write(data.join("hopper-medium-expert.hdf5"), b"x").unwrap();
     std::fs::write(data.join("hopper-leg-size-target.hdf5"), b"x").unwrap();
     let out = tmp.path().join("results.md");
-    let page = build(&runs, &out, &[], &data).unwrap();
+    let page = build(&runs, &out, &[], &data, None).unwrap();
     let row = page
         .lines()
         .find(|l| l.starts_with("| hopper-leg-size |"))

@@ -439,8 +439,14 @@ fn tiny_grid_runs_every_kind_through_the_server() {
     // The report renders what exists and marks the rest.
     let out = tmp.path().join("docs/results.md");
     std::fs::create_dir_all(out.parent().unwrap()).unwrap();
-    let page =
-        crate::report::build(&runs_dir, &out, &[grid], &tmp.path().join("datasets")).unwrap();
+    let page = crate::report::build(
+        &runs_dir,
+        &out,
+        &[grid],
+        &tmp.path().join("datasets"),
+        Some(&archive),
+    )
+    .unwrap();
     let row = page
         .lines()
         .find(|l| l.starts_with("| hopper-leg-size |"))
@@ -451,6 +457,13 @@ fn tiny_grid_runs_every_kind_through_the_server() {
         page.contains("| 4 | walker2d-foot-gear__ours__seed0 | no data"),
         "{page}"
     );
+    // The archived copies, read as the cells trained again: their training CPU against the
+    // page's own, the same runs, so a ratio of 1 in each of the two cells.
+    let again: Vec<&str> = page
+        .lines()
+        .filter(|l| l.starts_with("| tiny |") && l.ends_with("| 1.00 |"))
+        .collect();
+    assert_eq!(again.len(), 2, "{page}");
 }
 
 /// The real server, serving a tiny trained policy, answers Plan with a valid one-step plan
