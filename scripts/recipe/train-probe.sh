@@ -9,11 +9,14 @@
 # run to OUT/train and the evaluation to OUT/eval; a finished training is resumed (so skipped).
 # With SOURCE=target the target dataset is also the source (a planner of the target data
 # alone). TRAIN_ARGS adds flags to `offdyn train` (e.g. "--context-steps 30000").
-# Knobs: OFFDYN_BIN (default target/release), DATA_DIR (runs/datasets).
+# Knobs: OFFDYN_BIN (default target/release; a pinned binary's REVISION is recorded),
+# DATA_DIR (runs/datasets).
 set -euo pipefail
-[[ $# -ge 4 ]] || { sed -n 2,12p "$0" >&2; exit 2; }
+[[ $# -ge 4 ]] || { sed -n 2,13p "$0" >&2; exit 2; }
 out="$1"; setting="$2"; cs="$3"; seed="$4"; shift 4
 bin="${OFFDYN_BIN:-target/release}"
+# A pinned binary (scripts/background.sh pin) names the revision it was built from.
+[[ -f "$bin/REVISION" ]] && export OFFDYN_GIT_REVISION="$(cat "$bin/REVISION")"
 data="${DATA_DIR:-runs/datasets}"
 env_kind="${setting%%-*}"
 source_data="$data/$env_kind-medium-expert.hdf5"

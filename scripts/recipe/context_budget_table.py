@@ -1,0 +1,71 @@
+#!/usr/bin/env python3
+"""The context models' training budget A/B, from the committed summaries.
+
+    scripts/recipe/context_budget_table.py [--probes DIR] [--runs DIR]
+
+Each probe directory DIR/<name>/ (scripts/recipe/train-probe.sh with TRAIN_ARGS
+"--context-steps N", named <setting>-ctx<N/1000>k-s<seed>) holds train/summary.json and
+eval/summary.json. Prints per setting and budget the classifier's AUC, the target inverse
+model's MSE, the median target window's dynamics score, the training CPU and the score of
+each seed, then the mean and standard error over seeds, beside the headline grid's runs of
+the method at the preset's 3,000 updates (RUNS/<setting>__ours__seed<k>/).
+"""
+import argparse
+import glob
+import json
+import os
+import re
+import statistics
+
+
+def score(summary):
+    ns = summary["normalized_score"]
+    return ns["mean"]
+
+
+def mean_sem(xs):
+    m = statistics.mean(xs)
+    return m, (statistics.stdev(xs) / len(xs) ** 0.5 if len(xs) > 1 else float("nan"))
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--probes", default="docs/results/runs/probe/context-budget")
+    ap.add_argument("--runs", default="docs/results/runs/headline")
+    a = ap.parse_args()
+    rows = {}
+    for d in sorted(glob.glob(os.path.join(a.probes, "*"))):
+        m = re.fullmatch(r"(.+)-ctx(\d+)k-s(\d+)", os.path.basename(d))
+        ev, tr = os.path.join(d, "eval", "summary.json"), os.path.join(d, "train", "summary.json")
+        if not m or not (os.path.exists(ev) and os.path.exists(tr)):
+            continue
+        setting, k, seed = m.group(1), int(m.group(2)) * 1000, int(m.group(3))
+        t = json.load(open(tr))
+        rows.setdefault(setting, {}).setdefault(k, []).append(
+            (seed, score(json.load(open(ev))), t["context_models"]["classifier_auc"],
+             t["context_models"]["inverse_mse_target"],
+             t["context_stats"].get("target_dynamics_score"), t["process_cpu_s"],
+             t["git_revision"][:7]))
+    print("| setting | context-model updates | seeds | classifier AUC | target inverse MSE | median target DS | train CPU-s | score per seed | mean ± sem |")
+    print("|---|---:|---|---|---|---|---|---|---:|")
+    for setting in sorted(rows):
+        grid = []
+        for f in sorted(glob.glob(os.path.join(a.runs, f"{setting}__ours__seed*", "summary.json"))):
+            seed = int(re.search(r"seed(\d+)", f).group(1))
+            grid.append((seed, score(json.load(open(f)))))
+        if grid:
+            m, e = mean_sem([g[1] for g in grid])
+            print(f"| {setting} | 3,000 (headline grid) | {', '.join(str(g[0]) for g in grid)} | | | | | "
+                  f"{', '.join(f'{g[1]:.1f}' for g in grid)} | {m:.1f} ± {e:.1f} |")
+        for k in sorted(rows[setting]):
+            r = sorted(rows[setting][k])
+            fmt = lambda i, p: ", ".join(f"{x[i]:.{p}f}" for x in r)
+            m, e = mean_sem([x[1] for x in r])
+            print(f"| {setting} | {k:,} | {', '.join(str(x[0]) for x in r)} | {fmt(2, 3)} | {fmt(3, 3)} | "
+                  f"{fmt(4, 2)} | {fmt(5, 0)} | {fmt(1, 1)} | {m:.1f} ± {e:.1f} |")
+    revs = sorted({x[6] for s in rows.values() for v in s.values() for x in v})
+    print(f"\nTrained by revision(s) {', '.join(revs)}; 30 episodes per seed (eval seeds 0, 1, 2 x 10).")
+
+
+if __name__ == "__main__":
+    main()
