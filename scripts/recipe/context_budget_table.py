@@ -7,8 +7,10 @@ Each probe directory DIR/<name>/ (scripts/recipe/train-probe.sh with TRAIN_ARGS
 "--context-steps N", named <setting>-ctx<N/1000>k-s<seed>) holds train/summary.json and
 eval/summary.json. Prints per setting and budget the classifier's AUC, the target inverse
 model's MSE, the median target window's dynamics score, the training CPU and the score of
-each seed, then the mean and standard error over seeds, beside the headline grid's runs of
-the method at the preset's 3,000 updates (RUNS/<setting>__ours__seed<k>/).
+each seed at [1, 1, 0], then the mean and standard error over seeds, beside the headline
+grid's runs of the method at the preset's 3,000 updates (RUNS/<setting>__ours__seed<k>/).
+Where a probe also holds eval-id-median/ (scripts/recipe/probe.sh with --context
+1,1,<the median target window's inverse context>), a second table gives those scores.
 """
 import argparse
 import glob
@@ -45,7 +47,9 @@ def main():
             (seed, score(json.load(open(ev))), t["context_models"]["classifier_auc"],
              t["context_models"]["inverse_mse_target"],
              t["context_stats"].get("target_dynamics_score"), t["process_cpu_s"],
-             t["git_revision"][:7]))
+             t["git_revision"][:7],
+             score(json.load(open(idm))) if os.path.exists(idm := os.path.join(d, "eval-id-median", "summary.json")) else None,
+             t["context_ranges"]["target"]["inverse_context"][2]))
     print("| setting | context-model updates | seeds | classifier AUC | target inverse MSE | median target DS | train CPU-s | score per seed | mean ± sem |")
     print("|---|---:|---|---|---|---|---|---|---:|")
     for setting in sorted(rows):
@@ -63,6 +67,12 @@ def main():
             m, e = mean_sem([x[1] for x in r])
             print(f"| {setting} | {k:,} | {', '.join(str(x[0]) for x in r)} | {fmt(2, 3)} | {fmt(3, 3)} | "
                   f"{fmt(4, 2)} | {fmt(5, 0)} | {fmt(1, 1)} | {m:.1f} ± {e:.1f} |")
+    idm = [(st, k, x) for st in sorted(rows) for k in sorted(rows[st]) for x in sorted(rows[st][k]) if x[7] is not None]
+    if idm:
+        print("\n| setting | context-model updates | seed | median target inverse context | at [1, 1, 0] | at [1, 1, median] |")
+        print("|---|---:|---:|---:|---:|---:|")
+        for st, k, x in idm:
+            print(f"| {st} | {k:,} | {x[0]} | {x[8]:.3f} | {x[1]:.1f} | {x[7]:.1f} |")
     revs = sorted({x[6] for s in rows.values() for v in s.values() for x in v})
     print(f"\nTrained by revision(s) {', '.join(revs)}; 30 episodes per seed (eval seeds 0, 1, 2 x 10).")
 
