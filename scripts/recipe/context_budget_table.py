@@ -4,8 +4,9 @@
     scripts/recipe/context_budget_table.py [--probes DIR] [--runs DIR]
 
 Each probe directory DIR/<name>/ (scripts/recipe/train-probe.sh with TRAIN_ARGS
-"--context-steps N", named <setting>-ctx<N/1000>k-s<seed>) holds train/summary.json and
-eval/summary.json. Prints per setting and budget the classifier's AUC, the target inverse
+"--context-steps N", named <setting>-ctx<N/1000>k-s<seed>; or with PATCH setting only the
+inverse model's or only the classifier's steps to N, named <setting>-inv<N/1000>k-s<seed> and
+<setting>-cls<N/1000>k-s<seed>) holds train/summary.json and eval/summary.json. Prints per setting and budget the classifier's AUC, the target inverse
 model's MSE, the median target window's dynamics score, the training CPU and the score of
 each seed at [1, 1, 0], then the mean and standard error over seeds, beside the headline
 grid's runs of the method at the preset's 3,000 updates (RUNS/<setting>__ours__seed<k>/).
@@ -37,11 +38,15 @@ def main():
     a = ap.parse_args()
     rows = {}
     for d in sorted(glob.glob(os.path.join(a.probes, "*"))):
-        m = re.fullmatch(r"(.+)-ctx(\d+)k-s(\d+)", os.path.basename(d))
+        m = re.fullmatch(r"(.+)-(ctx|inv|cls)(\d+)k-s(\d+)", os.path.basename(d))
         ev, tr = os.path.join(d, "eval", "summary.json"), os.path.join(d, "train", "summary.json")
         if not m or not (os.path.exists(ev) and os.path.exists(tr)):
             continue
-        setting, k, seed = m.group(1), int(m.group(2)) * 1000, int(m.group(3))
+        setting, n, seed = m.group(1), int(m.group(3)) * 1000, int(m.group(4))
+        kind = m.group(2)
+        k = (["ctx", "inv", "cls"].index(kind), n, {"ctx": f"{n:,}",
+             "inv": f"inverse {n:,}, classifier 3,000",
+             "cls": f"classifier {n:,}, inverse 3,000"}[kind])
         t = json.load(open(tr))
         rows.setdefault(setting, {}).setdefault(k, []).append(
             (seed, score(json.load(open(ev))), t["context_models"]["classifier_auc"],
@@ -56,23 +61,32 @@ def main():
         grid = []
         for f in sorted(glob.glob(os.path.join(a.runs, f"{setting}__ours__seed*", "summary.json"))):
             seed = int(re.search(r"seed(\d+)", f).group(1))
-            grid.append((seed, score(json.load(open(f)))))
+            t = json.load(open(os.path.join(os.path.dirname(f), "train", "summary.json")))
+            run = json.load(open(f))
+            # The grid trains in its runner's process: the run's own training CPU is the
+            # run summary's, not the training summary's process total.
+            grid.append((seed, score(run), t["context_models"]["classifier_auc"],
+                         t["context_models"]["inverse_mse_target"],
+                         t["context_stats"].get("target_dynamics_score"),
+                         run["compute"]["train"]["cpu_s"]))
         if grid:
             m, e = mean_sem([g[1] for g in grid])
-            print(f"| {setting} | 3,000 (headline grid) | {', '.join(str(g[0]) for g in grid)} | | | | | "
-                  f"{', '.join(f'{g[1]:.1f}' for g in grid)} | {m:.1f} ± {e:.1f} |")
+            fmt = lambda i, p: ", ".join(f"{x[i]:.{p}f}" if x[i] is not None else "-" for x in grid)
+            print(f"| {setting} | 3,000 (headline grid) | {', '.join(str(g[0]) for g in grid)} | "
+                  f"{fmt(2, 3)} | {fmt(3, 3)} | {fmt(4, 2)} | {fmt(5, 0)} | "
+                  f"{fmt(1, 1)} | {m:.1f} ± {e:.1f} |")
         for k in sorted(rows[setting]):
             r = sorted(rows[setting][k])
             fmt = lambda i, p: ", ".join(f"{x[i]:.{p}f}" for x in r)
             m, e = mean_sem([x[1] for x in r])
-            print(f"| {setting} | {k:,} | {', '.join(str(x[0]) for x in r)} | {fmt(2, 3)} | {fmt(3, 3)} | "
+            print(f"| {setting} | {k[2]} | {', '.join(str(x[0]) for x in r)} | {fmt(2, 3)} | {fmt(3, 3)} | "
                   f"{fmt(4, 2)} | {fmt(5, 0)} | {fmt(1, 1)} | {m:.1f} ± {e:.1f} |")
     idm = [(st, k, x) for st in sorted(rows) for k in sorted(rows[st]) for x in sorted(rows[st][k]) if x[7] is not None]
     if idm:
         print("\n| setting | context-model updates | seed | median target inverse context | at [1, 1, 0] | at [1, 1, median] |")
         print("|---|---:|---:|---:|---:|---:|")
         for st, k, x in idm:
-            print(f"| {st} | {k:,} | {x[0]} | {x[8]:.3f} | {x[1]:.1f} | {x[7]:.1f} |")
+            print(f"| {st} | {k[2]} | {x[0]} | {x[8]:.3f} | {x[1]:.1f} | {x[7]:.1f} |")
     revs = sorted({x[6] for s in rows.values() for v in s.values() for x in v})
     print(f"\nTrained by revision(s) {', '.join(revs)}; 30 episodes per seed (eval seeds 0, 1, 2 x 10).")
 
