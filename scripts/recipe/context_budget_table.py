@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """The context models' training budget A/B, from the committed summaries.
 
-    scripts/recipe/context_budget_table.py [--probes DIR] [--runs DIR]
+    scripts/recipe/context_budget_table.py [--probes DIR] [--runs DIR] [--retrain DIR]
 
 Each probe directory DIR/<name>/ (scripts/recipe/train-probe.sh with TRAIN_ARGS
 "--context-steps N", named <setting>-ctx<N/1000>k-s<seed>; or with PATCH setting only the
@@ -9,7 +9,8 @@ inverse model's or only the classifier's steps to N, named <setting>-inv<N/1000>
 <setting>-cls<N/1000>k-s<seed>) holds train/summary.json and eval/summary.json. Prints per setting and budget the classifier's AUC, the target inverse
 model's MSE, the median target window's dynamics score, the training CPU and the score of
 each seed at [1, 1, 0], then the mean and standard error over seeds, beside the headline
-grid's runs of the method at the preset's 3,000 updates (RUNS/<setting>__ours__seed<k>/).
+grid's runs of the method at the preset's 3,000 updates (RUNS/<setting>__ours__seed<k>/) and
+the same cells trained again by the probes' binary (RETRAIN/, the headline block's seed 0).
 Where a probe also holds eval-id-median/ (scripts/recipe/probe.sh with --context
 1,1,<the median target window's inverse context>), a second table gives those scores.
 """
@@ -28,13 +29,14 @@ def score(summary):
 
 def mean_sem(xs):
     m = statistics.mean(xs)
-    return m, (statistics.stdev(xs) / len(xs) ** 0.5 if len(xs) > 1 else float("nan"))
+    return m, (statistics.stdev(xs) / len(xs) ** 0.5 if len(xs) > 1 else None)
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--probes", default="docs/results/runs/probe/context-budget")
     ap.add_argument("--runs", default="docs/results/runs/headline")
+    ap.add_argument("--retrain", default="docs/results/runs/headline-retrain")
     a = ap.parse_args()
     rows = {}
     for d in sorted(glob.glob(os.path.join(a.probes, "*"))):
@@ -58,29 +60,31 @@ def main():
     print("| setting | context-model updates | seeds | classifier AUC | target inverse MSE | median target DS | train CPU-s | score per seed | mean ± sem |")
     print("|---|---:|---|---|---|---|---|---|---:|")
     for setting in sorted(rows):
-        grid = []
-        for f in sorted(glob.glob(os.path.join(a.runs, f"{setting}__ours__seed*", "summary.json"))):
-            seed = int(re.search(r"seed(\d+)", f).group(1))
-            t = json.load(open(os.path.join(os.path.dirname(f), "train", "summary.json")))
-            run = json.load(open(f))
-            # The grid trains in its runner's process: the run's own training CPU is the
-            # run summary's, not the training summary's process total.
-            grid.append((seed, score(run), t["context_models"]["classifier_auc"],
-                         t["context_models"]["inverse_mse_target"],
-                         t["context_stats"].get("target_dynamics_score"),
-                         run["compute"]["train"]["cpu_s"]))
-        if grid:
-            m, e = mean_sem([g[1] for g in grid])
-            fmt = lambda i, p: ", ".join(f"{x[i]:.{p}f}" if x[i] is not None else "-" for x in grid)
-            print(f"| {setting} | 3,000 (headline grid) | {', '.join(str(g[0]) for g in grid)} | "
-                  f"{fmt(2, 3)} | {fmt(3, 3)} | {fmt(4, 2)} | {fmt(5, 0)} | "
-                  f"{fmt(1, 1)} | {m:.1f} ± {e:.1f} |")
+        for label, runs_dir in ((f"3,000 (headline grid)", a.runs),
+                                (f"3,000 (headline-retrain, the probes' binary)", a.retrain)):
+            grid = []
+            for f in sorted(glob.glob(os.path.join(runs_dir, f"{setting}__ours__seed*", "summary.json"))):
+                seed = int(re.search(r"seed(\d+)", f).group(1))
+                t = json.load(open(os.path.join(os.path.dirname(f), "train", "summary.json")))
+                run = json.load(open(f))
+                # The grid trains in its runner's process: the run's own training CPU is the
+                # run summary's, not the training summary's process total.
+                grid.append((seed, score(run), t["context_models"]["classifier_auc"],
+                             t["context_models"]["inverse_mse_target"],
+                             t["context_stats"].get("target_dynamics_score"),
+                             run["compute"]["train"]["cpu_s"]))
+            if grid:
+                m, e = mean_sem([g[1] for g in grid])
+                fmt = lambda i, p: ", ".join(f"{x[i]:.{p}f}" if x[i] is not None else "-" for x in grid)
+                print(f"| {setting} | {label} | {', '.join(str(g[0]) for g in grid)} | "
+                      f"{fmt(2, 3)} | {fmt(3, 3)} | {fmt(4, 2)} | {fmt(5, 0)} | "
+                      f"{fmt(1, 1)} | {m:.1f}{f' ± {e:.1f}' if e is not None else ''} |")
         for k in sorted(rows[setting]):
             r = sorted(rows[setting][k])
             fmt = lambda i, p: ", ".join(f"{x[i]:.{p}f}" for x in r)
             m, e = mean_sem([x[1] for x in r])
             print(f"| {setting} | {k[2]} | {', '.join(str(x[0]) for x in r)} | {fmt(2, 3)} | {fmt(3, 3)} | "
-                  f"{fmt(4, 2)} | {fmt(5, 0)} | {fmt(1, 1)} | {m:.1f} ± {e:.1f} |")
+                  f"{fmt(4, 2)} | {fmt(5, 0)} | {fmt(1, 1)} | {m:.1f}{f' ± {e:.1f}' if e is not None else ''} |")
     idm = [(st, k, x) for st in sorted(rows) for k in sorted(rows[st]) for x in sorted(rows[st][k]) if x[7] is not None]
     if idm:
         print("\n| setting | context-model updates | seed | median target inverse context | at [1, 1, 0] | at [1, 1, median] |")
