@@ -4,6 +4,7 @@
 use std::collections::{BTreeMap, BTreeSet};
 use std::fmt::Write as _;
 
+use super::runs::short;
 use crate::error::Result;
 use crate::scan::FoundRun;
 
@@ -65,7 +66,7 @@ fn train_cost(runs: &[FoundRun]) -> TrainCost<'_> {
             ))
             .or_default();
         e.0.push(s.compute.train.cpu_s);
-        e.1.insert(s.started_revision.chars().take(7).collect());
+        e.1.insert(short(&s.started_revision).to_string());
     }
     per
 }

@@ -115,6 +115,7 @@ pub(crate) fn runs(w: &mut String, runs: &[FoundRun]) -> Result<()> {
     Ok(())
 }
 
-fn short(rev: &str) -> &str {
+/// A revision as the report prints it: its first 12 characters.
+pub(super) fn short(rev: &str) -> &str {
     rev.get(..12).unwrap_or(rev)
 }
