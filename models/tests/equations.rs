@@ -2,7 +2,8 @@
 
 use burn::tensor::{Device, Tensor, TensorData};
 use offdyn_models::context::{
-    ContextSet, dynamics_log_ratio, dynamics_score, inverse_context, minmax,
+    ContextSet, ContextStats, dynamics_log_ratio, dynamics_rank_knots, dynamics_score,
+    inverse_context, minmax, ranked_dynamics_score,
 };
 use offdyn_models::diffusion::{Schedule, cfg_combine, cosine_betas, inpaint, loss_weights};
 use offdyn_models::nn::{mish, to_vec};
@@ -39,6 +40,59 @@ fn eq4_dynamics_score_on_known_classifier_outputs() {
     let m = (l1 + dynamics_log_ratio(0.7, eps)) / 2.0;
     assert!(close(dynamics_score(&[0.9, 0.7], eps, m), 1.0, 1e-6));
     assert_eq!(dynamics_score(&[], eps, 1.0), 0.0);
+}
+
+/// The rank form of the dynamics score: the balanced mixture's quantiles, interpolated.
+#[test]
+fn ranked_dynamics_score_by_hand() {
+    // Source windows' mean logits -3..-1 (weight 1/12 each), target 1..3 (1/6 each: a set
+    // half the size still gets half the weight): knots at the mixture's 0, 1/4, ..., 1.
+    let source = [-3.0, -2.0, -1.0, -2.5, -1.5, -3.0];
+    let target = [1.0, 2.0, 3.0];
+    let knots = dynamics_rank_knots(&source, &target, 5);
+    assert_eq!(knots, vec![-3.0, -2.5, -1.0, 2.0, 3.0], "{knots:?}");
+    // A value on a knot reads its quantile; between knots, linear (the window's mean logit).
+    assert_eq!(ranked_dynamics_score(&[2.0], &knots), 2.0 * 0.75 - 1.0);
+    assert!(close(ranked_dynamics_score(&[-1.0, 2.0], &knots), 0.25, 1e-6));
+    assert!(close(
+        ranked_dynamics_score(&[1.0], &knots),
+        2.0 * (2.0 + 2.0 / 3.0) / 4.0 - 1.0,
+        1e-6
+    ));
+    // Outside the knots: -1 and 1; an empty window 0.
+    assert_eq!(ranked_dynamics_score(&[-50.0], &knots), -1.0);
+    assert_eq!(ranked_dynamics_score(&[50.0], &knots), 1.0);
+    assert_eq!(ranked_dynamics_score(&[], &knots), 0.0);
+    // Tied knots (a saturated region) read the middle of the tie.
+    assert_eq!(
+        ranked_dynamics_score(&[2.0], &[0.0, 2.0, 2.0, 2.0, 4.0]),
+        0.0
+    );
+    // However confident the classifier, the order of windows is kept: Eq. 4 caps a logit at
+    // about ln(1 / eps), the rank form does not.
+    let sure = dynamics_rank_knots(&[-40.0, -30.0], &[30.0, 40.0], 5);
+    assert!(ranked_dynamics_score(&[35.0], &sure) < ranked_dynamics_score(&[39.0], &sure));
+    assert!(ranked_dynamics_score(&[35.0], &sure) > 0.0);
+    // The stats dispatch: with knots, the rank form; without, Eq. 4 on sigmoid(logit).
+    let mut stats = ContextStats::identity(2);
+    let z = [2.0f32, -0.5];
+    let p: Vec<f32> = z.iter().map(|&v| 1.0 / (1.0 + (-v).exp())).collect();
+    assert!(close(
+        stats.window_dynamics_score(&z),
+        dynamics_score(&p, stats.eps, stats.kappa),
+        1e-6
+    ));
+    stats.dynamics_ranks = Some(knots.clone());
+    assert_eq!(
+        stats.window_dynamics_score(&z),
+        ranked_dynamics_score(&z, &knots)
+    );
+    stats.validate(2).expect("valid knots");
+    stats.dynamics_ranks = Some(vec![1.0, 0.0]);
+    assert!(
+        stats.validate(2).is_err(),
+        "decreasing knots must be refused"
+    );
 }
 
 #[test]

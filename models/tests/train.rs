@@ -363,6 +363,19 @@ fn the_dynamics_reference_sets_where_the_score_one_lies() {
     assert!(median(&joint_ranges) > 0.0, "{joint_ranges}");
     assert_eq!(recorded(&joint) as f32, median(&joint_ranges) as f32);
     assert_eq!(recorded(&target), 1.0);
+    assert!(joint.get("dynamics_ranks").is_none(), "{joint}");
+    // `rank`: the bundle records the knots, and the two datasets' scores are ranks of the
+    // balanced mixture: target windows above source windows, the median target window in (0, 1).
+    let (rank, rank_ranges) = run("rank");
+    let knots = rank["dynamics_ranks"].as_array().expect("knots");
+    assert_eq!(knots.len(), offdyn_models::train::DYNAMICS_RANK_KNOTS);
+    let m = median(&rank_ranges);
+    assert!(m > 0.0 && m < 1.0, "{rank_ranges}");
+    let source_median = rank_ranges["source"]["dynamics_score"][2]
+        .as_f64()
+        .expect("q");
+    assert!(source_median < m, "{rank_ranges}");
+    assert_eq!(recorded(&rank) as f32, m as f32);
 }
 
 /// A snapshot after `k` updates of a longer run holds the weights a run of `k` updates ships:

@@ -11,7 +11,9 @@
 //!
 //! `kappa` of Eq. 4 is by default `max |mean_t log-ratio|` over the training windows, so that every
 //! training window's score lies in `[-1, 1]`, or the target windows' median mean log-ratio
-//! (training's `denoiser.dynamics_reference: target`); scores are clamped to `[-1, 1]`.
+//! (training's `denoiser.dynamics_reference: target`); scores are clamped to `[-1, 1]`. With
+//! `dynamics_reference: rank` a window's score is instead the rank of its mean classifier logit
+//! among the training windows ([`ranked_dynamics_score`]).
 
 use std::fmt;
 use std::str::FromStr;
@@ -157,6 +159,13 @@ pub struct ContextStats {
     /// score is planned as sent.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub target_dynamics_score: Option<f32>,
+    /// The knots of the rank form of the dynamics score (training's `denoiser.dynamics_reference:
+    /// rank`): `K + 1` quantiles, at `0, 1/K, ..., 1`, of the windows' mean classifier logit
+    /// under the balanced mixture of source and target windows. When present a window scores
+    /// `2 F(mean logit) - 1` ([`ranked_dynamics_score`]) instead of Eq. 4, so the score stays
+    /// graded however confident the classifier is. Absent (every other bundle): Eq. 4.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dynamics_ranks: Option<Vec<f32>>,
 }
 
 fn is_zero(v: &f32) -> bool {
@@ -180,6 +189,7 @@ impl ContextStats {
             return_max: 1.0,
             return_reference: ReturnReference::Joint,
             target_dynamics_score: None,
+            dynamics_ranks: None,
         }
     }
 
@@ -211,7 +221,35 @@ impl ContextStats {
         {
             return bad(format!("target_dynamics_score must lie in (0, 1], got {d}"));
         }
+        if let Some(k) = &self.dynamics_ranks {
+            if k.len() < 2 {
+                return bad(format!(
+                    "dynamics_ranks needs at least 2 knots, got {}",
+                    k.len()
+                ));
+            }
+            if k.iter().any(|v| !v.is_finite()) || k.windows(2).any(|w| w[0] > w[1]) {
+                return bad("dynamics_ranks must be finite and non-decreasing".into());
+            }
+        }
         Ok(())
+    }
+
+    /// The dynamics score of one window from its transitions' raw classifier logits: the rank
+    /// form when the bundle has [`ContextStats::dynamics_ranks`], Eq. 4 otherwise (on
+    /// `P_target`, the min-max normalized sigmoid of each logit). Every window score of
+    /// training and of the planner's plans is computed here.
+    pub fn window_dynamics_score(&self, logits: &[f32]) -> f32 {
+        match &self.dynamics_ranks {
+            Some(knots) => ranked_dynamics_score(logits, knots),
+            None => {
+                let pt: Vec<f32> = logits
+                    .iter()
+                    .map(|&z| self.p_target(sigmoid_f32(z)))
+                    .collect();
+                dynamics_score(&pt, self.eps, self.kappa)
+            }
+        }
     }
 
     /// The context the denoiser is conditioned on for a requested `[return, dynamics score,
@@ -286,6 +324,68 @@ pub fn dynamics_score(p_target: &[f32], eps: f32, kappa: f32) -> f32 {
     (sum / (kappa * p_target.len() as f32)).clamp(-1.0, 1.0)
 }
 
+/// The logistic function of one logit (the classifier's output layer).
+pub fn sigmoid_f32(z: f32) -> f32 {
+    1.0 / (1.0 + (-z).exp())
+}
+
+/// The rank form of the dynamics score (a deviation from Eq. 4, training's
+/// `dynamics_reference: rank`): `2 F(m) - 1`, `m` the window's mean classifier logit and `F` the
+/// piecewise-linear CDF through `knots` (equally spaced quantiles of the training windows'
+/// `m` under the balanced source/target mixture). A value equal to a run of tied knots reads
+/// the middle of the run; values outside the knots read -1 or 1. An empty window scores 0.
+/// Unlike Eq. 4 it keeps the order of windows the classifier is sure of (no `eps` cap), and a
+/// separable pair of datasets spreads over `[-1, 0]` (source) and `[0, 1]` (target).
+pub fn ranked_dynamics_score(logits: &[f32], knots: &[f32]) -> f32 {
+    if logits.is_empty() || knots.len() < 2 {
+        return 0.0;
+    }
+    let m = logits.iter().sum::<f32>() / logits.len() as f32;
+    let k = (knots.len() - 1) as f32;
+    let lo = knots.partition_point(|&v| v < m);
+    let hi = knots.partition_point(|&v| v <= m);
+    let f = if lo < hi {
+        (lo + hi - 1) as f32 / 2.0 / k
+    } else if lo == 0 {
+        0.0
+    } else if lo == knots.len() {
+        1.0
+    } else {
+        let (a, b) = (knots[lo - 1], knots[lo]);
+        ((lo - 1) as f32 + (m - a) / (b - a)) / k
+    };
+    (2.0 * f - 1.0).clamp(-1.0, 1.0)
+}
+
+/// The knots of [`ranked_dynamics_score`]: `n_knots` equally spaced quantiles (`0` to `1`) of
+/// the values `source` and `target` (windows' mean logits) under the mixture that gives each
+/// set half the weight. Empty sets are left out of the mixture; both empty give no knots.
+pub fn dynamics_rank_knots(source: &[f32], target: &[f32], n_knots: usize) -> Vec<f32> {
+    let mut all: Vec<(f32, f64)> = Vec::with_capacity(source.len() + target.len());
+    let sets = [source, target];
+    let used = sets.iter().filter(|v| !v.is_empty()).count();
+    if used == 0 || n_knots < 2 {
+        return Vec::new();
+    }
+    for set in sets.iter().filter(|v| !v.is_empty()) {
+        let w = 1.0 / (used as f64 * set.len() as f64);
+        all.extend(set.iter().map(|&v| (v, w)));
+    }
+    all.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let mut knots = Vec::with_capacity(n_knots);
+    let (mut i, mut cum) = (0usize, 0.0f64);
+    for j in 0..n_knots {
+        let q = j as f64 / (n_knots - 1) as f64;
+        // The smallest value whose cumulative weight reaches q (the first value for q = 0).
+        while i + 1 < all.len() && cum + all[i].1 < q - 1e-12 {
+            cum += all[i].1;
+            i += 1;
+        }
+        knots.push(all[i].0);
+    }
+    knots
+}
+
 // Eq. 5: inverse context
 /// Eq. 5, the inverse context of a window: `(1/H) sum_t log(1 + ||I(s_t, s_{t+1}) - a_t||_2)`,
 /// from the (min-max normalized) predicted and true actions, `H * act_dim` each. An empty
@@ -352,6 +452,20 @@ impl ContextModels {
         let (o, act) = (self.obs_dim, self.act_dim);
         let input = || classifier_input(s, a, s2, o, act);
         self.over_rows(&self.classifier, s, 2 * o + act, input, sigmoid, device)
+    }
+
+    /// Raw classifier logits (`p_phi = sigmoid(logit)`) for `n` transitions, as
+    /// [`ContextModels::classifier_probs`].
+    pub fn classifier_logits(
+        &self,
+        s: &[f32],
+        a: &[f32],
+        s2: &[f32],
+        device: &Device,
+    ) -> Result<Vec<f32>, ModelError> {
+        let (o, act) = (self.obs_dim, self.act_dim);
+        let input = || classifier_input(s, a, s2, o, act);
+        self.over_rows(&self.classifier, s, 2 * o + act, input, |z| z, device)
     }
 
     /// Raw inverse-model actions for `n` state pairs (normalized, row-major).

@@ -16,7 +16,7 @@ use crate::api::{
 };
 use crate::backend::Backend;
 use crate::bundle::{Manifest, PlannerParts, load_parts};
-use crate::context::{ContextModels, dynamics_score};
+use crate::context::ContextModels;
 use crate::diffusion::{
     Denoiser, Dims, SampleSpec, Sampler, join_trajectory, sample, sample_warm, seeded_rngs,
     shift_plan, split_trajectory,
@@ -216,13 +216,12 @@ impl DiffusionPlanner {
                 s2.extend_from_slice(&traj[(t + 1) * c + a..(t + 2) * c]);
             }
         }
-        let p = self.context.classifier_probs(&s, &act, &s2, &self.device)?;
+        let z = self
+            .context
+            .classifier_logits(&s, &act, &s2, &self.device)?;
         let stats = &m.context_models.stats;
-        Ok(p.chunks_exact(h - 1)
-            .map(|w| {
-                let pt: Vec<f32> = w.iter().map(|&v| stats.p_target(v)).collect();
-                dynamics_score(&pt, stats.eps, stats.kappa)
-            })
+        Ok(z.chunks_exact(h - 1)
+            .map(|w| stats.window_dynamics_score(w))
             .collect())
     }
 }

@@ -105,6 +105,13 @@ pub enum DynamicsReference {
     /// target context `[1, 1, 0]` asks for the dynamics the target data has. Falls back to
     /// `joint` when that median is not positive.
     Target,
+    /// Not Eq. 4 but its rank form: a window scores `2 F(m) - 1`, `m` its mean classifier
+    /// logit and `F` the CDF of `m` over the training windows with source and target weighted
+    /// equally (`ranked_dynamics_score`; the bundle records the CDF's knots). The score stays
+    /// graded however well the classifier separates the two datasets: a saturated classifier
+    /// makes Eq. 4 a source/target label, while here the target windows still spread over
+    /// `[0, 1]` in the classifier's order.
+    Rank,
 }
 
 /// The denoiser's learning-rate schedule.

@@ -24,9 +24,10 @@ use crate::context::DEFAULT_EPS;
 use crate::context::classifier_input;
 use crate::context::context_mlp_configs;
 use crate::context::dynamics_log_ratio;
-use crate::context::dynamics_score;
+use crate::context::dynamics_rank_knots;
 use crate::context::inverse_context;
 use crate::context::inverse_input;
+use crate::context::sigmoid_f32;
 use crate::diffusion::join_trajectory;
 use crate::nn::Mlp;
 use crate::nn::MlpConfig;
@@ -226,8 +227,10 @@ pub fn train_context_models(
 /// Per-transition outputs of the context models over one dataset.
 #[derive(Debug, Clone)]
 pub struct TransitionOutputs {
-    /// Raw classifier probability per transition.
+    /// Raw classifier probability per transition (the sigmoid of `logit`).
     pub p: Vec<f32>,
+    /// Raw classifier logit per transition.
+    pub logit: Vec<f32>,
     /// Raw inverse-model action per transition (`len * act_dim`, normalized units).
     pub inv: Vec<f32>,
 }
@@ -241,19 +244,24 @@ pub fn transition_outputs(
     let (o, a) = (d.data.obs_dim, d.data.act_dim);
     let n = d.data.len();
     let chunk = 4096;
-    let mut p = Vec::with_capacity(n);
+    let mut logit = Vec::with_capacity(n);
     let mut inv = Vec::with_capacity(n * a);
     let mut i = 0;
     while i < n {
         let j = (i + chunk).min(n);
         let s = &d.obs[i * o..j * o];
         let s2 = &d.next_obs[i * o..j * o];
-        p.extend(models.classifier_probs(s, &d.act[i * a..j * a], s2, device)?);
+        logit.extend(models.classifier_logits(s, &d.act[i * a..j * a], s2, device)?);
         inv.extend(models.inverse_actions(s, s2, device)?);
         i = j;
     }
-    Ok(TransitionOutputs { p, inv })
+    let p = logit.iter().map(|&z| sigmoid_f32(z)).collect();
+    Ok(TransitionOutputs { p, logit, inv })
 }
+
+/// How many knots the rank form of the dynamics score records (`dynamics_reference: rank`):
+/// the quantiles at every 1/128 of the balanced window distribution.
+pub const DYNAMICS_RANK_KNOTS: usize = 129;
 
 /// Contexts of every training window, computed once.
 #[derive(Debug, Clone)]
@@ -326,7 +334,9 @@ pub fn compute_contexts(
         .fold(0.0f32, |m, v| m.max(v.abs()))
         .max(1e-6);
     let kappa = match cfg.denoiser.dynamics_reference {
-        crate::train::DynamicsReference::Joint => joint_kappa,
+        crate::train::DynamicsReference::Joint | crate::train::DynamicsReference::Rank => {
+            joint_kappa
+        }
         crate::train::DynamicsReference::Target => {
             let mut t = tr.clone();
             t.sort_by(f32::total_cmp);
@@ -344,6 +354,25 @@ pub fn compute_contexts(
         }
     };
     stats.kappa = kappa;
+    if cfg.denoiser.dynamics_reference == crate::train::DynamicsReference::Rank {
+        // The rank form's knots: each window's mean logit, source and target weighted equally
+        // (the denoiser's batches are half of each).
+        let mean_logit = |d: &Prepared, out: &TransitionOutputs| -> Vec<f32> {
+            (0..d.windows.len())
+                .filter_map(|w| {
+                    let start = d.windows.windows[w].start;
+                    let n = d.windows.valid_len(w);
+                    (n > 0).then(|| out.logit[start..start + n].iter().sum::<f32>() / n as f32)
+                })
+                .collect()
+        };
+        let knots = dynamics_rank_knots(
+            &mean_logit(source, &so),
+            &mean_logit(target, &to),
+            DYNAMICS_RANK_KNOTS,
+        );
+        stats.dynamics_ranks = (knots.len() >= 2).then_some(knots);
+    }
 
     // Returns: each dataset's window returns back to raw units, then one [0, 1] scale whose
     // top is the best window over source ∪ target or over target alone (`context::ReturnReference`).
@@ -392,11 +421,7 @@ pub fn compute_contexts(
                 if cfg.context_set == ContextSet::ROh {
                     return [ret, label, 0.0];
                 }
-                let pt: Vec<f32> = out.p[start..start + n]
-                    .iter()
-                    .map(|&p| stats.p_target(p))
-                    .collect();
-                let ds = dynamics_score(&pt, stats.eps, stats.kappa);
+                let ds = stats.window_dynamics_score(&out.logit[start..start + n]);
                 let mut pred = out.inv[start * a..(start + n) * a].to_vec();
                 let mut act = d.act[start * a..(start + n) * a].to_vec();
                 for r in pred.chunks_exact_mut(a) {

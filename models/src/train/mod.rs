@@ -49,8 +49,8 @@ pub use config::{
     MlpStageConfig, ReturnFloor, TrainConfig, TrainOverrides,
 };
 pub use context::{
-    TransitionOutputs, WindowContexts, compute_contexts, context_ranges, hash_str,
-    train_context_models, transition_outputs, window_row,
+    DYNAMICS_RANK_KNOTS, TransitionOutputs, WindowContexts, compute_contexts, context_ranges,
+    hash_str, train_context_models, transition_outputs, window_row,
 };
 pub use dataset::{Prepared, check_dataset, fit_normalizers, read_dataset};
 pub(crate) use dataset::{dataset_entry, fit_normalizers_over};
