@@ -119,6 +119,9 @@ pub struct Overrides {
     /// Rows to shift the previous plan by (the server's default is 1).
     #[serde(default)]
     pub warm_start_shift: Option<u32>,
+    /// Scale on the noise each reverse step adds, in [0, 10] (the model's when unset).
+    #[serde(default)]
+    pub noise_scale: Option<f32>,
 }
 
 /// A reverse diffusion process the service offers.
@@ -796,6 +799,7 @@ fn to_request(input: &PlanInput, request_id: String) -> pb::PlanRequest {
             ddim_eta: o.ddim_eta,
             warm_start_steps: o.warm_start_steps,
             warm_start_shift: o.warm_start_shift,
+            noise_scale: o.noise_scale,
         }),
         request_id,
     }

@@ -154,6 +154,23 @@ struct SamplingArgs {
     /// with min(--denoising-steps, N) steps; 0 reuses the shifted plan without denoising.
     #[arg(long, value_name = "N")]
     warm_start_steps: Option<u32>,
+    /// Scale on the noise each reverse step adds, in [0, 10] (0: every step lands on its
+    /// posterior mean; 1: the DDPM process); default: the model's (GetModel's
+    /// default_noise_scale, its bundle manifest's diffusion.noise_scale).
+    #[arg(long, value_parser = parse_noise_scale)]
+    noise_scale: Option<f32>,
+}
+
+/// `--noise-scale`: a finite number in [0, 10].
+fn parse_noise_scale(s: &str) -> Result<f32, String> {
+    let v: f32 = s
+        .parse()
+        .map_err(|e| format!("`{s}` is not a number: {e}"))?;
+    if v.is_finite() && (0.0..=10.0).contains(&v) {
+        Ok(v)
+    } else {
+        Err(format!("{v} is outside [0, 10]"))
+    }
 }
 
 /// `--sampler` values.
@@ -179,6 +196,7 @@ impl SamplingArgs {
             ddim_eta: self.ddim_eta,
             warm_start_steps: self.warm_start_steps,
             warm_start_shift: None,
+            noise_scale: self.noise_scale,
         }
     }
 }

@@ -53,7 +53,11 @@ fn ranked_dynamics_score_by_hand() {
     assert_eq!(knots, vec![-3.0, -2.5, -1.0, 2.0, 3.0], "{knots:?}");
     // A value on a knot reads its quantile; between knots, linear (the window's mean logit).
     assert_eq!(ranked_dynamics_score(&[2.0], &knots), 2.0 * 0.75 - 1.0);
-    assert!(close(ranked_dynamics_score(&[-1.0, 2.0], &knots), 0.25, 1e-6));
+    assert!(close(
+        ranked_dynamics_score(&[-1.0, 2.0], &knots),
+        0.25,
+        1e-6
+    ));
     assert!(close(
         ranked_dynamics_score(&[1.0], &knots),
         2.0 * (2.0 + 2.0 / 3.0) / 4.0 - 1.0,

@@ -82,6 +82,9 @@ pub struct ModelInfo {
     pub max_steps: usize,
     /// Default classifier-free guidance weight w.
     pub default_guidance: f32,
+    /// Noise scale of the reverse steps when a request sets none (the bundle's
+    /// `diffusion.noise_scale`; 0 for policies).
+    pub default_noise_scale: f32,
     /// Preset the model was built with (`paper`, `cpu`, `tiny`).
     pub preset: String,
     /// Context set (`r`, `r+oh`, `r+ds`, `r+ds+id`, `r+ds+ia`).
@@ -119,6 +122,11 @@ pub struct PlanOptions {
     /// [`PlanRequest::steps`].
     #[serde(default)]
     pub sampler: Option<crate::diffusion::Sampler>,
+    /// Scale on the noise each reverse step adds (finite, within [0, 10]; 0: every step lands
+    /// on its posterior mean, 1: the DDPM process); `None` uses the bundle's
+    /// `diffusion.noise_scale`. The initial noise is never scaled.
+    #[serde(default)]
+    pub noise_scale: Option<f32>,
 }
 
 /// Warm start of one request from the plan made for the same controller one replanning

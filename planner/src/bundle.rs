@@ -203,6 +203,7 @@ impl Manifest {
             default_steps: self.guidance.steps,
             max_steps: self.diffusion.n_steps,
             default_guidance: self.guidance.weight,
+            default_noise_scale: self.diffusion.noise_scale,
             preset: self.preset.name().to_string(),
             context_set: self.context_set.name().to_string(),
             provenance: self.provenance.clone(),
@@ -471,7 +472,10 @@ pub fn default_manifest(
     context_set: ContextSet,
 ) -> Manifest {
     let horizon = preset.horizon(env);
-    let diffusion = preset.diffusion();
+    let diffusion = DiffusionConfig {
+        noise_scale: preset.planner_noise_scale(),
+        ..preset.diffusion()
+    };
     let hidden = preset.context_hidden();
     let (classifier, inverse) = context_mlp_configs(obs_dim, act_dim, &hidden);
     let identity = |dim: usize| Normalizer {

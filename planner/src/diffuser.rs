@@ -245,6 +245,7 @@ impl DiffuserManifest {
             default_steps: self.guide.steps,
             max_steps: self.diffusion.n_steps,
             default_guidance: self.guide.scale,
+            default_noise_scale: self.diffusion.noise_scale,
             preset: self.preset.name().to_string(),
             context_set: "none".into(),
             provenance: serde_json::json!({

@@ -33,6 +33,9 @@ pub struct DiffusionConfig {
     pub noise_scale: f32,
 }
 
+/// The largest noise scale a request may ask for ([`crate::PlanOptions::noise_scale`]).
+pub const MAX_NOISE_SCALE: f32 = 10.0;
+
 impl DiffusionConfig {
     /// Check the values are usable.
     pub fn validate(&self) -> Result<(), ModelError> {

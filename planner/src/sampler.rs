@@ -18,8 +18,8 @@ use crate::backend::Backend;
 use crate::bundle::{Manifest, PlannerParts, load_parts};
 use crate::context::ContextModels;
 use crate::diffusion::{
-    Denoiser, Dims, SampleSpec, Sampler, join_trajectory, sample, sample_warm, seeded_rngs,
-    shift_plan, split_trajectory,
+    Denoiser, DiffusionConfig, Dims, MAX_NOISE_SCALE, SampleSpec, Sampler, join_trajectory, sample,
+    sample_warm, seeded_rngs, shift_plan, split_trajectory,
 };
 use crate::error::ModelError;
 use crate::unet::{N_CONTEXTS, TemporalUnet};
@@ -71,7 +71,7 @@ impl DiffusionPlanner {
         r: &PlanRequest,
         o: &PlanOptions,
         i: usize,
-    ) -> Result<(usize, f32, usize, Sampler), ModelError> {
+    ) -> Result<(usize, f32, usize, Sampler, f32), ModelError> {
         let m = &self.manifest;
         let bad = |msg: String| Err(request_err(i, msg));
         check_state(i, &r.state, m.obs_dim, &self.info.name)?;
@@ -96,7 +96,13 @@ impl DiffusionPlanner {
         if let Err(e) = sampler.validate() {
             return bad(e.to_string());
         }
-        Ok((steps, w, cands, sampler))
+        let noise = o.noise_scale.unwrap_or(m.diffusion.noise_scale);
+        if !(noise.is_finite() && (0.0..=MAX_NOISE_SCALE).contains(&noise)) {
+            return bad(format!(
+                "noise scale {noise} must be finite and within [0, {MAX_NOISE_SCALE}]"
+            ));
+        }
+        Ok((steps, w, cands, sampler, noise))
     }
 
     fn validate_warm(&self, warm: &WarmStart, i: usize) -> Result<(), ModelError> {
@@ -160,10 +166,12 @@ impl DiffusionPlanner {
         guidance: f32,
     ) -> Result<SampledPlans, ModelError> {
         let sampler = self.manifest.guidance.sampler;
-        self.sample_normalized_with(state0, contexts, seeds, steps, guidance, sampler)
+        let noise = self.manifest.diffusion.noise_scale;
+        self.sample_normalized_with(state0, contexts, seeds, steps, guidance, sampler, noise)
     }
 
-    /// [`DiffusionPlanner::sample_normalized`] with a chosen sampler.
+    /// [`DiffusionPlanner::sample_normalized`] with a chosen sampler and noise scale.
+    #[allow(clippy::too_many_arguments)]
     pub fn sample_normalized_with(
         &self,
         state0: &[f32],
@@ -172,6 +180,7 @@ impl DiffusionPlanner {
         steps: usize,
         guidance: f32,
         sampler: Sampler,
+        noise_scale: f32,
     ) -> Result<SampledPlans, ModelError> {
         let m = &self.manifest;
         let mut rngs = seeded_rngs(seeds);
@@ -183,7 +192,8 @@ impl DiffusionPlanner {
             steps,
             sampler,
         };
-        let trajectories = sample(&self.denoiser(), &spec, &mut rngs)?;
+        let cfg = self.diffusion_with(noise_scale);
+        let trajectories = sample(&self.denoiser(&cfg), &spec, &mut rngs)?;
         Ok(SampledPlans {
             trajectories,
             rows: seeds.len(),
@@ -227,12 +237,20 @@ impl DiffusionPlanner {
 }
 
 impl DiffusionPlanner {
-    /// The reverse process's fixed parts for this model.
-    fn denoiser(&self) -> Denoiser<'_> {
+    /// The bundle's diffusion settings with `noise_scale` in place of its own.
+    fn diffusion_with(&self, noise_scale: f32) -> DiffusionConfig {
+        DiffusionConfig {
+            noise_scale,
+            ..self.manifest.diffusion.clone()
+        }
+    }
+
+    /// The reverse process's fixed parts for this model, with the diffusion settings `cfg`.
+    fn denoiser<'a>(&'a self, cfg: &'a DiffusionConfig) -> Denoiser<'a> {
         let m = &self.manifest;
         Denoiser {
             model: &self.unet,
-            cfg: &m.diffusion,
+            cfg,
             dims: Dims {
                 act_dim: m.act_dim,
                 obs_dim: m.obs_dim,
@@ -261,31 +279,30 @@ impl Planner for DiffusionPlanner {
         let m = &self.manifest;
         let (a, o, h) = (m.act_dim, m.obs_dim, m.horizon);
         let c = a + o;
-        let checked: Vec<(usize, f32, usize, Sampler)> = jobs
+        let checked: Vec<(usize, f32, usize, Sampler, f32)> = jobs
             .iter()
             .enumerate()
             .map(|(i, j)| self.validate(&j.request, &j.options, i))
             .collect::<Result<_, _>>()?;
 
-        // Requests sharing (steps, guidance, sampler, warm-start noise steps) are sampled
-        // together; usually that is all of them.
-        let groups = group_by(
-            checked
-                .iter()
-                .enumerate()
-                .map(|(i, &(steps, w, _, sampler))| {
-                    (
-                        steps,
-                        w.to_bits(),
-                        sampler,
-                        warm_of(i).map(|w| w.noise_steps),
-                    )
-                }),
-        );
+        // Requests sharing (steps, guidance, sampler, noise scale, warm-start noise steps) are
+        // sampled together; usually that is all of them.
+        let groups = group_by(checked.iter().enumerate().map(
+            |(i, &(steps, w, _, sampler, noise))| {
+                (
+                    steps,
+                    w.to_bits(),
+                    sampler,
+                    noise.to_bits(),
+                    warm_of(i).map(|w| w.noise_steps),
+                )
+            },
+        ));
 
         let mut plans: Vec<Option<Plan>> = vec![None; jobs.len()];
-        for ((steps, wbits, sampler, noise_steps), members) in groups {
+        for ((steps, wbits, sampler, noise_bits, noise_steps), members) in groups {
             let w = f32::from_bits(wbits);
+            let noise = f32::from_bits(noise_bits);
             let mut rows = CandidateRows::default();
             let mut contexts = Vec::new();
             let mut init = Vec::new();
@@ -302,7 +319,9 @@ impl Planner for DiffusionPlanner {
             }
             let (state0, seeds) = (&rows.state0, &rows.seeds);
             let sampled = match noise_steps {
-                None => self.sample_normalized_with(state0, &contexts, seeds, steps, w, sampler)?,
+                None => {
+                    self.sample_normalized_with(state0, &contexts, seeds, steps, w, sampler, noise)?
+                }
                 Some(n) => {
                     let spec = SampleSpec {
                         state0,
@@ -313,7 +332,9 @@ impl Planner for DiffusionPlanner {
                         sampler,
                     };
                     let mut rngs = seeded_rngs(seeds);
-                    let trajectories = sample_warm(&self.denoiser(), &spec, &init, n, &mut rngs)?;
+                    let cfg = self.diffusion_with(noise);
+                    let trajectories =
+                        sample_warm(&self.denoiser(&cfg), &spec, &init, n, &mut rngs)?;
                     SampledPlans {
                         trajectories,
                         rows: seeds.len(),

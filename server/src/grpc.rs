@@ -314,7 +314,11 @@ fn to_domain(msg: pb::PlanRequest) -> Result<(PlanRequest, PlanOptions, Option<W
         seed: o.seed,
         candidates: o.candidates.map(|c| c as usize),
     };
-    Ok((request, PlanOptions { sampler }, warm))
+    let options = PlanOptions {
+        sampler,
+        noise_scale: o.noise_scale,
+    };
+    Ok((request, options, warm))
 }
 
 fn to_kind(kind: PlannerKind) -> pb::ModelKind {
@@ -377,6 +381,7 @@ fn to_model_info(info: &ModelInfo, limits: &Limits, max_batch: usize) -> pb::Mod
         default_steps: info.default_steps as u32,
         max_steps: info.max_steps as u32,
         default_guidance: info.default_guidance,
+        default_noise_scale: info.default_noise_scale,
         preset: info.preset.clone(),
         context_set: info.context_set.clone(),
         provenance_json: info.provenance.to_string(),

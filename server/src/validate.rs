@@ -1,6 +1,7 @@
 //! Validation of a domain [`PlanRequest`] against the model it is addressed to and the
 //! server's limits. Runs before a request is queued, so a bad request never reaches a batch.
 
+use offdyn_planner::diffusion::MAX_NOISE_SCALE;
 use offdyn_planner::{ModelInfo, PlanOptions, PlanRequest, PlannerKind};
 
 use crate::config::Limits;
@@ -42,10 +43,19 @@ pub fn validate_sampling(
             s.eta
         ));
     }
-    if info.kind == PlannerKind::Policy && (options.sampler.is_some() || warm.is_some()) {
+    if let Some(n) = options.noise_scale
+        && !(n.is_finite() && (0.0..=MAX_NOISE_SCALE).contains(&n))
+    {
         return bad(format!(
-            "model `{}` is a one-step policy: overrides.sampler, ddim_eta and warm_start_* \
-             apply to diffusion planners only",
+            "overrides.noise_scale is {n}; it must be finite and within [0, {MAX_NOISE_SCALE}]"
+        ));
+    }
+    if info.kind == PlannerKind::Policy
+        && (options.sampler.is_some() || options.noise_scale.is_some() || warm.is_some())
+    {
+        return bad(format!(
+            "model `{}` is a one-step policy: overrides.sampler, ddim_eta, noise_scale and \
+             warm_start_* apply to diffusion planners only",
             info.name
         ));
     }
@@ -151,6 +161,7 @@ mod tests {
             default_steps: 5,
             max_steps: 5,
             default_guidance: 0.9,
+            default_noise_scale: 1.0,
             preset: "tiny".into(),
             context_set: "r+ds+id".into(),
             provenance: serde_json::Value::Null,
