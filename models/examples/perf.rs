@@ -214,6 +214,7 @@ fn main() -> Result<()> {
             let req = [request(Some(steps))];
             let opts = [PlanOptions {
                 sampler: Some(Sampler::ddim(0.0)),
+                ..PlanOptions::default()
             }];
             let jobs = PlanJob::cold_with_options(&req, &opts).expect("one options per request");
             let s = timed(iters, 2, || {

@@ -62,6 +62,7 @@ fn plans_match_flex_for_the_same_seed() {
     let ddim = vec![
         PlanOptions {
             sampler: Some(Sampler::ddim(0.0)),
+            ..PlanOptions::default()
         };
         requests.len()
     ];

@@ -198,6 +198,7 @@ fn samplers_are_chosen_per_request_and_per_bundle() {
     let req = [request(Some(3))];
     let ddim = [PlanOptions {
         sampler: Some(Sampler::ddim(0.0)),
+        ..PlanOptions::default()
     }];
     let ddpm = planner.plan(&PlanJob::cold(&req)).expect("ddpm");
     let a = planner
@@ -221,11 +222,37 @@ fn samplers_are_chosen_per_request_and_per_bundle() {
     // Bad options are refused with the request named.
     let bad = [PlanOptions {
         sampler: Some(Sampler::ddim(2.0)),
+        ..PlanOptions::default()
     }];
     let e = planner
         .plan(&PlanJob::cold_with_options(&req, &bad).expect("one options per request"))
         .expect_err("eta 2");
     assert!(e.to_string().contains("eta"), "{e}");
+    // The noise scale per request: 0 is another plan than the bundle's 1, and a batch that
+    // mixes the two plans each request as if it were alone.
+    let zero = [PlanOptions {
+        noise_scale: Some(0.0),
+        ..PlanOptions::default()
+    }];
+    let quiet = planner
+        .plan(&PlanJob::cold_with_options(&req, &zero).expect("one options per request"))
+        .expect("noise 0");
+    assert_ne!(quiet, ddpm);
+    let mixed = planner
+        .plan(
+            &PlanJob::cold_with_options(&two, &[zero[0], PlanOptions::default()])
+                .expect("one options per request"),
+        )
+        .expect("mixed noise");
+    assert_eq!((&mixed[0], &mixed[1]), (&quiet[0], &ddpm[0]));
+    let loud = [PlanOptions {
+        noise_scale: Some(-1.0),
+        ..PlanOptions::default()
+    }];
+    let e = planner
+        .plan(&PlanJob::cold_with_options(&req, &loud).expect("one options per request"))
+        .expect_err("noise -1");
+    assert!(e.to_string().contains("noise scale -1"), "{e}");
 
     // A bundle whose manifest defaults to DDIM plans like the per-request choice; a manifest
     // without the field (every bundle written before) keeps DDPM.

@@ -103,6 +103,7 @@ fn warm_starts_are_seeded_batch_with_cold_requests_and_refuse_bad_input() {
     };
     let ddim = PlanOptions {
         sampler: Some(Sampler::ddim(0.0)),
+        ..PlanOptions::default()
     };
     let run = |p: &mut Box<dyn Planner>, w: Option<WarmStart>, o: PlanOptions| {
         p.plan(&[PlanJob::new(request(s.clone(), 9))

@@ -6,7 +6,8 @@
 Each probe directory DIR/<name>/ (scripts/recipe/train-probe.sh with TRAIN_ARGS
 "--context-steps N", named <setting>-ctx<N/1000>k-s<seed>; or with PATCH setting only the
 inverse model's or only the classifier's steps to N, named <setting>-inv<N/1000>k-s<seed> and
-<setting>-cls<N/1000>k-s<seed>) holds train/summary.json and eval/summary.json. Prints per setting and budget the classifier's AUC, the target inverse
+<setting>-cls<N/1000>k-s<seed>; with `-rank` before the budget, also
+PATCH '{"denoiser": {"dynamics_reference": "rank"}}') holds train/summary.json and eval/summary.json. Prints per setting and budget the classifier's AUC, the target inverse
 model's MSE, the median target window's dynamics score, the training CPU and the score of
 each seed at [1, 1, 0], then the mean and standard error over seeds, beside the headline
 grid's runs of the method at the preset's 3,000 updates (RUNS/<setting>__ours__seed<k>/) and
@@ -40,15 +41,15 @@ def main():
     a = ap.parse_args()
     rows = {}
     for d in sorted(glob.glob(os.path.join(a.probes, "*"))):
-        m = re.fullmatch(r"(.+)-(ctx|inv|cls)(\d+)k-s(\d+)", os.path.basename(d))
+        m = re.fullmatch(r"(.+?)-(rank-)?(ctx|inv|cls)(\d+)k-s(\d+)", os.path.basename(d))
         ev, tr = os.path.join(d, "eval", "summary.json"), os.path.join(d, "train", "summary.json")
         if not m or not (os.path.exists(ev) and os.path.exists(tr)):
             continue
-        setting, n, seed = m.group(1), int(m.group(3)) * 1000, int(m.group(4))
-        kind = m.group(2)
-        k = (["ctx", "inv", "cls"].index(kind), n, {"ctx": f"{n:,}",
+        setting, n, seed = m.group(1), int(m.group(4)) * 1000, int(m.group(5))
+        kind, rank = m.group(3), m.group(2) is not None
+        k = (["ctx", "inv", "cls"].index(kind) + 3 * rank, n, {"ctx": f"{n:,}",
              "inv": f"inverse {n:,}, classifier 3,000",
-             "cls": f"classifier {n:,}, inverse 3,000"}[kind])
+             "cls": f"classifier {n:,}, inverse 3,000"}[kind] + (", the rank form of the score" if rank else ""))
         t = json.load(open(tr))
         rows.setdefault(setting, {}).setdefault(k, []).append(
             (seed, score(json.load(open(ev))), t["context_models"]["classifier_auc"],

@@ -230,12 +230,20 @@ mod tests {
         use offdyn_planner::Sampler;
         let ddim = |eta| PlanOptions {
             sampler: Some(Sampler::ddim(eta)),
+            noise_scale: None,
+        };
+        let noise = |n| PlanOptions {
+            sampler: None,
+            noise_scale: Some(n),
         };
         let warm = |noise_steps, shift| WarmAsk { noise_steps, shift };
         let cases: &[(PlanOptions, Option<WarmAsk>, &str)] = &[
             (ddim(1.5), None, "ddim_eta is 1.5"),
             (ddim(-0.1), None, "ddim_eta is -0.1"),
             (ddim(f32::NAN), None, "ddim_eta is NaN"),
+            (noise(-1.0), None, "noise_scale is -1"),
+            (noise(f32::NAN), None, "noise_scale is NaN"),
+            (noise(10.5), None, "within [0, 10]"),
             (PlanOptions::default(), Some(warm(6, 1)), "allows 0..=5"),
             (
                 PlanOptions::default(),
@@ -265,6 +273,12 @@ mod tests {
             validate_sampling(&ddim(0.0), None, &policy),
             Err(PlanError::Invalid(m)) if m.contains("one-step policy")
         ));
+        assert!(matches!(
+            validate_sampling(&noise(0.0), None, &policy),
+            Err(PlanError::Invalid(m)) if m.contains("noise_scale")
+        ));
+        assert_eq!(validate_sampling(&noise(0.0), None, &info()), Ok(()));
+        assert_eq!(validate_sampling(&noise(10.0), None, &info()), Ok(()));
         assert_eq!(
             validate_sampling(&PlanOptions::default(), None, &policy),
             Ok(())

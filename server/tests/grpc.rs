@@ -648,6 +648,38 @@ async fn the_sampler_is_chosen_per_request_and_bad_choices_are_invalid_argument(
         "DDIM is another sampler"
     );
 
+    // The noise scale: the model's default is in GetModel (a tiny bundle plans the DDPM
+    // process, 1); asking for 1 changes nothing, asking for 0 (every reverse step on its
+    // posterior mean) is another plan from the same seed.
+    let info = client
+        .get_model(pb::GetModelRequest { name: MODEL.into() })
+        .await
+        .expect("get model")
+        .into_inner();
+    assert_eq!(info.default_noise_scale, 1.0, "{info:?}");
+    let scaled = |n: f32| with_overrides(5, move |o| o.noise_scale = Some(n));
+    let one = client
+        .plan(scaled(1.0))
+        .await
+        .expect("scale 1")
+        .into_inner();
+    assert_eq!(one.planned_states, cold.planned_states, "1 is the default");
+    let zero = client
+        .plan(scaled(0.0))
+        .await
+        .expect("scale 0")
+        .into_inner();
+    let zero_again = client
+        .plan(scaled(0.0))
+        .await
+        .expect("scale 0")
+        .into_inner();
+    assert_eq!(zero.planned_states, zero_again.planned_states);
+    assert_ne!(
+        zero.planned_states, cold.planned_states,
+        "no noise after the initial draw is another plan"
+    );
+
     type Edit = fn(&mut pb::Overrides);
     let cases: &[(Edit, &str)] = &[
         (
@@ -665,6 +697,12 @@ async fn the_sampler_is_chosen_per_request_and_bad_choices_are_invalid_argument(
             "ddim_eta is NaN",
         ),
         (|o| o.sampler = Some(7), "overrides.sampler is 7"),
+        (|o| o.noise_scale = Some(-0.5), "noise_scale is -0.5"),
+        (
+            |o| o.noise_scale = Some(f32::INFINITY),
+            "noise_scale is inf",
+        ),
+        (|o| o.noise_scale = Some(11.0), "within [0, 10]"),
         (|o| o.ddim_eta = Some(0.5), "not SAMPLER_DDIM"),
         (|o| o.warm_start_steps = Some(2), "needs PlanStream"),
         (

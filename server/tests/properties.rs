@@ -197,6 +197,7 @@ fn overrides() -> impl Strategy<Value = Option<pb::Overrides>> {
     // Sampler: mostly the known values (0 unspecified, 1 DDPM, 2 DDIM), sometimes any i32.
     let sampler = prop::option::of(prop_oneof![4 => 0i32..3, 1 => any::<i32>()]);
     let eta = prop::option::of(prop_oneof![3 => 0.0f32..1.0, 1 => any_f32()]);
+    let noise = prop::option::of(prop_oneof![3 => 0.0f32..2.0, 1 => any_f32()]);
     // Warm starts need PlanStream: a unary Plan asking for one is refused.
     let warm = prop_oneof![
         6 => Just((None, None)),
@@ -211,19 +212,28 @@ fn overrides() -> impl Strategy<Value = Option<pb::Overrides>> {
             sampler,
             eta,
             warm,
+            noise,
         )
             .prop_map(
-                |(guidance_weight, denoising_steps, seed, candidates, sampler, ddim_eta, warm)| {
-                    pb::Overrides {
-                        guidance_weight,
-                        denoising_steps,
-                        seed,
-                        candidates,
-                        sampler,
-                        ddim_eta,
-                        warm_start_steps: warm.0,
-                        warm_start_shift: warm.1,
-                    }
+                |(
+                    guidance_weight,
+                    denoising_steps,
+                    seed,
+                    candidates,
+                    sampler,
+                    ddim_eta,
+                    warm,
+                    noise_scale,
+                )| pb::Overrides {
+                    guidance_weight,
+                    denoising_steps,
+                    seed,
+                    candidates,
+                    sampler,
+                    ddim_eta,
+                    warm_start_steps: warm.0,
+                    warm_start_shift: warm.1,
+                    noise_scale,
                 },
             ),
     )

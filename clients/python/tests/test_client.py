@@ -58,6 +58,10 @@ def test_a_plan_has_its_shapes_and_is_the_same_for_the_same_seed(client, info):
     # Overrides and an explicit context reach the server.
     d = client.plan("default", s, [1.0, 1.0, 0.0], seed=7, sampler="ddim", ddim_eta=0.0, steps=5)
     assert np.all(np.isfinite(d.planned_states))
+    # The noise scale reaches the server: the same seed at two scales gives two plans.
+    quiet = client.plan("default", s, seed=7, noise_scale=0.0)
+    loud = client.plan("default", s, seed=7, noise_scale=1.0)
+    assert not np.array_equal(quiet.planned_states, loud.planned_states)
 
 
 @pytest.mark.parametrize(
@@ -81,6 +85,7 @@ def test_a_plan_has_its_shapes_and_is_the_same_for_the_same_seed(client, info):
         (lambda c, s: c.plan("default", s, steps=100000), grpc.StatusCode.INVALID_ARGUMENT, "steps"),
         (lambda c, s: c.plan("default", s, candidates=100000), grpc.StatusCode.INVALID_ARGUMENT, "candidates"),
         (lambda c, s: c.plan("default", s, ddim_eta=0.5), grpc.StatusCode.INVALID_ARGUMENT, "ddim"),
+        (lambda c, s: c.plan("default", s, noise_scale=-1.0), grpc.StatusCode.INVALID_ARGUMENT, "noise_scale"),
     ],
 )
 def test_each_bad_request_raises_with_its_code(client, info, call, code, words):

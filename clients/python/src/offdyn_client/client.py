@@ -167,6 +167,7 @@ def _overrides(
     ddim_eta: Optional[float] = None,
     warm_start_steps: Optional[int] = None,
     warm_start_shift: Optional[int] = None,
+    noise_scale: Optional[float] = None,
 ) -> Optional["pb.Overrides"]:
     fields: dict[str, Any] = {}
     if guidance is not None:
@@ -187,6 +188,8 @@ def _overrides(
         fields["warm_start_steps"] = int(warm_start_steps)
     if warm_start_shift is not None:
         fields["warm_start_shift"] = int(warm_start_shift)
+    if noise_scale is not None:
+        fields["noise_scale"] = float(noise_scale)
     return pb.Overrides(**fields) if fields else None
 
 
@@ -242,7 +245,9 @@ class PlannerClient:
         (``[return, dynamics_score, inverse_context]``; the target context ``[1, 1, 0]`` when
         ``None``). Overrides: ``guidance``, ``steps``, ``seed`` (the same seed, state and context
         give the same plan), ``candidates``, ``sampler`` (``"ddpm"`` or ``"ddim"``),
-        ``ddim_eta``. Raises :class:`PlannerError` with the server's code and message."""
+        ``ddim_eta``, ``noise_scale`` (the noise each reverse step adds, in ``[0, 10]``; 0: every
+        step lands on its posterior mean). Raises :class:`PlannerError` with the server's code and
+        message."""
         return _plan(self._call(self._stub.Plan, _request(model, state, context, overrides)))
 
     def list_models(self) -> list[ModelInfo]:
