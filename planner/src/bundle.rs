@@ -472,10 +472,7 @@ pub fn default_manifest(
     context_set: ContextSet,
 ) -> Manifest {
     let horizon = preset.horizon(env);
-    let diffusion = DiffusionConfig {
-        noise_scale: preset.planner_noise_scale(),
-        ..preset.diffusion()
-    };
+    let diffusion = preset.diffusion();
     let hidden = preset.context_hidden();
     let (classifier, inverse) = context_mlp_configs(obs_dim, act_dim, &hidden);
     let identity = |dim: usize| Normalizer {

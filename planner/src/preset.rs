@@ -97,19 +97,6 @@ impl Preset {
         }
     }
 
-    /// The reverse process's noise scale (`DiffusionConfig::noise_scale`) that the conditional
-    /// planner's bundles are written with: 0 for `cpu` (each reverse step lands on its posterior
-    /// mean; the initial noise stays random, so plans still differ by seed), chosen by score in
-    /// an evaluation-only A/B on trained bundles (docs/recipe.md, "The reverse process's
-    /// noise"); 1, the DDPM process of the paper, for `paper` and `tiny`. The value-guided
-    /// Diffuser baseline keeps [`Preset::diffusion`]'s 1.
-    pub fn planner_noise_scale(self) -> f32 {
-        match self {
-            Preset::Cpu => 0.0,
-            Preset::Tiny | Preset::Paper => 1.0,
-        }
-    }
-
     /// Hidden widths of the classifier and inverse-dynamics MLPs.
     pub fn context_hidden(self) -> Vec<usize> {
         match self {
