@@ -98,9 +98,10 @@ def grid_table(a):
             zero, one = (load(g)["mean"] for g in got)
             cells.setdefault(setting, []).append((zero, one))
 
-    def ms(xs):
+    def ms(xs, sign=""):
         m = statistics.mean(xs)
-        return f"{m:.1f} ± {statistics.stdev(xs) / len(xs) ** 0.5:.1f}" if len(xs) > 1 else f"{m:.1f}"
+        sem = f" ± {statistics.stdev(xs) / len(xs) ** 0.5:.1f}" if len(xs) > 1 else ""
+        return f"{m:{sign}.1f}{sem}"
 
     print("| setting | seeds | ours, noise 0 (per seed) | same bundles, noise 1 | paired difference | "
           "Table 1: ours (noise 1) | best baseline | target data | noise 0 above the best baseline / the data |")
@@ -119,12 +120,14 @@ def grid_table(a):
         above_d += bool(dd)
         ours = methods.get("ours", {}).get("mean")
         print(f"| {setting} | {len(xs)} | {ms(zero)} ({', '.join(f'{z:.1f}' for z in zero)}) | "
-              f"{ms([x[1] for x in xs])} | {ms([x[0] - x[1] for x in xs])} | "
+              f"{ms([x[1] for x in xs])} | {ms([x[0] - x[1] for x in xs], '+')} | "
               f"{f'{ours:.1f}' if ours is not None else '-'} | "
               f"{f'{best[1]:.1f} ({best[0]})' if best else '-'} | {f'{td:.1f}' if td is not None else '-'} | "
               f"{'yes' if b else 'no'} / {'yes' if dd else 'no'} |")
+    diffs = [x[0] - x[1] for xs in cells.values() for x in xs]
     print(f"\nNoise 0 above the best baseline in {above_b} of {len(cells)} settings, at or above the "
-          f"target data in {above_d} of {len(cells)}.")
+          f"target data in {above_d} of {len(cells)}. Paired over the {len(diffs)} bundles: "
+          f"{ms(diffs, '+')} points ({sum(d > 0 for d in diffs)} of {len(diffs)} better at 0).")
 
 
 if __name__ == "__main__":
