@@ -19,7 +19,6 @@ use std::fmt;
 use std::str::FromStr;
 
 use burn::module::Module;
-use burn::tensor::activation::sigmoid;
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
@@ -440,22 +439,8 @@ pub fn context_mlp_configs(
 }
 
 impl ContextModels {
-    /// Raw classifier probabilities `p_phi` for `n` transitions (normalized `s`, `a`, `s'`,
-    /// row-major).
-    pub fn classifier_probs(
-        &self,
-        s: &[f32],
-        a: &[f32],
-        s2: &[f32],
-        device: &Device,
-    ) -> Result<Vec<f32>, ModelError> {
-        let (o, act) = (self.obs_dim, self.act_dim);
-        let input = || classifier_input(s, a, s2, o, act);
-        self.over_rows(&self.classifier, s, 2 * o + act, input, sigmoid, device)
-    }
-
-    /// Raw classifier logits (`p_phi = sigmoid(logit)`) for `n` transitions, as
-    /// [`ContextModels::classifier_probs`].
+    /// Raw classifier logits (`p_phi = sigmoid(logit)`, [`sigmoid_f32`]) for `n` transitions
+    /// (normalized `s`, `a`, `s'`, row-major).
     pub fn classifier_logits(
         &self,
         s: &[f32],
