@@ -36,6 +36,12 @@ pub struct DiffusionConfig {
 /// The largest noise scale a request may ask for ([`crate::PlanOptions::noise_scale`]).
 pub const MAX_NOISE_SCALE: f32 = 10.0;
 
+/// Whether a request's noise scale is one the planner samples with: finite, within
+/// `[0, MAX_NOISE_SCALE]` (the one home of the range; the server checks it before queuing).
+pub fn noise_scale_in_range(n: f32) -> bool {
+    n.is_finite() && (0.0..=MAX_NOISE_SCALE).contains(&n)
+}
+
 impl DiffusionConfig {
     /// Check the values are usable.
     pub fn validate(&self) -> Result<(), ModelError> {

@@ -18,8 +18,8 @@ use crate::backend::Backend;
 use crate::bundle::{Manifest, PlannerParts, load_parts};
 use crate::context::ContextModels;
 use crate::diffusion::{
-    Denoiser, DiffusionConfig, Dims, MAX_NOISE_SCALE, SampleSpec, Sampler, join_trajectory, sample,
-    sample_warm, seeded_rngs, shift_plan, split_trajectory,
+    Denoiser, DiffusionConfig, Dims, MAX_NOISE_SCALE, SampleSpec, Sampler, join_trajectory,
+    noise_scale_in_range, sample, sample_warm, seeded_rngs, shift_plan, split_trajectory,
 };
 use crate::error::ModelError;
 use crate::unet::{N_CONTEXTS, TemporalUnet};
@@ -97,7 +97,7 @@ impl DiffusionPlanner {
             return bad(e.to_string());
         }
         let noise = o.noise_scale.unwrap_or(m.diffusion.noise_scale);
-        if !(noise.is_finite() && (0.0..=MAX_NOISE_SCALE).contains(&noise)) {
+        if !noise_scale_in_range(noise) {
             return bad(format!(
                 "noise scale {noise} must be finite and within [0, {MAX_NOISE_SCALE}]"
             ));

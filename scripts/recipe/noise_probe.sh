@@ -7,8 +7,10 @@
 #   scripts/recipe/noise_probe.sh BUNDLE SETTING OUT SCALE [offdyn-client eval flags...]
 #
 # Writes the copy to OUT.bundle and the evaluation to OUT. Knobs: OFFDYN_BIN (as probe.sh).
+# Serving a copy works with binaries from before the per-request option; with a current binary
+# `scripts/recipe/probe.sh BUNDLE SETTING OUT --noise-scale SCALE` asks for the same per request.
 set -euo pipefail
-[[ $# -ge 4 ]] || { sed -n 2,9p "$0" >&2; exit 2; }
+[[ $# -ge 4 ]] || { sed -n 2,11p "$0" >&2; exit 2; }
 b="$1"; setting="$2"; out="$3"; scale="$4"; shift 4
 copy="$out.bundle"
 rm -rf "$copy"; cp -r "$b" "$copy"

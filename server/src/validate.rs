@@ -1,7 +1,7 @@
 //! Validation of a domain [`PlanRequest`] against the model it is addressed to and the
 //! server's limits. Runs before a request is queued, so a bad request never reaches a batch.
 
-use offdyn_planner::diffusion::MAX_NOISE_SCALE;
+use offdyn_planner::diffusion::{MAX_NOISE_SCALE, noise_scale_in_range};
 use offdyn_planner::{ModelInfo, PlanOptions, PlanRequest, PlannerKind};
 
 use crate::config::Limits;
@@ -44,7 +44,7 @@ pub fn validate_sampling(
         ));
     }
     if let Some(n) = options.noise_scale
-        && !(n.is_finite() && (0.0..=MAX_NOISE_SCALE).contains(&n))
+        && !noise_scale_in_range(n)
     {
         return bad(format!(
             "overrides.noise_scale is {n}; it must be finite and within [0, {MAX_NOISE_SCALE}]"
