@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 
 use offdyn_models::PlanJob;
-use offdyn_models::train::{TrainConfig, run_algorithm1_on};
+use offdyn_models::train::{AucStop, TrainConfig, run_algorithm1_on};
 use offdyn_models::{ModelError, PlanRequest, Preset, TARGET_CONTEXT, load_planner};
 
 mod common;
@@ -54,6 +54,23 @@ fn bad_configs_are_refused_before_training() {
     let mut c = config(tmp.path());
     c.denoiser.batch_size = 3;
     assert!(config_error(&c).contains("even"));
+    let stop = |auc, check_every, max_steps| {
+        Some(AucStop {
+            auc,
+            check_every,
+            max_steps,
+        })
+    };
+    let mut c = config(tmp.path());
+    c.classifier.until_auc = stop(0.4, 10, 100);
+    assert!(config_error(&c).contains("until_auc.auc"));
+    c.classifier.until_auc = stop(0.9, 0, 100);
+    assert!(config_error(&c).contains("check_every"));
+    c.classifier.until_auc = stop(0.9, 10, c.classifier.steps - 1);
+    assert!(config_error(&c).contains("max_steps"));
+    let mut c = config(tmp.path());
+    c.inverse.until_auc = stop(0.9, 10, 100);
+    assert!(config_error(&c).contains("only the classifier"));
 
     // Unknown fields in a config file.
     let path = tmp.path().join("cfg.json");
@@ -444,4 +461,87 @@ fn a_snapshot_holds_the_bundle_of_a_run_that_long() {
     assert!(config_error(&bad).contains("strictly increasing"));
     bad.denoiser.snapshots = vec![12];
     assert!(config_error(&bad).contains("below denoiser.steps"));
+}
+
+/// The classifier's budget by AUC (`until_auc`): a goal met at `steps` trains the fixed-budget
+/// classifier, update for update; a goal never met runs to `max_steps`, and a run paused in
+/// those extra updates resumes to the uninterrupted run's weights.
+#[test]
+fn classifier_budget_by_auc_stops_at_the_goal_or_the_cap_and_resumes() {
+    let _serial = serial();
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let src = dataset(4, 12, 0.3, 1, "hopper");
+    let tgt = dataset(2, 12, 0.1, 2, "hopper");
+    let cfg = |name: &str, until_auc: Option<AucStop>| {
+        let mut c = config(&tmp.path().join(name));
+        c.classifier.steps = 40;
+        c.inverse.steps = 2;
+        c.denoiser.steps = 2;
+        c.classifier.until_auc = until_auc;
+        c
+    };
+    let train = |c: &TrainConfig, s: &offdyn_data::Dataset, t: &offdyn_data::Dataset, budget| {
+        run_algorithm1_on(
+            c,
+            s.clone(),
+            t.clone(),
+            serde_json::Value::Null,
+            opts(budget),
+        )
+    };
+    let report = |c: &TrainConfig| -> serde_json::Value {
+        let text = std::fs::read_to_string(c.run_dir.join("summary.json")).expect("summary");
+        serde_json::from_str::<serde_json::Value>(&text).expect("json")["context_models"].clone()
+    };
+    let device = Default::default();
+    let classifier = |bundle: &std::path::Path| {
+        let parts = offdyn_models::bundle::load_parts(bundle, &device).expect("load");
+        offdyn_models::params::collect_params(&parts.context.classifier)
+    };
+
+    let fixed = cfg("fixed", None);
+    let fixed_bundle = train(&fixed, &src, &tgt, None).expect("fixed budget");
+    let fixed_auc = report(&fixed)["classifier_auc"].as_f64().expect("auc");
+    assert_eq!(report(&fixed)["classifier_steps"], 40);
+
+    // Met at the first check (the goal is the fixed run's own AUC): the same classifier.
+    assert!(
+        fixed_auc > 0.5,
+        "40 updates separate the two datasets: {fixed_auc}"
+    );
+    let met = cfg(
+        "met",
+        Some(AucStop {
+            auc: fixed_auc,
+            check_every: 20,
+            max_steps: 100,
+        }),
+    );
+    let bundle = train(&met, &src, &tgt, None).expect("goal met");
+    assert_eq!(report(&met)["classifier_steps"], 40);
+    assert_eq!(classifier(&bundle), classifier(&fixed_bundle));
+
+    // Never met: one dataset as both domains ties every logit, AUC 0.5 < 1, so the checks at
+    // 40, 60 and 80 fail and the cap stops it at 100.
+    let never = Some(AucStop {
+        auc: 1.0,
+        check_every: 20,
+        max_steps: 100,
+    });
+    let whole = cfg("whole", never.clone());
+    let whole_bundle = train(&whole, &src, &src, None).expect("to the cap");
+    assert_eq!(report(&whole)["classifier_steps"], 100);
+    assert!((report(&whole)["classifier_auc"].as_f64().expect("auc") - 0.5).abs() < 1e-9);
+
+    // Paused at update 50, past `steps` and between two checks, then resumed.
+    let paused = cfg("paused", never);
+    match train(&paused, &src, &src, Some(50)) {
+        Err(ModelError::Paused { stage, step }) => {
+            assert_eq!((stage.as_str(), step), ("classifier", 50))
+        }
+        other => panic!("expected a pause, got {other:?}"),
+    }
+    let resumed = train(&paused, &src, &src, None).expect("resume");
+    assert_eq!(report(&paused)["classifier_steps"], 100);
+    assert_eq!(classifier(&resumed), classifier(&whole_bundle));
 }

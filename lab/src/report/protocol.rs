@@ -187,7 +187,13 @@ pub(crate) fn protocol(w: &mut String, runs: &[FoundRun]) -> Result<()> {
                 r.run.spec.key.method,
                 r.run.spec.key.setting.split('-').next().unwrap_or_default(),
                 c.preset,
-                c.classifier.steps,
+                match &c.classifier.until_auc {
+                    None => c.classifier.steps.to_string(),
+                    Some(stop) => format!(
+                        "{} (then on, checked every {}, to AUC {} or {} at most)",
+                        c.classifier.steps, stop.check_every, stop.auc, stop.max_steps
+                    ),
+                },
                 c.inverse.steps,
                 c.denoiser.steps,
                 c.denoiser.batch_size,

@@ -52,8 +52,11 @@ pub fn run_algorithm1_on(
     let source = Prepared::new(source, horizon, &obs_n, &act_n);
     let target = Prepared::new(target, horizon, &obs_n, &act_n);
 
-    let models = train_context_models(&run, cfg, &source, &target, &plain)?;
-    let report = context_model_report(&models, &source, &target, &plain)?;
+    let trained = train_context_models(&run, cfg, &source, &target, &plain)?;
+    let models = trained.models;
+    let mut report = context_model_report(&models, &source, &target, &plain)?;
+    report["classifier_steps"] = trained.classifier_steps.into();
+    report["inverse_steps"] = trained.inverse_steps.into();
     run.log(serde_json::json!({"stage": "eval", "context_models": report}))?;
     let contexts = compute_contexts(&models, cfg, &source, &target, &plain)?;
 

@@ -24,6 +24,26 @@ pub struct MlpStageConfig {
     pub lr: f64,
     /// Hidden widths (paper: `[32, 32]`).
     pub hidden: Vec<usize>,
+    /// The classifier only: keep fitting past `steps` until it separates the two datasets
+    /// (absent: exactly `steps` updates).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub until_auc: Option<AucStop>,
+}
+
+/// A classifier budget set by how well it separates the datasets rather than by a count: after
+/// its `steps` updates the classifier's AUC over the training transitions (source against
+/// target, [`crate::train::auc`]) is checked every `check_every` updates, and fitting stops at
+/// the first check that reaches `auc`, or at `max_steps`. A classifier that already separates
+/// the domains at `steps` is the fixed-budget one, update for update; a weak one trains on.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AucStop {
+    /// The AUC at which fitting stops, in (0.5, 1].
+    pub auc: f64,
+    /// Updates between two checks after the first, positive.
+    pub check_every: usize,
+    /// Updates at most, at least `steps`.
+    pub max_steps: usize,
 }
 
 /// Settings of the denoiser stage.
@@ -251,6 +271,7 @@ impl TrainConfig {
             batch_size: if preset == Preset::Tiny { 32 } else { 256 },
             lr: 1e-3,
             hidden: preset.context_hidden(),
+            until_auc: None,
         };
         TrainConfig {
             env: env.to_string(),
@@ -367,6 +388,26 @@ impl TrainConfig {
                 return bad(format!(
                     "{name}.hidden must be non-empty and positive, got {:?}",
                     s.hidden
+                ));
+            }
+        }
+        if self.inverse.until_auc.is_some() {
+            return bad("inverse.until_auc: only the classifier's budget can be set by AUC".into());
+        }
+        if let Some(stop) = &self.classifier.until_auc {
+            if !(stop.auc > 0.5 && stop.auc <= 1.0) {
+                return bad(format!(
+                    "classifier.until_auc.auc must be in (0.5, 1], got {}",
+                    stop.auc
+                ));
+            }
+            if stop.check_every == 0 {
+                return bad("classifier.until_auc.check_every must be positive, got 0".into());
+            }
+            if stop.max_steps < self.classifier.steps {
+                return bad(format!(
+                    "classifier.until_auc.max_steps ({}) must be at least classifier.steps ({})",
+                    stop.max_steps, self.classifier.steps
                 ));
             }
         }

@@ -64,6 +64,8 @@ fn gather_rows(src: &[f32], dim: usize, idx: &[usize], out: &mut Vec<f32>) {
     }
 }
 
+/// Fit one MLP stage; returns the model and the updates it took (`scfg.steps`, or more under
+/// the classifier's `until_auc`).
 fn fit_mlp(
     run: &RunDir,
     stage: &str,
@@ -72,13 +74,13 @@ fn fit_mlp(
     scfg: &MlpStageConfig,
     cfg: &TrainConfig,
     plain: &Device,
-) -> Result<Mlp, ModelError> {
+) -> Result<(Mlp, usize), ModelError> {
     let device = plain.clone().autodiff();
     let state = read_state(run, stage)?;
     let dir = run.stage_dir(stage);
-    if let Some(StageState { done: true, .. }) = state {
+    if let Some(StageState { done: true, step }) = state {
         tracing::info!(stage, "loading finished stage from its checkpoint");
-        return load_into(&dir.join("model.bpk"), mcfg.init(plain));
+        return Ok((load_into(&dir.join("model.bpk"), mcfg.init(plain))?, step));
     }
     device.seed(cfg.seed ^ hash_str(stage));
     let mut model = mcfg.init(&device);
@@ -96,7 +98,11 @@ fn fit_mlp(
         }
     };
     let b = scfg.batch_size;
-    for step in start..scfg.steps {
+    let mut step = start;
+    loop {
+        if step >= scfg.steps && !keep_fitting(&task, scfg, step, &model, mcfg, plain, &bar)? {
+            break;
+        }
         if !run.take_step() {
             save_progress(run, stage, step, &model, &optim, Vec::new())?;
             bar.finish_and_clear();
@@ -156,9 +162,11 @@ fn fit_mlp(
         let grads = GradientsParams::from_grads(loss.backward(), &model);
         model = optim.step(scfg.lr, model, grads);
         bar.inc(1);
-        if done.is_multiple_of(cfg.checkpoint_every) && done < scfg.steps {
+        let last = scfg.until_auc.as_ref().map_or(scfg.steps, |s| s.max_steps);
+        if done.is_multiple_of(cfg.checkpoint_every) && done < last {
             save_progress(run, stage, done, &model, &optim, Vec::new())?;
         }
+        step = done;
     }
     bar.finish_and_clear();
     let out = plain_mlp(&model, mcfg, plain)?;
@@ -169,13 +177,72 @@ fn fit_mlp(
             "model.bpk",
             record_to_bytes(plain_mlp(&model, mcfg, plain)?)?,
         )],
-        &StageState {
-            step: scfg.steps,
-            done: true,
-        },
+        &StageState { step, done: true },
     )?;
     plot_stage(run, stage);
-    Ok(out)
+    Ok((out, step))
+}
+
+/// Whether a stage that has done its `scfg.steps` (`step` updates so far) fits on: only the
+/// classifier under `until_auc`, below `max_steps`, at a check whose AUC is short of the goal.
+/// The check depends on the weights alone, so a resumed run decides as the uninterrupted one.
+fn keep_fitting(
+    task: &MlpTask<'_>,
+    scfg: &MlpStageConfig,
+    step: usize,
+    model: &Mlp,
+    mcfg: &MlpConfig,
+    plain: &Device,
+    bar: &indicatif::ProgressBar,
+) -> Result<bool, ModelError> {
+    let (Some(stop), MlpTask::Classifier { source, target }) = (&scfg.until_auc, task) else {
+        return Ok(false);
+    };
+    if step >= stop.max_steps {
+        return Ok(false);
+    }
+    if !(step - scfg.steps).is_multiple_of(stop.check_every) {
+        return Ok(true);
+    }
+    let auc = classifier_auc(&plain_mlp(model, mcfg, plain)?, source, target, plain)?;
+    let go_on = auc < stop.auc;
+    tracing::info!(step, auc, goal = stop.auc, go_on, "classifier AUC check");
+    if go_on {
+        bar.set_length(stop.max_steps as u64);
+    }
+    Ok(go_on)
+}
+
+/// The classifier's AUC over every training transition, target (label 1) against source
+/// (label 0), from its logits (the sigmoid is monotone).
+pub fn classifier_auc(
+    classifier: &Mlp,
+    source: &Prepared,
+    target: &Prepared,
+    device: &Device,
+) -> Result<f64, ModelError> {
+    let logits = |d: &Prepared| -> Result<Vec<f32>, ModelError> {
+        let (o, a) = (d.data.obs_dim, d.data.act_dim);
+        let n = d.data.len();
+        let mut out = Vec::with_capacity(n);
+        for i in (0..n).step_by(4096) {
+            let j = (i + 4096).min(n);
+            let x = classifier_input(
+                &d.obs[i * o..j * o],
+                &d.act[i * a..j * a],
+                &d.next_obs[i * o..j * o],
+                o,
+                a,
+            );
+            out.extend(to_vec(classifier.forward(tensor2(
+                x,
+                [j - i, 2 * o + a],
+                device,
+            )))?);
+        }
+        Ok(out)
+    };
+    Ok(super::eval::auc(&logits(target)?, &logits(source)?))
 }
 
 /// A stable per-stage seed offset (FNV-1a of `s`).
@@ -186,6 +253,17 @@ pub fn hash_str(s: &str) -> u64 {
     })
 }
 
+/// The fitted context models and the updates each took.
+#[derive(Debug)]
+pub struct TrainedContextModels {
+    /// Both models.
+    pub models: ContextModels,
+    /// The classifier's updates (more than its `steps` under `until_auc`).
+    pub classifier_steps: usize,
+    /// The inverse model's updates.
+    pub inverse_steps: usize,
+}
+
 /// Algorithm 1, lines 3-5: fit the dynamics classifier over source ∪ target (balanced batches)
 /// and the inverse model over target. Resumable per stage.
 pub fn train_context_models(
@@ -194,11 +272,11 @@ pub fn train_context_models(
     source: &Prepared,
     target: &Prepared,
     device: &Device,
-) -> Result<ContextModels, ModelError> {
+) -> Result<TrainedContextModels, ModelError> {
     let (o, a) = (target.data.obs_dim, target.data.act_dim);
     let (ccfg, _) = context_mlp_configs(o, a, &cfg.classifier.hidden);
     let (_, icfg) = context_mlp_configs(o, a, &cfg.inverse.hidden);
-    let classifier = fit_mlp(
+    let (classifier, classifier_steps) = fit_mlp(
         run,
         "classifier",
         MlpTask::Classifier { source, target },
@@ -207,7 +285,7 @@ pub fn train_context_models(
         cfg,
         device,
     )?;
-    let inverse = fit_mlp(
+    let (inverse, inverse_steps) = fit_mlp(
         run,
         "inverse",
         MlpTask::Inverse { target },
@@ -216,11 +294,15 @@ pub fn train_context_models(
         cfg,
         device,
     )?;
-    Ok(ContextModels {
-        classifier,
-        inverse,
-        obs_dim: o,
-        act_dim: a,
+    Ok(TrainedContextModels {
+        models: ContextModels {
+            classifier,
+            inverse,
+            obs_dim: o,
+            act_dim: a,
+        },
+        classifier_steps,
+        inverse_steps,
     })
 }
 
@@ -262,6 +344,18 @@ pub fn transition_outputs(
 /// How many knots the rank form of the dynamics score records (`dynamics_reference: rank`):
 /// the quantiles at every 1/128 of the balanced window distribution.
 pub const DYNAMICS_RANK_KNOTS: usize = 129;
+
+/// Each window's mean of `value` (a function of the transition's index) over its valid
+/// transitions; `None` for a window with none.
+fn window_means(d: &Prepared, value: impl Fn(usize) -> f32) -> Vec<Option<f32>> {
+    (0..d.windows.len())
+        .map(|w| {
+            let start = d.windows.windows[w].start;
+            let n = d.windows.valid_len(w);
+            (n > 0).then(|| (start..start + n).map(&value).sum::<f32>() / n as f32)
+        })
+        .collect()
+}
 
 /// Contexts of every training window, computed once.
 #[derive(Debug, Clone)]
@@ -309,21 +403,12 @@ pub fn compute_contexts(
     stats.inverse_min = imin;
     stats.inverse_max = imax;
 
-    // Per-window mean log-ratio (Eq. 4 with kappa = 1) to fit kappa.
+    // Per-window mean log-ratio (Eq. 4 with kappa = 1) to fit kappa; a window without valid
+    // transitions reads 0.
     let mean_ratio = |d: &Prepared, out: &TransitionOutputs, st: &ContextStats| -> Vec<f32> {
-        (0..d.windows.len())
-            .map(|w| {
-                let start = d.windows.windows[w].start;
-                let n = d.windows.valid_len(w);
-                if n == 0 {
-                    return 0.0;
-                }
-                let s: f32 = out.p[start..start + n]
-                    .iter()
-                    .map(|&p| dynamics_log_ratio(st.p_target(p), st.eps))
-                    .sum();
-                s / n as f32
-            })
+        window_means(d, |i| dynamics_log_ratio(st.p_target(out.p[i]), st.eps))
+            .into_iter()
+            .map(|m| m.unwrap_or(0.0))
             .collect()
     };
     let sr = mean_ratio(source, &so, &stats);
@@ -358,12 +443,9 @@ pub fn compute_contexts(
         // The rank form's knots: each window's mean logit, source and target weighted equally
         // (the denoiser's batches are half of each).
         let mean_logit = |d: &Prepared, out: &TransitionOutputs| -> Vec<f32> {
-            (0..d.windows.len())
-                .filter_map(|w| {
-                    let start = d.windows.windows[w].start;
-                    let n = d.windows.valid_len(w);
-                    (n > 0).then(|| out.logit[start..start + n].iter().sum::<f32>() / n as f32)
-                })
+            window_means(d, |i| out.logit[i])
+                .into_iter()
+                .flatten()
                 .collect()
         };
         let knots = dynamics_rank_knots(

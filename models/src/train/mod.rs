@@ -44,13 +44,14 @@ pub(crate) use checkpoint::{LossWindow, resume_progress, save_progress, with_par
 pub use checkpoint::{StageState, adam, load_into, read_state, record_to_bytes, save_checkpoint};
 pub(crate) use config::read_json_config;
 pub use config::{
-    CPU_CONTEXT_STEPS, CPU_DENOISER_STEPS, CPU_DENOISER_STEPS_CHEETAH, CPU_EMA_DECAY,
+    AucStop, CPU_CONTEXT_STEPS, CPU_DENOISER_STEPS, CPU_DENOISER_STEPS_CHEETAH, CPU_EMA_DECAY,
     CPU_EMA_EVERY, CPU_EMA_START, DenoiserStageConfig, DynamicsReference, LrSchedule,
     MlpStageConfig, ReturnFloor, TrainConfig, TrainOverrides,
 };
 pub use context::{
-    DYNAMICS_RANK_KNOTS, TransitionOutputs, WindowContexts, compute_contexts, context_ranges,
-    hash_str, train_context_models, transition_outputs, window_row,
+    DYNAMICS_RANK_KNOTS, TrainedContextModels, TransitionOutputs, WindowContexts, classifier_auc,
+    compute_contexts, context_ranges, hash_str, train_context_models, transition_outputs,
+    window_row,
 };
 pub use dataset::{Prepared, check_dataset, fit_normalizers, read_dataset};
 pub(crate) use dataset::{dataset_entry, fit_normalizers_over};
