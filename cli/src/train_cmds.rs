@@ -59,7 +59,8 @@ pub struct TrainArgs {
     /// Override the denoiser's number of updates.
     #[arg(long)]
     denoiser_steps: Option<usize>,
-    /// Override the classifier's and inverse model's number of updates.
+    /// Override the classifier's and inverse model's number of updates: exactly N each (the
+    /// cpu preset's classifier otherwise fits on past its 3,000 until its AUC reaches 0.99).
     #[arg(long)]
     context_steps: Option<usize>,
     /// burn backend to train on: flex (the default, pure-Rust CPU; the fastest measured here,

@@ -241,13 +241,11 @@ impl ContextStats {
     pub fn window_dynamics_score(&self, logits: &[f32]) -> f32 {
         match &self.dynamics_ranks {
             Some(knots) => ranked_dynamics_score(logits, knots),
-            None => {
-                let pt: Vec<f32> = logits
-                    .iter()
-                    .map(|&z| self.p_target(sigmoid_f32(z)))
-                    .collect();
-                dynamics_score(&pt, self.eps, self.kappa)
-            }
+            None => dynamics_score_of(
+                logits.iter().map(|&z| self.p_target(sigmoid_f32(z))),
+                self.eps,
+                self.kappa,
+            ),
         }
     }
 
@@ -311,16 +309,26 @@ pub fn dynamics_log_ratio(p_target: f32, eps: f32) -> f32 {
     (p_target + eps).ln() - (1.0 - p_target + eps).ln()
 }
 
-// Eq. 4: dynamics score
 /// Eq. 4, the dynamics score of a window from its per-transition `P_target`:
 /// `(1 / (kappa H)) sum_t [log(P_target,t + eps) - log(P_source,t + eps)]`, clamped to `[-1, 1]`.
 /// `H` is the number of (real) transitions given. An empty window scores 0.
 pub fn dynamics_score(p_target: &[f32], eps: f32, kappa: f32) -> f32 {
-    if p_target.is_empty() {
+    dynamics_score_of(p_target.iter().copied(), eps, kappa)
+}
+
+// Eq. 4: dynamics score
+/// [`dynamics_score`] over the window's `P_target` as they are computed, without a buffer.
+pub fn dynamics_score_of(
+    p_target: impl ExactSizeIterator<Item = f32>,
+    eps: f32,
+    kappa: f32,
+) -> f32 {
+    let h = p_target.len();
+    if h == 0 {
         return 0.0;
     }
-    let sum: f32 = p_target.iter().map(|&p| dynamics_log_ratio(p, eps)).sum();
-    (sum / (kappa * p_target.len() as f32)).clamp(-1.0, 1.0)
+    let sum: f32 = p_target.map(|p| dynamics_log_ratio(p, eps)).sum();
+    (sum / (kappa * h as f32)).clamp(-1.0, 1.0)
 }
 
 /// The logistic function of one logit (the classifier's output layer).

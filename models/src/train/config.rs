@@ -173,7 +173,8 @@ pub struct TrainOverrides {
     pub seed: Option<u64>,
     /// The denoiser's updates.
     pub denoiser_steps: Option<usize>,
-    /// The classifier's and the inverse model's updates (both).
+    /// The classifier's and the inverse model's updates (both, exactly: the classifier's
+    /// `until_auc` is dropped).
     pub context_steps: Option<usize>,
 }
 
@@ -250,6 +251,18 @@ pub const CPU_EMA_START: usize = 1_000;
 /// `cpu` preset: classifier and inverse-model updates each.
 pub const CPU_CONTEXT_STEPS: usize = 3_000;
 
+/// `cpu` preset: the classifier fits on past [`CPU_CONTEXT_STEPS`] until its in-sample AUC
+/// reaches 0.99 (checked every 1,000 updates, at most 30,000). Where 3,000 updates already
+/// separate the domains (AUC 0.99-1.0 on seven of the nine settings) nothing changes; more
+/// updates there saturate the dynamics score and cost hopper-foot-friction; where they do not
+/// (walker2d-foot-gear 0.954, hopper-torso-stiffness 0.815) the longer fit is the measured gain
+/// of docs/recipe.md ("The classifier's budget").
+pub const CPU_CLASSIFIER_UNTIL_AUC: AucStop = AucStop {
+    auc: 0.99,
+    check_every: 1_000,
+    max_steps: 30_000,
+};
+
 impl TrainConfig {
     /// Defaults of `preset` (paper: Diffuser's and the paper's numbers; cpu: the recipe
     /// measured on this machine, [`cpu_denoiser_steps`] updates at lr 1e-3 with an EMA sized
@@ -285,7 +298,10 @@ impl TrainConfig {
             diffusion_steps: None,
             predict_epsilon: false,
             guidance: 0.9,
-            classifier: mlp.clone(),
+            classifier: MlpStageConfig {
+                until_auc: (preset == Preset::Cpu).then_some(CPU_CLASSIFIER_UNTIL_AUC),
+                ..mlp.clone()
+            },
             inverse: mlp,
             denoiser: DenoiserStageConfig {
                 steps: den_steps,
@@ -346,7 +362,9 @@ impl TrainConfig {
             self.denoiser.steps = n;
         }
         if let Some(n) = o.context_steps {
+            // Exactly `n` updates each: a classifier budget by AUC no longer applies.
             self.classifier.steps = n;
+            self.classifier.until_auc = None;
             self.inverse.steps = n;
         }
         self.validate()?;
@@ -501,6 +519,33 @@ pub(crate) fn read_json_config<T: DeserializeOwned>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_cpu_preset_sets_the_classifier_budget_by_auc_and_a_fixed_count_drops_it() {
+        let cpu = TrainConfig::new("hopper", "s".into(), "t".into(), "r".into(), Preset::Cpu);
+        assert_eq!(cpu.classifier.until_auc, Some(CPU_CLASSIFIER_UNTIL_AUC));
+        assert_eq!(cpu.inverse.until_auc, None);
+        cpu.validate().expect("the preset is valid");
+        for preset in [Preset::Tiny, Preset::Paper] {
+            let c = TrainConfig::new("hopper", "s".into(), "t".into(), "r".into(), preset);
+            assert_eq!(c.classifier.until_auc, None, "{preset:?}");
+        }
+        // `--context-steps 50000`: exactly that many, above the rule's cap, and valid.
+        let fixed = cpu
+            .with_overrides(&TrainOverrides {
+                context_steps: Some(50_000),
+                ..Default::default()
+            })
+            .expect("valid");
+        assert_eq!(fixed.classifier.steps, 50_000);
+        assert_eq!(fixed.classifier.until_auc, None);
+        // Configs written before the rule read without it, and write without it.
+        let mut v = serde_json::to_value(&fixed.classifier).unwrap();
+        assert!(v.get("until_auc").is_none());
+        v.as_object_mut().unwrap().remove("until_auc");
+        let back: MlpStageConfig = serde_json::from_value(v).unwrap();
+        assert_eq!(back.until_auc, None);
+    }
 
     #[test]
     fn the_cosine_schedule_warms_up_peaks_and_decays_to_zero_and_constant_stays() {

@@ -44,9 +44,9 @@ pub(crate) use checkpoint::{LossWindow, resume_progress, save_progress, with_par
 pub use checkpoint::{StageState, adam, load_into, read_state, record_to_bytes, save_checkpoint};
 pub(crate) use config::read_json_config;
 pub use config::{
-    AucStop, CPU_CONTEXT_STEPS, CPU_DENOISER_STEPS, CPU_DENOISER_STEPS_CHEETAH, CPU_EMA_DECAY,
-    CPU_EMA_EVERY, CPU_EMA_START, DenoiserStageConfig, DynamicsReference, LrSchedule,
-    MlpStageConfig, ReturnFloor, TrainConfig, TrainOverrides,
+    AucStop, CPU_CLASSIFIER_UNTIL_AUC, CPU_CONTEXT_STEPS, CPU_DENOISER_STEPS,
+    CPU_DENOISER_STEPS_CHEETAH, CPU_EMA_DECAY, CPU_EMA_EVERY, CPU_EMA_START, DenoiserStageConfig,
+    DynamicsReference, LrSchedule, MlpStageConfig, ReturnFloor, TrainConfig, TrainOverrides,
 };
 pub use context::{
     DYNAMICS_RANK_KNOTS, TrainedContextModels, TransitionOutputs, WindowContexts, classifier_auc,
