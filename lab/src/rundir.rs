@@ -64,6 +64,39 @@ impl RunSpec {
         }
         a == *other
     }
+
+    /// Whether the run of `self`, whose directory is `dir`, trains what `other` trains:
+    /// [`RunSpec::same_training_as`], or `other` differs only by a classifier budget set by AUC
+    /// (`classifier.until_auc`) that `self` was trained without, at the same `steps`, and the
+    /// classifier `self` trained had already reached its goal (`classifier_auc` of
+    /// `dir/train/summary.json`). The rule then stops at its first check and trains `self`'s run
+    /// update for update, so a preset that adds it leaves those runs valid.
+    pub fn trains_as(&self, other: &RunSpec, dir: &Path) -> bool {
+        if self.same_training_as(other) {
+            return true;
+        }
+        let (TrainSpec::Diffusion(x), TrainSpec::Diffusion(y)) = (&self.train, &other.train) else {
+            return false;
+        };
+        let (None, Some(stop)) = (&x.classifier.until_auc, &y.classifier.until_auc) else {
+            return false;
+        };
+        if x.classifier.steps != y.classifier.steps {
+            return false;
+        }
+        let auc = std::fs::read(dir.join("train").join("summary.json"))
+            .ok()
+            .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
+            .and_then(|v| v["context_models"]["classifier_auc"].as_f64());
+        if !auc.is_some_and(|auc| auc >= stop.auc) {
+            return false;
+        }
+        let mut a = self.clone();
+        if let TrainSpec::Diffusion(c) = &mut a.train {
+            c.classifier.until_auc = Some(stop.clone());
+        }
+        a.same_training_as(other)
+    }
 }
 
 /// Who started a run.

@@ -99,5 +99,5 @@ pub(crate) fn same_training(grid: &Grid, key: &RunKey, dir: &Path) -> Result<boo
     }
     let old: RunFile = read_json(&path)?;
     let spec = resolve(grid, key, dir)?;
-    Ok(old.spec.same_training_as(&spec))
+    Ok(old.spec.trains_as(&spec, dir))
 }

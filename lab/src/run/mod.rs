@@ -130,7 +130,7 @@ fn execute(
     let run_file = if run_path.is_file() {
         let mut old: RunFile = read_json(&run_path)?;
         if old.spec != *spec {
-            if !old.spec.same_training_as(spec) {
+            if !old.spec.trains_as(spec, dir) {
                 bail!(
                     "{} holds a different run (the grid or budget changed); move it away or \
                      use another --runs-dir",

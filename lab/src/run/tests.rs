@@ -82,6 +82,44 @@ fn tiny_grid(root: &Path) -> Grid {
     }
 }
 
+/// A preset that adds a classifier budget by AUC leaves valid the runs whose fixed-budget
+/// classifier had met its goal (the rule would have stopped at once), and only those.
+#[test]
+fn a_classifier_budget_by_auc_the_run_had_met_leaves_it_valid() {
+    let root = tempfile::tempdir().unwrap();
+    let grid = tiny_grid(root.path());
+    let key = RunKey {
+        setting: "hopper-leg-size".into(),
+        method: Method::Ours,
+        seed: 0,
+    };
+    let dir = root.path().join("run");
+    let old = crate::spec::resolve(&grid, &key, &dir).unwrap();
+    let with_rule = |edit: &dyn Fn(&mut offdyn_models::train::TrainConfig)| {
+        let mut s = old.clone();
+        if let TrainSpec::Diffusion(c) = &mut s.train {
+            c.classifier.until_auc = Some(offdyn_models::train::CPU_CLASSIFIER_UNTIL_AUC);
+            edit(c);
+        }
+        s
+    };
+    let new = with_rule(&|_| {});
+    assert!(!old.same_training_as(&new));
+    let write_auc = |auc: f64| {
+        std::fs::create_dir_all(dir.join("train")).unwrap();
+        let summary = serde_json::json!({"context_models": {"classifier_auc": auc}});
+        std::fs::write(dir.join("train/summary.json"), summary.to_string()).unwrap();
+    };
+    assert!(!old.trains_as(&new, &dir), "no training summary: not known");
+    write_auc(0.995);
+    assert!(old.trains_as(&new, &dir));
+    assert!(old.trains_as(&old, &dir));
+    assert!(!old.trains_as(&with_rule(&|c| c.classifier.steps += 1), &dir));
+    assert!(!old.trains_as(&with_rule(&|c| c.denoiser.steps += 1), &dir));
+    write_auc(0.98);
+    assert!(!old.trains_as(&new, &dir), "the rule would have trained on");
+}
+
 #[test]
 fn grid_order_is_seed_first_and_bad_settings_are_named() {
     let mut g = tiny_grid(tempfile::tempdir().unwrap().path());
