@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """The context models' training budget A/B, from the committed summaries.
 
-    scripts/recipe/context_budget_table.py [--probes DIR] [--runs DIR] [--retrain DIR]
+    scripts/recipe/context_budget_table.py [--probes DIR] [--runs DIR...] [--retrain DIR]
 
 Each probe directory DIR/<name>/ (scripts/recipe/train-probe.sh with TRAIN_ARGS
 "--context-steps N", named <setting>-ctx<N/1000>k-s<seed>; or with PATCH setting only the
@@ -10,7 +10,9 @@ inverse model's or only the classifier's steps to N, named <setting>-inv<N/1000>
 PATCH '{"denoiser": {"dynamics_reference": "rank"}}') holds train/summary.json and eval/summary.json. Prints per setting and budget the classifier's AUC, the target inverse
 model's MSE, the median target window's dynamics score, the training CPU and the score of
 each seed at [1, 1, 0], then the mean and standard error over seeds, beside the headline
-grid's runs of the method at the preset's 3,000 updates (RUNS/<setting>__ours__seed<k>/) and
+grid's runs of the method at the preset's 3,000 updates (RUNS/<setting>__ours__seed<k>/, each
+seed from the first RUNS directory that holds it: by default headline-cls3k/, where the cells
+the grid trained again with the classifier's AUC budget keep their fixed-budget runs) and
 the same cells trained again by the probes' binary (RETRAIN/, the headline block's seed 0).
 Where a probe also holds eval-id-median/ (scripts/recipe/probe.sh with --context
 1,1,<the median target window's inverse context>), a second table gives those scores.
@@ -36,7 +38,8 @@ def mean_sem(xs):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--probes", default="docs/results/runs/probe/context-budget")
-    ap.add_argument("--runs", default="docs/results/runs/headline")
+    ap.add_argument("--runs", nargs="+",
+                    default=["docs/results/runs/headline-cls3k", "docs/results/runs/headline"])
     ap.add_argument("--retrain", default="docs/results/runs/headline-retrain")
     a = ap.parse_args()
     rows = {}
@@ -61,10 +64,14 @@ def main():
     print("| setting | context-model updates | seeds | classifier AUC | target inverse MSE | median target DS | train CPU-s | score per seed | mean ± sem |")
     print("|---|---:|---|---|---|---|---|---|---:|")
     for setting in sorted(rows):
-        for label, runs_dir in ((f"3,000 (headline grid)", a.runs),
-                                (f"3,000 (headline-retrain, the probes' binary)", a.retrain)):
+        for label, runs_dirs in ((f"3,000 (headline grid)", a.runs),
+                                 (f"3,000 (headline-retrain, the probes' binary)", [a.retrain])):
             grid = []
-            for f in sorted(glob.glob(os.path.join(runs_dir, f"{setting}__ours__seed*", "summary.json"))):
+            cells = {}
+            for runs_dir in runs_dirs:
+                for f in glob.glob(os.path.join(runs_dir, f"{setting}__ours__seed*", "summary.json")):
+                    cells.setdefault(os.path.basename(os.path.dirname(f)), f)
+            for f in sorted(cells.values(), key=lambda f: os.path.basename(os.path.dirname(f))):
                 seed = int(re.search(r"seed(\d+)", f).group(1))
                 t = json.load(open(os.path.join(os.path.dirname(f), "train", "summary.json")))
                 run = json.load(open(f))

@@ -1,12 +1,14 @@
 #!/usr/bin/env python3
 """The dynamics-score probe against the target context's 1, from the committed summaries.
 
-    scripts/recipe/target_ds_table.py [--probes DIR] [--runs DIR] [--curves DIR]
+    scripts/recipe/target_ds_table.py [--probes DIR] [--runs DIR...] [--curves DIR]
 
 For each probe under DIR/<name>/summary.json (scripts/recipe/target_ds_probe.sh on the
 bundle of training seed N, where <name> ends in -seedN; seed 0 otherwise) prints the context
 it sent, its score and standard error, and the same bundle's score at [1, 1, 0]: the grid's
-run (RUNS/<setting>__ours__seedN/summary.json) or, where the grid's bundle is not kept, the
+run (RUNS/<setting>__ours__seedN/summary.json, from the first of the RUNS directories that
+holds it: by default the grid cells the probes served, kept under headline-cls3k/ where the
+grid trained them again with the classifier's AUC budget) or, where the grid's bundle is not kept, the
 learning curve's final point of the same weights
 (CURVES/<setting>/ours-long/seedN/eval-<updates>/summary.json, the last one). Then the
 paired mean difference per setting over its seeds.
@@ -27,7 +29,8 @@ def score(summary):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--probes", default="docs/results/runs/probe/target-ds")
-    ap.add_argument("--runs", default="docs/results/runs/headline")
+    ap.add_argument("--runs", nargs="+",
+                    default=["docs/results/runs/headline-cls3k", "docs/results/runs/headline"])
     ap.add_argument("--curves", default="docs/results/runs/curves")
     a = ap.parse_args()
     print("| setting | probe | seed | context sent | score ± sem | at [1, 1, 0] (same bundle) | difference |")
@@ -40,8 +43,9 @@ def main():
         m, e = score(s)
         hit = re.search(r"-seed(\d+)$", name)
         seed = int(hit.group(1)) if hit else 0
-        ref = os.path.join(a.runs, f"{setting}__ours__seed{seed}", "summary.json")
-        if os.path.exists(ref):
+        refs = [os.path.join(r, f"{setting}__ours__seed{seed}", "summary.json") for r in a.runs]
+        ref = next((r for r in refs if os.path.exists(r)), None)
+        if ref:
             rm, re_ = score(json.load(open(ref)))
             where = "grid"
         else:
