@@ -22,7 +22,9 @@ pub fn context_model_report(
     let to = transition_outputs(models, target, device)?;
     let acc_s = so.p.iter().filter(|&&p| p < 0.5).count() as f64 / so.p.len().max(1) as f64;
     let acc_t = to.p.iter().filter(|&&p| p >= 0.5).count() as f64 / to.p.len().max(1) as f64;
-    let auc = auc(&to.p, &so.p);
+    // From the logits: in f32 the sigmoid ties the surest transitions at 0 or 1. The same
+    // number as the classifier's AUC budget checks (`classifier_auc`).
+    let auc = auc(&to.logit, &so.logit);
     let mse = |out: &TransitionOutputs, d: &Prepared| -> f64 {
         let n = out.inv.len().max(1);
         out.inv
