@@ -22,8 +22,8 @@ pub use offdyn_planner::{
 };
 
 pub use offdyn_planner::{
-    Backend, ContextSet, DiffusionPlanner, Kernels, Manifest, ModelError, ModelInfo, Plan, PlanJob,
-    PlanOptions, PlanRequest, Planner, PlannerKind, Preset, STATE_LIMIT_STD, Sampler, SamplerKind,
-    StateBounds, TARGET_CONTEXT, WarmStart, WgpuAdapter, load_planner, load_planner_on,
-    write_untrained_bundle,
+    Backend, CandidateRule, ContextSet, DiffusionPlanner, Kernels, Manifest, ModelError, ModelInfo,
+    Plan, PlanJob, PlanOptions, PlanRequest, Planner, PlannerKind, Preset, STATE_LIMIT_STD,
+    Sampler, SamplerKind, StateBounds, TARGET_CONTEXT, WarmStart, WgpuAdapter, load_planner,
+    load_planner_on, write_untrained_bundle,
 };

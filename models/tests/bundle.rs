@@ -502,3 +502,47 @@ fn the_target_dynamics_score_scales_positive_requested_scores() {
     let err = load_planner(&scaled, "b").err().expect("refused");
     assert!(err.to_string().contains("target_dynamics_score"), "{err}");
 }
+
+#[test]
+fn the_mean_rule_plans_the_mean_of_the_candidates_each_seed_would_plan_alone() {
+    use offdyn_models::CandidateRule;
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let b = bundle(tmp.path());
+    let mut alone = load_planner(&b, "best").expect("load");
+    let singles: Vec<Vec<f32>> = (0..3u64)
+        .map(|k| {
+            alone
+                .plan(&PlanJob::cold(&[request(Some(11 + k))]))
+                .expect("plan")[0]
+                .actions
+                .clone()
+        })
+        .collect();
+    assert_ne!(singles[0], singles[1], "the seeds must plan differently");
+
+    let mut m = read_manifest(&b).expect("manifest");
+    assert_eq!(m.guidance.candidate_rule, CandidateRule::BestDynamicsScore);
+    m.guidance.candidate_rule = CandidateRule::Mean;
+    fs::write(
+        b.join(MANIFEST_FILE),
+        serde_json::to_string(&m).expect("json"),
+    )
+    .expect("write");
+    let mut mean = load_planner(&b, "mean").expect("load");
+    let mut r = request(Some(11));
+    r.candidates = Some(3);
+    let p = mean.plan(&PlanJob::cold(&[r])).expect("mean plan");
+    assert_eq!(p[0].actions.len(), singles[0].len());
+    for (j, got) in p[0].actions.iter().enumerate() {
+        let want = singles.iter().map(|s| s[j]).sum::<f32>() / 3.0;
+        assert!((got - want).abs() < 1e-3, "action {j}: {got} vs {want}");
+    }
+    assert_eq!(p[0].action, p[0].actions[..ACT].to_vec());
+    // One candidate under the mean rule is the one-candidate plan.
+    let one = mean
+        .plan(&PlanJob::cold(&[request(Some(12))]))
+        .expect("plan");
+    for (x, y) in one[0].actions.iter().zip(&singles[1]) {
+        assert!((x - y).abs() < 1e-5, "{x} vs {y}");
+    }
+}

@@ -335,6 +335,15 @@ impl CandidateRows {
         }
     }
 
+    /// The rows of request `i`, in order.
+    pub fn rows_of(&self, i: usize) -> impl Iterator<Item = usize> + '_ {
+        self.owner
+            .iter()
+            .enumerate()
+            .filter(move |(_, o)| **o == i)
+            .map(|(row, _)| row)
+    }
+
     /// The row of request `i` with the highest `scores[row]` (the first of equals).
     pub fn best(&self, i: usize, scores: &[f32]) -> Option<usize> {
         let mut best: Option<usize> = None;

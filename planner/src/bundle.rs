@@ -56,6 +56,24 @@ pub struct GuidanceDefaults {
     /// Default sampler (absent in older manifests: DDPM, their behaviour).
     #[serde(default)]
     pub sampler: Sampler,
+    /// How a request's candidates become its plan (absent in older manifests: the best by
+    /// dynamics score, their behaviour).
+    #[serde(default)]
+    pub candidate_rule: CandidateRule,
+}
+
+/// How the planner turns a request's sampled candidates into the one plan it returns.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CandidateRule {
+    /// Keep the candidate with the highest dynamics score (Eq. 4) under the classifier; ties
+    /// keep the first.
+    #[default]
+    BestDynamicsScore,
+    /// Return the mean of the candidates in the denoiser's normalized units (states and
+    /// actions alike): a Monte Carlo estimate of the plan's conditional expectation, whose
+    /// first action varies less from call to call than any one sample's.
+    Mean,
 }
 
 /// The two context MLPs and the statistics that turn their outputs into contexts.
@@ -497,6 +515,7 @@ pub fn default_manifest(
             candidates: 1,
             max_candidates: 64,
             sampler: Sampler::default(),
+            candidate_rule: CandidateRule::default(),
         },
         diffusion,
         obs_normalizer: identity(obs_dim),

@@ -39,7 +39,7 @@ pub use api::{
     StateBounds, TARGET_CONTEXT, WarmStart,
 };
 pub use backend::{Backend, WgpuAdapter};
-pub use bundle::{Manifest, write_untrained_bundle};
+pub use bundle::{CandidateRule, Manifest, write_untrained_bundle};
 pub use context::ContextSet;
 pub use diffusion::{Sampler, SamplerKind};
 pub use error::ModelError;

@@ -15,7 +15,7 @@ use crate::api::{
     WarmStart, check_count, check_state, collect_plans, finish_plan, group_by, request_err,
 };
 use crate::backend::Backend;
-use crate::bundle::{Manifest, PlannerParts, load_parts};
+use crate::bundle::{CandidateRule, Manifest, PlannerParts, load_parts};
 use crate::context::ContextModels;
 use crate::diffusion::{
     Denoiser, DiffusionConfig, Dims, MAX_NOISE_SCALE, SampleSpec, Sampler, join_trajectory,
@@ -341,17 +341,30 @@ impl Planner for DiffusionPlanner {
                     }
                 }
             };
-            let scores = if rows.owner.len() > members.len() {
-                self.trajectory_dynamics_scores(&sampled.trajectories, sampled.rows)?
-            } else {
-                vec![0.0; rows.owner.len()]
-            };
+            let rule = m.guidance.candidate_rule;
+            let scores =
+                if rows.owner.len() > members.len() && rule == CandidateRule::BestDynamicsScore {
+                    self.trajectory_dynamics_scores(&sampled.trajectories, sampled.rows)?
+                } else {
+                    vec![0.0; rows.owner.len()]
+                };
+            let row_len = h * c;
+            let mut mean = Vec::new();
             for &i in &members {
-                // Best candidate by dynamics score; ties keep the first.
-                let row = rows
-                    .best(i, &scores)
-                    .ok_or_else(|| request_err(i, "no candidate sampled".into()))?;
-                let traj = &sampled.trajectories[row * h * c..(row + 1) * h * c];
+                let traj = match rule {
+                    CandidateRule::BestDynamicsScore => {
+                        // Best candidate by dynamics score; ties keep the first.
+                        let row = rows
+                            .best(i, &scores)
+                            .ok_or_else(|| request_err(i, "no candidate sampled".into()))?;
+                        &sampled.trajectories[row * row_len..(row + 1) * row_len]
+                    }
+                    CandidateRule::Mean => {
+                        mean_of_rows(&sampled.trajectories, rows.rows_of(i), row_len, &mut mean)
+                            .ok_or_else(|| request_err(i, "no candidate sampled".into()))?;
+                        &mean[..]
+                    }
+                };
                 let (states, mut actions) = split_trajectory(traj, h, a, o);
                 if m.context_set.inverse_action() && h >= 2 {
                     let inv = self.context.inverse_actions(
@@ -374,6 +387,32 @@ impl Planner for DiffusionPlanner {
         }
         collect_plans(plans)
     }
+}
+
+/// The mean of the `rows` of `trajectories` (each `row_len` wide) into `out`; `None` when
+/// `rows` is empty.
+fn mean_of_rows(
+    trajectories: &[f32],
+    rows: impl Iterator<Item = usize>,
+    row_len: usize,
+    out: &mut Vec<f32>,
+) -> Option<()> {
+    out.clear();
+    out.resize(row_len, 0.0);
+    let mut n = 0usize;
+    for row in rows {
+        let t = &trajectories[row * row_len..(row + 1) * row_len];
+        for (o, v) in out.iter_mut().zip(t) {
+            *o += v;
+        }
+        n += 1;
+    }
+    if n == 0 {
+        return None;
+    }
+    let inv = 1.0 / n as f32;
+    out.iter_mut().for_each(|o| *o *= inv);
+    Some(())
 }
 
 /// Load the bundle at `dir` as a planner exposed under `name`, on the CPU (flex) backend.
