@@ -122,6 +122,19 @@ pub struct Overrides {
     /// Scale on the noise each reverse step adds, in [0, 10] (the model's when unset).
     #[serde(default)]
     pub noise_scale: Option<f32>,
+    /// How the candidates become the plan (the model's when unset).
+    #[serde(default)]
+    pub candidate_rule: Option<CandidateRuleName>,
+}
+
+/// How the service makes a request's candidates one plan.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CandidateRuleName {
+    /// The candidate with the highest dynamics score (Eq. 4).
+    BestDynamicsScore,
+    /// The mean of the candidates.
+    Mean,
 }
 
 /// A reverse diffusion process the service offers.
@@ -800,6 +813,10 @@ fn to_request(input: &PlanInput, request_id: String) -> pb::PlanRequest {
             warm_start_steps: o.warm_start_steps,
             warm_start_shift: o.warm_start_shift,
             noise_scale: o.noise_scale,
+            candidate_rule: o.candidate_rule.map(|r| match r {
+                CandidateRuleName::BestDynamicsScore => pb::CandidateRule::BestDynamicsScore as i32,
+                CandidateRuleName::Mean => pb::CandidateRule::Mean as i32,
+            }),
         }),
         request_id,
     }

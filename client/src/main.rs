@@ -9,7 +9,9 @@ use clap::{Args, Parser, Subcommand};
 use offdyn_client::bench::{self, run_bench};
 use offdyn_client::context::{Context, SweepSchedule};
 use offdyn_client::eval::{self, EvalConfig, check_env_in, prepare, run_eval};
-use offdyn_client::grpc::{ConnectOptions, Overrides, Pool, RetryPolicy, SamplerName};
+use offdyn_client::grpc::{
+    CandidateRuleName, ConnectOptions, Overrides, Pool, RetryPolicy, SamplerName,
+};
 use offdyn_client::load::{self, LoadConfig, LoadMode, Stop, parse_duration, run_load};
 use offdyn_client::output::{unix_time, write_json_atomic};
 use offdyn_client::sweep::{self, PAPER_MASSES, SweepConfig, SweepModel, run_sweep};
@@ -159,6 +161,20 @@ struct SamplingArgs {
     /// default_noise_scale, its bundle manifest's diffusion.noise_scale).
     #[arg(long, value_parser = parse_noise_scale)]
     noise_scale: Option<f32>,
+    /// How a request's --candidates become its plan: best-dynamics-score (the candidate the
+    /// classifier scores highest, Eq. 4) or mean (their mean); default: the model's (GetModel's
+    /// default_candidate_rule, its bundle manifest's guidance.candidate_rule).
+    #[arg(long, value_enum)]
+    candidate_rule: Option<CandidateRuleArg>,
+}
+
+/// `--candidate-rule` values.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum CandidateRuleArg {
+    /// The candidate with the highest dynamics score (Eq. 4).
+    BestDynamicsScore,
+    /// The mean of the candidates.
+    Mean,
 }
 
 /// `--noise-scale`: a finite number in [0, 10].
@@ -197,6 +213,10 @@ impl SamplingArgs {
             warm_start_steps: self.warm_start_steps,
             warm_start_shift: None,
             noise_scale: self.noise_scale,
+            candidate_rule: self.candidate_rule.map(|r| match r {
+                CandidateRuleArg::BestDynamicsScore => CandidateRuleName::BestDynamicsScore,
+                CandidateRuleArg::Mean => CandidateRuleName::Mean,
+            }),
         }
     }
 }

@@ -538,6 +538,17 @@ fn the_mean_rule_plans_the_mean_of_the_candidates_each_seed_would_plan_alone() {
         assert!((got - want).abs() < 1e-3, "action {j}: {got} vs {want}");
     }
     assert_eq!(p[0].action, p[0].actions[..ACT].to_vec());
+    // The same rule asked per request of the bundle whose default keeps the best.
+    let mut r = request(Some(11));
+    r.candidates = Some(3);
+    let opts = [offdyn_models::PlanOptions {
+        candidate_rule: Some(CandidateRule::Mean),
+        ..Default::default()
+    }];
+    let asked = alone
+        .plan(&PlanJob::cold_with_options(&[r], &opts).expect("jobs"))
+        .expect("plan");
+    assert_eq!(asked[0].actions, p[0].actions);
     // One candidate under the mean rule is the one-candidate plan.
     let one = mean
         .plan(&PlanJob::cold(&[request(Some(12))]))

@@ -85,6 +85,10 @@ pub struct ModelInfo {
     /// Noise scale of the reverse steps when a request sets none (the bundle's
     /// `diffusion.noise_scale`; 0 for policies).
     pub default_noise_scale: f32,
+    /// How a request's candidates become its plan when it sets no rule (the bundle's
+    /// `guidance.candidate_rule`); `None` for models without the choice (the value-guided
+    /// Diffuser keeps its best candidate by value, a policy has no candidates).
+    pub default_candidate_rule: Option<CandidateRule>,
     /// Preset the model was built with (`paper`, `cpu`, `tiny`).
     pub preset: String,
     /// Context set (`r`, `r+oh`, `r+ds`, `r+ds+id`, `r+ds+ia`).
@@ -108,8 +112,22 @@ pub struct PlanRequest {
     pub steps: Option<usize>,
     /// Seed for the initial noise; `None` draws one.
     pub seed: Option<u64>,
-    /// Number of candidate plans to sample; the first action of the best is returned.
+    /// Number of candidate plans to sample; [`PlanOptions::candidate_rule`] makes them one plan.
     pub candidates: Option<usize>,
+}
+
+/// How the planner turns a request's sampled candidates into the one plan it returns.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CandidateRule {
+    /// Keep the candidate with the highest dynamics score (Eq. 4) under the classifier; ties
+    /// keep the first.
+    #[default]
+    BestDynamicsScore,
+    /// Return the mean of the candidates in the denoiser's normalized units (states and
+    /// actions alike): a Monte Carlo estimate of the plan's conditional expectation, whose
+    /// first action varies less from call to call than any one sample's.
+    Mean,
 }
 
 /// Per-request sampling options beyond [`PlanRequest`], kept in their own type so that
@@ -127,6 +145,10 @@ pub struct PlanOptions {
     /// `diffusion.noise_scale`. The initial noise is never scaled.
     #[serde(default)]
     pub noise_scale: Option<f32>,
+    /// How the request's candidates become its plan; `None` uses the bundle's
+    /// `guidance.candidate_rule`. Conditional diffusion planners only.
+    #[serde(default)]
+    pub candidate_rule: Option<CandidateRule>,
 }
 
 /// Warm start of one request from the plan made for the same controller one replanning

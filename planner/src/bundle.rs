@@ -22,7 +22,7 @@ use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
-use crate::api::{ModelInfo, PlannerKind};
+use crate::api::{CandidateRule, ModelInfo, PlannerKind};
 use crate::context::{ContextModels, ContextSet, ContextStats, context_mlp_configs};
 use crate::diffusion::{DiffusionConfig, Sampler};
 use crate::error::ModelError;
@@ -60,20 +60,6 @@ pub struct GuidanceDefaults {
     /// dynamics score, their behaviour).
     #[serde(default)]
     pub candidate_rule: CandidateRule,
-}
-
-/// How the planner turns a request's sampled candidates into the one plan it returns.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum CandidateRule {
-    /// Keep the candidate with the highest dynamics score (Eq. 4) under the classifier; ties
-    /// keep the first.
-    #[default]
-    BestDynamicsScore,
-    /// Return the mean of the candidates in the denoiser's normalized units (states and
-    /// actions alike): a Monte Carlo estimate of the plan's conditional expectation, whose
-    /// first action varies less from call to call than any one sample's.
-    Mean,
 }
 
 /// The two context MLPs and the statistics that turn their outputs into contexts.
@@ -222,6 +208,7 @@ impl Manifest {
             max_steps: self.diffusion.n_steps,
             default_guidance: self.guidance.weight,
             default_noise_scale: self.diffusion.noise_scale,
+            default_candidate_rule: Some(self.guidance.candidate_rule),
             preset: self.preset.name().to_string(),
             context_set: self.context_set.name().to_string(),
             provenance: self.provenance.clone(),

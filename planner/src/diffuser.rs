@@ -246,6 +246,7 @@ impl DiffuserManifest {
             max_steps: self.diffusion.n_steps,
             default_guidance: self.guide.scale,
             default_noise_scale: self.diffusion.noise_scale,
+            default_candidate_rule: None,
             preset: self.preset.name().to_string(),
             context_set: "none".into(),
             provenance: serde_json::json!({

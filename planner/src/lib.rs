@@ -35,11 +35,11 @@ pub mod unet;
 pub mod value;
 
 pub use api::{
-    ModelInfo, Plan, PlanJob, PlanOptions, PlanRequest, Planner, PlannerKind, STATE_LIMIT_STD,
-    StateBounds, TARGET_CONTEXT, WarmStart,
+    CandidateRule, ModelInfo, Plan, PlanJob, PlanOptions, PlanRequest, Planner, PlannerKind,
+    STATE_LIMIT_STD, StateBounds, TARGET_CONTEXT, WarmStart,
 };
 pub use backend::{Backend, WgpuAdapter};
-pub use bundle::{CandidateRule, Manifest, write_untrained_bundle};
+pub use bundle::{Manifest, write_untrained_bundle};
 pub use context::ContextSet;
 pub use diffusion::{Sampler, SamplerKind};
 pub use error::ModelError;

@@ -2,20 +2,22 @@
 //!
 //! The path of a batch: validate each request -> normalize its state -> one row per candidate,
 //! each row with its own seeded noise -> guided sampling of all rows together (conditional and
-//! unconditional halves in one U-Net batch per step) -> unnormalize -> per request, rank the
-//! candidates by their dynamics score (Eq. 4) under the classifier and keep the best -> with
-//! `r+ds+ia`, replace the first action by the inverse model's `I_target(s_0, s_1)`.
+//! unconditional halves in one U-Net batch per step) -> per request, make its candidates one
+//! plan by its [`CandidateRule`] (keep the best by dynamics score, Eq. 4, under the classifier,
+//! or take their mean) -> with `r+ds+ia`, replace the first action by the inverse model's
+//! `I_target(s_0, s_1)` -> unnormalize.
 
 use std::path::Path;
 
 use burn::tensor::Device;
 
 use crate::api::{
-    CandidateRows, ModelInfo, Plan, PlanJob, PlanOptions, PlanRequest, Planner, PlannerKind,
-    WarmStart, check_count, check_state, collect_plans, finish_plan, group_by, request_err,
+    CandidateRows, CandidateRule, ModelInfo, Plan, PlanJob, PlanOptions, PlanRequest, Planner,
+    PlannerKind, WarmStart, check_count, check_state, collect_plans, finish_plan, group_by,
+    request_err,
 };
 use crate::backend::Backend;
-use crate::bundle::{CandidateRule, Manifest, PlannerParts, load_parts};
+use crate::bundle::{Manifest, PlannerParts, load_parts};
 use crate::context::ContextModels;
 use crate::diffusion::{
     Denoiser, DiffusionConfig, Dims, MAX_NOISE_SCALE, SampleSpec, Sampler, join_trajectory,
@@ -341,17 +343,25 @@ impl Planner for DiffusionPlanner {
                     }
                 }
             };
-            let rule = m.guidance.candidate_rule;
-            let scores =
-                if rows.owner.len() > members.len() && rule == CandidateRule::BestDynamicsScore {
-                    self.trajectory_dynamics_scores(&sampled.trajectories, sampled.rows)?
-                } else {
-                    vec![0.0; rows.owner.len()]
-                };
+            let rule_of = |i: usize| {
+                jobs[i]
+                    .options
+                    .candidate_rule
+                    .unwrap_or(m.guidance.candidate_rule)
+            };
+            // Eq. 4's scores are needed only where a request keeps its best of several.
+            let scores = if members
+                .iter()
+                .any(|&i| checked[i].2 > 1 && rule_of(i) == CandidateRule::BestDynamicsScore)
+            {
+                self.trajectory_dynamics_scores(&sampled.trajectories, sampled.rows)?
+            } else {
+                vec![0.0; rows.owner.len()]
+            };
             let row_len = h * c;
             let mut mean = Vec::new();
             for &i in &members {
-                let traj = match rule {
+                let traj = match rule_of(i) {
                     CandidateRule::BestDynamicsScore => {
                         // Best candidate by dynamics score; ties keep the first.
                         let row = rows

@@ -59,6 +59,7 @@ impl PolicyPlanner {
             max_steps: 0,
             default_guidance: 0.0,
             default_noise_scale: 0.0,
+            default_candidate_rule: None,
             // A policy has no size preset; the algorithm and protocol name it instead.
             preset: format!("{}-{}", m.algo.name(), mode_name(m.mode)),
             context_set: "none".into(),

@@ -7,8 +7,8 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use offdyn_planner::{
-    ModelInfo, Plan, PlanOptions, PlanRequest, PlannerKind, Sampler, SamplerKind, TARGET_CONTEXT,
-    WarmStart,
+    CandidateRule, ModelInfo, Plan, PlanOptions, PlanRequest, PlannerKind, Sampler, SamplerKind,
+    TARGET_CONTEXT, WarmStart,
 };
 use offdyn_proto::code_name;
 use offdyn_proto::planner::v1 as pb;
@@ -285,6 +285,19 @@ fn to_domain(msg: pb::PlanRequest) -> Result<(PlanRequest, PlanOptions, Option<W
             )));
         }
     };
+    let candidate_rule = match o.candidate_rule.map(pb::CandidateRule::try_from) {
+        None | Some(Ok(pb::CandidateRule::Unspecified)) => None,
+        Some(Ok(pb::CandidateRule::BestDynamicsScore)) => Some(CandidateRule::BestDynamicsScore),
+        Some(Ok(pb::CandidateRule::Mean)) => Some(CandidateRule::Mean),
+        Some(Err(_)) => {
+            return Err(Status::invalid_argument(format!(
+                "overrides.candidate_rule is {}; known values are 0 (CANDIDATE_RULE_UNSPECIFIED: \
+                 the model's default), 1 (CANDIDATE_RULE_BEST_DYNAMICS_SCORE) and 2 \
+                 (CANDIDATE_RULE_MEAN)",
+                o.candidate_rule.unwrap_or_default()
+            )));
+        }
+    };
     if let Some(eta) = o.ddim_eta
         && !sampler.is_some_and(|s| s.kind == SamplerKind::Ddim)
     {
@@ -317,6 +330,7 @@ fn to_domain(msg: pb::PlanRequest) -> Result<(PlanRequest, PlanOptions, Option<W
     let options = PlanOptions {
         sampler,
         noise_scale: o.noise_scale,
+        candidate_rule,
     };
     Ok((request, options, warm))
 }
@@ -382,6 +396,11 @@ fn to_model_info(info: &ModelInfo, limits: &Limits, max_batch: usize) -> pb::Mod
         max_steps: info.max_steps as u32,
         default_guidance: info.default_guidance,
         default_noise_scale: info.default_noise_scale,
+        default_candidate_rule: match info.default_candidate_rule {
+            None => pb::CandidateRule::Unspecified,
+            Some(CandidateRule::BestDynamicsScore) => pb::CandidateRule::BestDynamicsScore,
+            Some(CandidateRule::Mean) => pb::CandidateRule::Mean,
+        } as i32,
         preset: info.preset.clone(),
         context_set: info.context_set.clone(),
         provenance_json: info.provenance.to_string(),

@@ -59,6 +59,14 @@ pub fn validate_sampling(
             info.name
         ));
     }
+    if options.candidate_rule.is_some() && info.default_candidate_rule.is_none() {
+        return bad(format!(
+            "model `{}` has no candidate rule to choose (a value-guided Diffuser keeps its best \
+             candidate by value, a policy samples none): overrides.candidate_rule applies to \
+             conditional diffusion planners only",
+            info.name
+        ));
+    }
     if let Some(w) = warm {
         if w.noise_steps > info.max_steps {
             return bad(format!(
@@ -162,6 +170,7 @@ mod tests {
             max_steps: 5,
             default_guidance: 0.9,
             default_noise_scale: 1.0,
+            default_candidate_rule: Some(offdyn_planner::CandidateRule::BestDynamicsScore),
             preset: "tiny".into(),
             context_set: "r+ds+id".into(),
             provenance: serde_json::Value::Null,
@@ -230,11 +239,11 @@ mod tests {
         use offdyn_planner::Sampler;
         let ddim = |eta| PlanOptions {
             sampler: Some(Sampler::ddim(eta)),
-            noise_scale: None,
+            ..PlanOptions::default()
         };
         let noise = |n| PlanOptions {
-            sampler: None,
             noise_scale: Some(n),
+            ..PlanOptions::default()
         };
         let warm = |noise_steps, shift| WarmAsk { noise_steps, shift };
         let cases: &[(PlanOptions, Option<WarmAsk>, &str)] = &[
@@ -276,6 +285,18 @@ mod tests {
         assert!(matches!(
             validate_sampling(&noise(0.0), None, &policy),
             Err(PlanError::Invalid(m)) if m.contains("noise_scale")
+        ));
+        // A candidate rule needs a model with the choice.
+        let mean = PlanOptions {
+            candidate_rule: Some(offdyn_planner::CandidateRule::Mean),
+            ..PlanOptions::default()
+        };
+        assert_eq!(validate_sampling(&mean, None, &info()), Ok(()));
+        let mut no_rule = policy.clone();
+        no_rule.default_candidate_rule = None;
+        assert!(matches!(
+            validate_sampling(&mean, None, &no_rule),
+            Err(PlanError::Invalid(m)) if m.contains("candidate_rule")
         ));
         assert_eq!(validate_sampling(&noise(0.0), None, &info()), Ok(()));
         assert_eq!(validate_sampling(&noise(10.0), None, &info()), Ok(()));

@@ -680,8 +680,46 @@ async fn the_sampler_is_chosen_per_request_and_bad_choices_are_invalid_argument(
         "no noise after the initial draw is another plan"
     );
 
+    // The candidate rule: the model's default is in GetModel; the best of 4 by Eq. 4 and the
+    // mean of the same 4 are two plans, each reproducible from its seed.
+    assert_eq!(
+        info.default_candidate_rule,
+        pb::CandidateRule::BestDynamicsScore as i32,
+        "{info:?}"
+    );
+    let ruled = |rule: pb::CandidateRule| {
+        with_overrides(5, move |o| {
+            o.candidates = Some(4);
+            o.candidate_rule = Some(rule as i32);
+        })
+    };
+    let best = client
+        .plan(ruled(pb::CandidateRule::BestDynamicsScore))
+        .await
+        .expect("best of 4")
+        .into_inner();
+    let mean = client
+        .plan(ruled(pb::CandidateRule::Mean))
+        .await
+        .expect("mean of 4")
+        .into_inner();
+    let mean_again = client
+        .plan(ruled(pb::CandidateRule::Mean))
+        .await
+        .expect("mean of 4")
+        .into_inner();
+    assert_eq!(mean.planned_states, mean_again.planned_states);
+    assert_ne!(
+        mean.planned_states, best.planned_states,
+        "the mean of the candidates is not the best of them"
+    );
+
     type Edit = fn(&mut pb::Overrides);
     let cases: &[(Edit, &str)] = &[
+        (
+            |o| o.candidate_rule = Some(9),
+            "overrides.candidate_rule is 9",
+        ),
         (
             |o| {
                 o.sampler = Some(pb::Sampler::Ddim as i32);

@@ -198,6 +198,8 @@ fn overrides() -> impl Strategy<Value = Option<pb::Overrides>> {
     let sampler = prop::option::of(prop_oneof![4 => 0i32..3, 1 => any::<i32>()]);
     let eta = prop::option::of(prop_oneof![3 => 0.0f32..1.0, 1 => any_f32()]);
     let noise = prop::option::of(prop_oneof![3 => 0.0f32..2.0, 1 => any_f32()]);
+    // Candidate rule: mostly the known values (0 unspecified, 1 best, 2 mean), sometimes any.
+    let rule = prop::option::of(prop_oneof![4 => 0i32..3, 1 => any::<i32>()]);
     // Warm starts need PlanStream: a unary Plan asking for one is refused.
     let warm = prop_oneof![
         6 => Just((None, None)),
@@ -213,6 +215,7 @@ fn overrides() -> impl Strategy<Value = Option<pb::Overrides>> {
             eta,
             warm,
             noise,
+            rule,
         )
             .prop_map(
                 |(
@@ -224,6 +227,7 @@ fn overrides() -> impl Strategy<Value = Option<pb::Overrides>> {
                     ddim_eta,
                     warm,
                     noise_scale,
+                    candidate_rule,
                 )| pb::Overrides {
                     guidance_weight,
                     denoising_steps,
@@ -234,6 +238,7 @@ fn overrides() -> impl Strategy<Value = Option<pb::Overrides>> {
                     warm_start_steps: warm.0,
                     warm_start_shift: warm.1,
                     noise_scale,
+                    candidate_rule,
                 },
             ),
     )

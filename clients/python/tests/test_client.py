@@ -62,6 +62,10 @@ def test_a_plan_has_its_shapes_and_is_the_same_for_the_same_seed(client, info):
     quiet = client.plan("default", s, seed=7, noise_scale=0.0)
     loud = client.plan("default", s, seed=7, noise_scale=1.0)
     assert not np.array_equal(quiet.planned_states, loud.planned_states)
+    # The candidate rule reaches the server: the mean of 4 candidates is not the best of them.
+    best = client.plan("default", s, seed=7, candidates=4, candidate_rule="best_dynamics_score")
+    mean = client.plan("default", s, seed=7, candidates=4, candidate_rule="mean")
+    assert not np.array_equal(best.planned_states, mean.planned_states)
 
 
 @pytest.mark.parametrize(
@@ -100,6 +104,8 @@ def test_bad_arguments_are_refused_before_sending(client, info):
         client.plan("default", state_of(info), [1.0, 1.0])
     with pytest.raises(ValueError, match="sampler"):
         client.plan("default", state_of(info), sampler="euler")
+    with pytest.raises(ValueError, match="candidate_rule"):
+        client.plan("default", state_of(info), candidate_rule="median")
 
 
 def test_the_token_is_required_and_accepted(token_address, info):

@@ -213,6 +213,16 @@ fn keep_fitting(
     Ok(go_on)
 }
 
+/// Transitions per forward pass when a context model runs over a whole dataset.
+const TRANSITION_CHUNK: usize = 4096;
+
+/// The `[i, j)` row ranges that cover `n` transitions in chunks of [`TRANSITION_CHUNK`].
+fn transition_chunks(n: usize) -> impl Iterator<Item = (usize, usize)> {
+    (0..n)
+        .step_by(TRANSITION_CHUNK)
+        .map(move |i| (i, (i + TRANSITION_CHUNK).min(n)))
+}
+
 /// The classifier's AUC over every training transition, target (label 1) against source
 /// (label 0), from its logits (the sigmoid is monotone).
 pub fn classifier_auc(
@@ -225,8 +235,7 @@ pub fn classifier_auc(
         let (o, a) = (d.data.obs_dim, d.data.act_dim);
         let n = d.data.len();
         let mut out = Vec::with_capacity(n);
-        for i in (0..n).step_by(4096) {
-            let j = (i + 4096).min(n);
+        for (i, j) in transition_chunks(n) {
             let x = classifier_input(
                 &d.obs[i * o..j * o],
                 &d.act[i * a..j * a],
@@ -325,17 +334,13 @@ pub fn transition_outputs(
 ) -> Result<TransitionOutputs, ModelError> {
     let (o, a) = (d.data.obs_dim, d.data.act_dim);
     let n = d.data.len();
-    let chunk = 4096;
     let mut logit = Vec::with_capacity(n);
     let mut inv = Vec::with_capacity(n * a);
-    let mut i = 0;
-    while i < n {
-        let j = (i + chunk).min(n);
+    for (i, j) in transition_chunks(n) {
         let s = &d.obs[i * o..j * o];
         let s2 = &d.next_obs[i * o..j * o];
         logit.extend(models.classifier_logits(s, &d.act[i * a..j * a], s2, device)?);
         inv.extend(models.inverse_actions(s, s2, device)?);
-        i = j;
     }
     let p = logit.iter().map(|&z| sigmoid_f32(z)).collect();
     Ok(TransitionOutputs { p, logit, inv })

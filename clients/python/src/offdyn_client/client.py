@@ -19,6 +19,10 @@ from ._proto import planner_pb2_grpc as pb_grpc
 TARGET_CONTEXT = (1.0, 1.0, 0.0)
 
 _SAMPLERS = {"ddpm": pb.SAMPLER_DDPM, "ddim": pb.SAMPLER_DDIM}
+_CANDIDATE_RULES = {
+    "best_dynamics_score": pb.CANDIDATE_RULE_BEST_DYNAMICS_SCORE,
+    "mean": pb.CANDIDATE_RULE_MEAN,
+}
 _KINDS = {
     pb.MODEL_KIND_DIFFUSION_PLANNER: "diffusion_planner",
     pb.MODEL_KIND_VALUE_GUIDED_DIFFUSER: "value_guided_diffuser",
@@ -168,6 +172,7 @@ def _overrides(
     warm_start_steps: Optional[int] = None,
     warm_start_shift: Optional[int] = None,
     noise_scale: Optional[float] = None,
+    candidate_rule: Optional[str] = None,
 ) -> Optional["pb.Overrides"]:
     fields: dict[str, Any] = {}
     if guidance is not None:
@@ -190,6 +195,12 @@ def _overrides(
         fields["warm_start_shift"] = int(warm_start_shift)
     if noise_scale is not None:
         fields["noise_scale"] = float(noise_scale)
+    if candidate_rule is not None:
+        if candidate_rule not in _CANDIDATE_RULES:
+            raise ValueError(
+                f"candidate_rule must be one of {sorted(_CANDIDATE_RULES)}, got {candidate_rule!r}"
+            )
+        fields["candidate_rule"] = _CANDIDATE_RULES[candidate_rule]
     return pb.Overrides(**fields) if fields else None
 
 
@@ -246,7 +257,8 @@ class PlannerClient:
         ``None``). Overrides: ``guidance``, ``steps``, ``seed`` (the same seed, state and context
         give the same plan), ``candidates``, ``sampler`` (``"ddpm"`` or ``"ddim"``),
         ``ddim_eta``, ``noise_scale`` (the noise each reverse step adds, in ``[0, 10]``; 0: every
-        step lands on its posterior mean). Raises :class:`PlannerError` with the server's code and
+        step lands on its posterior mean), ``candidate_rule`` (``"best_dynamics_score"`` or
+        ``"mean"``: how the ``candidates`` become the plan). Raises :class:`PlannerError` with the server's code and
         message."""
         return _plan(self._call(self._stub.Plan, _request(model, state, context, overrides)))
 
