@@ -368,13 +368,8 @@ impl CandidateRows {
 
     /// The row of request `i` with the highest `scores[row]` (the first of equals).
     pub fn best(&self, i: usize, scores: &[f32]) -> Option<usize> {
-        let mut best: Option<usize> = None;
-        for (row, _) in self.owner.iter().enumerate().filter(|(_, o)| **o == i) {
-            if best.is_none_or(|b| scores[row] > scores[b]) {
-                best = Some(row);
-            }
-        }
-        best
+        self.rows_of(i)
+            .reduce(|b, row| if scores[row] > scores[b] { row } else { b })
     }
 }
 
