@@ -70,8 +70,13 @@ pub struct DenoiserStageConfig {
     pub ema_start: usize,
     /// EMA update period in steps (Diffuser: 10).
     pub ema_every: usize,
-    /// Probability of dropping each context independently (paper: 0.5).
+    /// Probability of dropping a window's contexts in training (paper: 0.5, each context on
+    /// its own draw): what classifier-free guidance's unconditional half learns from.
     pub context_dropout: f32,
+    /// Whether a window's contexts are dropped one by one or all together (configs written
+    /// before this field: `independent`).
+    #[serde(default)]
+    pub context_dropout_mode: ContextDropout,
     /// Discount of the return context (Decision Diffuser: 0.99).
     pub return_gamma: f32,
     /// Added to the reward of every terminal transition (a fall) before the return context is
@@ -132,6 +137,45 @@ pub enum DynamicsReference {
     /// makes Eq. 4 a source/target label, while here the target windows still spread over
     /// `[0, 1]` in the classifier's order.
     Rank,
+}
+
+/// How a training window's contexts are dropped for classifier-free guidance.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ContextDropout {
+    /// Each active context on its own draw (the paper, Section IV): with three contexts at
+    /// 0.5 the full context `[R, DS, ID]`, the one guidance asks for, is seen in 1 window of 8,
+    /// and so is the empty one guidance subtracts.
+    #[default]
+    Independent,
+    /// One draw per window keeps all its active contexts or drops them all (Decision
+    /// Diffuser's condition dropout, 0.25 there): training sees only the two inputs guidance
+    /// combines, the full context and none.
+    Joint,
+}
+
+impl ContextDropout {
+    /// Which of a window's contexts survive: `active[i] > 0` marks the context set's members,
+    /// `p` is the dropout probability and `draw` yields uniform numbers in [0, 1). Writes one
+    /// 1.0 (kept) or 0.0 (dropped) per entry of `active` to `keep`.
+    pub fn keep(self, active: &[f32], p: f32, mut draw: impl FnMut() -> f32, keep: &mut Vec<f32>) {
+        match self {
+            ContextDropout::Independent => {
+                for &act in active {
+                    let kept = act > 0.0 && draw() >= p;
+                    keep.push(if kept { 1.0 } else { 0.0 });
+                }
+            }
+            ContextDropout::Joint => {
+                let kept = draw() >= p;
+                keep.extend(
+                    active
+                        .iter()
+                        .map(|&act| if kept && act > 0.0 { 1.0 } else { 0.0 }),
+                );
+            }
+        }
+    }
 }
 
 /// The denoiser's learning-rate schedule.
@@ -333,6 +377,7 @@ impl TrainConfig {
                     10
                 },
                 context_dropout: 0.5,
+                context_dropout_mode: ContextDropout::Independent,
                 return_gamma: 0.99,
                 termination_penalty: 0.0,
                 return_floor: ReturnFloor::Penalized,
@@ -519,6 +564,30 @@ pub(crate) fn read_json_config<T: DeserializeOwned>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn joint_dropout_keeps_all_active_contexts_or_none_and_independent_draws_each() {
+        let active = [1.0, 1.0, 0.0];
+        let mut seq = [0.9_f32, 0.1, 0.7].into_iter();
+        let mut keep = Vec::new();
+        // Independent: a draw per active context, none for the inactive one.
+        ContextDropout::Independent.keep(&active, 0.5, || seq.next().unwrap(), &mut keep);
+        assert_eq!(keep, [1.0, 0.0, 0.0]);
+        assert_eq!(seq.next(), Some(0.7), "the inactive context took no draw");
+        keep.clear();
+        ContextDropout::Joint.keep(&active, 0.25, || 0.3, &mut keep);
+        assert_eq!(keep, [1.0, 1.0, 0.0]);
+        keep.clear();
+        ContextDropout::Joint.keep(&active, 0.25, || 0.2, &mut keep);
+        assert_eq!(keep, [0.0, 0.0, 0.0]);
+        // Configs written before the field read as the paper's independent dropout.
+        let cfg = TrainConfig::new("hopper", "s".into(), "t".into(), "r".into(), Preset::Cpu);
+        let mut v = serde_json::to_value(&cfg.denoiser).unwrap();
+        assert_eq!(v["context_dropout_mode"], "independent");
+        v.as_object_mut().unwrap().remove("context_dropout_mode");
+        let back: DenoiserStageConfig = serde_json::from_value(v).unwrap();
+        assert_eq!(back.context_dropout_mode, ContextDropout::Independent);
+    }
 
     #[test]
     fn the_cpu_preset_sets_the_classifier_budget_by_auc_and_a_fixed_count_drops_it() {

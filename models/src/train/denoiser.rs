@@ -134,11 +134,12 @@ pub fn train_denoiser(
                     &mut x0,
                 );
                 ctx.extend_from_slice(&cs[w]);
-                // Context dropout, each context independently.
-                for act in active {
-                    let kept = act > 0.0 && rng.random::<f32>() >= d.context_dropout;
-                    keep.push(if kept { 1.0 } else { 0.0 });
-                }
+                d.context_dropout_mode.keep(
+                    &active,
+                    d.context_dropout,
+                    || rng.random::<f32>(),
+                    &mut keep,
+                );
             }
         }
         let steps: Vec<usize> = (0..b).map(|_| rng.random_range(0..k_steps)).collect();
