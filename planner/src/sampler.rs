@@ -371,8 +371,7 @@ impl Planner for DiffusionPlanner {
                     }
                     CandidateRule::Mean => {
                         mean_of_rows(&sampled.trajectories, rows.rows_of(i), row_len, &mut mean)
-                            .ok_or_else(|| request_err(i, "no candidate sampled".into()))?;
-                        &mean[..]
+                            .ok_or_else(|| request_err(i, "no candidate sampled".into()))?
                     }
                 };
                 let (states, mut actions) = split_trajectory(traj, h, a, o);
@@ -399,14 +398,14 @@ impl Planner for DiffusionPlanner {
     }
 }
 
-/// The mean of the `rows` of `trajectories` (each `row_len` wide) into `out`; `None` when
-/// `rows` is empty.
-fn mean_of_rows(
+/// The mean of the `rows` of `trajectories` (each `row_len` wide), computed in `out` and
+/// returned as its slice; `None` when `rows` is empty.
+fn mean_of_rows<'a>(
     trajectories: &[f32],
     rows: impl Iterator<Item = usize>,
     row_len: usize,
-    out: &mut Vec<f32>,
-) -> Option<()> {
+    out: &'a mut Vec<f32>,
+) -> Option<&'a [f32]> {
     out.clear();
     out.resize(row_len, 0.0);
     let mut n = 0usize;
@@ -422,7 +421,7 @@ fn mean_of_rows(
     }
     let inv = 1.0 / n as f32;
     out.iter_mut().for_each(|o| *o *= inv);
-    Some(())
+    Some(out)
 }
 
 /// Load the bundle at `dir` as a planner exposed under `name`, on the CPU (flex) backend.

@@ -615,6 +615,22 @@ fn with_overrides(seed: u64, edit: impl FnOnce(&mut pb::Overrides)) -> pb::PlanR
     r
 }
 
+/// Plans `req` twice and checks that both answers plan the same states (a request with a
+/// seed is reproducible whatever its sampler options); returns the first.
+async fn plan_twice(
+    client: &mut pb::planner_client::PlannerClient<tonic::transport::Channel>,
+    req: pb::PlanRequest,
+    what: &str,
+) -> pb::PlanResponse {
+    let a = client.plan(req.clone()).await.expect(what).into_inner();
+    let b = client.plan(req).await.expect(what).into_inner();
+    assert_eq!(
+        a.planned_states, b.planned_states,
+        "{what} with a seed is reproducible"
+    );
+    a
+}
+
 #[tokio::test]
 async fn the_sampler_is_chosen_per_request_and_bad_choices_are_invalid_argument() {
     let tmp = tempfile::tempdir().expect("tempdir");
@@ -637,12 +653,7 @@ async fn the_sampler_is_chosen_per_request_and_bad_choices_are_invalid_argument(
         cold.planned_states, ddpm.planned_states,
         "the bundle's default is DDPM"
     );
-    let a = client.plan(ddim(5)).await.expect("ddim").into_inner();
-    let b = client.plan(ddim(5)).await.expect("ddim").into_inner();
-    assert_eq!(
-        a.planned_states, b.planned_states,
-        "DDIM eta 0 with a seed is deterministic"
-    );
+    let a = plan_twice(&mut client, ddim(5), "DDIM eta 0").await;
     assert_ne!(
         a.planned_states, ddpm.planned_states,
         "DDIM is another sampler"
@@ -664,17 +675,7 @@ async fn the_sampler_is_chosen_per_request_and_bad_choices_are_invalid_argument(
         .expect("scale 1")
         .into_inner();
     assert_eq!(one.planned_states, cold.planned_states, "1 is the default");
-    let zero = client
-        .plan(scaled(0.0))
-        .await
-        .expect("scale 0")
-        .into_inner();
-    let zero_again = client
-        .plan(scaled(0.0))
-        .await
-        .expect("scale 0")
-        .into_inner();
-    assert_eq!(zero.planned_states, zero_again.planned_states);
+    let zero = plan_twice(&mut client, scaled(0.0), "noise scale 0").await;
     assert_ne!(
         zero.planned_states, cold.planned_states,
         "no noise after the initial draw is another plan"
@@ -698,17 +699,7 @@ async fn the_sampler_is_chosen_per_request_and_bad_choices_are_invalid_argument(
         .await
         .expect("best of 4")
         .into_inner();
-    let mean = client
-        .plan(ruled(pb::CandidateRule::Mean))
-        .await
-        .expect("mean of 4")
-        .into_inner();
-    let mean_again = client
-        .plan(ruled(pb::CandidateRule::Mean))
-        .await
-        .expect("mean of 4")
-        .into_inner();
-    assert_eq!(mean.planned_states, mean_again.planned_states);
+    let mean = plan_twice(&mut client, ruled(pb::CandidateRule::Mean), "mean of 4").await;
     assert_ne!(
         mean.planned_states, best.planned_states,
         "the mean of the candidates is not the best of them"

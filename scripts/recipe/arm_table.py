@@ -1,0 +1,80 @@
+#!/usr/bin/env python3
+"""A recipe variant's bundles against the method's, per setting, from the committed summaries.
+
+    scripts/recipe/arm_table.py --arm DIR [--grid-runs DIR] [--retrain DIR] [--label NAME]
+
+`--arm DIR`: one `scripts/recipe/train-probe.sh` run per DIR/<setting>-s<seed>/ (the variant,
+trained and evaluated on 30 episodes). The method's bundles at the preset are its headline grid
+cells (`--grid-runs`, default docs/results/runs/headline: <setting>__ours__seed<N>/) and any
+train-probe runs of the preset itself (`--retrain`, default
+docs/results/runs/probe/candidates: <setting>-s<seed>/eval, the one-plan evaluations). Each
+bundle's score is its 30 episodes' mean; a cell's spread is over bundles (training seeds and
+training revisions, whose float rounding makes a retrained seed another draw). Prints one row
+per setting (the variant's bundles, the method's, their means with the standard error over
+bundles, the difference and its combined standard error) and the same over every setting.
+"""
+import argparse
+import glob
+import json
+import os
+import re
+import statistics
+
+
+def score(path):
+    p = os.path.join(path, "summary.json")
+    if not os.path.exists(p):
+        return None
+    s = json.load(open(p))
+    return s["normalized_score"]["mean"], s["git_revision"][:7]
+
+
+def mean_sem(xs):
+    m = statistics.mean(xs)
+    return m, (statistics.stdev(xs) / len(xs) ** 0.5 if len(xs) > 1 else 0.0)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--arm", required=True)
+    ap.add_argument("--label", default="variant")
+    ap.add_argument("--grid-runs", default="docs/results/runs/headline")
+    ap.add_argument("--retrain", default="docs/results/runs/probe/candidates")
+    a = ap.parse_args()
+    arm, base = {}, {}
+    for d in sorted(glob.glob(os.path.join(a.arm, "*-s*"))):
+        m = re.fullmatch(r"(.+)-s(\d+)", os.path.basename(d))
+        got = score(os.path.join(d, "eval"))
+        if m and got:
+            arm.setdefault(m.group(1), []).append((int(m.group(2)), *got))
+    for setting in arm:
+        for d in sorted(glob.glob(os.path.join(a.grid_runs, f"{setting}__ours__seed*"))):
+            got = score(d)
+            if got:
+                base.setdefault(setting, []).append((int(d.rsplit("seed", 1)[1]), *got))
+        for d in sorted(glob.glob(os.path.join(a.retrain, f"{setting}-s*"))):
+            got = score(os.path.join(d, "eval"))
+            if got:
+                base.setdefault(setting, []).append((int(d.rsplit("-s", 1)[1]), *got))
+    print(f"| setting | {a.label}: seed score (revision) | mean ± sem | the method: seed score "
+          "(revision) | mean ± sem | difference ± se |")
+    print("|---|---|---:|---|---:|---:|")
+    diffs = []
+    for setting in sorted(arm):
+        xs, ys = arm[setting], base.get(setting, [])
+        if not ys:
+            continue
+        (ma, sa), (mb, sb) = mean_sem([x[1] for x in xs]), mean_sem([y[1] for y in ys])
+        d, se = ma - mb, (sa**2 + sb**2) ** 0.5
+        diffs.append(d)
+        cells = lambda rs: ", ".join(f"{s} {v:.1f} ({r})" for s, v, r in rs)
+        print(f"| {setting} | {cells(xs)} | {ma:.1f} ± {sa:.1f} | {cells(ys)} | {mb:.1f} ± {sb:.1f} "
+              f"| {d:+.1f} ± {se:.1f} |")
+    if diffs:
+        m, s = mean_sem(diffs)
+        print(f"\nOver {len(diffs)} settings: difference {m:+.1f} ± {s:.1f} (mean ± sem over "
+              f"settings), {sum(x > 0 for x in diffs)} of {len(diffs)} higher.")
+
+
+if __name__ == "__main__":
+    main()
