@@ -1,15 +1,16 @@
 #!/usr/bin/env python3
-"""The candidate rule: K candidates averaged against one plan, from the committed summaries.
+"""Evaluation-only arms of trained bundles against the bundles as trained, from the committed summaries.
 
-    scripts/recipe/candidate_table.py [--probes DIR] [--arm NAME ...]
+    scripts/recipe/paired_arms.py --probes DIR --arm NAME [--arm NAME ...]
 
 Each probe directory DIR/<setting>-s<seed>/ is one `scripts/recipe/train-probe.sh` run of the
-method (context set r-ds-id, the cpu preset) whose bundle is evaluated as trained (eval/: one
-candidate) and again by `scripts/recipe/candidate_probe.sh BUNDLE SETTING OUT RULE K` in the
-arm directories beside it (default: mean8, the mean of 8 candidates). Prints one row per
-setting and seed (the scores with their standard errors over the 30 episodes and the paired
-difference), then per setting and arm the paired differences' mean and standard error over
-training seeds, and the same over every bundle.
+method (context set r-ds-id, the cpu preset) whose bundle is evaluated as trained (eval/: its
+configured guidance, one candidate) and again, with the same 30 episodes, in the arm
+directories beside it: `scripts/recipe/candidate_probe.sh BUNDLE SETTING OUT RULE K` (e.g.
+mean8, the mean of 8 candidates) or `scripts/recipe/probe.sh BUNDLE SETTING OUT --guidance W`
+(e.g. w1.5). Prints one row per setting and seed (the scores with their standard errors over
+the 30 episodes and the paired differences), then per setting and arm the paired differences'
+mean and standard error over training seeds, and the same over every bundle.
 """
 import argparse
 import glob
@@ -38,10 +39,10 @@ def fmt(x):
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--probes", default="docs/results/runs/probe/candidates")
-    ap.add_argument("--arm", action="append", help="arm directory name (repeatable; default mean8)")
+    ap.add_argument("--probes", required=True)
+    ap.add_argument("--arm", action="append", required=True, help="arm directory name (repeatable)")
     a = ap.parse_args()
-    arms = a.arm or ["mean8"]
+    arms = a.arm
     rows = []
     for d in sorted(glob.glob(os.path.join(a.probes, "*-s*"))):
         m = re.fullmatch(r"(.+)-s(\d+)", os.path.basename(d))
@@ -50,7 +51,7 @@ def main():
             continue
         rev = json.load(open(os.path.join(d, "train", "summary.json")))["git_revision"][:7]
         rows.append((m.group(1), int(m.group(2)), base, {k: cell(os.path.join(d, k)) for k in arms}, rev))
-    print("| setting | seed | one plan | " + " | ".join(arms) + " | paired difference | trained by |")
+    print("| setting | seed | as trained | " + " | ".join(arms) + " | paired difference | trained by |")
     print("|---|---:|---:|" + "---:|" * len(arms) + "---|---|")
     diffs = {}
     for setting, seed, base, got, rev in rows:
