@@ -12,6 +12,8 @@ bundle's score is its 30 episodes' mean; a cell's spread is over bundles (traini
 training revisions, whose float rounding makes a retrained seed another draw). Prints one row
 per setting (the variant's bundles, the method's, their means with the standard error over
 bundles, the difference and its combined standard error) and the same over every setting.
+Each bundle names the revision that trained it and its training CPU-seconds (the runner's
+process CPU; machines differ, so compare CPU within one revision's machine).
 """
 import argparse
 import glob
@@ -27,6 +29,20 @@ def score(path):
         return None
     s = json.load(open(p))
     return s["normalized_score"]["mean"], s["git_revision"][:7]
+
+
+def train_cpu(path):
+    """Training CPU-seconds of a grid cell (its summary's compute.train, the runner's measure of
+    that run alone) or of a train-probe run (train/summary.json, one process per run)."""
+    p = os.path.join(path, "summary.json")
+    if os.path.exists(p):
+        got = json.load(open(p)).get("compute", {}).get("train", {}).get("cpu_s")
+        if got is not None:
+            return got
+    p = os.path.join(path, "train", "summary.json")
+    if os.path.exists(p):
+        return json.load(open(p)).get("process_cpu_s")
+    return None
 
 
 def mean_sem(xs):
@@ -46,18 +62,18 @@ def main():
         m = re.fullmatch(r"(.+)-s(\d+)", os.path.basename(d))
         got = score(os.path.join(d, "eval"))
         if m and got:
-            arm.setdefault(m.group(1), []).append((int(m.group(2)), *got))
+            arm.setdefault(m.group(1), []).append((int(m.group(2)), *got, train_cpu(d)))
     for setting in arm:
         for d in sorted(glob.glob(os.path.join(a.grid_runs, f"{setting}__ours__seed*"))):
             got = score(d)
             if got:
-                base.setdefault(setting, []).append((int(d.rsplit("seed", 1)[1]), *got))
+                base.setdefault(setting, []).append((int(d.rsplit("seed", 1)[1]), *got, train_cpu(d)))
         for d in sorted(glob.glob(os.path.join(a.retrain, f"{setting}-s*"))):
             got = score(os.path.join(d, "eval"))
             if got:
-                base.setdefault(setting, []).append((int(d.rsplit("-s", 1)[1]), *got))
-    print(f"| setting | {a.label}: seed score (revision) | mean ± sem | the method: seed score "
-          "(revision) | mean ± sem | difference ± se |")
+                base.setdefault(setting, []).append((int(d.rsplit("-s", 1)[1]), *got, train_cpu(d)))
+    print(f"| setting | {a.label}: seed score (revision, train CPU) | mean ± sem | the method: "
+          "seed score (revision, train CPU) | mean ± sem | difference ± se |")
     print("|---|---|---:|---|---:|---:|")
     diffs = []
     for setting in sorted(arm):
@@ -67,7 +83,8 @@ def main():
         (ma, sa), (mb, sb) = mean_sem([x[1] for x in xs]), mean_sem([y[1] for y in ys])
         d, se = ma - mb, (sa**2 + sb**2) ** 0.5
         diffs.append(d)
-        cells = lambda rs: ", ".join(f"{s} {v:.1f} ({r})" for s, v, r in rs)
+        cells = lambda rs: ", ".join(
+            f"{s} {v:.1f} ({r}{'' if c is None else f', {c:.0f} s'})" for s, v, r, c in rs)
         print(f"| {setting} | {cells(xs)} | {ma:.1f} ± {sa:.1f} | {cells(ys)} | {mb:.1f} ± {sb:.1f} "
               f"| {d:+.1f} ± {se:.1f} |")
     if diffs:

@@ -10,7 +10,8 @@ directories beside it: `scripts/recipe/candidate_probe.sh BUNDLE SETTING OUT RUL
 mean8, the mean of 8 candidates) or `scripts/recipe/probe.sh BUNDLE SETTING OUT --guidance W`
 (e.g. w1.5). Prints one row per setting and seed (the scores with their standard errors over
 the 30 episodes and the paired differences), then per setting and arm the paired differences'
-mean and standard error over training seeds, and the same over every bundle.
+mean and standard error over training seeds, then per environment (every bundle of its
+settings) and over every bundle.
 """
 import argparse
 import glob
@@ -63,6 +64,7 @@ def main():
             if g is not None:
                 d = g[0] - base[0]
                 diffs.setdefault((setting, k), []).append(d)
+                diffs.setdefault((setting.split("-")[0] + " (every setting)", k), []).append(d)
                 diffs.setdefault(("all", k), []).append(d)
                 ds.append(f"{k} {d:+.1f}")
         print(f"| {setting} | {seed} | {base[0]:.1f} ± {base[1]:.1f} | " + " | ".join(cells)
@@ -70,7 +72,8 @@ def main():
     print()
     print("| setting | arm | bundles | paired difference (mean ± sem) | bundles better |")
     print("|---|---|---:|---:|---:|")
-    for (setting, k), xs in sorted(diffs.items(), key=lambda kv: (kv[0][0] == "all", kv[0])):
+    order = lambda kv: (kv[0][0] == "all", "(" in kv[0][0], kv[0])  # settings, envs, all
+    for (setting, k), xs in sorted(diffs.items(), key=order):
         m, s = mean_sem(xs)
         better = sum(x > 0 for x in xs)
         print(f"| {setting} | {k} | {len(xs)} | {m:+.1f} ± {'-' if s is None else f'{s:.1f}'} | {better} of {len(xs)} |")

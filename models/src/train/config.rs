@@ -281,6 +281,21 @@ pub fn cpu_denoiser_steps(env: &str) -> usize {
     }
 }
 
+/// `cpu` preset: the planning horizon on walker2d. Horizon 8 beat the U-Net preset's 16 on
+/// walker2d-foot-length at the same 30,000 updates and about three-quarters of the training CPU,
+/// and was higher on walker2d-foot-gear and walker2d-thigh-action as well; hopper-foot-friction
+/// lost with it and hopper keeps 16 (docs/recipe.md, "The planning horizon on hopper and
+/// walker2d").
+pub const CPU_HORIZON_WALKER: usize = 8;
+
+/// The `cpu` preset's horizon for `env` where it departs from the U-Net preset's
+/// ([`Preset::horizon`]): [`CPU_HORIZON_WALKER`] on walker2d, none elsewhere.
+pub fn cpu_horizon(env: &str) -> Option<usize> {
+    env.to_ascii_lowercase()
+        .contains("walker2d")
+        .then_some(CPU_HORIZON_WALKER)
+}
+
 /// `cpu` preset: the EMA's decay, applied every [`CPU_EMA_EVERY`] updates from
 /// [`CPU_EMA_START`]: a time constant of about 1,000 updates, a few percent of the run (an EMA
 /// sized to the run; without one the final weights swung from checkpoint to checkpoint).
@@ -338,7 +353,10 @@ impl TrainConfig {
             preset,
             context_set: ContextSet::RDsId,
             seed: 0,
-            horizon: None,
+            horizon: match preset {
+                Preset::Cpu => cpu_horizon(env),
+                Preset::Tiny | Preset::Paper => None,
+            },
             diffusion_steps: None,
             predict_epsilon: false,
             guidance: 0.9,
@@ -614,6 +632,25 @@ mod tests {
         v.as_object_mut().unwrap().remove("until_auc");
         let back: MlpStageConfig = serde_json::from_value(v).unwrap();
         assert_eq!(back.until_auc, None);
+    }
+
+    #[test]
+    fn the_cpu_preset_plans_walker2d_over_horizon_8_and_the_others_over_the_unet_presets() {
+        let horizon = |env: &str, preset| {
+            TrainConfig::new(env, "s".into(), "t".into(), "r".into(), preset).horizon()
+        };
+        assert_eq!(
+            horizon("walker2d-foot-length", Preset::Cpu),
+            CPU_HORIZON_WALKER
+        );
+        assert_eq!(horizon("walker2d", Preset::Cpu), 8);
+        assert_eq!(horizon("hopper-foot-friction", Preset::Cpu), 16);
+        assert_eq!(horizon("halfcheetah-total-mass", Preset::Cpu), 4);
+        assert_eq!(horizon("walker2d", Preset::Paper), 32);
+        assert_eq!(horizon("walker2d", Preset::Tiny), 8);
+        TrainConfig::new("walker2d", "s".into(), "t".into(), "r".into(), Preset::Cpu)
+            .validate()
+            .expect("the preset is valid");
     }
 
     #[test]
