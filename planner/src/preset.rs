@@ -33,6 +33,15 @@ pub enum Preset {
     Paper,
 }
 
+/// Whether `env` names an environment of `family` (lowercase, no separators), ignoring case
+/// and the separators '-' and '_': `Walker2d-v4`, `walker2d-foot-length` and `walker_2d` all
+/// name the family `walker2d`.
+fn names_family(env: &str, family: &str) -> bool {
+    env.to_ascii_lowercase()
+        .replace(['-', '_'], "")
+        .contains(family)
+}
+
 impl Preset {
     /// The name used in configs and manifests.
     pub fn name(self) -> &'static str {
@@ -46,9 +55,13 @@ impl Preset {
     /// Whether `env` names HalfCheetah (any variant), whose presets use horizon 4 and their
     /// own U-Net widths.
     pub fn is_cheetah(env: &str) -> bool {
-        env.to_ascii_lowercase()
-            .replace(['-', '_'], "")
-            .contains("halfcheetah")
+        names_family(env, "halfcheetah")
+    }
+
+    /// Whether `env` names Walker2d (any variant), which the `cpu` preset plans over its own
+    /// horizon (`offdyn_models::train::cpu_horizon`).
+    pub fn is_walker(env: &str) -> bool {
+        names_family(env, "walker2d")
     }
 
     /// Planning horizon for `env`.
@@ -123,5 +136,32 @@ impl FromStr for Preset {
                 "unknown preset `{s}` (expected tiny, cpu or paper)"
             ))),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn env_families_ignore_case_and_separators_and_tell_the_three_apart() {
+        for env in [
+            "Walker2d-v4",
+            "walker2d-foot-length",
+            "walker_2d",
+            "WALKER-2D",
+        ] {
+            assert!(Preset::is_walker(env), "{env}");
+            assert!(!Preset::is_cheetah(env), "{env}");
+        }
+        for env in ["HalfCheetah-v4", "halfcheetah-total-mass", "half_cheetah"] {
+            assert!(Preset::is_cheetah(env), "{env}");
+            assert!(!Preset::is_walker(env), "{env}");
+        }
+        for env in ["Hopper-v4", "hopper-leg-size", "walker", "cheetah"] {
+            assert!(!Preset::is_walker(env) && !Preset::is_cheetah(env), "{env}");
+        }
+        assert_eq!(Preset::Cpu.horizon("half_cheetah"), 4);
+        assert_eq!(Preset::Cpu.horizon("hopper-leg-size"), 16);
     }
 }

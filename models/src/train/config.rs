@@ -291,9 +291,7 @@ pub const CPU_HORIZON_WALKER: usize = 8;
 /// The `cpu` preset's horizon for `env` where it departs from the U-Net preset's
 /// ([`Preset::horizon`]): [`CPU_HORIZON_WALKER`] on walker2d, none elsewhere.
 pub fn cpu_horizon(env: &str) -> Option<usize> {
-    env.to_ascii_lowercase()
-        .contains("walker2d")
-        .then_some(CPU_HORIZON_WALKER)
+    Preset::is_walker(env).then_some(CPU_HORIZON_WALKER)
 }
 
 /// `cpu` preset: the EMA's decay, applied every [`CPU_EMA_EVERY`] updates from
