@@ -15,9 +15,11 @@ revision of every run, and CPU-hours per method. Cells without a finished run sa
 /// Flags of `offdyn report`.
 #[derive(Debug, Args)]
 pub struct ReportArgs {
-    /// Directory of the run directories (searched two levels deep for run.json).
-    #[arg(long, value_name = "DIR")]
-    runs_dir: PathBuf,
+    /// Directory of the run directories (searched two levels deep for run.json). Given more
+    /// than once, a cell (budget, setting, method, training seed) is read from the first
+    /// directory that holds it and left out of the later ones: put cells trained again first.
+    #[arg(long, value_name = "DIR", required = true)]
+    runs_dir: Vec<PathBuf>,
     /// The page to write; its PNGs go to `<stem>/` beside it (docs/results/ for docs/results.md).
     #[arg(long, value_name = "FILE", default_value = "docs/results.md")]
     out: PathBuf,
@@ -41,8 +43,9 @@ pub fn run(a: ReportArgs) -> anyhow::Result<()> {
         .iter()
         .map(|g| Grid::load(g))
         .collect::<offdyn_lab::Result<Vec<_>>>()?;
+    let runs_dirs: Vec<&std::path::Path> = a.runs_dir.iter().map(PathBuf::as_path).collect();
     let page = offdyn_lab::report::build(
-        &a.runs_dir,
+        &runs_dirs,
         &a.out,
         &grids,
         &a.datasets_dir,

@@ -51,10 +51,13 @@ pub struct RunSpec {
 
 impl RunSpec {
     /// Whether `self` and `other` train the same model: equal but for the evaluation protocol,
-    /// the variants file's path and the run directory's location (an archived copy of a run
-    /// is still that run).
+    /// the variants file's path, the run directory's location (an archived copy of a run
+    /// is still that run) and the name of the grid that ran it (a cell trained by another grid
+    /// with the same key, budget, data and training is the same cell, so a results page may
+    /// take it in).
     pub fn same_training_as(&self, other: &RunSpec) -> bool {
         let mut a = self.clone();
+        a.grid.clone_from(&other.grid);
         a.eval = other.eval.clone();
         a.variants = other.variants.clone();
         match (&mut a.train, &other.train) {

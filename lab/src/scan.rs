@@ -74,6 +74,23 @@ pub fn scan(root: &Path) -> Result<Vec<FoundRun>> {
         .collect()
 }
 
+/// The runs of several runs directories, in the order given: [`scan`] of each, where a cell
+/// (budget, setting, method, seed) that an earlier directory holds is left out of the later
+/// ones, so a directory of cells trained again comes first and supplies them. Within one
+/// directory nothing is left out.
+pub fn scan_all(roots: &[&Path]) -> Result<Vec<FoundRun>> {
+    let mut seen = std::collections::HashSet::new();
+    let mut all = Vec::new();
+    for root in roots {
+        let runs = scan(root)?;
+        let cell = |r: &FoundRun| (r.run.spec.budget.name(), r.run.spec.key.dir_name());
+        let here: std::collections::HashSet<_> = runs.iter().map(cell).collect();
+        all.extend(runs.into_iter().filter(|r| !seen.contains(&cell(r))));
+        seen.extend(here);
+    }
+    Ok(all)
+}
+
 /// The first sweep (`points.json` beside `sweep.png`) at depth 0 to 2 under `root`.
 pub(crate) fn find_sweep(root: &Path) -> Result<Option<(PathBuf, PathBuf)>> {
     let mut stack = vec![(root.to_path_buf(), 0)];

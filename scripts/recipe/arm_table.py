@@ -1,11 +1,12 @@
 #!/usr/bin/env python3
 """A recipe variant's bundles against the method's, per setting, from the committed summaries.
 
-    scripts/recipe/arm_table.py --arm DIR [--grid-runs DIR] [--retrain DIR] [--label NAME]
+    scripts/recipe/arm_table.py --arm DIR [--grid-runs DIR ...] [--retrain DIR] [--label NAME]
 
 `--arm DIR`: one `scripts/recipe/train-probe.sh` run per DIR/<setting>-s<seed>/ (the variant,
 trained and evaluated on 30 episodes). The method's bundles at the preset are its headline grid
-cells (`--grid-runs`, default docs/results/runs/headline: <setting>__ours__seed<N>/) and any
+cells (`--grid-runs`, default docs/results/runs/headline: <setting>__ours__seed<N>/; given more
+than once, each seed's cell comes from the first directory that holds it) and any
 train-probe runs of the preset itself (`--retrain`, default
 docs/results/runs/probe/candidates: <setting>-s<seed>/eval, the one-plan evaluations). Each
 bundle's score is its 30 episodes' mean; a cell's spread is over bundles (training seeds and
@@ -54,9 +55,10 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--arm", required=True)
     ap.add_argument("--label", default="variant")
-    ap.add_argument("--grid-runs", default="docs/results/runs/headline")
+    ap.add_argument("--grid-runs", action="append")
     ap.add_argument("--retrain", default="docs/results/runs/probe/candidates")
     a = ap.parse_args()
+    grid_runs = a.grid_runs or ["docs/results/runs/headline"]
     arm, base = {}, {}
     for d in sorted(glob.glob(os.path.join(a.arm, "*-s*"))):
         m = re.fullmatch(r"(.+)-s(\d+)", os.path.basename(d))
@@ -64,10 +66,13 @@ def main():
         if m and got:
             arm.setdefault(m.group(1), []).append((int(m.group(2)), *got, train_cpu(d)))
     for setting in arm:
-        for d in sorted(glob.glob(os.path.join(a.grid_runs, f"{setting}__ours__seed*"))):
-            got = score(d)
-            if got:
-                base.setdefault(setting, []).append((int(d.rsplit("seed", 1)[1]), *got, train_cpu(d)))
+        seen = set()
+        for runs in grid_runs:
+            for d in sorted(glob.glob(os.path.join(runs, f"{setting}__ours__seed*"))):
+                seed, got = int(d.rsplit("seed", 1)[1]), score(d)
+                if got and seed not in seen:
+                    seen.add(seed)
+                    base.setdefault(setting, []).append((seed, *got, train_cpu(d)))
         for d in sorted(glob.glob(os.path.join(a.retrain, f"{setting}-s*"))):
             got = score(os.path.join(d, "eval"))
             if got:

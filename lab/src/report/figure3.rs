@@ -10,9 +10,16 @@ use crate::rundir::read_json;
 use crate::scan::find_sweep;
 
 /// The Figure 3 section; copies the sweep's PNG into `fig_dir`.
-pub(crate) fn figure3(w: &mut String, runs_dir: &Path, fig_dir: &Path) -> Result<()> {
+pub(crate) fn figure3(w: &mut String, runs_dirs: &[&Path], fig_dir: &Path) -> Result<()> {
     writeln!(w, "\n## Figure 3: mass interpolation\n")?;
-    match find_sweep(runs_dir)? {
+    let mut sweep = None;
+    for d in runs_dirs {
+        sweep = find_sweep(d)?;
+        if sweep.is_some() {
+            break;
+        }
+    }
+    match sweep {
         Some((points, plot)) => {
             let dest = fig_dir.join("interpolation.png");
             std::fs::copy(&plot, &dest)
@@ -30,8 +37,12 @@ pub(crate) fn figure3(w: &mut String, runs_dir: &Path, fig_dir: &Path) -> Result
         None => writeln!(
             w,
             "Not run: no sweep (`points.json` + `sweep.png` from `offdyn-client sweep`) under \
-             `{}`.",
-            runs_dir.display()
+             {}.",
+            runs_dirs
+                .iter()
+                .map(|d| format!("`{}`", d.display()))
+                .collect::<Vec<_>>()
+                .join(", ")
         )?,
     }
 

@@ -10,7 +10,7 @@ use std::path::Path;
 use crate::error::{Context as _, Result};
 use crate::grid::Grid;
 use crate::method::Method;
-use crate::scan::{FoundRun, scan};
+use crate::scan::{FoundRun, scan, scan_all};
 
 mod ablation;
 mod cells;
@@ -27,18 +27,24 @@ mod tests;
 use cells::Cells;
 
 /// Builds the page into `out` (and its PNGs and `table1.json` into `<stem>/` beside it) from
-/// the run directories under `runs_dir`, with a status table per grid of `grids`;
+/// the run directories under `runs_dirs` (a cell found in an earlier one supplies it:
+/// [`scan_all`]), with a status table per grid of `grids`;
 /// `datasets_dir` tells `no data` from `not run`. The run directories under `rerun_dir`, when
 /// given, are cells of this page trained again (by later trainers): the Compute section sets
 /// their training CPU against this page's; nothing else reads them. Returns the page.
 pub fn build(
-    runs_dir: &Path,
+    runs_dirs: &[&Path],
     out: &Path,
     grids: &[Grid],
     datasets_dir: &Path,
     rerun_dir: Option<&Path>,
 ) -> Result<String> {
-    let runs = scan(runs_dir)?;
+    if runs_dirs.is_empty() {
+        return Err(crate::error::LabError::msg(
+            "the report needs at least one runs directory",
+        ));
+    }
+    let runs = scan_all(runs_dirs)?;
     let rerun = rerun_dir.map(scan).transpose()?;
     let fig_dir = page::fig_dir(out);
     std::fs::create_dir_all(&fig_dir)
@@ -48,15 +54,15 @@ pub fn build(
 
     let mut p = String::new();
     let w = &mut p;
-    protocol::header(w, runs_dir, &runs)?;
+    protocol::header(w, runs_dirs, &runs)?;
     protocol::protocol(w, &runs)?;
     let target_data = table1::table1(w, &runs, &settings, &cells, datasets_dir, &fig_dir)?;
     table1::against_the_claim(w, &settings, &cells, &target_data)?;
     discussion_section(w, &runs, &settings, &cells)?;
     ablation::ablation(w, &settings, &cells, &fig_dir)?;
-    figure3::figure3(w, runs_dir, &fig_dir)?;
+    figure3::figure3(w, runs_dirs, &fig_dir)?;
     compute::compute(w, &runs, rerun.as_deref())?;
-    runs::grids(w, grids, runs_dir)?;
+    runs::grids(w, grids, runs_dirs)?;
     runs::runs(w, &runs)?;
 
     offdyn_models::io::write_atomic(out, p.as_bytes())

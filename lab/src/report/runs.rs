@@ -11,7 +11,7 @@ use crate::scan::FoundRun;
 use crate::status::{Status, status};
 
 /// One section per grid: each index with its run and status.
-pub(crate) fn grids(w: &mut String, grids: &[Grid], runs_dir: &Path) -> Result<()> {
+pub(crate) fn grids(w: &mut String, grids: &[Grid], runs_dirs: &[&Path]) -> Result<()> {
     for g in grids {
         writeln!(
             w,
@@ -21,13 +21,19 @@ pub(crate) fn grids(w: &mut String, grids: &[Grid], runs_dir: &Path) -> Result<(
             g.about
         )?;
         writeln!(w, "| index | run | status |\n|---|---|---|")?;
-        let dir = runs_dir;
         for (i, key) in g.runs()?.iter().enumerate() {
-            // A grid's runs live in the runs directory itself or in <runs-dir>/<grid name>.
-            let st = match status(g, key, dir)? {
-                Status::Pending => status(g, key, &dir.join(&g.name))?,
-                s => s,
-            };
+            // A grid's runs live in a runs directory itself or in <runs-dir>/<grid name>; the
+            // first directory that holds the cell gives its status.
+            let mut st = Status::Pending;
+            for dir in runs_dirs {
+                st = match status(g, key, dir)? {
+                    Status::Pending => status(g, key, &dir.join(&g.name))?,
+                    s => s,
+                };
+                if !matches!(st, Status::Pending) {
+                    break;
+                }
+            }
             writeln!(
                 w,
                 "| {i} | {} | {} |",

@@ -128,7 +128,7 @@ fn table_has_scores_marks_missing_cells_and_draws_the_ablation() {
     write_run(&runs, "hopper-foot-friction", Method::CqlFt, 0, None);
     let out = tmp.path().join("docs").join("results.md");
     std::fs::create_dir_all(out.parent().unwrap()).unwrap();
-    let page = build(&runs, &out, &[], tmp.path(), None).unwrap();
+    let page = build(&[runs.as_path()], &out, &[], tmp.path(), None).unwrap();
     assert_eq!(std::fs::read_to_string(&out).unwrap(), page);
     let row = page
         .lines()
@@ -218,7 +218,7 @@ fn w0_results_get_their_own_column_series_and_comparison() {
     // A run evaluated before w = 0 existed renders without it.
     write_run(&runs, "hopper-foot-friction", Method::Ours, 0, Some(12.0));
     let out = tmp.path().join("results.md");
-    let page = build(&runs, &out, &[], tmp.path(), None).unwrap();
+    let page = build(&[runs.as_path()], &out, &[], tmp.path(), None).unwrap();
     let header = page
         .lines()
         .find(|l| l.starts_with("| setting | target data | bc-target |"))
@@ -287,7 +287,7 @@ fn with_datasets_present_an_empty_cell_says_not_run() {
     std::fs::write(data.join("hopper-medium-expert.hdf5"), b"x").unwrap();
     std::fs::write(data.join("hopper-leg-size-target.hdf5"), b"x").unwrap();
     let out = tmp.path().join("results.md");
-    let page = build(&runs, &out, &[], &data, None).unwrap();
+    let page = build(&[runs.as_path()], &out, &[], &data, None).unwrap();
     let row = page
         .lines()
         .find(|l| l.starts_with("| hopper-leg-size |"))
@@ -302,4 +302,56 @@ fn with_datasets_present_an_empty_cell_says_not_run() {
         "{other}"
     );
     assert!(page.contains("Not run: no finished ablation run"));
+}
+
+/// With several runs directories a cell comes from the first that holds it; the later ones add
+/// only the cells the earlier ones lack, and the header names every directory.
+#[test]
+fn a_cell_trained_again_in_an_earlier_runs_directory_replaces_the_later_ones() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (again, first) = (tmp.path().join("again"), tmp.path().join("first"));
+    for d in [&again, &first] {
+        std::fs::create_dir_all(d).unwrap();
+    }
+    write_run(&again, "hopper-leg-size", Method::Ours, 0, Some(70.0));
+    write_run(&first, "hopper-leg-size", Method::Ours, 0, Some(20.0));
+    write_run(&first, "hopper-leg-size", Method::BcqFt, 0, Some(40.0));
+    let out = tmp.path().join("results.md");
+    let page = build(
+        &[again.as_path(), first.as_path()],
+        &out,
+        &[],
+        tmp.path(),
+        None,
+    )
+    .unwrap();
+    let row = page
+        .lines()
+        .find(|l| l.starts_with("| hopper-leg-size |"))
+        .unwrap();
+    assert!(row.contains("70.0 ± 1.0†"), "{row}");
+    assert!(!row.contains("20.0"), "{row}");
+    assert!(row.contains("40.0 ± 1.0†"), "{row}");
+    assert!(page.contains("2 run(s) finished"), "{page}");
+    for d in [&again, &first] {
+        assert!(page.contains(&format!("`{}`", d.display())), "{page}");
+    }
+    // In the other order the earlier run supplies the cell.
+    let page = build(
+        &[first.as_path(), again.as_path()],
+        &out,
+        &[],
+        tmp.path(),
+        None,
+    )
+    .unwrap();
+    let row = page
+        .lines()
+        .find(|l| l.starts_with("| hopper-leg-size |"))
+        .unwrap();
+    assert!(
+        row.contains("20.0 ± 1.0†") && !row.contains("70.0"),
+        "{row}"
+    );
+    assert!(build(&[], &out, &[], tmp.path(), None).is_err());
 }

@@ -120,6 +120,33 @@ fn a_classifier_budget_by_auc_the_run_had_met_leaves_it_valid() {
     assert!(!old.trains_as(&new, &dir), "the rule would have trained on");
 }
 
+/// Which grid ran a cell does not change what it trained: the same key, budget, data and
+/// training under another grid's name is the same training, and any other change is not.
+#[test]
+fn a_cell_run_by_another_grid_trains_the_same_and_a_changed_one_does_not() {
+    let root = tempfile::tempdir().unwrap();
+    let grid = tiny_grid(root.path());
+    let key = RunKey {
+        setting: "walker2d-foot-gear".into(),
+        method: Method::Ours,
+        seed: 0,
+    };
+    let dir = root.path().join("run");
+    let here = crate::spec::resolve(&grid, &key, &dir).unwrap();
+    let mut elsewhere = here.clone();
+    elsewhere.grid = "another-grid".into();
+    assert!(elsewhere.same_training_as(&here));
+    assert!(elsewhere.trains_as(&here, &dir));
+    if let TrainSpec::Diffusion(c) = &mut elsewhere.train {
+        c.denoiser.steps += 1;
+    }
+    assert!(!elsewhere.same_training_as(&here));
+    assert!(!elsewhere.trains_as(&here, &dir));
+    let mut other_seed = here.clone();
+    other_seed.key.seed = 1;
+    assert!(!other_seed.same_training_as(&here));
+}
+
 #[test]
 fn grid_order_is_seed_first_and_bad_settings_are_named() {
     let mut g = tiny_grid(tempfile::tempdir().unwrap().path());
@@ -478,7 +505,7 @@ fn tiny_grid_runs_every_kind_through_the_server() {
     let out = tmp.path().join("docs/results.md");
     std::fs::create_dir_all(out.parent().unwrap()).unwrap();
     let page = crate::report::build(
-        &runs_dir,
+        &[runs_dir.as_path()],
         &out,
         &[grid],
         &tmp.path().join("datasets"),
