@@ -317,18 +317,16 @@ fn a_cell_trained_again_in_an_earlier_runs_directory_replaces_the_later_ones() {
     write_run(&first, "hopper-leg-size", Method::Ours, 0, Some(20.0));
     write_run(&first, "hopper-leg-size", Method::BcqFt, 0, Some(40.0));
     let out = tmp.path().join("results.md");
-    let page = build(
-        &[again.as_path(), first.as_path()],
-        &out,
-        &[],
-        tmp.path(),
-        None,
-    )
-    .unwrap();
-    let row = page
-        .lines()
-        .find(|l| l.starts_with("| hopper-leg-size |"))
-        .unwrap();
+    let page_and_row = |dirs: &[&Path]| {
+        let page = build(dirs, &out, &[], tmp.path(), None).unwrap();
+        let row = page
+            .lines()
+            .find(|l| l.starts_with("| hopper-leg-size |"))
+            .unwrap()
+            .to_string();
+        (page, row)
+    };
+    let (page, row) = page_and_row(&[again.as_path(), first.as_path()]);
     assert!(row.contains("70.0 ± 1.0†"), "{row}");
     assert!(!row.contains("20.0"), "{row}");
     assert!(row.contains("40.0 ± 1.0†"), "{row}");
@@ -337,18 +335,7 @@ fn a_cell_trained_again_in_an_earlier_runs_directory_replaces_the_later_ones() {
         assert!(page.contains(&format!("`{}`", d.display())), "{page}");
     }
     // In the other order the earlier run supplies the cell.
-    let page = build(
-        &[first.as_path(), again.as_path()],
-        &out,
-        &[],
-        tmp.path(),
-        None,
-    )
-    .unwrap();
-    let row = page
-        .lines()
-        .find(|l| l.starts_with("| hopper-leg-size |"))
-        .unwrap();
+    let (_, row) = page_and_row(&[first.as_path(), again.as_path()]);
     assert!(
         row.contains("20.0 ± 1.0†") && !row.contains("70.0"),
         "{row}"
