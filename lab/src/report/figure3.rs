@@ -4,7 +4,7 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 use super::discussion;
-use super::page::rel_fig;
+use super::page::{dir_list, rel_fig};
 use crate::error::{Context as _, Result};
 use crate::rundir::read_json;
 use crate::scan::find_sweep;
@@ -38,11 +38,7 @@ pub(crate) fn figure3(w: &mut String, runs_dirs: &[&Path], fig_dir: &Path) -> Re
             w,
             "Not run: no sweep (`points.json` + `sweep.png` from `offdyn-client sweep`) under \
              {}.",
-            runs_dirs
-                .iter()
-                .map(|d| format!("`{}`", d.display()))
-                .collect::<Vec<_>>()
-                .join(", ")
+            dir_list(runs_dirs)
         )?,
     }
 

@@ -16,3 +16,11 @@ pub(crate) fn rel_fig(fig_dir: &Path, f: &str) -> String {
             .map_or_else(String::new, |n| n.to_string_lossy().into_owned())
     )
 }
+
+/// The runs directories as the page names them: each in backticks, comma-separated.
+pub(crate) fn dir_list(dirs: &[&Path]) -> String {
+    dirs.iter()
+        .map(|d| format!("`{}`", d.display()))
+        .collect::<Vec<_>>()
+        .join(", ")
+}

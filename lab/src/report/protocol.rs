@@ -7,6 +7,7 @@ use std::path::Path;
 use offdyn_client::stats::mean;
 
 use super::cells::list_w;
+use super::page::dir_list;
 use crate::error::Result;
 use crate::provenance::{command_line, git_revision};
 use crate::rundir::TrainSpec;
@@ -18,11 +19,7 @@ pub(crate) fn header(w: &mut String, runs_dirs: &[&Path], runs: &[FoundRun]) -> 
     let failed = runs.iter().filter(|r| r.error.is_some()).count();
     let unfinished = runs.len() - done - failed;
     writeln!(w, "# Results: Table 1, Figure 2, Figure 3\n")?;
-    let dirs: Vec<String> = runs_dirs
-        .iter()
-        .map(|d| format!("`{}`", d.display()))
-        .collect();
-    let precedence = if dirs.len() > 1 {
+    let precedence = if runs_dirs.len() > 1 {
         " (in that order: a cell, one budget, setting, method and training seed, found under \
          an earlier directory is read from there and its runs under the later ones are left \
          out)"
@@ -36,7 +33,7 @@ pub(crate) fn header(w: &mut String, runs_dirs: &[&Path], runs: &[FoundRun]) -> 
          `summary.json`.\n",
         command_line(),
         git_revision(),
-        dirs.join(", ")
+        dir_list(runs_dirs)
     )?;
     let budgets: std::collections::BTreeSet<&str> = runs
         .iter()
