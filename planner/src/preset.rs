@@ -91,7 +91,7 @@ impl Preset {
             dim,
             dim_mults,
             kernel_size: 5,
-            groups: if dim >= 8 { 8 } else { dim },
+            groups: UnetConfig::default_groups(dim),
         }
     }
 

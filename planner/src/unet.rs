@@ -38,6 +38,18 @@ pub struct UnetConfig {
 }
 
 impl UnetConfig {
+    /// GroupNorm groups for base width `dim`: Diffuser's 8, or `dim` itself below 8.
+    pub fn default_groups(dim: usize) -> usize {
+        dim.min(8)
+    }
+
+    /// This shape at base width `dim` (the same `dim_mults`), with its default groups.
+    pub fn with_dim(mut self, dim: usize) -> Self {
+        self.dim = dim;
+        self.groups = Self::default_groups(dim);
+        self
+    }
+
     /// Check the shape is buildable and that `horizon` survives the downsampling.
     pub fn validate(&self, horizon: usize) -> Result<(), ModelError> {
         let bad = |m: String| Err(ModelError::Config(m));

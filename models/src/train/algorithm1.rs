@@ -62,6 +62,7 @@ pub fn run_algorithm1_on(
 
     let mut manifest = default_manifest(&cfg.env, o, a, cfg.preset, cfg.context_set);
     manifest.horizon = horizon;
+    manifest.unet = cfg.unet(o + a);
     if let Some(k) = cfg.diffusion_steps {
         manifest.diffusion.n_steps = k;
         manifest.guidance.steps = k;

@@ -11,6 +11,7 @@ use serde::de::DeserializeOwned;
 use crate::ModelError;
 use crate::context::ContextSet;
 use crate::preset::Preset;
+use crate::unet::UnetConfig;
 
 /// Settings of one MLP fitting stage (classifier or inverse model).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -243,6 +244,10 @@ pub struct TrainConfig {
     /// Horizon override (default: the preset's).
     #[serde(default)]
     pub horizon: Option<usize>,
+    /// U-Net base width override (default: the preset's, 16 at `cpu`; Diffuser: 32). The
+    /// level widths are this times the preset's `dim_mults`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub unet_dim: Option<usize>,
     /// Diffusion steps override (default: the preset's).
     #[serde(default)]
     pub diffusion_steps: Option<usize>,
@@ -355,6 +360,7 @@ impl TrainConfig {
                 Preset::Cpu => cpu_horizon(env),
                 Preset::Tiny | Preset::Paper => None,
             },
+            unet_dim: None,
             diffusion_steps: None,
             predict_epsilon: false,
             guidance: 0.9,
@@ -436,6 +442,16 @@ impl TrainConfig {
     pub fn horizon(&self) -> usize {
         self.horizon
             .unwrap_or_else(|| self.preset.horizon(&self.env))
+    }
+
+    /// The U-Net this run trains for `transition_dim` channels: the preset's shape for its env,
+    /// [`TrainConfig::unet_dim`] wide where given.
+    pub fn unet(&self, transition_dim: usize) -> UnetConfig {
+        let unet = self.preset.unet(&self.env, transition_dim);
+        match self.unet_dim {
+            Some(dim) => unet.with_dim(dim),
+            None => unet,
+        }
     }
 
     /// Check every value before any training starts.
@@ -557,8 +573,7 @@ impl TrainConfig {
             return bad("log_every and checkpoint_every must be positive".into());
         }
         // The network shape must accept the horizon.
-        let unet = self.preset.unet(&self.env, 2);
-        unet.validate(self.horizon())?;
+        self.unet(2).validate(self.horizon())?;
         Ok(())
     }
 }
@@ -649,6 +664,26 @@ mod tests {
         TrainConfig::new("walker2d", "s".into(), "t".into(), "r".into(), Preset::Cpu)
             .validate()
             .expect("the preset is valid");
+    }
+
+    #[test]
+    fn a_unet_width_widens_every_level_of_the_preset_and_a_bad_one_is_refused() {
+        let mut c = TrainConfig::new("hopper", "s".into(), "t".into(), "r".into(), Preset::Cpu);
+        let preset = c.unet(14);
+        assert_eq!(preset, Preset::Cpu.unet("hopper", 14));
+        // Configs without the field read as the preset's width and write without it.
+        let v = serde_json::to_value(&c).unwrap();
+        assert!(v.get("unet_dim").is_none());
+        c.unet_dim = Some(32);
+        let wide = c.unet(14);
+        assert_eq!((wide.dim, wide.groups), (32, 8));
+        assert_eq!(wide.dim_mults, preset.dim_mults);
+        c.validate().expect("a width of 32 is valid");
+        let back: TrainConfig = serde_json::from_value(serde_json::to_value(&c).unwrap()).unwrap();
+        assert_eq!(back.unet_dim, Some(32));
+        c.unet_dim = Some(15);
+        let err = c.validate().unwrap_err().to_string();
+        assert!(err.contains("unet.dim"), "{err}");
     }
 
     #[test]
