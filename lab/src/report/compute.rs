@@ -30,7 +30,7 @@ pub(crate) fn compute(w: &mut String, runs: &[FoundRun], rerun: Option<&[FoundRu
                 .push((s.compute.cpu_s(), s.compute.wall_s()));
         }
     }
-    for ((b, m), v) in &per {
+    let row = |w: &mut String, b: &str, m: &str, v: &[(f64, f64)]| -> Result<()> {
         let cpu: f64 = v.iter().map(|x| x.0).sum();
         let wall: f64 = v.iter().map(|x| x.1).sum();
         writeln!(
@@ -41,6 +41,16 @@ pub(crate) fn compute(w: &mut String, runs: &[FoundRun], rerun: Option<&[FoundRu
             cpu / 60.0 / v.len() as f64,
             wall / 60.0 / v.len() as f64
         )?;
+        Ok(())
+    };
+    let mut total: BTreeMap<&str, Vec<(f64, f64)>> = BTreeMap::new();
+    for ((b, m), v) in &per {
+        row(w, b, m, v)?;
+        total.entry(b).or_default().extend_from_slice(v);
+    }
+    // The grid's total: what the whole page cost to train and evaluate, per budget.
+    for (b, v) in &total {
+        row(w, b, "**all methods**", v)?;
     }
     if per.is_empty() {
         writeln!(w, "| - | - | 0 | - | - | - |")?;

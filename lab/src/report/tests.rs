@@ -154,6 +154,11 @@ fn table_has_scores_marks_missing_cells_and_draws_the_ablation() {
         page.contains("| tiny | bcq-ft | 2 | 2.000 | 60.0 | 1.0 |"),
         "{page}"
     );
+    // Six finished runs of 3600 CPU-s each: the page's total.
+    assert!(
+        page.contains("| tiny | **all methods** | 6 | 6.000 | 60.0 | 1.0 |"),
+        "{page}"
+    );
     assert!(
         page.contains("`0123456789ab` (finished at `fedcba987654`)"),
         "{page}"
