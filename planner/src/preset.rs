@@ -59,7 +59,7 @@ impl Preset {
     }
 
     /// Whether `env` names Walker2d (any variant), which the `cpu` preset plans over its own
-    /// horizon (`offdyn_models::train::cpu_horizon`).
+    /// horizon and U-Net width (`offdyn_models::train::{cpu_horizon, cpu_unet_dim}`).
     pub fn is_walker(env: &str) -> bool {
         names_family(env, "walker2d")
     }

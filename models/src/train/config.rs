@@ -299,6 +299,21 @@ pub fn cpu_horizon(env: &str) -> Option<usize> {
     Preset::is_walker(env).then_some(CPU_HORIZON_WALKER)
 }
 
+/// `cpu` preset: the U-Net's base width on walker2d. Horizon 8 halved walker2d's cost per
+/// update; width 32 spends that back (308-394 training CPU-s a run at [`CPU_DENOISER_STEPS`],
+/// the other envs' 400-470) and beat width 16 on all three walker2d settings at three seeds
+/// (walker2d-foot-gear 54.5 against 35.2). Hopper keeps the preset's 16 (width 32 lost
+/// hopper-foot-friction by 17 points), and so does halfcheetah, whose runs already spend the
+/// budget (width 32: 460-545 CPU-s, for +0.1 to +5.9 points); docs/recipe.md, "The U-Net's
+/// width and the batch size".
+pub const CPU_UNET_DIM_WALKER: usize = 32;
+
+/// The `cpu` preset's U-Net base width for `env` where it departs from the U-Net preset's
+/// ([`Preset::unet`]): [`CPU_UNET_DIM_WALKER`] on walker2d, none elsewhere.
+pub fn cpu_unet_dim(env: &str) -> Option<usize> {
+    Preset::is_walker(env).then_some(CPU_UNET_DIM_WALKER)
+}
+
 /// `cpu` preset: the EMA's decay, applied every [`CPU_EMA_EVERY`] updates from
 /// [`CPU_EMA_START`]: a time constant of about 1,000 updates, a few percent of the run (an EMA
 /// sized to the run; without one the final weights swung from checkpoint to checkpoint).
@@ -360,7 +375,10 @@ impl TrainConfig {
                 Preset::Cpu => cpu_horizon(env),
                 Preset::Tiny | Preset::Paper => None,
             },
-            unet_dim: None,
+            unet_dim: match preset {
+                Preset::Cpu => cpu_unet_dim(env),
+                Preset::Tiny | Preset::Paper => None,
+            },
             diffusion_steps: None,
             predict_epsilon: false,
             guidance: 0.9,
@@ -664,6 +682,31 @@ mod tests {
         TrainConfig::new("walker2d", "s".into(), "t".into(), "r".into(), Preset::Cpu)
             .validate()
             .expect("the preset is valid");
+    }
+
+    #[test]
+    fn the_cpu_preset_widens_the_walker2d_unet_only() {
+        let unet = |env: &str, preset| {
+            TrainConfig::new(env, "s".into(), "t".into(), "r".into(), preset).unet(23)
+        };
+        let walker = unet("walker2d-foot-gear", Preset::Cpu);
+        assert_eq!((walker.dim, walker.groups), (CPU_UNET_DIM_WALKER, 8));
+        assert_eq!(
+            walker.dim_mults,
+            Preset::Cpu.unet("walker2d-foot-gear", 23).dim_mults
+        );
+        assert_eq!(unet("hopper-foot-friction", Preset::Cpu).dim, 16);
+        assert_eq!(unet("halfcheetah-total-mass", Preset::Cpu).dim, 16);
+        assert_eq!(
+            unet("walker2d", Preset::Tiny),
+            Preset::Tiny.unet("walker2d", 23)
+        );
+        // The walker2d width is written into the run's config, so cells trained before it
+        // read as a different config.
+        let c = TrainConfig::new("walker2d", "s".into(), "t".into(), "r".into(), Preset::Cpu);
+        let v = serde_json::to_value(&c).unwrap();
+        assert_eq!(v["unet_dim"], serde_json::json!(CPU_UNET_DIM_WALKER));
+        c.validate().expect("the preset is valid");
     }
 
     #[test]
