@@ -210,6 +210,22 @@ fn a_scaled_grid_multiplies_the_training_updates() {
     }
 }
 
+/// Copy directory `from` to `to`, recursively. In-process rather than `cp -r`: a child process
+/// forked while another test holds a run directory's lock would hold that lock too until it
+/// execs, and that test would see the directory still running after it let go.
+fn copy_tree(from: &std::path::Path, to: &std::path::Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for entry in std::fs::read_dir(from).unwrap() {
+        let entry = entry.unwrap();
+        let dest = to.join(entry.file_name());
+        if entry.file_type().unwrap().is_dir() {
+            copy_tree(&entry.path(), &dest);
+        } else {
+            std::fs::copy(entry.path(), &dest).unwrap();
+        }
+    }
+}
+
 /// A run directory held by another writer is `running`, and a second writer is refused
 /// without a failure being recorded in the directory.
 #[test]
@@ -486,13 +502,7 @@ fn tiny_grid_runs_every_kind_through_the_server() {
     let archive = tmp.path().join("archive");
     std::fs::create_dir_all(&archive).unwrap();
     for n in [&names[0], &names[2]] {
-        let ok = std::process::Command::new("cp")
-            .arg("-r")
-            .arg(runs_dir.join(n))
-            .arg(&archive)
-            .status()
-            .unwrap();
-        assert!(ok.success());
+        copy_tree(&runs_dir.join(n), &archive.join(n));
     }
     for i in [0, 2] {
         assert!(matches!(
