@@ -303,9 +303,9 @@ pub fn cpu_horizon(env: &str) -> Option<usize> {
 /// update; width 32 spends that back (308-394 training CPU-s a run at [`CPU_DENOISER_STEPS`],
 /// close to the other envs' Table 1 cells, 354-668) and beat width 16 on all three walker2d
 /// settings at three seeds (walker2d-foot-gear 54.5 against 35.2). Hopper keeps the preset's
-/// 16 (width 32 lost hopper-foot-friction by 17 points), and so does halfcheetah, whose runs already spend the
-/// budget (width 32: 460-545 CPU-s, for +0.1 to +5.9 points); docs/recipe.md, "The U-Net's
-/// width and the batch size".
+/// 16 (width 32 lost hopper-foot-friction by 17 points), and so does halfcheetah, whose runs
+/// already spend the budget (width 32: 458-545 CPU-s, for +0.1 to +5.9 points); docs/recipe.md,
+/// "The U-Net's width and the batch size".
 pub const CPU_UNET_DIM_WALKER: usize = 32;
 
 /// The `cpu` preset's U-Net base width for `env` where it departs from the U-Net preset's
