@@ -24,5 +24,6 @@ pub use offdyn_planner::normalize::{Normalizer, NormalizerError, NormalizerKind}
 pub use sampler::{StratifiedBatch, StratifiedSampler};
 pub use summary::{DatasetSummary, TIME_LIMIT, complete_episode_returns, summary};
 pub use window::{
-    ReturnScale, Window, WindowIndex, window_index, window_index_with, window_returns,
+    ReturnScale, Window, WindowIndex, episode_returns, window_index, window_index_with,
+    window_returns,
 };

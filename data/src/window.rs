@@ -154,6 +154,41 @@ pub fn window_returns(
         }
     }
     let raw: Vec<f32> = idx.windows.iter().map(|w| to_go[w.start] as f32).collect();
+    scale_returns(raw, gamma)
+}
+
+/// The return of each window's whole episode, `sum_{t in episode} r_t` (undiscounted, the same
+/// for every window of an episode, `termination_penalty` added at terminal transitions as in
+/// [`window_returns`]), min-max scaled over all windows of the index as [`window_returns`]
+/// scales its returns (the scale's `gamma` is 1). Unlike the return-to-go it separates the
+/// windows of an episode that ends in a fall from those of one that does not, however far
+/// before the fall a window starts. A dataset's cut-off trailing run counts its own rewards
+/// only. Returns the scaled values, in window order, and the scale.
+pub fn episode_returns(
+    ds: &Dataset,
+    idx: &WindowIndex,
+    termination_penalty: f32,
+) -> (Vec<f32>, ReturnScale) {
+    let penalty = f64::from(termination_penalty);
+    let totals: Vec<f64> = idx
+        .episodes
+        .iter()
+        .map(|ep| {
+            (ep.start..ep.end())
+                .map(|t| f64::from(ds.rewards[t]) + if ds.terminals[t] { penalty } else { 0.0 })
+                .sum()
+        })
+        .collect();
+    let raw: Vec<f32> = idx
+        .windows
+        .iter()
+        .map(|w| totals[w.episode] as f32)
+        .collect();
+    scale_returns(raw, 1.0)
+}
+
+/// Min-max scale of raw window returns into `[0, 1]` (clamped), and the scale.
+fn scale_returns(raw: Vec<f32>, gamma: f32) -> (Vec<f32>, ReturnScale) {
     let (min, max) = raw
         .iter()
         .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &r| {

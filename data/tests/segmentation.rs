@@ -2,8 +2,8 @@
 //! sampler, on small hand-built datasets whose answers are worked out by hand.
 
 use offdyn_data::{
-    Dataset, Episode, Normalizer, NormalizerKind, StratifiedSampler, summary, window_index,
-    window_index_with, window_returns,
+    Dataset, Episode, Normalizer, NormalizerKind, StratifiedSampler, episode_returns, summary,
+    window_index, window_index_with, window_returns,
 };
 
 /// A dataset of `n` transitions (obs_dim 2, act_dim 1): obs[i] = [i, -i], act[i] = [i / 10],
@@ -123,6 +123,28 @@ fn termination_penalty_lowers_windows_before_a_terminal_only() {
             "window {w}: {} vs {}",
             b[w],
             a[w]
+        );
+    }
+}
+
+#[test]
+fn episode_returns_give_every_window_its_whole_episode_return() {
+    // Episode A: rows 0..3 rewards 1, 2, 3 (terminal at 2); episode B: rows 3..5 rewards 0, 10.
+    let ds = dataset(&[1.0, 2.0, 3.0, 0.0, 10.0], &[2], &[]);
+    let idx = window_index(&ds, 2);
+    let (r, scale) = episode_returns(&ds, &idx, 0.0);
+    assert_eq!(scale.gamma, 1.0);
+    assert_eq!((scale.min, scale.max), (6.0, 10.0));
+    assert_eq!(r, vec![0.0, 0.0, 0.0, 1.0, 1.0]);
+    // The penalty lands once on A's total, on every one of its windows alike.
+    let (p, sp) = episode_returns(&ds, &idx, -8.0);
+    assert_eq!((sp.min, sp.max), (-2.0, 10.0));
+    let raw: Vec<f32> = p.iter().map(|&v| sp.unscale(v)).collect();
+    for (w, want) in [(0, -2.0f32), (1, -2.0), (2, -2.0), (3, 10.0), (4, 10.0)] {
+        assert!(
+            (raw[w] - want).abs() < 1e-5,
+            "window {w}: {} vs {want}",
+            raw[w]
         );
     }
 }

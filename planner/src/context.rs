@@ -150,6 +150,9 @@ pub struct ContextStats {
     /// Which windows `return_max` was taken over (bundles written before this field: joint).
     #[serde(default)]
     pub return_reference: ReturnReference,
+    /// What a window's raw return is (absent: `to_go`, the bundles written before this field).
+    #[serde(default, skip_serializing_if = "ReturnLabel::is_to_go")]
+    pub return_label: ReturnLabel,
     /// The dynamics score (Eq. 4) of the median target training window, for the context sets
     /// that condition on the dynamics score. When present, the planner plans a requested
     /// dynamics score `d > 0` as `d * target_dynamics_score` ([`ContextStats::planned_context`]),
@@ -187,6 +190,7 @@ impl ContextStats {
             return_min: 0.0,
             return_max: 1.0,
             return_reference: ReturnReference::Joint,
+            return_label: ReturnLabel::ToGo,
             target_dynamics_score: None,
             dynamics_ranks: None,
         }
@@ -288,6 +292,27 @@ pub enum ReturnReference {
     /// target context `[1, 1, 0]` asks for the best return seen in the target-domain data,
     /// as the service's API documents it.
     Target,
+}
+
+/// What a training window's return context measures before it is scaled.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ReturnLabel {
+    /// The discounted return from the window's start to its episode's end (Decision Diffuser's
+    /// return condition, the paper's R(tau)).
+    #[default]
+    ToGo,
+    /// The undiscounted return of the window's whole episode, the same for all its windows: a
+    /// window of an episode that ends in a fall reads lower than one of an episode that does
+    /// not, however long before the fall it starts (a departure from the paper).
+    Episode,
+}
+
+impl ReturnLabel {
+    /// Whether this is the default, [`ReturnLabel::ToGo`] (left out of serialized stats).
+    pub fn is_to_go(&self) -> bool {
+        *self == ReturnLabel::ToGo
+    }
 }
 
 /// Default epsilon of Eq. 4.

@@ -96,6 +96,10 @@ pub struct DenoiserStageConfig {
     /// this field existed: `joint`).
     #[serde(default)]
     pub return_reference: crate::context::ReturnReference,
+    /// What a window's return context measures: its discounted return-to-go or its episode's
+    /// return (configs written before this field: `to_go`).
+    #[serde(default)]
+    pub return_label: crate::context::ReturnLabel,
     /// Updates after which a bundle of the weights so far is written to
     /// `snapshots/<updates>/bundle` (with `snapshot.json`: the process's CPU-seconds then),
     /// strictly increasing and below `steps`: the points of a learning curve from one run.
@@ -423,6 +427,7 @@ impl TrainConfig {
                 return_floor: ReturnFloor::Penalized,
                 dynamics_reference: DynamicsReference::Joint,
                 return_reference: crate::context::ReturnReference::Target,
+                return_label: crate::context::ReturnLabel::ToGo,
                 snapshots: Vec::new(),
             },
             log_every,

@@ -5,7 +5,7 @@ use burn::optim::GradientsParams;
 use burn::tensor::Device;
 use burn::tensor::Tensor;
 use offdyn_data::Normalizer;
-use offdyn_data::window_returns;
+use offdyn_data::{episode_returns, window_returns};
 use rand::Rng;
 
 use super::checkpoint::{
@@ -465,8 +465,13 @@ pub fn compute_contexts(
     // top is the best window over source ∪ target or over target alone (`context::ReturnReference`).
     let gamma = cfg.denoiser.return_gamma;
     let penalty = cfg.denoiser.termination_penalty;
-    let (rs, ss) = window_returns(&source.data, &source.windows, gamma, penalty);
-    let (rt, st) = window_returns(&target.data, &target.windows, gamma, penalty);
+    let label = cfg.denoiser.return_label;
+    let returns = |d: &Prepared, penalty: f32| match label {
+        crate::context::ReturnLabel::ToGo => window_returns(&d.data, &d.windows, gamma, penalty),
+        crate::context::ReturnLabel::Episode => episode_returns(&d.data, &d.windows, penalty),
+    };
+    let (rs, ss) = returns(source, penalty);
+    let (rt, st) = returns(target, penalty);
     let raw_s: Vec<f32> = rs.iter().map(|&r| ss.unscale(r)).collect();
     let raw_t: Vec<f32> = rt.iter().map(|&r| st.unscale(r)).collect();
     let (mut rmin, joint_max) = raw_s
@@ -477,8 +482,8 @@ pub fn compute_contexts(
         });
     if penalty != 0.0 && cfg.denoiser.return_floor == crate::train::ReturnFloor::Unpenalized {
         // The floor of the returns without the penalty: penalized windows below it read 0.
-        let (_, ss0) = window_returns(&source.data, &source.windows, gamma, 0.0);
-        let (_, st0) = window_returns(&target.data, &target.windows, gamma, 0.0);
+        let (_, ss0) = returns(source, 0.0);
+        let (_, st0) = returns(target, 0.0);
         rmin = ss0.min.min(st0.min);
     }
     let rmax = match cfg.denoiser.return_reference {
@@ -490,6 +495,7 @@ pub fn compute_contexts(
     stats.return_gamma = gamma;
     stats.termination_penalty = penalty;
     stats.return_reference = cfg.denoiser.return_reference;
+    stats.return_label = label;
     stats.return_min = rmin;
     stats.return_max = rmax;
     let scale = |r: f32| crate::context::minmax(r, rmin, rmax);
