@@ -735,6 +735,28 @@ mod tests {
     }
 
     #[test]
+    fn the_return_label_defaults_to_the_return_to_go_in_configs_and_bundles_without_it() {
+        use crate::context::{ContextStats, ReturnLabel};
+        let cfg = TrainConfig::new("hopper", "s".into(), "t".into(), "r".into(), Preset::Cpu);
+        assert_eq!(cfg.denoiser.return_label, ReturnLabel::ToGo);
+        let mut v = serde_json::to_value(&cfg.denoiser).unwrap();
+        v["return_label"] = "episode".into();
+        let ep: DenoiserStageConfig = serde_json::from_value(v.clone()).unwrap();
+        assert_eq!(ep.return_label, ReturnLabel::Episode);
+        v.as_object_mut().unwrap().remove("return_label");
+        let old: DenoiserStageConfig = serde_json::from_value(v).unwrap();
+        assert_eq!(old.return_label, ReturnLabel::ToGo);
+        // Bundles: the default is left out (older bundles' stats are unchanged), episode kept.
+        let mut stats = ContextStats::identity(3);
+        assert!(serde_json::to_value(&stats).unwrap().get("return_label").is_none());
+        stats.return_label = ReturnLabel::Episode;
+        let json = serde_json::to_value(&stats).unwrap();
+        assert_eq!(json["return_label"], "episode");
+        let back: ContextStats = serde_json::from_value(json).unwrap();
+        assert_eq!(back, stats);
+    }
+
+    #[test]
     fn the_cosine_schedule_warms_up_peaks_and_decays_to_zero_and_constant_stays() {
         let mut cfg =
             TrainConfig::new("hopper", "s".into(), "t".into(), "r".into(), Preset::Cpu).denoiser;
