@@ -272,14 +272,9 @@ pub struct TrainConfig {
     pub checkpoint_every: usize,
 }
 
-/// `cpu` preset: denoiser updates on walker2d (from the learning curves, docs/recipe.md; at its
-/// width-32 U-Net 403-585 training CPU-s a run, on one core here).
+/// `cpu` preset: denoiser updates on hopper and walker2d (from the learning curves,
+/// docs/recipe.md: 400-470 training CPU-s a run at this count, on one core here).
 pub const CPU_DENOISER_STEPS: usize = 30_000;
-
-/// `cpu` preset: denoiser updates on hopper. Its width-16, horizon-16 U-Net now trains 30,000
-/// updates in 185-213 CPU-s, half of what walker2d's runs spend; 60,000 spend the same training
-/// CPU as the other envs (docs/recipe.md, "Hopper's updates at the other envs' CPU").
-pub const CPU_DENOISER_STEPS_HOPPER: usize = 60_000;
 
 /// `cpu` preset: denoiser updates on halfcheetah, whose horizon-4 U-Net costs about half as
 /// much per update: the same training CPU as [`CPU_DENOISER_STEPS`] buys on the other envs
@@ -290,10 +285,8 @@ pub const CPU_DENOISER_STEPS_CHEETAH: usize = 60_000;
 pub fn cpu_denoiser_steps(env: &str) -> usize {
     if Preset::is_cheetah(env) {
         CPU_DENOISER_STEPS_CHEETAH
-    } else if Preset::is_walker(env) {
-        CPU_DENOISER_STEPS
     } else {
-        CPU_DENOISER_STEPS_HOPPER
+        CPU_DENOISER_STEPS
     }
 }
 
@@ -697,19 +690,6 @@ mod tests {
     }
 
     #[test]
-    fn the_cpu_preset_trains_each_env_for_its_updates() {
-        let steps = |env: &str| {
-            TrainConfig::new(env, "s".into(), "t".into(), "r".into(), Preset::Cpu)
-                .denoiser
-                .steps
-        };
-        assert_eq!(steps("hopper-foot-friction"), CPU_DENOISER_STEPS_HOPPER);
-        assert_eq!(steps("walker2d-foot-gear"), CPU_DENOISER_STEPS);
-        assert_eq!(steps("halfcheetah-total-mass"), CPU_DENOISER_STEPS_CHEETAH);
-        assert_eq!(CPU_DENOISER_STEPS_HOPPER, 2 * CPU_DENOISER_STEPS);
-    }
-
-    #[test]
     fn the_cpu_preset_widens_the_walker2d_unet_only() {
         let unet = |env: &str, preset| {
             TrainConfig::new(env, "s".into(), "t".into(), "r".into(), preset).unet(23)
@@ -768,12 +748,7 @@ mod tests {
         assert_eq!(old.return_label, ReturnLabel::ToGo);
         // Bundles: the default is left out (older bundles' stats are unchanged), episode kept.
         let mut stats = ContextStats::identity(3);
-        assert!(
-            serde_json::to_value(&stats)
-                .unwrap()
-                .get("return_label")
-                .is_none()
-        );
+        assert!(serde_json::to_value(&stats).unwrap().get("return_label").is_none());
         stats.return_label = ReturnLabel::Episode;
         let json = serde_json::to_value(&stats).unwrap();
         assert_eq!(json["return_label"], "episode");
