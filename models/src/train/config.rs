@@ -748,7 +748,12 @@ mod tests {
         assert_eq!(old.return_label, ReturnLabel::ToGo);
         // Bundles: the default is left out (older bundles' stats are unchanged), episode kept.
         let mut stats = ContextStats::identity(3);
-        assert!(serde_json::to_value(&stats).unwrap().get("return_label").is_none());
+        assert!(
+            serde_json::to_value(&stats)
+                .unwrap()
+                .get("return_label")
+                .is_none()
+        );
         stats.return_label = ReturnLabel::Episode;
         let json = serde_json::to_value(&stats).unwrap();
         assert_eq!(json["return_label"], "episode");
