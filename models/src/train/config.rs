@@ -78,7 +78,8 @@ pub struct DenoiserStageConfig {
     /// before this field: `independent`).
     #[serde(default)]
     pub context_dropout_mode: ContextDropout,
-    /// Discount of the return context (Decision Diffuser: 0.99).
+    /// Discount of the return context (Decision Diffuser: 0.99); `return_label: episode` sums
+    /// its episode undiscounted and does not use it.
     pub return_gamma: f32,
     /// Added to the reward of every terminal transition (a fall) before the return context is
     /// computed (Diffuser's datasets: -100; 0: none, and configs written before this field).
