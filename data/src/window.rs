@@ -148,8 +148,7 @@ pub fn window_returns(
     for ep in &idx.episodes {
         let mut acc = 0.0f64;
         for t in (ep.start..ep.end()).rev() {
-            let r = f64::from(ds.rewards[t]) + if ds.terminals[t] { penalty } else { 0.0 };
-            acc = r + g * acc;
+            acc = penalized_reward(ds, t, penalty) + g * acc;
             to_go[t] = acc;
         }
     }
@@ -175,7 +174,7 @@ pub fn episode_returns(
         .iter()
         .map(|ep| {
             (ep.start..ep.end())
-                .map(|t| f64::from(ds.rewards[t]) + if ds.terminals[t] { penalty } else { 0.0 })
+                .map(|t| penalized_reward(ds, t, penalty))
                 .sum()
         })
         .collect();
@@ -185,6 +184,11 @@ pub fn episode_returns(
         .map(|w| totals[w.episode] as f32)
         .collect();
     scale_returns(raw, 1.0)
+}
+
+/// Transition `t`'s reward with `penalty` added where it is a terminal (a fall).
+fn penalized_reward(ds: &Dataset, t: usize, penalty: f64) -> f64 {
+    f64::from(ds.rewards[t]) + if ds.terminals[t] { penalty } else { 0.0 }
 }
 
 /// Min-max scale of raw window returns into `[0, 1]` (clamped), and the scale.
