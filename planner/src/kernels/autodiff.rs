@@ -651,10 +651,14 @@ pub(super) mod tests {
 
     use super::*;
 
-    /// The largest absolute difference of two flat tensors.
-    pub(crate) fn max_abs(a: Tensor<1>, b: Tensor<1>) -> f32 {
-        let d = (a - b).abs().max().into_data();
-        d.try_to_vec::<f32>().expect("f32")[0]
+    /// The largest difference of `a` from the reference `b`, relative to `b`'s largest
+    /// magnitude where that exceeds 1 (absolute below it). An f32 sum's rounding grows
+    /// with its terms, and the reference's summation order follows the thread count, so
+    /// a gradient of magnitude 100 differs by more than 1e-4 between two correct orders.
+    pub(crate) fn max_err(a: Tensor<1>, b: Tensor<1>) -> f32 {
+        let scale: f32 = b.clone().abs().max().into_scalar();
+        let d: f32 = (a - b).abs().max().into_scalar();
+        d / scale.max(1.0)
     }
 
     /// Forward and the gradients of x, gamma and beta equal the tensor-op formulation's.
@@ -690,10 +694,10 @@ pub(super) mod tests {
             let (y1, gx1, gg1, gb1) = run(true);
             let (y2, gx2, gg2, gb2) = run(false);
             let what = format!("c {c} g {g} b {b} l {l}");
-            assert!(max_abs(y1, y2) < 1e-5, "{what}: forward");
-            assert!(max_abs(gx1, gx2) < 1e-4, "{what}: dx");
-            assert!(max_abs(gg1, gg2) < 1e-4, "{what}: dgamma");
-            assert!(max_abs(gb1, gb2) < 1e-4, "{what}: dbeta");
+            assert!(max_err(y1, y2) < 1e-5, "{what}: forward");
+            assert!(max_err(gx1, gx2) < 1e-4, "{what}: dx");
+            assert!(max_err(gg1, gg2) < 1e-4, "{what}: dgamma");
+            assert!(max_err(gb1, gb2) < 1e-4, "{what}: dbeta");
         }
     }
 
@@ -723,7 +727,7 @@ pub(super) mod tests {
         let names = ["forward", "dx", "dweight", "dbias"];
         for ((name, a), b) in names.into_iter().zip(got).zip(want) {
             let tol = if name == "forward" { 1e-5 } else { 1e-4 };
-            assert!(max_abs(a, b) < tol, "{what}: {name}");
+            assert!(max_err(a, b) < tol, "{what}: {name}");
         }
     }
 
@@ -829,7 +833,7 @@ pub(super) mod tests {
         };
         let (y1, g1) = run(true);
         let (y2, g2) = run(false);
-        assert!(max_abs(y1, y2) < 1e-5, "forward");
-        assert!(max_abs(g1, g2) < 1e-4, "gradient");
+        assert!(max_err(y1, y2) < 1e-5, "forward");
+        assert!(max_err(g1, g2) < 1e-4, "gradient");
     }
 }

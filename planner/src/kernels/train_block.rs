@@ -372,7 +372,7 @@ mod tests {
     use burn::tensor::{Device, Distribution, Tensor};
 
     use super::*;
-    use crate::kernels::autodiff::tests::max_abs;
+    use crate::kernels::autodiff::tests::max_err;
     use crate::kernels::to_channel_major;
 
     fn flat<const D: usize>(t: Tensor<D>) -> Tensor<1> {
@@ -381,7 +381,8 @@ mod tests {
     }
 
     /// The block as one operation equals burn's Conv1d, GroupNorm and the tensor-op Mish:
-    /// forward to 1e-5, the gradients of the input, weight, bias, gamma and beta to 1e-4.
+    /// forward to 1e-5, the gradients of the input, weight, bias, gamma and beta to 1e-4
+    /// (relative to the reference's largest magnitude, see `max_err`).
     #[test]
     fn conv_block_matches_burn_layers() {
         let device = Device::flex().autodiff();
@@ -437,7 +438,7 @@ mod tests {
             let names = ["forward", "dx", "dweight", "dbias", "dgamma", "dbeta"];
             for ((name, a), b_) in names.into_iter().zip(got).zip(want) {
                 let tol = if name == "forward" { 1e-5 } else { 1e-4 };
-                let err = max_abs(a, b_);
+                let err = max_err(a, b_);
                 assert!(
                     err < tol,
                     "in {cin} out {cout} k {k} s {s} g {g} b {b} l {l}: {name} off by {err}"
