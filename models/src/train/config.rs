@@ -319,24 +319,6 @@ pub fn cpu_unet_dim(env: &str) -> Option<usize> {
     (Preset::is_walker(env) || Preset::is_cheetah(env)).then_some(CPU_UNET_DIM_WALKER)
 }
 
-/// The guidance weight every preset stores as the bundle's default.
-pub const GUIDANCE: f32 = 0.9;
-
-/// `cpu` preset: the guidance weight on halfcheetah. At the default [`GUIDANCE`] nine
-/// halfcheetah bundles of the three settings scored 2.3 ± 0.7 lower than at 1.5, where hopper
-/// and walker2d lost at 1.5; docs/recipe.md, "The guidance weight at the preset's recipe".
-pub const CPU_GUIDANCE_CHEETAH: f32 = 1.5;
-
-/// The `cpu` preset's guidance weight for `env`: [`CPU_GUIDANCE_CHEETAH`] on halfcheetah,
-/// [`GUIDANCE`] elsewhere.
-pub fn cpu_guidance(env: &str) -> f32 {
-    if Preset::is_cheetah(env) {
-        CPU_GUIDANCE_CHEETAH
-    } else {
-        GUIDANCE
-    }
-}
-
 /// `cpu` preset: the EMA's decay, applied every [`CPU_EMA_EVERY`] updates from
 /// [`CPU_EMA_START`]: a time constant of about 1,000 updates, a few percent of the run (an EMA
 /// sized to the run; without one the final weights swung from checkpoint to checkpoint).
@@ -404,10 +386,7 @@ impl TrainConfig {
             },
             diffusion_steps: None,
             predict_epsilon: false,
-            guidance: match preset {
-                Preset::Cpu => cpu_guidance(env),
-                Preset::Tiny | Preset::Paper => GUIDANCE,
-            },
+            guidance: 0.9,
             classifier: MlpStageConfig {
                 until_auc: (preset == Preset::Cpu).then_some(CPU_CLASSIFIER_UNTIL_AUC),
                 ..mlp.clone()
@@ -709,20 +688,6 @@ mod tests {
         TrainConfig::new("walker2d", "s".into(), "t".into(), "r".into(), Preset::Cpu)
             .validate()
             .expect("the preset is valid");
-    }
-
-    #[test]
-    fn the_cpu_preset_guides_halfcheetah_harder() {
-        let w = |env: &str, preset| {
-            TrainConfig::new(env, "s".into(), "t".into(), "r".into(), preset).guidance
-        };
-        assert_eq!(
-            w("halfcheetah-total-mass", Preset::Cpu),
-            CPU_GUIDANCE_CHEETAH
-        );
-        assert_eq!(w("hopper-foot-friction", Preset::Cpu), GUIDANCE);
-        assert_eq!(w("walker2d-foot-gear", Preset::Cpu), GUIDANCE);
-        assert_eq!(w("halfcheetah", Preset::Paper), GUIDANCE);
     }
 
     #[test]
