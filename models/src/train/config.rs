@@ -316,7 +316,7 @@ pub const CPU_UNET_DIM_WALKER: usize = 32;
 /// The `cpu` preset's U-Net base width for `env` where it departs from the U-Net preset's
 /// ([`Preset::unet`]): [`CPU_UNET_DIM_WALKER`] on walker2d, none elsewhere.
 pub fn cpu_unet_dim(env: &str) -> Option<usize> {
-    (Preset::is_walker(env) || Preset::is_cheetah(env)).then_some(CPU_UNET_DIM_WALKER)
+    Preset::is_walker(env).then_some(CPU_UNET_DIM_WALKER)
 }
 
 /// `cpu` preset: the EMA's decay, applied every [`CPU_EMA_EVERY`] updates from
@@ -702,10 +702,7 @@ mod tests {
             Preset::Cpu.unet("walker2d-foot-gear", 23).dim_mults
         );
         assert_eq!(unet("hopper-foot-friction", Preset::Cpu).dim, 16);
-        assert_eq!(
-            unet("halfcheetah-total-mass", Preset::Cpu).dim,
-            CPU_UNET_DIM_WALKER
-        );
+        assert_eq!(unet("halfcheetah-total-mass", Preset::Cpu).dim, 16);
         assert_eq!(
             unet("walker2d", Preset::Tiny),
             Preset::Tiny.unet("walker2d", 23)
