@@ -1,10 +1,11 @@
 #!/usr/bin/env python3
 """A recipe variant's bundles against the method's, per setting, from the committed summaries.
 
-    scripts/recipe/arm_table.py --arm DIR [--grid-runs DIR ...] [--retrain DIR] [--label NAME]
+    scripts/recipe/arm_table.py --arm DIR [--arm-eval NAME] [--grid-runs DIR ...] [--retrain DIR] [--label NAME]
 
 `--arm DIR`: one `scripts/recipe/train-probe.sh` run per DIR/<setting>-s<seed>/ (the variant,
-trained and evaluated on 30 episodes). The method's bundles at the preset are its headline grid
+trained and evaluated on 30 episodes; `--arm-eval NAME` reads the evaluation DIR/<setting>-s<seed>/NAME
+instead of eval/, e.g. w0.9 of `scripts/recipe/grid_probe.sh`). The method's bundles at the preset are its headline grid
 cells (`--grid-runs`, default docs/results/runs/headline: <setting>__ours__seed<N>/; given more
 than once, each seed's cell comes from the first directory that holds it) and any
 train-probe runs of the preset itself (`--retrain`, default
@@ -54,6 +55,7 @@ def mean_sem(xs):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--arm", required=True)
+    ap.add_argument("--arm-eval", default="eval")
     ap.add_argument("--label", default="variant")
     ap.add_argument("--grid-runs", action="append")
     ap.add_argument("--retrain", default="docs/results/runs/probe/candidates")
@@ -62,7 +64,7 @@ def main():
     arm, base = {}, {}
     for d in sorted(glob.glob(os.path.join(a.arm, "*-s*"))):
         m = re.fullmatch(r"(.+)-s(\d+)", os.path.basename(d))
-        got = score(os.path.join(d, "eval"))
+        got = score(os.path.join(d, a.arm_eval))
         if m and got:
             arm.setdefault(m.group(1), []).append((int(m.group(2)), *got, train_cpu(d)))
     for setting in arm:

@@ -13,6 +13,8 @@ set -euo pipefail
 [[ $# -ge 3 ]] || { sed -n 2,12p "$0" >&2; exit 2; }
 b="$1"; setting="$2"; out="$3"; shift 3
 bin="${OFFDYN_BIN:-target/release}"
+# A pinned binary (scripts/background.sh pin) names its revision; the summary records it.
+[[ -f "$bin/REVISION" ]] && export OFFDYN_GIT_REVISION="$(cat "$bin/REVISION")"
 if [[ "${PROBE_INVERSE_ACTION:-0}" == 1 ]]; then
   copy="$out.bundle"
   rm -rf "$copy"; cp -r "$b" "$copy"
