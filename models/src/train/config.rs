@@ -304,19 +304,21 @@ pub fn cpu_horizon(env: &str) -> Option<usize> {
     Preset::is_walker(env).then_some(CPU_HORIZON_WALKER)
 }
 
-/// `cpu` preset: the U-Net's base width on walker2d. Horizon 8 halved walker2d's cost per
-/// update; width 32 spends that back (308-394 training CPU-s a run at [`CPU_DENOISER_STEPS`],
-/// close to the other envs' Table 1 cells, 354-668) and beat width 16 on all three walker2d
-/// settings at three seeds (walker2d-foot-gear 54.5 against 35.2). Hopper keeps the preset's
-/// 16 (width 32 lost hopper-foot-friction by 17 points), and so does halfcheetah, whose runs
-/// already spend the budget (width 32: 458-545 CPU-s, for +0.1 to +5.9 points); docs/recipe.md,
-/// "The U-Net's width and the batch size".
-pub const CPU_UNET_DIM_WALKER: usize = 32;
+/// `cpu` preset: the U-Net's base width on walker2d and halfcheetah. On walker2d, horizon 8
+/// halved the cost per update and width 32 spends that back (308-394 training CPU-s a run at
+/// [`CPU_DENOISER_STEPS`]); it beat width 16 on all three walker2d settings at three seeds
+/// (walker2d-foot-gear 54.5 against 35.2). On halfcheetah, two trainings of its three settings
+/// at width 32 (three seeds each, two revisions) were higher than the width-16 cells at w = 0.9
+/// on all three settings both times (halfcheetah-total-mass +5.9 and +5.7, torso-size +1.1
+/// and +0.9, control-range +0.1 and +0.1) at 458-606 training CPU-s a run. Hopper keeps the
+/// preset's 16 (width 32 lost hopper-foot-friction by 17 points); docs/recipe.md, "The U-Net's
+/// width and the batch size" and "halfcheetah at width 32".
+pub const CPU_UNET_DIM_WIDE: usize = 32;
 
 /// The `cpu` preset's U-Net base width for `env` where it departs from the U-Net preset's
-/// ([`Preset::unet`]): [`CPU_UNET_DIM_WALKER`] on walker2d, none elsewhere.
+/// ([`Preset::unet`]): [`CPU_UNET_DIM_WIDE`] on walker2d and halfcheetah, none on hopper.
 pub fn cpu_unet_dim(env: &str) -> Option<usize> {
-    Preset::is_walker(env).then_some(CPU_UNET_DIM_WALKER)
+    (Preset::is_walker(env) || Preset::is_cheetah(env)).then_some(CPU_UNET_DIM_WIDE)
 }
 
 /// `cpu` preset: the EMA's decay, applied every [`CPU_EMA_EVERY`] updates from
@@ -691,27 +693,30 @@ mod tests {
     }
 
     #[test]
-    fn the_cpu_preset_widens_the_walker2d_unet_only() {
+    fn the_cpu_preset_widens_the_unet_on_walker2d_and_halfcheetah() {
         let unet = |env: &str, preset| {
             TrainConfig::new(env, "s".into(), "t".into(), "r".into(), preset).unet(23)
         };
         let walker = unet("walker2d-foot-gear", Preset::Cpu);
-        assert_eq!((walker.dim, walker.groups), (CPU_UNET_DIM_WALKER, 8));
+        assert_eq!((walker.dim, walker.groups), (CPU_UNET_DIM_WIDE, 8));
         assert_eq!(
             walker.dim_mults,
             Preset::Cpu.unet("walker2d-foot-gear", 23).dim_mults
         );
         assert_eq!(unet("hopper-foot-friction", Preset::Cpu).dim, 16);
-        assert_eq!(unet("halfcheetah-total-mass", Preset::Cpu).dim, 16);
+        assert_eq!(
+            unet("halfcheetah-total-mass", Preset::Cpu).dim,
+            CPU_UNET_DIM_WIDE
+        );
         assert_eq!(
             unet("walker2d", Preset::Tiny),
             Preset::Tiny.unet("walker2d", 23)
         );
-        // The walker2d width is written into the run's config, so cells trained before it
+        // The wide width is written into the run's config, so cells trained before it
         // read as a different config.
         let c = TrainConfig::new("walker2d", "s".into(), "t".into(), "r".into(), Preset::Cpu);
         let v = serde_json::to_value(&c).unwrap();
-        assert_eq!(v["unet_dim"], serde_json::json!(CPU_UNET_DIM_WALKER));
+        assert_eq!(v["unet_dim"], serde_json::json!(CPU_UNET_DIM_WIDE));
         c.validate().expect("the preset is valid");
     }
 

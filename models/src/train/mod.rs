@@ -46,7 +46,7 @@ pub(crate) use config::read_json_config;
 pub use config::{
     AucStop, CPU_CLASSIFIER_UNTIL_AUC, CPU_CONTEXT_STEPS, CPU_DENOISER_STEPS,
     CPU_DENOISER_STEPS_CHEETAH, CPU_EMA_DECAY, CPU_EMA_EVERY, CPU_EMA_START, CPU_HORIZON_WALKER,
-    CPU_UNET_DIM_WALKER, ContextDropout, DenoiserStageConfig, DynamicsReference, LrSchedule,
+    CPU_UNET_DIM_WIDE, ContextDropout, DenoiserStageConfig, DynamicsReference, LrSchedule,
     MlpStageConfig, ReturnFloor, TrainConfig, TrainOverrides, cpu_denoiser_steps, cpu_horizon,
     cpu_unet_dim,
 };
