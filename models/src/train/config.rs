@@ -312,7 +312,7 @@ pub fn cpu_horizon(env: &str) -> Option<usize> {
 /// on all three settings both times (halfcheetah-total-mass +5.9 and +5.7, torso-size +1.1
 /// and +0.9, control-range +0.1 and +0.1) at 458-606 training CPU-s a run. Hopper keeps the
 /// preset's 16 (width 32 lost hopper-foot-friction by 17 points); docs/recipe.md, "The U-Net's
-/// width and the batch size" and "halfcheetah at width 32".
+/// width and the batch size" and "halfcheetah at width 32 and guidance 1.5".
 pub const CPU_UNET_DIM_WIDE: usize = 32;
 
 /// The `cpu` preset's U-Net base width for `env` where it departs from the U-Net preset's
