@@ -307,10 +307,11 @@ pub fn cpu_horizon(env: &str) -> Option<usize> {
 /// `cpu` preset: the U-Net's base width on walker2d and halfcheetah. On walker2d, horizon 8
 /// halved the cost per update and width 32 spends that back (308-394 training CPU-s a run at
 /// [`CPU_DENOISER_STEPS`]); it beat width 16 on all three walker2d settings at three seeds
-/// (walker2d-foot-gear 54.5 against 35.2). On halfcheetah, two trainings of its three settings
-/// at width 32 (three seeds each, two revisions) were higher than the width-16 cells at w = 0.9
-/// on all three settings both times (halfcheetah-total-mass +5.9 and +5.7, torso-size +1.1
-/// and +0.9, control-range +0.1 and +0.1) at 458-606 training CPU-s a run. Hopper keeps the
+/// (walker2d-foot-gear 54.5 against 35.2). On halfcheetah, three trainings of its three
+/// settings at width 32 (three seeds each, three revisions, the last Table 1's cells) were
+/// higher than the width-16 cells at w = 0.9 on all three settings each time
+/// (halfcheetah-total-mass +5.9, +5.7 and +7.4, torso-size +1.1, +0.9 and +2.0, control-range
+/// +0.1 each) at 315-606 training CPU-s a run. Hopper keeps the
 /// preset's 16 (width 32 lost hopper-foot-friction by 17 points); docs/recipe.md, "The U-Net's
 /// width and the batch size" and "halfcheetah at width 32 and guidance 1.5".
 pub const CPU_UNET_DIM_WIDE: usize = 32;
