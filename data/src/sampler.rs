@@ -1,5 +1,6 @@
-//! Stratified source/target batches: each batch holds equally many windows from the source and
-//! the target dataset, so the small target set is not drowned out by the large source set.
+//! Stratified source/target batches: each batch holds a fixed number of windows from the source
+//! and from the target dataset (equally many in the paper), so the small target set is not
+//! drowned out by the large source set.
 
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
@@ -12,7 +13,7 @@ use crate::error::{DataError, Result};
 pub struct StratifiedBatch {
     /// Window indices into the source dataset's index.
     pub source: Vec<usize>,
-    /// Window indices into the target dataset's index; as many as `source`.
+    /// Window indices into the target dataset's index.
     pub target: Vec<usize>,
 }
 
@@ -40,7 +41,7 @@ impl Stratum {
     }
 }
 
-/// Seeded 1:1 sampler of source and target window indices. Each stratum is drawn without
+/// Seeded sampler of source and target window indices (1:1 through [`StratifiedSampler::next_batch`]). Each stratum is drawn without
 /// replacement until it is exhausted, then reshuffled, independently of the other; the same seed
 /// and sizes give the same sequence of batches (ChaCha8).
 #[derive(Debug, Clone)]
@@ -74,9 +75,14 @@ impl StratifiedSampler {
     /// The next batch: `per_stratum` source and `per_stratum` target indices (a total batch of
     /// `2 * per_stratum`).
     pub fn next_batch(&mut self, per_stratum: usize) -> StratifiedBatch {
+        self.next_split(per_stratum, per_stratum)
+    }
+
+    /// The next batch of `n_source` source and `n_target` target indices.
+    pub fn next_split(&mut self, n_source: usize, n_target: usize) -> StratifiedBatch {
         let mut b = StratifiedBatch {
-            source: vec![0; per_stratum],
-            target: vec![0; per_stratum],
+            source: vec![0; n_source],
+            target: vec![0; n_target],
         };
         self.fill(&mut b.source, &mut b.target);
         b

@@ -253,6 +253,15 @@ fn stratified_sampler_is_one_to_one_seeded_and_covers_each_stratum() {
     }
     assert!(StratifiedSampler::new(0, 3, 0).is_err());
     assert!(StratifiedSampler::new(3, 0, 0).is_err());
+    // An uneven split draws each stratum's count and the 1:1 batch is its equal case.
+    let (mut u, mut e) = (
+        StratifiedSampler::new(10, 3, 7).expect("sampler"),
+        StratifiedSampler::new(10, 3, 7).expect("sampler"),
+    );
+    let split = u.next_split(2, 6);
+    assert_eq!((split.source.len(), split.target.len()), (2, 6));
+    assert!(split.source.iter().all(|&i| i < 10) && split.target.iter().all(|&i| i < 3));
+    assert_eq!(e.next_split(5, 5), ba);
 }
 
 #[test]

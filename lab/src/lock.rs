@@ -68,6 +68,24 @@ pub fn run_dir_holder(dir: &std::path::Path) -> Option<String> {
     }
 }
 
+/// Whether the lock of run directory `dir` is free, waiting up to ten seconds for it. A release
+/// is seen once every process sharing the lock's open file has let go: a child process forked by
+/// another thread of this process (such as the `git` that a bundle's provenance runs) shares it
+/// until it execs, so right after a drop the lock can still read as held for a moment.
+#[cfg(test)]
+pub(crate) fn freed_soon(dir: &std::path::Path) -> bool {
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+    loop {
+        if run_dir_holder(dir).is_none() {
+            return true;
+        }
+        if std::time::Instant::now() > deadline {
+            return false;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -87,7 +105,7 @@ mod tests {
         );
         assert!(err.contains(&dir.display().to_string()), "{err}");
         drop(lock);
-        assert_eq!(run_dir_holder(&dir), None);
+        assert!(freed_soon(&dir), "the lock is still held after its drop");
         let _again = lock_run_dir(&dir).unwrap();
     }
 }

@@ -54,6 +54,11 @@ fn bad_configs_are_refused_before_training() {
     let mut c = config(tmp.path());
     c.denoiser.batch_size = 3;
     assert!(config_error(&c).contains("even"));
+    for share in [0.0, 1.0, f32::NAN] {
+        let mut c = config(tmp.path());
+        c.denoiser.target_share = share;
+        assert!(config_error(&c).contains("target_share"), "{share}");
+    }
     let stop = |auc, check_every, max_steps| {
         Some(AucStop {
             auc,

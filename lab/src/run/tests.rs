@@ -248,6 +248,10 @@ fn a_locked_run_is_running_and_refused() {
     );
     assert!(!dir.join(ERROR_FILE).exists());
     drop(lock);
+    assert!(
+        crate::lock::freed_soon(&dir),
+        "the lock is still held after its drop"
+    );
     assert!(matches!(
         status(&grid, &keys[0], &runs_dir).unwrap(),
         Status::Pending

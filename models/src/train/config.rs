@@ -53,8 +53,13 @@ pub struct AucStop {
 pub struct DenoiserStageConfig {
     /// Optimizer updates (Diffuser: 1e6).
     pub steps: usize,
-    /// Batch size, even: half source, half target windows.
+    /// Batch size, even: split between source and target windows by `target_share`.
     pub batch_size: usize,
+    /// Share of each batch drawn from the target dataset (configs written before this field:
+    /// 0.5, the paper's stratified 1:1 batch). Both datasets always get at least one window.
+    /// Left out of a config file at 0.5, so the paper's batch writes the configs it always did.
+    #[serde(default = "half", skip_serializing_if = "is_half")]
+    pub target_share: f32,
     /// Adam learning rate (Diffuser: 2e-4): the peak of `lr_schedule`.
     pub lr: f64,
     /// How the learning rate moves over the run (Diffuser: constant).
@@ -211,6 +216,24 @@ impl DenoiserStageConfig {
             }
         }
     }
+
+    /// How many windows of each batch come from the source and from the target dataset:
+    /// `target_share` of `batch_size` rounded, at least one of each (Algorithm 1, line 9).
+    pub fn batch_split(&self) -> (usize, usize) {
+        let b = self.batch_size.max(2);
+        let target = ((b as f64 * f64::from(self.target_share)).round() as usize).clamp(1, b - 1);
+        (b - target, target)
+    }
+}
+
+/// The default of [`DenoiserStageConfig::target_share`]: the paper's 1:1 batch.
+fn half() -> f32 {
+    0.5
+}
+
+/// Whether `share` is [`half`]: a config at the default leaves the field out.
+fn is_half(share: &f32) -> bool {
+    *share == half()
 }
 
 /// Changes to a preset's [`TrainConfig`] (the training command's flags): each value given
@@ -425,6 +448,7 @@ impl TrainConfig {
                     10
                 },
                 context_dropout: 0.5,
+                target_share: 0.5,
                 context_dropout_mode: ContextDropout::Independent,
                 return_gamma: 0.99,
                 termination_penalty: 0.0,
@@ -539,8 +563,14 @@ impl TrainConfig {
         }
         if d.batch_size < 2 || !d.batch_size.is_multiple_of(2) {
             return bad(format!(
-                "denoiser.batch_size must be even and at least 2 (half source, half target), got {}",
+                "denoiser.batch_size must be even and at least 2 (source and target windows), got {}",
                 d.batch_size
+            ));
+        }
+        if !(d.target_share > 0.0 && d.target_share < 1.0) {
+            return bad(format!(
+                "denoiser.target_share must be in (0, 1), got {}",
+                d.target_share
             ));
         }
         if !(d.lr.is_finite() && d.lr > 0.0) {
@@ -645,6 +675,27 @@ mod tests {
         v.as_object_mut().unwrap().remove("context_dropout_mode");
         let back: DenoiserStageConfig = serde_json::from_value(v).unwrap();
         assert_eq!(back.context_dropout_mode, ContextDropout::Independent);
+    }
+
+    #[test]
+    fn the_target_share_splits_each_batch_and_old_configs_read_one_to_one() {
+        let cfg = TrainConfig::new("hopper", "s".into(), "t".into(), "r".into(), Preset::Cpu);
+        let mut d = cfg.denoiser.clone();
+        assert_eq!(d.batch_split(), (d.batch_size / 2, d.batch_size / 2));
+        d.batch_size = 32;
+        d.target_share = 0.75;
+        assert_eq!(d.batch_split(), (8, 24));
+        d.target_share = 0.99;
+        assert_eq!(d.batch_split(), (1, 31), "the source keeps a window");
+        d.target_share = 0.01;
+        assert_eq!(d.batch_split(), (31, 1), "the target keeps a window");
+        let v = serde_json::to_value(&cfg.denoiser).unwrap();
+        assert!(v.get("target_share").is_none(), "the default is left out");
+        let back: DenoiserStageConfig = serde_json::from_value(v).unwrap();
+        assert_eq!(back.target_share, 0.5);
+        let v = serde_json::to_value(&d).unwrap();
+        let back: DenoiserStageConfig = serde_json::from_value(v).unwrap();
+        assert_eq!(back.target_share, 0.01);
     }
 
     #[test]

@@ -95,8 +95,9 @@ pub fn train_denoiser(
     // Resuming replays the sampler's epoch permutations over the finished steps (index draws
     // only, no compute), and every other draw of a step depends on (seed, step) alone: a run
     // killed at any checkpoint and resumed repeats the uninterrupted run exactly.
+    let (n_source, n_target) = d.batch_split();
     for _ in 0..start {
-        sampler.next_batch(d.batch_size / 2);
+        sampler.next_split(n_source, n_target);
     }
     let active = manifest.context_set.active();
     let bar = run.progress(stage, d.steps, start);
@@ -115,7 +116,7 @@ pub fn train_denoiser(
             });
         }
         // Algorithm 1, line 9: stratified batch.
-        let batch = sampler.next_batch(b / 2);
+        let batch = sampler.next_split(n_source, n_target);
         let mut rng = step_rng(seed.wrapping_add(1), step);
         let mut x0 = Vec::with_capacity(b * h * c);
         let mut ctx = Vec::with_capacity(b * N_CONTEXTS);
