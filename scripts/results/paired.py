@@ -10,6 +10,7 @@ scripts/results/archive.sh):
   NAME=curves:METHOD          learning-curve cells at --updates,
                               CURVES/<setting>/METHOD/seed<k>/eval-<updates>
   NAME=curves:METHOD@UPDATES  the same at UPDATES (e.g. a long run's later snapshot)
+  NAME=probe:DIR              scripts/recipe/train-probe.sh runs, DIR/<setting>-s<k>/eval
 
 A seed's score is the mean normalized score of its episodes (episodes.jsonl). The first arm is
 the reference: every other arm's difference is paired over the training seeds both arms have
@@ -63,6 +64,15 @@ def cells(arm, setting, a):
                     r = seed_mean(os.path.join(base, name, f"eval-{updates}"))
                     if r:
                         out[int(name[4:])] = r
+    elif kind == "probe":
+        (base,) = rest
+        prefix = f"{setting}-s"
+        if os.path.isdir(base):
+            for name in sorted(os.listdir(base)):
+                if name.startswith(prefix) and name[len(prefix):].isdigit():
+                    r = seed_mean(os.path.join(base, name, "eval"))
+                    if r:
+                        out[int(name[len(prefix):])] = r
     else:
         sys.exit(f"paired: unknown arm kind {kind!r} in {arm!r}")
     return out
