@@ -495,25 +495,41 @@ impl Pool {
             let req = pb::GetModelRequest {
                 name: name.to_string(),
             };
-            let info = match tokio::time::timeout(self.request_timeout, client.get_model(req)).await
-            {
-                Err(_) => {
-                    return Err(ClientError::Server {
-                        server: s.addr.clone(),
-                        call,
-                        code: "DEADLINE_EXCEEDED".into(),
-                        message: format!("no answer within {:?}", self.request_timeout),
-                    });
+            // A call that meets a closing connection (the server's GOAWAY at its max connection
+            // age, or a restart) is tried again after a backoff: the channel reconnects on its
+            // own, and a long sweep asks for its models again between points.
+            let retry = RetryPolicy::default();
+            let mut attempt = 0;
+            let info = loop {
+                match tokio::time::timeout(self.request_timeout, client.get_model(req.clone()))
+                    .await
+                {
+                    Err(_) => {
+                        return Err(ClientError::Server {
+                            server: s.addr.clone(),
+                            call,
+                            code: "DEADLINE_EXCEEDED".into(),
+                            message: format!("no answer within {:?}", self.request_timeout),
+                        });
+                    }
+                    Ok(Err(status)) => {
+                        let e = CallError::from_status(&status, false);
+                        if e.retryable() && attempt < retry.attempts {
+                            let wait = retry.backoff(attempt);
+                            tracing::debug!(error = %e, ?wait, server = %s.addr, "retrying GetModel");
+                            tokio::time::sleep(wait).await;
+                            attempt += 1;
+                            continue;
+                        }
+                        return Err(ClientError::Server {
+                            server: s.addr.clone(),
+                            call,
+                            code: e.code,
+                            message: e.message,
+                        });
+                    }
+                    Ok(Ok(resp)) => break to_remote_model(resp.into_inner()),
                 }
-                Ok(Err(status)) => {
-                    return Err(ClientError::Server {
-                        server: s.addr.clone(),
-                        call,
-                        code: code_name(status.code()).into(),
-                        message: status_message(&status),
-                    });
-                }
-                Ok(Ok(resp)) => to_remote_model(resp.into_inner()),
             };
             match &first {
                 None => first = Some(info),
