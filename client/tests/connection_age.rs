@@ -4,11 +4,11 @@
 //! `GetModel` sent right then meets the closing connection. It must be tried again on the
 //! reconnected channel rather than fail the sweep.
 
+mod common;
+
 use std::time::Duration;
 
-use offdyn_client::grpc::{
-    ConnectOptions, FailoverSession, Overrides, PlanInput, Pool, RetryPolicy,
-};
+use offdyn_client::grpc::{ConnectOptions, FailoverSession, Pool, RetryPolicy};
 use offdyn_models::{Preset, write_untrained_bundle};
 use offdyn_server::{ModelSource, RunningServer, ServerConfig};
 
@@ -33,15 +33,7 @@ async fn get_model_answers_after_the_server_closed_the_connection_for_its_age() 
     pool.get_model("hop")
         .await
         .expect("GetModel on a new connection");
-    let input = PlanInput {
-        model: "hop".into(),
-        state: vec![0.0; 11],
-        context: None,
-        overrides: Overrides {
-            seed: Some(1),
-            ..Overrides::default()
-        },
-    };
+    let input = common::hop_input();
     for round in 0..5 {
         // A stream open across the age limit, as an evaluation's episodes are, then ended.
         let mut session = FailoverSession::new(pool.clone(), 0, RetryPolicy::default());

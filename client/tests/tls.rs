@@ -2,9 +2,11 @@
 //! certificate generated at test time; `--tls-ca` (ConnectOptions::tls_ca) trusting it
 //! connects and plans, plaintext and bad CA files are clear errors.
 
+mod common;
+
 use std::time::Duration;
 
-use offdyn_client::grpc::{ConnectOptions, Overrides, PlanInput, Pool};
+use offdyn_client::grpc::{ConnectOptions, Pool};
 use offdyn_models::{Preset, write_untrained_bundle};
 use offdyn_server::config::TlsPaths;
 use offdyn_server::{ModelSource, RunningServer, ServerConfig};
@@ -44,18 +46,7 @@ async fn client_connects_and_plans_over_tls_with_its_ca_file() {
     let model = pool.get_model("hop").await.expect("GetModel over TLS");
     assert_eq!((model.obs_dim, model.act_dim), (11, 3));
     let plan = pool
-        .plan(
-            0,
-            &PlanInput {
-                model: "hop".into(),
-                state: vec![0.0; 11],
-                context: None,
-                overrides: Overrides {
-                    seed: Some(1),
-                    ..Overrides::default()
-                },
-            },
-        )
+        .plan(0, &common::hop_input())
         .await
         .expect("plan over TLS");
     assert_eq!(plan.action.len(), 3);
