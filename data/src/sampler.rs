@@ -41,9 +41,10 @@ impl Stratum {
     }
 }
 
-/// Seeded sampler of source and target window indices (1:1 through [`StratifiedSampler::next_batch`]). Each stratum is drawn without
-/// replacement until it is exhausted, then reshuffled, independently of the other; the same seed
-/// and sizes give the same sequence of batches (ChaCha8).
+/// Seeded sampler of source and target window indices (1:1 through
+/// [`StratifiedSampler::next_batch`]). Each stratum is drawn without replacement until it is
+/// exhausted, then reshuffled, independently of the other; the same seed and sizes give the same
+/// sequence of batches (ChaCha8).
 #[derive(Debug, Clone)]
 pub struct StratifiedSampler {
     rng: ChaCha8Rng,

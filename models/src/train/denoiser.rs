@@ -96,8 +96,9 @@ pub fn train_denoiser(
     // only, no compute), and every other draw of a step depends on (seed, step) alone: a run
     // killed at any checkpoint and resumed repeats the uninterrupted run exactly.
     let (n_source, n_target) = d.batch_split();
+    let (mut source_idx, mut target_idx) = (vec![0; n_source], vec![0; n_target]);
     for _ in 0..start {
-        sampler.next_split(n_source, n_target);
+        sampler.fill(&mut source_idx, &mut target_idx);
     }
     let active = manifest.context_set.active();
     let bar = run.progress(stage, d.steps, start);
@@ -116,14 +117,14 @@ pub fn train_denoiser(
             });
         }
         // Algorithm 1, line 9: stratified batch.
-        let batch = sampler.next_split(n_source, n_target);
+        sampler.fill(&mut source_idx, &mut target_idx);
         let mut rng = step_rng(seed.wrapping_add(1), step);
         let mut x0 = Vec::with_capacity(b * h * c);
         let mut ctx = Vec::with_capacity(b * N_CONTEXTS);
         let mut keep = Vec::with_capacity(b * N_CONTEXTS);
         for (p, idx, cs) in [
-            (source, &batch.source, &contexts.source),
-            (target, &batch.target, &contexts.target),
+            (source, &source_idx, &contexts.source),
+            (target, &target_idx, &contexts.target),
         ] {
             for &w in idx.iter() {
                 window_row(
